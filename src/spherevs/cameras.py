@@ -1,0 +1,345 @@
+"""Central camera models, batch-first: perspective, unified (xi, phi) and Kannala-Brandt fisheye.
+
+Each camera maps a 3-D direction (any non-zero point, camera frame, metres) to pixels, and lifts
+pixels back to the unit sphere. Pixel coordinates are OpenCV's: u the column, v the row, pixel
+centres at integer coordinates.
+
+Unified model (SPEC section 3): ``ms = X/|X|``, ``m = (msx, msy)/(msz + xi)`` (eq 10),
+``u = u0 + px (phi - xi) mx``, ``v = v0 + py (phi - xi) my`` (inverse of eq 20). ``xi = 0, phi = 1``
+is the perspective camera, ``xi = 1`` the paracatadioptric one. It equals OpenCV's
+``cv2.omnidir`` model with focal lengths ``px (phi - xi)``, ``py (phi - xi)`` and no distortion.
+
+Fisheye (SPEC section 12.1): OpenCV's ``cv2.fisheye`` (Kannala-Brandt)
+``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, ``u = u0 + px theta_d cos(ph)``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["UnifiedCamera", "PerspectiveCamera", "FisheyeCamera", "camera_from_config",
+           "CameraError"]
+
+
+class CameraError(ValueError):
+    """Invalid camera parameters (the message names the field)."""
+
+
+def _check_common(cam, strict):
+    for f in ("width", "height"):
+        val = getattr(cam, f)
+        if not (val > 0):
+            raise CameraError(f"camera.{f} must be > 0, got {val}")
+    for f in ("px", "py", "u0", "v0"):
+        if not math.isfinite(getattr(cam, f)):
+            raise CameraError(f"camera.{f} must be finite, got {getattr(cam, f)}")
+    if strict:
+        for f in ("px", "py"):
+            if not getattr(cam, f) > 0:
+                raise CameraError(f"camera.{f} must be > 0, got {getattr(cam, f)}")
+
+
+@dataclass(frozen=True)
+class UnifiedCamera:
+    """Unified central catadioptric camera (Geyer-Daniilidis / Barreto model, eqs 10 and 20).
+
+    Parameters
+    ----------
+    px, py : float
+        Pixel scale factors, px/m of the normalised plane before the mirror factor; the effective
+        focal lengths are ``px (phi - xi)``, ``py (phi - xi)``.
+    u0, v0 : float
+        Principal point, px.
+    width, height : int
+        Image size, px.
+    xi : float
+        Mirror parameter in [0, 1]; 0 is perspective, 1 paracatadioptric.
+    phi : float
+        Mirror parameter, ``phi > xi``.
+    dead_zone_radius : float
+        Radius (px) of the central disc around (u0, v0) that sees nothing (the paracatadioptric
+        dead angle); 0 for none.
+    """
+
+    px: float
+    py: float
+    u0: float
+    v0: float
+    width: int = 640
+    height: int = 480
+    xi: float = 0.0
+    phi: float = 1.0
+    dead_zone_radius: float = 0.0
+    model = "unified"
+
+    # -- construction -------------------------------------------------------------------------
+    def validate(self, strict=True):
+        """Raise :class:`CameraError` naming the bad field; ``strict=False`` allows px, py <= 0."""
+        _check_common(self, strict)
+        if not (0.0 <= self.xi <= 1.0):
+            raise CameraError(f"camera.xi must be in [0, 1], got {self.xi}")
+        if not (self.phi > self.xi):
+            raise CameraError(f"camera.phi must be > xi = {self.xi}, got {self.phi}")
+        if not (self.dead_zone_radius >= 0):
+            raise CameraError(f"camera.dead_zone_radius must be >= 0, got {self.dead_zone_radius}")
+        return self
+
+    def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
+        """The same camera with each listed intrinsic multiplied by ``1 + error``."""
+        return dataclasses.replace(
+            self, px=self.px * (1 + px), py=self.py * (1 + py), u0=self.u0 * (1 + u0),
+            v0=self.v0 * (1 + v0), xi=min(1.0, self.xi * (1 + xi)))
+
+    @property
+    def ax(self):
+        """Horizontal scale of eq (20), ``px (phi - xi)``, px."""
+        return self.px * (self.phi - self.xi)
+
+    @property
+    def ay(self):
+        """Vertical scale of eq (20), ``py (phi - xi)``, px."""
+        return self.py * (self.phi - self.xi)
+
+    @property
+    def K(self):
+        """3x3 matrix of eq (20) scales, as OpenCV's ``K`` for ``cv2.omnidir``."""
+        return np.array([[self.ax, 0, self.u0], [0, self.ay, self.v0], [0, 0, 1.0]])
+
+    # -- pixels <-> normalised (eq 20) ---------------------------------------------------------
+    def pixel_to_normalised(self, uv):
+        """``(u, v) -> (mx, my)``, shape (..., 2) (eq 20)."""
+        uv = np.asarray(uv, float)
+        return np.stack([(uv[..., 0] - self.u0) / self.ax, (uv[..., 1] - self.v0) / self.ay], -1)
+
+    def normalised_to_pixel(self, m):
+        """``(mx, my) -> (u, v)``, shape (..., 2) (inverse of eq 20)."""
+        m = np.asarray(m, float)
+        return np.stack([self.u0 + self.ax * m[..., 0], self.v0 + self.ay * m[..., 1]], -1)
+
+    # -- projection ------------------------------------------------------------------------------
+    def project_normalised(self, X):
+        """Normalised image point of 3-D points, eq (10). ``(..., 3) -> (..., 2)``."""
+        X = np.asarray(X, float)
+        ms = X / np.linalg.norm(X, axis=-1, keepdims=True)
+        return ms[..., :2] / (ms[..., 2:3] + self.xi)
+
+    def project(self, X):
+        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+        return self.normalised_to_pixel(self.project_normalised(X))
+
+    def lift_normalised(self, m):
+        """Unit-sphere point of normalised image points (exact inverse of eq 10). ``(..., 2) -> (..., 3)``."""
+        m = np.asarray(m, float)
+        xi = self.xi
+        rho2 = m[..., 0] ** 2 + m[..., 1] ** 2
+        w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)
+        return np.stack([w * m[..., 0], w * m[..., 1], w - xi], -1)
+
+    def lift(self, uv):
+        """Unit vectors (camera frame) of the rays through pixels. ``(..., 2) -> (..., 3)``."""
+        return self.lift_normalised(self.pixel_to_normalised(uv))
+
+    def visible_directions(self, ms):
+        """Directions that the camera can image at all: ``msz + xi > 0``. ``(..., 3) -> (...)``."""
+        ms = np.asarray(ms, float)
+        ms = ms / np.linalg.norm(ms, axis=-1, keepdims=True)
+        return ms[..., 2] + self.xi > 0
+
+    def in_image(self, uv):
+        """Pixels inside ``[0, width] x [0, height]`` and outside the dead zone. ``(..., 2) -> (...)``."""
+        uv = np.asarray(uv, float)
+        ok = (uv[..., 0] >= 0) & (uv[..., 0] <= self.width) & (uv[..., 1] >= 0) & (uv[..., 1] <= self.height)
+        if self.dead_zone_radius > 0:
+            ok &= np.hypot(uv[..., 0] - self.u0, uv[..., 1] - self.v0) > self.dead_zone_radius
+        return ok
+
+    def sees(self, X):
+        """Points that project inside the image. ``(..., 3) -> (...)`` bool."""
+        X = np.asarray(X, float)
+        ok = self.visible_directions(X)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = self.project(X)
+        return ok & self.in_image(uv)
+
+    def to_config(self):
+        """The ``[camera]`` table of a scenario file for this camera."""
+        d = {"model": self.model}
+        d.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
+        return d
+
+
+@dataclass(frozen=True)
+class PerspectiveCamera(UnifiedCamera):
+    """Pinhole camera: the unified model with ``xi = 0``, ``phi = 1`` (so ``px, py`` are the focal lengths)."""
+
+    model = "perspective"
+
+    def validate(self, strict=True):
+        super().validate(strict)
+        if self.xi != 0.0 or self.phi != 1.0:
+            raise CameraError("camera: a perspective camera has xi = 0 and phi = 1")
+        return self
+
+    def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
+        if xi:
+            raise CameraError("calibration_error.xi: a perspective camera has no xi")
+        return super().with_errors(px, py, u0, v0)
+
+    def to_config(self):
+        d = super().to_config()
+        for k in ("xi", "phi", "dead_zone_radius"):
+            d.pop(k)
+        return d
+
+
+@dataclass(frozen=True)
+class FisheyeCamera:
+    """Kannala-Brandt fisheye as OpenCV's ``cv2.fisheye`` (SPEC section 12.1).
+
+    Parameters
+    ----------
+    px, py : float
+        Focal lengths, px/rad.
+    u0, v0 : float
+        Principal point, px.
+    width, height : int
+        Image size, px.
+    k1, k2, k3, k4 : float
+        Coefficients of ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``.
+    max_angle : float or None
+        Largest incidence angle theta (rad) that the lens images; by default the smallest of pi and
+        the angle where ``theta_d(theta)`` stops increasing.
+    """
+
+    px: float
+    py: float
+    u0: float
+    v0: float
+    width: int = 640
+    height: int = 480
+    k1: float = 0.0
+    k2: float = 0.0
+    k3: float = 0.0
+    k4: float = 0.0
+    max_angle: float | None = None
+    model = "fisheye"
+
+    def validate(self, strict=True):
+        _check_common(self, strict)
+        for f in ("k1", "k2", "k3", "k4"):
+            if not math.isfinite(getattr(self, f)):
+                raise CameraError(f"camera.{f} must be finite, got {getattr(self, f)}")
+        if self.max_angle is not None and not (0 < self.max_angle <= math.pi):
+            raise CameraError(f"camera.max_angle must be in (0, pi], got {self.max_angle}")
+        if self.theta_max < 0.1:
+            raise CameraError("camera.k1..k4: theta_d(theta) is not increasing near the axis")
+        return self
+
+    def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
+        """The same camera with each listed intrinsic multiplied by ``1 + error``."""
+        if xi:
+            raise CameraError("calibration_error.xi: a fisheye camera has no xi")
+        return dataclasses.replace(self, px=self.px * (1 + px), py=self.py * (1 + py),
+                                   u0=self.u0 * (1 + u0), v0=self.v0 * (1 + v0))
+
+    @property
+    def theta_max(self):
+        """Largest incidence angle that is imaged, rad (monotonic part of ``theta_d``)."""
+        if self.max_angle is not None:
+            return float(self.max_angle)
+        t = np.linspace(0.0, math.pi, 4001)
+        d = np.diff(self._theta_d(t))
+        bad = np.nonzero(d <= 0)[0]
+        return float(t[bad[0]]) if bad.size else math.pi
+
+    def _theta_d(self, t):
+        t2 = t * t
+        return t * (1 + t2 * (self.k1 + t2 * (self.k2 + t2 * (self.k3 + t2 * self.k4))))
+
+    def _dtheta_d(self, t):
+        t2 = t * t
+        return 1 + t2 * (3 * self.k1 + t2 * (5 * self.k2 + t2 * (7 * self.k3 + t2 * 9 * self.k4)))
+
+    def project(self, X):
+        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+        X = np.asarray(X, float)
+        rxy = np.hypot(X[..., 0], X[..., 1])
+        theta = np.arctan2(rxy, X[..., 2])
+        td = self._theta_d(theta)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(rxy > 0, td / np.where(rxy > 0, rxy, 1.0), 0.0)
+        return np.stack([self.u0 + self.px * scale * X[..., 0],
+                         self.v0 + self.py * scale * X[..., 1]], -1)
+
+    def lift(self, uv, iterations=30):
+        """Unit vectors of the rays through pixels (Newton on ``theta_d(theta) = r``). ``(..., 2) -> (..., 3)``."""
+        uv = np.asarray(uv, float)
+        x = (uv[..., 0] - self.u0) / self.px
+        y = (uv[..., 1] - self.v0) / self.py
+        rr = np.hypot(x, y)
+        theta = np.minimum(rr, self.theta_max)
+        for _ in range(iterations):
+            step = (self._theta_d(theta) - rr) / self._dtheta_d(theta)
+            theta = theta - step
+            if np.all(np.abs(step) < 1e-15):
+                break
+        ph = np.arctan2(y, x)
+        st = np.sin(theta)
+        return np.stack([st * np.cos(ph), st * np.sin(ph), np.cos(theta)], -1)
+
+    def visible_directions(self, ms):
+        """Directions within the lens's field: incidence angle below ``theta_max``."""
+        ms = np.asarray(ms, float)
+        theta = np.arctan2(np.hypot(ms[..., 0], ms[..., 1]), ms[..., 2])
+        return theta < self.theta_max
+
+    def in_image(self, uv):
+        uv = np.asarray(uv, float)
+        return (uv[..., 0] >= 0) & (uv[..., 0] <= self.width) & (uv[..., 1] >= 0) & (uv[..., 1] <= self.height)
+
+    def sees(self, X):
+        """Points that project inside the image. ``(..., 3) -> (...)`` bool."""
+        return self.visible_directions(X) & self.in_image(self.project(X))
+
+    def to_config(self):
+        d = {"model": self.model}
+        d.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                  if getattr(self, f.name) is not None})
+        return d
+
+
+_MODELS = {"perspective": PerspectiveCamera, "unified": UnifiedCamera, "fisheye": FisheyeCamera}
+
+
+def camera_from_config(cfg):
+    """Camera from a ``[camera]`` table (a dict); raises :class:`CameraError` naming the bad field."""
+    cfg = dict(cfg)
+    model = cfg.pop("model", "perspective")
+    if model not in _MODELS:
+        raise CameraError(f"camera.model: unknown model {model!r} (expected one of {sorted(_MODELS)})")
+    cls = _MODELS[model]
+    names = {f.name for f in dataclasses.fields(cls)}
+    if model == "perspective":
+        names -= {"xi", "phi", "dead_zone_radius"}
+    unknown = sorted(set(cfg) - names)
+    if unknown:
+        raise CameraError(f"camera.{unknown[0]}: unknown key for model {model!r}")
+    for req in ("px", "py", "u0", "v0"):
+        if req not in cfg:
+            raise CameraError(f"camera.{req}: missing")
+    vals = {}
+    for k, v in cfg.items():
+        if k in ("width", "height"):
+            if not isinstance(v, int) or isinstance(v, bool):
+                raise CameraError(f"camera.{k} must be an integer, got {v!r}")
+            vals[k] = v
+        elif k == "max_angle" and v is None:
+            vals[k] = None
+        else:
+            if not isinstance(v, (int, float)) or isinstance(v, bool):
+                raise CameraError(f"camera.{k} must be a number, got {v!r}")
+            vals[k] = float(v)
+    return cls(**vals).validate()

@@ -1,0 +1,216 @@
+"""Scenario files (TOML): camera, target, control, calibration error, start and goal poses.
+
+``load_scenario(path)`` / ``scenario_from_dict(d)`` validate at the boundary and raise
+:class:`ScenarioError` with a message naming the bad field.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cameras import CameraError, FisheyeCamera, camera_from_config
+from .control import AdaptiveGain
+from .features import INTERACTION_MODES, get_feature_set
+from .geometry import check_pose
+from .measurement import LOST_REASONS, ROUTES, visibility
+from .targets import target_from_config
+
+__all__ = ["ControlConfig", "Scenario", "ScenarioError", "load_scenario", "scenario_from_dict"]
+
+
+class ScenarioError(ValueError):
+    """Invalid scenario; the message names the field."""
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """The ``[control]`` table.
+
+    Parameters
+    ----------
+    features : {"s", "sp", "ellipse", "sr"}
+    gain : float
+        lambda (used when no adaptive gain is given).
+    radius_estimate : float
+        R^, m.
+    interaction : {"current", "desired", "mean"}
+    period : float
+        Control period T, s.
+    iterations : int
+        Number of control steps (unless ``stop_tolerance`` stops the run earlier).
+    stop_tolerance : float or None
+        Stop with status ``converged`` once ``|e| <= stop_tolerance``.
+    max_linear_velocity, max_angular_velocity : float or None
+        ViSP-style saturation, m/s and rad/s.
+    adaptive_gain : AdaptiveGain or None
+        From keys ``gain_zero``, ``gain_inf``, ``gain_slope``.
+    h2 : {"paper", "lambda_min"}
+    route : {"moments", "contour"}
+        How ``s`` is computed from the image (the fisheye always uses the contour).
+    divergence_factor : float
+        A run whose ``|e|`` exceeds this multiple of ``|e_0|`` ends as ``diverged``.
+    """
+
+    features: str = "s"
+    gain: float = 0.5
+    radius_estimate: float = 0.02
+    interaction: str = "current"
+    period: float = 0.04
+    iterations: int = 1500
+    stop_tolerance: float | None = None
+    max_linear_velocity: float | None = None
+    max_angular_velocity: float | None = None
+    adaptive_gain: AdaptiveGain | None = None
+    h2: str = "paper"
+    route: str = "moments"
+    divergence_factor: float = 1e3
+
+    @property
+    def gain_law(self):
+        return self.adaptive_gain if self.adaptive_gain is not None else self.gain
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole simulation set-up. ``camera_hat`` is the controller's (estimated) camera."""
+
+    camera: object
+    target: object
+    control: ControlConfig
+    start_cMo: np.ndarray
+    goal_cMo: np.ndarray
+    calibration_error: dict = field(default_factory=dict)
+
+    @property
+    def camera_hat(self):
+        return self.camera.with_errors(**self.calibration_error)
+
+    def replace(self, **kw):
+        """Copy with fields replaced; ``control`` may be given as a dict of control fields."""
+        if isinstance(kw.get("control"), dict):
+            kw["control"] = dataclasses.replace(self.control, **kw["control"])
+        return dataclasses.replace(self, **kw)
+
+
+def _number(d, key, section, positive=False, allow_none=False, integer=False):
+    v = d[key]
+    if v is None and allow_none:
+        return None
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
+        kind = "an integer" if integer else "a number"
+        raise ScenarioError(f"{section}.{key} must be {kind}, got {v!r}")
+    if not math.isfinite(v):
+        raise ScenarioError(f"{section}.{key} must be finite, got {v!r}")
+    if positive and not v > 0:
+        raise ScenarioError(f"{section}.{key} must be > 0, got {v!r}")
+    return v if integer else float(v)
+
+
+def control_from_config(cfg, radius):
+    cfg = dict(cfg)
+    names = {f.name for f in dataclasses.fields(ControlConfig)} - {"adaptive_gain"}
+    ag = {k: cfg.pop(k) for k in ("gain_zero", "gain_inf", "gain_slope") if k in cfg}
+    unknown = sorted(set(cfg) - names)
+    if unknown:
+        raise ScenarioError(f"control.{unknown[0]}: unknown key")
+    out = {}
+    if "features" in cfg:
+        try:
+            get_feature_set(cfg["features"])
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
+        out["features"] = cfg["features"]
+    for key, choices in (("interaction", INTERACTION_MODES), ("h2", ("paper", "lambda_min")),
+                         ("route", ROUTES)):
+        if key in cfg:
+            if cfg[key] not in choices:
+                raise ScenarioError(f"control.{key}: expected one of {list(choices)}, got {cfg[key]!r}")
+            out[key] = cfg[key]
+    for key in ("gain", "radius_estimate", "period", "divergence_factor"):
+        if key in cfg:
+            out[key] = _number(cfg, key, "control", positive=True)
+    out.setdefault("radius_estimate", radius)
+    if "iterations" in cfg:
+        out["iterations"] = _number(cfg, "iterations", "control", positive=True, integer=True)
+    for key in ("stop_tolerance", "max_linear_velocity", "max_angular_velocity"):
+        if key in cfg:
+            out[key] = _number(cfg, key, "control", positive=True, allow_none=True)
+    if ag:
+        missing = sorted({"gain_zero", "gain_inf", "gain_slope"} - set(ag))
+        if missing:
+            raise ScenarioError(f"control.{missing[0]}: missing (adaptive gain needs gain_zero, gain_inf, gain_slope)")
+        vals = {k: _number(ag, k, "control", positive=True) for k in ag}
+        out["adaptive_gain"] = AdaptiveGain(vals["gain_zero"], vals["gain_inf"], vals["gain_slope"])
+    return ControlConfig(**out)
+
+
+def _pose(d, section):
+    if not isinstance(d, dict) or "cMo" not in d:
+        raise ScenarioError(f"{section}.cMo: missing")
+    try:
+        return check_pose(d["cMo"], f"{section}.cMo")
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def check_visible(camera, R, cMo, section):
+    """Raise naming ``section.cMo`` when the sphere is not wholly and validly in view."""
+    code = int(visibility(camera, cMo[:3, 3], R))
+    if code:
+        what = {"camera_inside_sphere": "the camera is inside the sphere",
+                "behind_camera": "the sphere is (partly) behind the camera (msz + xi <= 0 on its contour)",
+                "outside_image": "the sphere is not wholly inside the image",
+                "dead_zone": "the sphere's image touches the dead zone",
+                "outside_field": "the sphere is not wholly inside the lens's field of view"}[LOST_REASONS[code]]
+        raise ScenarioError(f"{section}.cMo: {what}")
+
+
+def scenario_from_dict(d):
+    """Validated :class:`Scenario` from a parsed scenario file."""
+    for sec in ("camera", "target", "start", "goal"):
+        if sec not in d:
+            raise ScenarioError(f"[{sec}]: missing table")
+    unknown = sorted(set(d) - {"camera", "target", "control", "calibration_error", "start", "goal",
+                               "name", "description", "plant"})
+    if unknown:
+        raise ScenarioError(f"[{unknown[0]}]: unknown table")
+    try:
+        camera = camera_from_config(d["camera"])
+        target = target_from_config(d["target"])
+    except (CameraError, ValueError) as exc:
+        raise ScenarioError(str(exc)) from None
+    control = control_from_config(d.get("control", {}), target.radius)
+    if control.features == "ellipse" and (isinstance(camera, FisheyeCamera) or camera.xi != 0):
+        raise ScenarioError("control.features: 'ellipse' needs a perspective camera (xi = 0)")
+    ce = dict(d.get("calibration_error", {}))
+    allowed = {"px", "py", "u0", "v0"} | ({"xi"} if camera.model == "unified" else set())
+    for k in ce:
+        if k not in allowed:
+            raise ScenarioError(f"calibration_error.{k}: unknown key for model {camera.model!r}")
+        ce[k] = _number(ce, k, "calibration_error")
+    scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce)
+    hat = scen.camera_hat
+    for f in ("px", "py"):
+        if getattr(hat, f) <= 0:
+            warnings.warn(f"calibration_error.{f}: the estimated {f} = {getattr(hat, f):g} is <= 0; "
+                          "the loop is expected to diverge", stacklevel=2)
+    check_visible(camera, target.radius, scen.start_cMo, "start")
+    check_visible(camera, target.radius, scen.goal_cMo, "goal")
+    return scen
+
+
+def load_scenario(path):
+    """Read and validate a scenario TOML file."""
+    try:
+        with open(path, "rb") as fh:
+            d = tomllib.load(fh)
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML ({exc})") from None
+    return scenario_from_dict(d)
