@@ -9,11 +9,25 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "skew", "exp_so3", "exp_se3", "thetau", "inv_pose", "make_pose", "check_pose",
+    "unstack", "stack", "skew", "exp_so3", "exp_se3", "thetau", "inv_pose", "make_pose", "check_pose",
     "apply_twist_to_point",
 ]
 
-_SMALL = 1e-8
+def unstack(x):
+    """Components of ``x`` ``(..., n)`` along the last axis, each ``(...)``.
+
+    A single vector gives numpy scalars, whose arithmetic is several times cheaper than that of
+    0-d arrays: this keeps one batch-first formula fast for one control step.
+    """
+    x = np.asarray(x, float)
+    return tuple(x) if x.ndim == 1 else tuple(np.moveaxis(x, -1, 0))
+
+
+def stack(components):
+    """Inverse of :func:`unstack`: ``n`` arrays ``(...)`` -> ``(..., n)``."""
+    if np.ndim(components[0]) == 0 and all(np.ndim(c) == 0 for c in components):
+        return np.array(components, dtype=float)
+    return np.stack(np.broadcast_arrays(*components), -1)
 
 
 def skew(a):
@@ -130,7 +144,7 @@ def thetau(Rm):
     near_pi = cos_t < -0.9
     if np.any(near_pi):
         S = 0.5 * (Rm + np.swapaxes(Rm, -1, -2)) - cos_t[..., None, None] * np.eye(3)
-        S = S / (1.0 - cos_t)[..., None, None]              # = u u^T
+        S = S / np.where(near_pi, 1.0 - cos_t, 1.0)[..., None, None]   # = u u^T (where near_pi)
         diag = np.diagonal(S, axis1=-2, axis2=-1)
         i = np.argmax(diag, axis=-1)
         col = np.take_along_axis(S, i[..., None, None].repeat(3, -1), axis=-1)[..., 0]

@@ -117,8 +117,7 @@ def moments_to_pixel(mn, ax, ay, u0, v0):
 def moments_to_normalised(mp, ax, ay, u0, v0):
     """Pixel moments -> normalised moments, eq (20): ``gx = (gxp - u0)/ax``, ``n20 = n20p/ax^2``, ..."""
     mp = np.asarray(mp, float)
-    return np.stack([(mp[..., 0] - u0) / ax, (mp[..., 1] - v0) / ay,
-                     mp[..., 2] / (ax * ax), mp[..., 3] / (ax * ay), mp[..., 4] / (ay * ay)], -1)
+    return (mp - (u0, v0, 0.0, 0.0, 0.0)) / (ax, ay, ax * ax, ax * ay, ay * ay)
 
 
 def pixel_moments(O, R, camera):

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import skew
+from ..geometry import skew, stack, unstack
 
 __all__ = ["s_from_moments", "s_from_directions", "interaction_s", "pinv_s_times",
            "sp_from_s", "s_from_sp", "interaction_sp", "sp_error", "wrap_angle", "pinv_sp_times"]
@@ -30,13 +30,12 @@ def s_from_moments(mn, xi=0.0, h2="paper"):
     -------
     ndarray, shape (..., 3)
     """
-    mn = np.asarray(mn, float)
-    gx, gy, n20, n11, n02 = np.moveaxis(mn, -1, 0)
+    gx, gy, n20, n11, n02 = unstack(mn)
     if h2 == "paper":
         num = gx * gx + gy * gy
         den = 4 * n20 * gy * gy + 4 * n02 * gx * gx - 8 * n11 * gx * gy
-        at_centre = num == 0
-        H2 = np.where(at_centre, 1.0 / (2 * (n20 + n02)), num / np.where(at_centre, 1.0, den))  # (13), T4
+        c = num == 0   # at g = 0 the isotropic limit 1 / (2 (n20 + n02)) (T4), without a branch
+        H2 = (num + c / (2 * (n20 + n02))) / (den + c)                             # (13)
     elif h2 == "lambda_min":
         lmin = 0.5 * (n20 + n02) - np.sqrt(0.25 * (n20 - n02) ** 2 + n11 * n11)
         H2 = 1.0 / (4 * lmin)                                                    # SPEC section 5
@@ -47,7 +46,7 @@ def s_from_moments(mn, xi=0.0, h2="paper"):
     sy = gy * H2 / h1
     rho2 = sx * sx + sy * sy
     sz = (H2 + 1 - xi * xi * rho2) / (h1 + xi * np.sqrt(H2 + (1 - xi * xi) * rho2))  # (15) rationalised
-    return np.stack([sx, sy, sz], -1)
+    return stack([sx, sy, sz])
 
 
 def s_from_directions(ms):
@@ -95,15 +94,14 @@ def pinv_s_times(s, R, e):
     -------
     ndarray, shape (..., 6)
     """
-    s = np.asarray(s, float)
-    e = np.asarray(e, float)
-    R = np.asarray(R, float)
-    r2 = 1.0 / np.einsum("...i,...i->...", s, s)
+    sx, sy, sz = unstack(s)
+    ex, ey, ez = unstack(e)
+    r2 = 1.0 / (sx * sx + sy * sy + sz * sz)
     c = r2 / (r2 + R * R)
-    se = np.einsum("...i,...i->...", s, e)
-    v = -(R * c)[..., None] * (R[..., None] ** 2 * se[..., None] * s + e)
-    w = -(R * R * c)[..., None] * np.cross(s, e)
-    return np.concatenate([v, w], -1)
+    a, b = -R * c, -R * R * c
+    k = R * R * (sx * ex + sy * ey + sz * ez)
+    return stack([a * (k * sx + ex), a * (k * sy + ey), a * (k * sz + ez),            # (21), v
+                  b * (sy * ez - sz * ey), b * (sz * ex - sx * ez), b * (sx * ey - sy * ex)])  # (21), w
 
 
 def sp_from_s(s):
@@ -120,7 +118,8 @@ def s_from_sp(sp):
 
 def wrap_angle(a):
     """Angle wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, float), 2 * np.pi)
+    w = np.pi - np.mod(np.pi - np.asarray(a, float), 2 * np.pi)
+    return w + 2 * np.pi * (w <= -np.pi)   # np.mod may round up to 2 pi (a just above pi): -pi -> pi
 
 
 def sp_error(sp, sp_star):

@@ -1,0 +1,101 @@
+"""Command line: ``spherevs simulate | reproduce | stability | bench``."""
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import warnings
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Visual servoing from spherical targets (Tatsambon Fomena & Chaumette, T-RO 2009).")
+
+
+def _fail(msg):
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(2)
+
+
+def _load(path):
+    from .scenario import ScenarioError, load_scenario
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            sc = load_scenario(path)
+        except ScenarioError as exc:
+            _fail(str(exc))
+    for w in caught:
+        typer.echo(f"warning: {w.message}", err=True)
+    return sc
+
+
+@app.command()
+def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML file."),
+             out: pathlib.Path = typer.Option(None, "--out", help="Output folder (default results/<name>)."),
+             plot: bool = typer.Option(False, "--plot", help="Also write run.png (paper-style panels).")):
+    """Run one closed loop; write DIR/trace.csv and DIR/summary.json."""
+    from .simulation import Simulation
+    sc = _load(scenario)
+    out = out or pathlib.Path("results") / scenario.stem
+    res = Simulation(sc).run()
+    res.write(out)
+    if plot:
+        from .plotting import run_figure
+        run_figure(res, sc.camera, scenario.stem, out / "run.png")
+    s = res.summary()
+    typer.echo(f"{s['status']}: {s['iterations']} iterations, final |e| = {s['final_error_norm']:.3e}"
+               + (f" ({s['reason']})" if s["reason"] else "") + f"; wrote {out}/trace.csv, summary.json")
+
+
+@app.command()
+def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
+                                               help="Output folder.")):
+    """Reproduce the paper's results: figures, report.md and claims.json."""
+    from rich.console import Console
+    from .experiments import reproduce as run
+    console = Console(stderr=True)
+    with console.status("reproducing") as status:
+        claims = run(out, progress=lambda t: status.update(t))
+    held = sum(c.holds for c in claims)
+    for c in claims:
+        console.print(f"[{'green' if c.holds else 'red'}]{'holds' if c.holds else 'FAILS'}[/] {c.id}")
+    typer.echo(f"{held} of {len(claims)} claims hold; wrote {out}/report.md, {out}/claims.json")
+
+
+@app.command()
+def stability(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML file."),
+              as_json: bool = typer.Option(False, "--json", help="Print JSON.")):
+    """Section IV at the scenario's goal: eigenvalues under modelling and calibration errors."""
+    from .analysis import stability_report
+    rep = stability_report(_load(scenario)).as_dict()
+    if as_json:
+        typer.echo(json.dumps(rep, indent=2))
+        return
+    for k, v in rep.items():
+        typer.echo(f"{k}: {v}")
+
+
+@app.command()
+def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+          quick: bool = typer.Option(False, "--quick", help="Fewer repetitions.")):
+    """Time one control step (moments -> v) against a plain-numpy baseline run in the same invocation."""
+    from .bench import bench as run
+    res = run(quick=quick)
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    ours, base = res["step_us"]["3dof"], res["baseline_us"]["numpy"]["3dof"]
+    typer.echo(f"3-DOF step (moments -> v): {ours:.2f} us; plain numpy baseline {base:.2f} us "
+               f"(ratio {ours / base:.2f})")
+
+
+def main():
+    try:
+        app()
+    except KeyboardInterrupt:
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()
