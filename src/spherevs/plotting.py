@@ -42,16 +42,21 @@ def plot_velocity(result, ax=None):
 
 
 def plot_camera_path(results, labels=None, ax=None):
-    """3-D path of the camera centre in the desired camera frame (m); the goal is the origin."""
+    """3-D path of the camera centre in the target frame (m); the sphere is at the origin."""
     ax = _ax(ax, "3d")
     labels = labels or [None] * len(results)
     for res, lab in zip(results, labels):
         p = res.camera_path
         ax.plot(p[:, 0], p[:, 1], p[:, 2], label=lab)
-        ax.scatter(*p[0], marker="o", s=12)
-    ax.scatter(0, 0, 0, marker="*", s=40, c="k", label="goal")
-    o = results[0].goal_cMo[:3, 3]           # target centre in the desired frame
-    ax.scatter(*o, marker="o", s=30, c="gray", alpha=0.6, label="target")
+        c = ax.lines[-1].get_color()
+        ax.scatter(*p[0], marker="o", s=12, color=c)
+        ax.scatter(*p[-1], marker="*", s=40, color=c)
+    ax.scatter(0, 0, 0, marker="o", s=30, c="gray", alpha=0.6, label="target")
+    allp = np.concatenate([r.camera_path for r in results] + [np.zeros((1, 3))])
+    mid, half = (allp.max(0) + allp.min(0)) / 2, (allp.max(0) - allp.min(0)).max() / 2 + 1e-3
+    ax.set_xlim(mid[0] - half, mid[0] + half)
+    ax.set_ylim(mid[1] - half, mid[1] + half)
+    ax.set_zlim(mid[2] - half, mid[2] + half)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")

@@ -44,7 +44,9 @@ def contour_on_sphere(O, R, n=64):
 
 
 def min_msz_on_contour(O, R):
-    """Smallest ``msz`` over delta, ``cos(beta + alpha)`` (SPEC section 3, visibility), ``(...)``.
+    """Smallest ``msz`` over the dome-hat cap (on delta unless the cap holds -z), ``cos(min(beta + alpha, pi))``.
+
+    SPEC section 3 (visibility); shape ``(...)``.
 
     The image is a bounded ellipse iff this exceeds ``-xi``.
     """

@@ -164,9 +164,8 @@ class RunResult:
 
     @property
     def camera_path(self):
-        """Camera centre in the desired camera frame ``(K, 3)``, m (the goal is the origin)."""
-        wMc = self.goal_cMo @ inv_pose(self.cMo)
-        return wMc[:, :3, 3]
+        """Camera centre in the target frame ``(K, 3)``, m (the world frame is the target's)."""
+        return inv_pose(self.cMo)[:, :3, 3]
 
     @property
     def path_length(self):
