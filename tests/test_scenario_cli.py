@@ -121,3 +121,14 @@ def test_stability_command(tmp_path):
     rep = json.loads(r.stdout)
     np.testing.assert_allclose(rep["E_star_eigenvalues"], [0.8949, 1.0024, 1.0531], atol=1e-4)
     assert rep["locally_stable"] is True
+
+
+def test_adaptive_gain_keys():
+    d = scenario_dict(gain_zero=2.0, gain_inf=0.5, gain_slope=30.0)
+    sc = scenario_from_dict(d)
+    assert sc.control.adaptive_gain.gain_zero == 2.0
+    d = scenario_dict(gain_zero=0.1, gain_inf=0.5, gain_slope=30.0)
+    with pytest.raises(ScenarioError, match=r"control\.gain_zero"):
+        scenario_from_dict(d)
+    with pytest.raises(ScenarioError, match=r"control\.gain_slope"):
+        scenario_from_dict(scenario_dict(gain_zero=2.0, gain_inf=0.5))

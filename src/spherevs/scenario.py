@@ -145,6 +145,9 @@ def control_from_config(cfg, radius):
         if missing:
             raise ScenarioError(f"control.{missing[0]}: missing (adaptive gain needs gain_zero, gain_inf, gain_slope)")
         vals = {k: _number(ag, k, "control", positive=True) for k in ag}
+        if vals["gain_zero"] < vals["gain_inf"]:
+            raise ScenarioError(f"control.gain_zero must be >= gain_inf = {vals['gain_inf']}, "
+                                f"got {vals['gain_zero']}")
         out["adaptive_gain"] = AdaptiveGain(vals["gain_zero"], vals["gain_inf"], vals["gain_slope"])
     return ControlConfig(**out)
 
