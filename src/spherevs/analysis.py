@@ -84,7 +84,7 @@ def _features_at(scenario, O, camera_hat):
     c = scenario.control
     img = image_sphere(scenario.camera, O, scenario.target.radius, c.route)
     s, mn = controller_measurement(img, camera_hat, c.route, c.h2)
-    return get_feature_set(c.features).value(s, mn)
+    return get_feature_set(c.features).value(s, mn)    # 3-DOF sets: the marks play no part
 
 
 def true_linearisation(scenario, step=1e-6):

@@ -56,7 +56,7 @@ def saturate(v, max_linear=None, max_angular=None):
 
 
 def control_law(feature_set, f, f_star, R_hat, gain=0.5, interaction="current",
-                max_linear=None, max_angular=None):
+                max_linear=None, max_angular=None, aux=None, aux_star=None):
     """Camera twist of the law (19), ``v = -lambda L^+ e`` with ``e = f - f*``.
 
     Parameters
@@ -72,6 +72,8 @@ def control_law(feature_set, f, f_star, R_hat, gain=0.5, interaction="current",
         Where ``L^`` is evaluated.
     max_linear, max_angular : float or None
         Optional saturation (see :func:`saturate`).
+    aux, aux_star : optional
+        Interaction data of the current and desired images (see ``FeatureSet.aux``).
 
     Returns
     -------
@@ -79,7 +81,7 @@ def control_law(feature_set, f, f_star, R_hat, gain=0.5, interaction="current",
     e : ndarray, shape (..., n)
     """
     e = feature_set.error(f, f_star)
-    u = feature_set.pinv_times(f, f_star, e, R_hat, interaction)                # L^+ e
+    u = feature_set.pinv_times(f, f_star, e, R_hat, interaction, aux, aux_star)  # L^+ e
     if isinstance(gain, AdaptiveGain):
         lam = gain(np.max(np.abs(u), axis=-1))
     else:

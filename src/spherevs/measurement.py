@@ -16,12 +16,14 @@ from .features import s_from_directions, s_from_moments
 from .projection import (contour_on_sphere, ellipse_points, min_msz_on_contour, moments_to_normalised,
                          pixel_moments)
 
-__all__ = ["SphereImage", "LOST_REASONS", "image_sphere", "visibility", "controller_measurement",
-           "ROUTES"]
+__all__ = ["SphereImage", "LOST_REASONS", "MARK_REASONS", "image_sphere", "visibility",
+           "mark_visibility", "image_marks", "controller_measurement", "ROUTES"]
 
 #: reason codes for a sphere that cannot be measured; index 0 means "visible"
 LOST_REASONS = ("", "camera_inside_sphere", "behind_camera", "outside_image", "dead_zone",
                 "outside_field")
+#: reason codes for a mark: 0 visible, 1 hidden by the sphere, 2 outside the image (or the lens's field)
+MARK_REASONS = ("", "hidden", "outside_image")
 ROUTES = ("moments", "contour")
 
 
@@ -42,6 +44,8 @@ class SphereImage:
     moments: np.ndarray | None
     contour: np.ndarray | None
     lost: np.ndarray
+    marks: np.ndarray | None = None        # (..., m, 2) pixel points of the marks
+    marks_lost: np.ndarray | None = None   # (..., m) index into MARK_REASONS
 
     @property
     def centre(self):
@@ -94,6 +98,36 @@ def visibility(camera, O, R, mp=None, n=128):
         code = np.where(out, 3, code)
         code = np.where(behind, 2, code)
     return np.where(inside, 1, code).astype(np.int8)
+
+
+def mark_visibility(camera, O, R, P, on_surface):
+    """Reason codes (:data:`MARK_REASONS`) of marks ``P`` ``(..., m, 3)`` (camera frame) of a sphere
+    centred at ``O`` ``(..., 3)``.
+
+    A mark on the surface is visible when it faces the camera (``P^T (P - O) < 0``: it lies on the
+    visible dome hat); a mark off the surface when the segment from the camera to it does not cross
+    the sphere. Both must project inside the image.
+    """
+    P = np.asarray(P, float)
+    O = np.asarray(O, float)[..., None, :]
+    PO = np.einsum("...i,...i->...", P, O)
+    PP = np.einsum("...i,...i->...", P, P)
+    facing = np.einsum("...i,...i->...", P, P - O) < 0
+    disc = PO * PO - PP * (np.einsum("...i,...i->...", O, O) - R * R)
+    with np.errstate(invalid="ignore"):
+        t1 = (PO - np.sqrt(np.maximum(disc, 0))) / PP
+    clear = (disc <= 0) | (t1 >= 1) | (t1 <= 0)
+    hidden = np.where(np.asarray(on_surface), ~facing, ~clear)
+    code = np.where(camera.sees(P), 0, 2)
+    return np.where(hidden, 1, code).astype(np.int8)
+
+
+def image_marks(camera, cMo, R, marks, on_surface):
+    """Pixels ``(..., m, 2)`` and reason codes ``(..., m)`` of target marks ``(m, 3)`` (target frame)
+    seen from poses ``cMo`` ``(..., 4, 4)`` of a sphere of radius ``R``."""
+    P = np.einsum("...ij,mj->...mi", cMo[..., :3, :3], marks) + cMo[..., None, :3, 3]
+    with np.errstate(all="ignore"):
+        return camera.project(P), mark_visibility(camera, cMo[..., :3, 3], R, P, on_surface)
 
 
 def image_sphere(camera, O, R, route="moments", n_contour=64):

@@ -17,7 +17,8 @@ from .cameras import CameraError, FisheyeCamera, camera_from_config
 from .control import AdaptiveGain
 from .features import INTERACTION_MODES, get_feature_set
 from .geometry import check_pose
-from .measurement import LOST_REASONS, ROUTES, visibility
+from .measurement import (LOST_REASONS, MARK_REASONS, ROUTES, controller_measurement, image_marks,
+                          image_sphere, visibility)
 from .targets import target_from_config
 
 __all__ = ["ControlConfig", "Scenario", "ScenarioError", "load_scenario", "scenario_from_dict"]
@@ -45,6 +46,8 @@ class ControlConfig:
         Number of control steps (unless ``stop_tolerance`` stops the run earlier).
     stop_tolerance : float or None
         Stop with status ``converged`` once ``|e| <= stop_tolerance``.
+    stop_relative : float or None
+        Stop with status ``converged`` once ``|e| <= stop_relative |e_0|``.
     max_linear_velocity, max_angular_velocity : float or None
         ViSP-style saturation, m/s and rad/s.
     adaptive_gain : AdaptiveGain or None
@@ -63,6 +66,7 @@ class ControlConfig:
     period: float = 0.04
     iterations: int = 1500
     stop_tolerance: float | None = None
+    stop_relative: float | None = None
     max_linear_velocity: float | None = None
     max_angular_velocity: float | None = None
     adaptive_gain: AdaptiveGain | None = None
@@ -111,7 +115,7 @@ def _number(d, key, section, positive=False, allow_none=False, integer=False):
     return v if integer else float(v)
 
 
-def control_from_config(cfg, radius):
+def control_from_config(cfg, radius, target_kind="sphere"):
     cfg = dict(cfg)
     names = {f.name for f in dataclasses.fields(ControlConfig)} - {"adaptive_gain"}
     ag = {k: cfg.pop(k) for k in ("gain_zero", "gain_inf", "gain_slope") if k in cfg}
@@ -121,7 +125,7 @@ def control_from_config(cfg, radius):
     out = {}
     if "features" in cfg:
         try:
-            get_feature_set(cfg["features"])
+            get_feature_set(cfg["features"], target_kind)
         except ValueError as exc:
             raise ScenarioError(str(exc)) from None
         out["features"] = cfg["features"]
@@ -137,7 +141,7 @@ def control_from_config(cfg, radius):
     out.setdefault("radius_estimate", radius)
     if "iterations" in cfg:
         out["iterations"] = _number(cfg, "iterations", "control", positive=True, integer=True)
-    for key in ("stop_tolerance", "max_linear_velocity", "max_angular_velocity"):
+    for key in ("stop_tolerance", "stop_relative", "max_linear_velocity", "max_angular_velocity"):
         if key in cfg:
             out[key] = _number(cfg, key, "control", positive=True, allow_none=True)
     if ag:
@@ -173,6 +177,23 @@ def check_visible(camera, R, cMo, section):
         raise ScenarioError(f"{section}.cMo: {what}")
 
 
+def check_marks(scen, cMo, section):
+    """Raise naming ``section.cMo`` when a mark is not visible or its eq-32 root is invalid."""
+    from .features import get_feature_set
+    tg = scen.target
+    px, code = image_marks(scen.camera, cMo, tg.radius, tg.marks, tg.on_surface)
+    for j, cd in enumerate(code):
+        if cd:
+            raise ScenarioError(f"{section}.cMo: mark {tg.mark_names[j]} is {MARK_REASONS[cd].replace('_', ' ')}")
+    hat = scen.camera_hat
+    s, _ = controller_measurement(image_sphere(scen.camera, cMo[:3, 3], tg.radius, scen.control.route),
+                                  hat, scen.control.route, scen.control.h2)
+    bad = int(get_feature_set(scen.control.features, tg.kind).marks_valid(s, hat.lift(px)))
+    if bad >= 0:
+        raise ScenarioError(f"{section}.cMo: mark {tg.mark_names[bad]} is too close to the limb "
+                            "(r^2 <= sin^2 phi: invalid eq-32 root)")
+
+
 def scenario_from_dict(d):
     """Validated :class:`Scenario` from a parsed scenario file."""
     for sec in ("camera", "target", "start", "goal"):
@@ -187,7 +208,7 @@ def scenario_from_dict(d):
         target = target_from_config(d["target"])
     except (CameraError, ValueError) as exc:
         raise ScenarioError(str(exc)) from None
-    control = control_from_config(d.get("control", {}), target.radius)
+    control = control_from_config(d.get("control", {}), target.radius, target.kind)
     if control.features == "ellipse" and (isinstance(camera, FisheyeCamera) or camera.xi != 0):
         raise ScenarioError("control.features: 'ellipse' needs a perspective camera (xi = 0)")
     ce = dict(d.get("calibration_error", {}))
@@ -202,8 +223,11 @@ def scenario_from_dict(d):
         if getattr(hat, f) <= 0:
             warnings.warn(f"calibration_error.{f}: the estimated {f} = {getattr(hat, f):g} is <= 0; "
                           "the loop is expected to diverge", stacklevel=2)
-    check_visible(camera, target.radius, scen.start_cMo, "start")
-    check_visible(camera, target.radius, scen.goal_cMo, "goal")
+    fs = get_feature_set(control.features, target.kind)
+    for sec, M in (("start", scen.start_cMo), ("goal", scen.goal_cMo)):
+        check_visible(camera, target.radius, M, sec)
+        if fs.needs_marks:
+            check_marks(scen, M, sec)
     return scen
 
 

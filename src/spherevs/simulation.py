@@ -15,7 +15,7 @@ import numpy as np
 from .control import control_law
 from .features import get_feature_set
 from .geometry import exp_se3, inv_pose
-from .measurement import LOST_REASONS, controller_measurement, image_sphere
+from .measurement import LOST_REASONS, MARK_REASONS, controller_measurement, image_marks, image_sphere
 
 __all__ = ["STATUSES", "desired_features", "observe", "move_camera", "run_batch", "Simulation",
            "RunResult"]
@@ -24,23 +24,62 @@ STATUSES = ("running", "converged", "max_iterations", "target_lost", "diverged")
 RUNNING, CONVERGED, MAX_ITERATIONS, TARGET_LOST, DIVERGED = range(5)
 
 
-def observe(scenario, cMo):
-    """True image of the target at poses ``cMo`` ``(..., 4, 4)``: a :class:`SphereImage`."""
-    c = scenario.control
-    return image_sphere(scenario.camera, cMo[..., :3, 3], scenario.target.radius, c.route)
+def feature_set_of(scenario):
+    """The scenario's feature set (for its target kind)."""
+    return get_feature_set(scenario.control.features, scenario.target.kind)
 
 
-def features_of(scenario, image, camera_hat=None):
-    """The controller's features ``(..., n)`` from an image, with its estimated intrinsics."""
+def observe(scenario, cMo, with_marks=None):
+    """True image of the target at poses ``cMo`` ``(..., 4, 4)``: a :class:`SphereImage` (with the
+    marks when the feature set uses them)."""
+    c, tg = scenario.control, scenario.target
+    img = image_sphere(scenario.camera, cMo[..., :3, 3], tg.radius, c.route)
+    if with_marks is None:
+        with_marks = feature_set_of(scenario).needs_marks
+    if with_marks:
+        img.marks, img.marks_lost = image_marks(scenario.camera, cMo, tg.radius, tg.marks, tg.on_surface)
+    return img
+
+
+@dataclass
+class ControllerView:
+    """What the controller computes from one image: features, interaction data, mark validity."""
+
+    f: np.ndarray
+    aux: object
+    bad_mark: np.ndarray      # (...,) index of a mark with an invalid eq-32 root, or -1
+
+
+def view_of(scenario, image, camera_hat, ref):
+    """Features (and the rest) of an image as the controller computes them with its intrinsics."""
     c = scenario.control
+    fs = feature_set_of(scenario)
+    s, mn = controller_measurement(image, camera_hat, c.route, c.h2)
+    marks = camera_hat.lift(image.marks) if fs.needs_marks else None
+    bad = fs.marks_valid(s, marks) if fs.needs_marks else np.full(np.shape(s)[:-1], -1)
+    return ControllerView(fs.value(s, mn, marks, ref), fs.aux(s, marks), bad)
+
+
+def goal_view(scenario):
+    """The controller's reference (``c*Ro`` / ``V*``) and its view of the goal image (``s*``)."""
+    fs = feature_set_of(scenario)
+    hat = scenario.camera_hat
+    img = observe(scenario, scenario.goal_cMo)
+    s, mn = controller_measurement(img, hat, scenario.control.route, scenario.control.h2)
+    marks = hat.lift(img.marks) if fs.needs_marks else None
+    ref = fs.reference(s, mn, marks)
+    return ref, view_of(scenario, img, hat, ref)
+
+
+def features_of(scenario, image, camera_hat=None, ref=None):
+    """The controller's features ``(..., n)`` of an image, with its estimated intrinsics."""
     hat = scenario.camera_hat if camera_hat is None else camera_hat
-    s, mn = controller_measurement(image, hat, c.route, c.h2)
-    return get_feature_set(c.features).value(s, mn)
+    return view_of(scenario, image, hat, ref).f
 
 
 def desired_features(scenario):
     """``s*``: the features of the goal image measured with the estimated intrinsics."""
-    return features_of(scenario, observe(scenario, scenario.goal_cMo))
+    return goal_view(scenario)[1].f
 
 
 def move_camera(cMo, v, T):
@@ -83,11 +122,13 @@ def run_batch(scenario, start_cMo=None):
     BatchResult
     """
     c = scenario.control
-    fs = get_feature_set(c.features)
+    fs = feature_set_of(scenario)
     hat = scenario.camera_hat
+    names = scenario.target.mark_names
     cMo = np.array(scenario.start_cMo if start_cMo is None else start_cMo, float).reshape(-1, 4, 4)
     N, K = cMo.shape[0], c.iterations
-    f_star = np.broadcast_to(desired_features(scenario), (N, fs.size))
+    ref, star = goal_view(scenario)
+    f_star = np.broadcast_to(star.f, (N, fs.size))
     F = np.full((K + 1, N, fs.size), np.nan)
     E = np.full_like(F, np.nan)
     V = np.zeros((K + 1, N, 6))
@@ -101,21 +142,36 @@ def run_batch(scenario, start_cMo=None):
     e0 = None
     active = np.ones(N, bool)
     for k in range(K + 1):
-        img = observe(scenario, cMo)
-        lost = active & (img.lost != 0)
-        for i in np.nonzero(lost)[0]:
-            status[i], reason[i] = TARGET_LOST, f"sphere {LOST_REASONS[img.lost[i]]} at k={k}"
-        active &= ~lost
+        img = observe(scenario, cMo, fs.needs_marks)
         with np.errstate(all="ignore"):
-            f = features_of(scenario, img, hat)
+            view = view_of(scenario, img, hat, ref)
+            lost = img.lost != 0
+            if fs.needs_marks:
+                mark_lost = img.marks_lost.max(-1) != 0
+                lost = lost | mark_lost | (view.bad_mark >= 0)
+            for i in np.nonzero(active & lost)[0]:
+                status[i] = TARGET_LOST
+                if img.lost[i]:
+                    reason[i] = f"sphere {LOST_REASONS[img.lost[i]]} at k={k}"
+                elif fs.needs_marks and mark_lost[i]:
+                    j = int(np.argmax(img.marks_lost[i] != 0))
+                    reason[i] = f"mark {names[j]} {MARK_REASONS[img.marks_lost[i, j]]} at k={k}"
+                else:
+                    reason[i] = (f"mark {names[view.bad_mark[i]]}: invalid eq-32 root "
+                                 f"(r^2 <= sin^2 phi) at k={k}")
+            active &= ~lost
+            f = np.where(active[:, None], view.f, f_star)       # nothing is computed from a lost view
+            aux = None if view.aux is None else tuple(np.where(active[:, None], a, 1.0) for a in view.aux)
             v, e = control_law(fs, f, f_star, c.radius_estimate, c.gain_law, c.interaction,
-                               c.max_linear_velocity, c.max_angular_velocity)
+                               c.max_linear_velocity, c.max_angular_velocity, aux, star.aux)
         en = np.linalg.norm(e, axis=-1)
         if e0 is None:
             e0 = en.copy()
         ending = np.zeros(N, bool)
-        if c.stop_tolerance is not None:
-            conv = active & (en <= c.stop_tolerance)
+        if c.stop_tolerance is not None or c.stop_relative is not None:
+            conv = active & (en <= (np.inf if c.stop_tolerance is None else c.stop_tolerance))
+            if c.stop_relative is not None:
+                conv |= active & (en <= c.stop_relative * e0)
             status[conv] = CONVERGED
             ending |= conv
         div = active & ~ending & (~np.isfinite(en) | ~np.all(np.isfinite(v), -1)
@@ -206,7 +262,7 @@ def result_of(batch, scenario, i=0):
     return RunResult(
         k=rows, t=rows * scenario.control.period, f=batch.f[rows, i], e=batch.e[rows, i],
         v=batch.v[rows, i], cMo=batch.cMo[rows, i], centre=batch.centre[rows, i],
-        labels=get_feature_set(scenario.control.features).labels,
+        labels=feature_set_of(scenario).labels,
         status=STATUSES[batch.status[i]], reason=batch.reason[i] or None,
         iterations=int(batch.iterations[i]), final_error_norm=float(batch.final_error_norm[i]),
         goal_cMo=scenario.goal_cMo)
