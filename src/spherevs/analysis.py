@@ -22,6 +22,7 @@ from .projection import pixel_moments
 
 __all__ = ["modeling_eigenvalues", "modeling_eigenvalues_closed_form", "e_star_perspective",
            "e_star_paracatadioptric", "para_focal_eigenvalues_closed_form", "true_linearisation",
+           "sixdof_eigenvalues",
            "StabilityReport", "stability_report"]
 
 
@@ -142,11 +143,21 @@ class StabilityReport:
                 "locally_stable": self.locally_stable}
 
 
+def sixdof_eigenvalues(s_star, R, R_hat):
+    """Eigenvalues (sorted) of ``Lsn* Lsn^*^-1`` at ``sn* = (s*, 0)`` (eq 41): R^/R (x3) and 1 (x3)."""
+    from .features.sixdof import interaction_sn
+    sn = np.concatenate([np.asarray(s_star, float), np.zeros(3)])
+    return np.sort(np.linalg.eigvals(interaction_sn(sn, R) @ np.linalg.inv(interaction_sn(sn, R_hat))).real)
+
+
 def stability_report(scenario):
-    """Section IV quantities at the scenario's goal."""
+    """Section IV quantities at the scenario's goal (Section V-D for the six-DOF sets)."""
     R, Rh = scenario.target.radius, scenario.control.radius_estimate
     O = scenario.goal_cMo[:3, 3]
     s_star = O / R
+    if get_feature_set(scenario.control.features, scenario.target.kind).needs_marks:
+        ev = sixdof_eigenvalues(s_star, R, Rh)
+        return StabilityReport(ev, (Rh / R, 1.0), None, None, ev.astype(complex))
     E = Ee = None
     cam, hat = scenario.camera, scenario.camera_hat
     if getattr(cam, "model", "") == "perspective":

@@ -64,6 +64,37 @@ def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
 
 
 @app.command()
+def campaign(name: str = typer.Argument(..., help="Campaign name: table1."),
+             runs: int = typer.Option(100, "--runs", min=1, help="Number of random starts."),
+             seed: int = typer.Option(0, "--seed", help="Random seed."),
+             out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out", help="Output folder."),
+             setting: list[str] = typer.Option([], "--set", help="Override a parameter, KEY=VALUE "
+                                               "(e.g. cap_half_angle_deg=45).")):
+    """Run a campaign of closed loops (Table I: scc vs sn from the same random starts)."""
+    import dataclasses
+    from .experiments.table1 import Table1Config, run_table1
+    if name != "table1":
+        _fail(f"campaign: unknown campaign {name!r} (expected 'table1')")
+    fields = {f.name: f.type for f in dataclasses.fields(Table1Config)}
+    kw = {"runs": runs, "seed": seed}
+    for item in setting:
+        key, _, val = item.partition("=")
+        if key not in fields or key in ("runs", "seed"):
+            _fail(f"--set {key}: unknown parameter (expected one of {sorted(set(fields) - {'runs', 'seed'})})")
+        try:
+            kw[key] = int(val) if fields[key] in (int, "int") else float(val)
+        except ValueError:
+            _fail(f"--set {key}: not a number: {val!r}")
+    from rich.progress import Progress
+    with Progress(transient=True) as prog:
+        task = prog.add_task("Table I", total=2)
+        summary, _ = run_table1(Table1Config(**kw), out,
+                                progress=lambda t: prog.update(task, advance=0.5, description=t))
+    typer.echo(json.dumps(summary, indent=2))
+    typer.echo(f"wrote {out}/table1.json, {out}/table1_paths.png")
+
+
+@app.command()
 def stability(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML file."),
               as_json: bool = typer.Option(False, "--json", help="Print JSON.")):
     """Section IV at the scenario's goal: eigenvalues under modelling and calibration errors."""

@@ -169,7 +169,7 @@ def run_batch(scenario, start_cMo=None):
             e0 = en.copy()
         ending = np.zeros(N, bool)
         if c.stop_tolerance is not None or c.stop_relative is not None:
-            conv = active & (en <= (np.inf if c.stop_tolerance is None else c.stop_tolerance))
+            conv = active & (en <= (-np.inf if c.stop_tolerance is None else c.stop_tolerance))
             if c.stop_relative is not None:
                 conv |= active & (en <= c.stop_relative * e0)
             status[conv] = CONVERGED

@@ -1,0 +1,173 @@
+"""Table I of the paper: scc versus sn on the CC target from the same random starts (Section VI-D1).
+
+The paper does not give its start distribution; the default below (its parameters overridable) is
+in the paper's setting: R = 3 cm, perspective 640 x 480 camera, goal 0.5 m ahead, starts on a cap
+of half-angle 60 deg at 0.4-0.9 m, any roll, the ball anywhere in the image; lambda = 0.1,
+T = 0.04 s, L^ at the current features, 2500 steps at most; success = |e_k| <= 1e-3 |e_0| with
+nothing lost.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import exp_so3, inv_pose, make_pose
+from ..measurement import image_marks, visibility
+from ..scenario import scenario_from_dict
+from ..simulation import CONVERGED, run_batch
+from .setups import PERSPECTIVE
+
+__all__ = ["Table1Config", "table1_scenario", "draw_starts", "run_table1", "path_lengths"]
+
+
+@dataclass(frozen=True)
+class Table1Config:
+    """Parameters of the Table I campaign (defaults: the issue's distribution)."""
+
+    runs: int = 100
+    seed: int = 0
+    radius: float = 0.03
+    goal_distance: float = 0.5
+    distance_min: float = 0.4
+    distance_max: float = 0.9
+    cap_half_angle_deg: float = 60.0
+    roll_deg: float = 180.0
+    gain: float = 0.1
+    period: float = 0.04
+    iterations: int = 2500
+    success_ratio: float = 1e-3
+
+    def replace(self, **kw):
+        return dataclasses.replace(self, **kw)
+
+
+def table1_scenario(cfg, features):
+    """The CC-target scenario of Table I for ``features`` ("scc" or "sn")."""
+    R = cfg.radius
+    P1 = [0.0, 0.0, -R]
+    d = {"camera": dict(PERSPECTIVE),
+         "target": {"kind": "cc", "radius": R, "marks": [P1, [R / 2, 0.0, -R]]},
+         "control": {"features": features, "gain": cfg.gain, "radius_estimate": R, "interaction": "current",
+                     "period": cfg.period, "iterations": cfg.iterations, "stop_relative": cfg.success_ratio},
+         "start": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, cfg.goal_distance], [0, 0, 0, 1]]},
+         "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, cfg.goal_distance], [0, 0, 0, 1]]}}
+    return scenario_from_dict(d)
+
+
+def _min_rotation(a, b):
+    """Smallest rotations taking unit vectors ``a`` to ``b`` ``(..., 3)``."""
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis, axis=-1)
+    c = np.einsum("...i,...i->...", a, b)
+    ang = np.arctan2(s, c)
+    return exp_so3(np.where(s[..., None] > 1e-15, axis / np.maximum(s, 1e-300)[..., None], 0.0) * ang[..., None])
+
+
+def _draw(cfg, rng, n, cam):
+    d = rng.uniform(cfg.distance_min, cfg.distance_max, n)
+    cos_a = rng.uniform(np.cos(np.radians(cfg.cap_half_angle_deg)), 1.0, n)
+    b = rng.uniform(0, 2 * np.pi, n)
+    sin_a = np.sqrt(1 - cos_a ** 2)
+    C = d[:, None] * np.stack([sin_a * np.cos(b), sin_a * np.sin(b), -cos_a], -1)   # camera centre, target frame
+    ez = np.array([0.0, 0.0, 1.0])
+    oRc = _min_rotation(ez, -C / d[:, None])                                          # look at the ball
+    psi = np.radians(rng.uniform(-cfg.roll_deg, cfg.roll_deg, n))
+    oRc = oRc @ exp_so3(psi[:, None] * ez)                                            # roll about the axis
+    u = rng.uniform(0, cam.width - 1, n)
+    v = rng.uniform(0, cam.height - 1, n)
+    m = np.stack([(u - cam.u0) / cam.px, (v - cam.v0) / cam.py, np.ones(n)], -1)
+    Q = _min_rotation(ez, m / np.linalg.norm(m, axis=-1, keepdims=True))              # ball at pixel (u, v)
+    oRc = oRc @ np.swapaxes(Q, -1, -2)
+    return inv_pose(make_pose(oRc, C))
+
+
+def draw_starts(cfg, scenario):
+    """``cfg.runs`` start poses ``cMo`` ``(N, 4, 4)`` from ``cfg.seed``; draws with the sphere or a mark
+    not visible (or an invalid eq-32 root) are rejected and redrawn."""
+    from ..measurement import controller_measurement, image_sphere
+    from ..features import get_feature_set
+    rng = np.random.default_rng(cfg.seed)
+    cam, tg = scenario.camera, scenario.target
+    fs = get_feature_set("sn", "cc")
+    out = []
+    while sum(len(o) for o in out) < cfg.runs:
+        cMo = _draw(cfg, rng, 4 * cfg.runs, cam)
+        ok = visibility(cam, cMo[:, :3, 3], tg.radius) == 0
+        px, code = image_marks(cam, cMo, tg.radius, tg.marks, tg.on_surface)
+        ok &= np.all(code == 0, axis=-1)
+        with np.errstate(all="ignore"):
+            s, _ = controller_measurement(image_sphere(cam, cMo[:, :3, 3], tg.radius), cam)
+            ok &= fs.marks_valid(s, cam.lift(px)) < 0
+        out.append(cMo[ok])
+    return np.concatenate(out)[: cfg.runs]
+
+
+def path_lengths(batch):
+    """Length (m) of each run's camera-centre path over its valid rows, ``(N,)``."""
+    C = inv_pose(batch.cMo)[..., :3, 3]                                   # (K+1, N, 3)
+    step = np.linalg.norm(np.diff(C, axis=0), axis=-1)
+    both = batch.valid[1:] & batch.valid[:-1]
+    return np.sum(np.where(both, step, 0.0), axis=0)
+
+
+def run_table1(cfg=Table1Config(), out_dir=None, progress=None):
+    """Run the campaign; write ``table1.json`` and ``table1_paths.png`` into ``out_dir`` (if given).
+
+    Returns
+    -------
+    summary : dict
+        The ``table1.json`` content.
+    detail : dict
+        Per-set ``BatchResult`` objects, success masks and path lengths.
+    """
+    starts = draw_starts(cfg, table1_scenario(cfg, "sn"))
+    summary = {"runs": int(cfg.runs), "seed": int(cfg.seed)}
+    detail = {"starts": starts}
+    for name in ("scc", "sn"):
+        if progress:
+            progress(f"Table I: {name}")
+        sc = table1_scenario(cfg, name)
+        b = run_batch(sc, starts)
+        ok = b.status == CONVERGED
+        L = path_lengths(b)
+        detail[name] = {"batch": b, "success": ok, "path": L, "scenario": sc}
+        summary[name] = {"failures": int((~ok).sum()),
+                         "mean_path_length_m": float(L[ok].mean()) if ok.any() else float("nan")}
+    both = detail["scc"]["success"] & detail["sn"]["success"]
+    summary["path_length_ratio_scc_over_sn"] = (float(detail["scc"]["path"][both].mean()
+                                                      / detail["sn"]["path"][both].mean())
+                                                if both.any() else float("nan"))
+    if out_dir is not None:
+        out = pathlib.Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table1.json").write_text(json.dumps(summary, indent=2) + "\n")
+        plot_table1(detail, out / "table1_paths.png")
+    return summary, detail
+
+
+def plot_table1(detail, path, max_paths=30):
+    """Camera paths of both sets (target frame), failures dashed."""
+    import matplotlib.pyplot as plt
+    from ..plotting import _ax  # noqa: F401 (sets the Agg backend)
+    fig = plt.figure(figsize=(11, 5))
+    for j, name in enumerate(("scc", "sn")):
+        ax = fig.add_subplot(1, 2, j + 1, projection="3d")
+        b = detail[name]["batch"]
+        C = inv_pose(b.cMo)[..., :3, 3]
+        for i in range(min(max_paths, C.shape[1])):
+            rows = b.valid[:, i]
+            ok = detail[name]["success"][i]
+            ax.plot(*C[rows, i].T, lw=0.8, ls="-" if ok else "--", color="tab:blue" if ok else "tab:red")
+        ax.scatter(0, 0, 0, c="gray", s=30)
+        n_fail = int((~detail[name]["success"]).sum())
+        ax.set_title(f"{name}: {n_fail} failures / {len(detail[name]['success'])} (first {max_paths} paths)")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_zlabel("z (m)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
