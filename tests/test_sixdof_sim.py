@@ -60,7 +60,7 @@ def test_mark_leaving_the_view_ends_the_run():
     # the CC Table I start set: scc loses P1 on some starts, with the mark named in the reason
     cfg = Table1Config(runs=12, seed=3)
     starts = draw_starts(cfg, table1_scenario(cfg, "scc"))
-    b = run_batch(table1_scenario(cfg, "scc"), starts)
+    b = run_batch(table1_scenario(cfg, "scc"), starts, record="trace")
     lost = [r for r in b.reason if r]
     assert lost and all(r.startswith("mark P1 hidden") or r.startswith("mark P") for r in lost)
     i = next(i for i, r in enumerate(b.reason) if r)

@@ -146,6 +146,11 @@ def image_sphere(camera, O, R, route="moments", n_contour=64):
     return SphereImage(mp, contour, lost)
 
 
+def _flat(p):
+    """Per-run intrinsics are stored ``(N, 1)`` (to broadcast over points); moments want ``(N,)``."""
+    return p[..., 0] if np.ndim(p) == 2 else p
+
+
 def controller_measurement(image, camera_hat, route="moments", h2="paper"):
     """``s`` (and normalised moments) as the controller computes them with its intrinsics ``camera_hat``.
 
@@ -161,7 +166,7 @@ def controller_measurement(image, camera_hat, route="moments", h2="paper"):
     mn = None
     if image.moments is not None and not isinstance(camera_hat, FisheyeCamera):
         c = camera_hat
-        mn = moments_to_normalised(image.moments, c.ax, c.ay, c.u0, c.v0)        # (20)
+        mn = moments_to_normalised(image.moments, _flat(c.ax), _flat(c.ay), _flat(c.u0), _flat(c.v0))  # (20)
         if route == "moments":
-            return s_from_moments(mn, c.xi, h2), mn                           # (13)-(16)
+            return s_from_moments(mn, _flat(c.xi), h2), mn                    # (13)-(16)
     return s_from_directions(camera_hat.lift(image.contour)), mn               # SPEC 12.2

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry import stack, unstack
+
 __all__ = [
     "contour_on_sphere", "ellipse_coefficients", "moments_from_conic", "normalised_moments",
     "moments_to_pixel", "moments_to_normalised", "pixel_moments", "ellipse_points",
-    "min_msz_on_contour",
+    "min_msz_on_contour", "polygon_moments",
 ]
 
 
@@ -117,9 +119,29 @@ def moments_to_pixel(mn, ax, ay, u0, v0):
 
 
 def moments_to_normalised(mp, ax, ay, u0, v0):
-    """Pixel moments -> normalised moments, eq (20): ``gx = (gxp - u0)/ax``, ``n20 = n20p/ax^2``, ..."""
+    """Pixel moments -> normalised moments, eq (20): ``gx = (gxp - u0)/ax``, ``n20 = n20p/ax^2``, ...
+
+    The intrinsics are scalars or arrays ``(...)`` (one per run)."""
     mp = np.asarray(mp, float)
-    return (mp - (u0, v0, 0.0, 0.0, 0.0)) / (ax, ay, ax * ax, ax * ay, ay * ay)
+    if np.ndim(ax) == 0 and np.ndim(u0) == 0:
+        return (mp - (u0, v0, 0.0, 0.0, 0.0)) / (ax, ay, ax * ax, ax * ay, ay * ay)
+    gu, gv, m20, m11, m02 = unstack(mp)
+    return stack([(gu - u0) / ax, (gv - v0) / ay, m20 / (ax * ax), m11 / (ax * ay), m02 / (ay * ay)])
+
+
+def polygon_moments(pts):
+    """Moments ``(gx, gy, n20, n11, n02)`` (``n_ij = mu_ij / area``) of polygons ``(..., n, 2)``,
+    exact, by Green's theorem (SPEC 4)."""
+    x, y = pts[..., 0], pts[..., 1]
+    x1, y1 = np.roll(x, -1, -1), np.roll(y, -1, -1)
+    c = x * y1 - x1 * y
+    a = 0.5 * c.sum(-1)
+    gx = ((x + x1) * c).sum(-1) / (6 * a)
+    gy = ((y + y1) * c).sum(-1) / (6 * a)
+    m20 = ((x * x + x * x1 + x1 * x1) * c).sum(-1) / (12 * a)
+    m02 = ((y * y + y * y1 + y1 * y1) * c).sum(-1) / (12 * a)
+    m11 = ((x * y1 + 2 * x * y + 2 * x1 * y1 + x1 * y) * c).sum(-1) / (24 * a)
+    return np.stack([gx, gy, m20 - gx * gx, m11 - gx * gy, m02 - gy * gy], -1)
 
 
 def pixel_moments(O, R, camera):

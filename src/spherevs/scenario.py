@@ -57,6 +57,8 @@ class ControlConfig:
         How ``s`` is computed from the image (the fisheye always uses the contour).
     divergence_factor : float
         A run whose ``|e|`` exceeds this multiple of ``|e_0|`` ends as ``diverged``.
+    n_contour : int
+        Contour points sampled for the contour route and the noisy measurement.
     """
 
     features: str = "s"
@@ -73,6 +75,7 @@ class ControlConfig:
     h2: str = "paper"
     route: str = "moments"
     divergence_factor: float = 1e3
+    n_contour: int = 64
 
     @property
     def gain_law(self):
@@ -139,8 +142,9 @@ def control_from_config(cfg, radius, target_kind="sphere"):
         if key in cfg:
             out[key] = _number(cfg, key, "control", positive=True)
     out.setdefault("radius_estimate", radius)
-    if "iterations" in cfg:
-        out["iterations"] = _number(cfg, "iterations", "control", positive=True, integer=True)
+    for key in ("iterations", "n_contour"):
+        if key in cfg:
+            out[key] = _number(cfg, key, "control", positive=True, integer=True)
     for key in ("stop_tolerance", "stop_relative", "max_linear_velocity", "max_angular_velocity"):
         if key in cfg:
             out[key] = _number(cfg, key, "control", positive=True, allow_none=True)

@@ -7,15 +7,17 @@ failure); :class:`Simulation` is the one-run object layer on top of the same ste
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 
 import numpy as np
 
-from .control import control_law
+from .control import AdaptiveGain, control_law
 from .features import get_feature_set
 from .geometry import exp_se3, inv_pose
 from .measurement import LOST_REASONS, MARK_REASONS, controller_measurement, image_marks, image_sphere
+from .projection import polygon_moments
 
 __all__ = ["STATUSES", "desired_features", "observe", "move_camera", "run_batch", "Simulation",
            "RunResult"]
@@ -29,15 +31,29 @@ def feature_set_of(scenario):
     return get_feature_set(scenario.control.features, scenario.target.kind)
 
 
-def observe(scenario, cMo, with_marks=None):
-    """True image of the target at poses ``cMo`` ``(..., 4, 4)``: a :class:`SphereImage` (with the
-    marks when the feature set uses them)."""
+def observe(scenario, cMo, with_marks=None, noise_px=None, rng=None):
+    """True image of the target at poses ``cMo`` ``(N, 4, 4)``: a :class:`SphereImage` (with the
+    marks when the feature set uses them).
+
+    With ``noise_px`` ``(N,)`` (Gaussian pixel noise, px), the contour is sampled, each of its points
+    and each mark is perturbed, and the moments become those of the noisy polygon (Green's theorem),
+    as in SPEC 12.4.
+    """
     c, tg = scenario.control, scenario.target
-    img = image_sphere(scenario.camera, cMo[..., :3, 3], tg.radius, c.route)
+    noisy = noise_px is not None
+    img = image_sphere(scenario.camera, cMo[..., :3, 3], tg.radius, "contour" if noisy else c.route,
+                       c.n_contour)
     if with_marks is None:
         with_marks = feature_set_of(scenario).needs_marks
     if with_marks:
         img.marks, img.marks_lost = image_marks(scenario.camera, cMo, tg.radius, tg.marks, tg.on_surface)
+    if noisy:
+        sig = np.asarray(noise_px, float)[:, None, None]
+        img.contour = img.contour + sig * rng.standard_normal(img.contour.shape)
+        if img.moments is not None:
+            img.moments = polygon_moments(img.contour)
+        if with_marks:
+            img.marks = img.marks + sig * rng.standard_normal(img.marks.shape)
     return img
 
 
@@ -60,11 +76,13 @@ def view_of(scenario, image, camera_hat, ref):
     return ControllerView(fs.value(s, mn, marks, ref), fs.aux(s, marks), bad)
 
 
-def goal_view(scenario):
-    """The controller's reference (``c*Ro`` / ``V*``) and its view of the goal image (``s*``)."""
+def goal_view(scenario, camera_hat=None, n=None):
+    """The controller's reference (``c*Ro`` / ``V*``) and its view of the goal image (``s*``);
+    with ``n``, for ``n`` runs (per-run estimated intrinsics in ``camera_hat``)."""
     fs = feature_set_of(scenario)
-    hat = scenario.camera_hat
-    img = observe(scenario, scenario.goal_cMo)
+    hat = scenario.camera_hat if camera_hat is None else camera_hat
+    goal = scenario.goal_cMo if n is None else np.broadcast_to(scenario.goal_cMo, (n, 4, 4))
+    img = observe(scenario, goal)
     s, mn = controller_measurement(img, hat, scenario.control.route, scenario.control.h2)
     marks = hat.lift(img.marks) if fs.needs_marks else None
     ref = fs.reference(s, mn, marks)
@@ -88,34 +106,91 @@ def move_camera(cMo, v, T):
     return inv_pose(exp_se3(v, T)) @ cMo
 
 
+def _take(x, idx):
+    """``x[idx]`` for arrays, tuples of arrays and None (per-run quantities)."""
+    if x is None:
+        return None
+    if isinstance(x, tuple):
+        return tuple(_take(a, idx) for a in x)
+    return x[idx]
+
+
+@dataclass
+class RunParams:
+    """Per-run parameters of a batch (each ``(N,)``, or a per-run camera).
+
+    Attributes
+    ----------
+    radius_estimate : ndarray (N,)
+        R^, m.
+    gain : ndarray (N,) or AdaptiveGain
+    camera_hat : camera
+        The controller's intrinsics; its px, py, u0, v0, xi may be ``(N, 1)`` arrays.
+    noise_px : ndarray (N,) or None
+        Gaussian pixel noise on the contour points and marks, px.
+    seed : int
+        Seed of the noise.
+    """
+
+    radius_estimate: np.ndarray
+    gain: object
+    camera_hat: object
+    noise_px: np.ndarray | None = None
+    seed: int = 0
+
+    @classmethod
+    def of(cls, scenario, n):
+        c = scenario.control
+        gain = c.gain_law if not np.isscalar(c.gain_law) else np.full(n, float(c.gain_law))
+        return cls(np.full(n, float(c.radius_estimate)), gain, scenario.camera_hat)
+
+    def take(self, idx):
+        hat = self.camera_hat
+        per_run = {f.name: getattr(hat, f.name)[idx] for f in dataclasses.fields(hat)
+                   if isinstance(getattr(hat, f.name), np.ndarray)}
+        return RunParams(self.radius_estimate[idx],
+                         self.gain if isinstance(self.gain, AdaptiveGain) else self.gain[idx],
+                         dataclasses.replace(hat, **per_run) if per_run else hat,
+                         None if self.noise_px is None else self.noise_px[idx], self.seed)
+
+
 @dataclass
 class BatchResult:
-    """Traces of N runs over K+1 measurement instants (index k = 0..K).
+    """N runs: the summary of each, and (``record="trace"``) their traces over K+1 instants.
 
     ``valid[k, i]`` marks the rows of run i (a measurement was made and the run was still going);
     ``v`` is the twist applied at step k (zero on a run's final row).
     """
 
-    f: np.ndarray          # (K+1, N, n) features
-    e: np.ndarray          # (K+1, N, n) errors
-    v: np.ndarray          # (K+1, N, 6) applied twists
-    cMo: np.ndarray        # (K+1, N, 4, 4) true target poses
-    centre: np.ndarray     # (K+1, N, 2) true image centre, px
-    valid: np.ndarray      # (K+1, N) bool
-    status: np.ndarray     # (N,) index into STATUSES
-    reason: list           # (N,) str
-    iterations: np.ndarray  # (N,) control steps applied
-    final_error_norm: np.ndarray  # (N,)
+    status: np.ndarray            # (N,) index into STATUSES
+    reason: list                  # (N,) str
+    iterations: np.ndarray        # (N,) control steps applied
+    final_error_norm: np.ndarray  # (N,) |e| at the last valid measurement
+    initial_error_norm: np.ndarray  # (N,)
+    path_length: np.ndarray       # (N,) length of the camera centre's path, m
+    final_cMo: np.ndarray         # (N, 4, 4) true pose at the end
+    f: np.ndarray | None = None          # (K+1, N, n) features
+    e: np.ndarray | None = None          # (K+1, N, n) errors
+    v: np.ndarray | None = None          # (K+1, N, 6) applied twists
+    cMo: np.ndarray | None = None        # (K+1, N, 4, 4) true target poses
+    centre: np.ndarray | None = None     # (K+1, N, 2) true image centre, px
+    valid: np.ndarray | None = None      # (K+1, N) bool
 
 
-def run_batch(scenario, start_cMo=None):
-    """Run N closed loops together.
+def run_batch(scenario, start_cMo=None, params=None, record="trace"):
+    """Run N closed loops together (the same step functions as one run).
+
+    Finished, lost or diverged runs leave the batch; the others go on.
 
     Parameters
     ----------
     scenario : Scenario
     start_cMo : ndarray (N, 4, 4), optional
         Start poses (default: the scenario's single start).
+    params : RunParams, optional
+        Per-run R^, gain, estimated intrinsics and noise (default: the scenario's, for every run).
+    record : {"trace", "summary"}
+        Keep the full traces (memory ``O(N K)``) or only the per-run summary (``O(N)``).
 
     Returns
     -------
@@ -123,76 +198,116 @@ def run_batch(scenario, start_cMo=None):
     """
     c = scenario.control
     fs = feature_set_of(scenario)
-    hat = scenario.camera_hat
     names = scenario.target.mark_names
     cMo = np.array(scenario.start_cMo if start_cMo is None else start_cMo, float).reshape(-1, 4, 4)
     N, K = cMo.shape[0], c.iterations
-    ref, star = goal_view(scenario)
-    f_star = np.broadcast_to(star.f, (N, fs.size))
-    F = np.full((K + 1, N, fs.size), np.nan)
-    E = np.full_like(F, np.nan)
-    V = np.zeros((K + 1, N, 6))
-    P = np.zeros((K + 1, N, 4, 4))
-    G = np.full((K + 1, N, 2), np.nan)
-    valid = np.zeros((K + 1, N), bool)
+    params = RunParams.of(scenario, N) if params is None else params
+    noisy = params.noise_px is not None and np.any(params.noise_px > 0)
+    rng = np.random.default_rng(params.seed) if noisy else None
+    ref, star = goal_view(scenario, params.camera_hat, N)
+    f_star, aux_star = star.f, star.aux
+    trace = record == "trace"
+    if trace:
+        F = np.full((K + 1, N, fs.size), np.nan)
+        E = np.full_like(F, np.nan)
+        V = np.zeros((K + 1, N, 6))
+        P = np.zeros((K + 1, N, 4, 4))
+        G = np.full((K + 1, N, 2), np.nan)
+        valid = np.zeros((K + 1, N), bool)
     status = np.zeros(N, np.int8)
-    reason = [""] * N
+    why = np.zeros((N, 3), int)       # (kind, detail, k): 1 sphere lost, 2 mark lost, 3 invalid root, 4 diverged
     iterations = np.zeros(N, int)
     final = np.full(N, np.nan)
-    e0 = None
-    active = np.ones(N, bool)
+    e0 = np.full(N, np.nan)
+    path = np.zeros(N)
+    final_cMo = cMo.copy()
+    idx = np.arange(N)                # the runs still going
+    prm, rf, fst, axs = params, ref, f_star, aux_star
+    centre_prev = None
     for k in range(K + 1):
-        img = observe(scenario, cMo, fs.needs_marks)
+        img = observe(scenario, cMo, fs.needs_marks, prm.noise_px if noisy else None, rng)
         with np.errstate(all="ignore"):
-            view = view_of(scenario, img, hat, ref)
+            view = view_of(scenario, img, prm.camera_hat, rf)
             lost = img.lost != 0
             if fs.needs_marks:
-                mark_lost = img.marks_lost.max(-1) != 0
-                lost = lost | mark_lost | (view.bad_mark >= 0)
-            for i in np.nonzero(active & lost)[0]:
-                status[i] = TARGET_LOST
-                if img.lost[i]:
-                    reason[i] = f"sphere {LOST_REASONS[img.lost[i]]} at k={k}"
-                elif fs.needs_marks and mark_lost[i]:
-                    j = int(np.argmax(img.marks_lost[i] != 0))
-                    reason[i] = f"mark {names[j]} {MARK_REASONS[img.marks_lost[i, j]]} at k={k}"
-                else:
-                    reason[i] = (f"mark {names[view.bad_mark[i]]}: invalid eq-32 root "
-                                 f"(r^2 <= sin^2 phi) at k={k}")
-            active &= ~lost
-            f = np.where(active[:, None], view.f, f_star)       # nothing is computed from a lost view
-            aux = None if view.aux is None else tuple(np.where(active[:, None], a, 1.0) for a in view.aux)
-            v, e = control_law(fs, f, f_star, c.radius_estimate, c.gain_law, c.interaction,
-                               c.max_linear_velocity, c.max_angular_velocity, aux, star.aux)
+                mark_code = img.marks_lost.max(-1)
+                lost = lost | (mark_code != 0) | (view.bad_mark >= 0)
+            if lost.any():
+                for j in np.nonzero(lost)[0]:
+                    i = idx[j]
+                    status[i] = TARGET_LOST
+                    if img.lost[j]:
+                        why[i] = (1, img.lost[j], k)
+                    elif fs.needs_marks and mark_code[j]:
+                        m = int(np.argmax(img.marks_lost[j] != 0))
+                        why[i] = (2, m * 10 + img.marks_lost[j, m], k)
+                    else:
+                        why[i] = (3, view.bad_mark[j], k)
+            ok = ~lost
+            f = np.where(ok[:, None], view.f, fst)       # nothing is computed from a lost view
+            aux = None if view.aux is None else tuple(np.where(ok[:, None], a, 1.0) for a in view.aux)
+            v, e = control_law(fs, f, fst, prm.radius_estimate, prm.gain, c.interaction,
+                               c.max_linear_velocity, c.max_angular_velocity, aux, axs)
         en = np.linalg.norm(e, axis=-1)
-        if e0 is None:
-            e0 = en.copy()
-        ending = np.zeros(N, bool)
-        if c.stop_tolerance is not None or c.stop_relative is not None:
-            conv = active & (en <= (-np.inf if c.stop_tolerance is None else c.stop_tolerance))
-            if c.stop_relative is not None:
-                conv |= active & (en <= c.stop_relative * e0)
-            status[conv] = CONVERGED
-            ending |= conv
-        div = active & ~ending & (~np.isfinite(en) | ~np.all(np.isfinite(v), -1)
-                                  | (en > c.divergence_factor * np.maximum(e0, 1e-300)))
-        for i in np.nonzero(div)[0]:
-            status[i], reason[i] = DIVERGED, f"|e| = {en[i]:.3g} > {c.divergence_factor:g} |e_0| at k={k}"
+        if k == 0:
+            e0[:] = en
+        e0i = e0[idx]
+        ending = np.zeros(len(idx), bool)
+        if c.stop_tolerance is not None:
+            ending |= ok & (en <= c.stop_tolerance)
+        if c.stop_relative is not None:
+            ending |= ok & (en <= c.stop_relative * e0i)
+        status[idx[ending]] = CONVERGED
+        div = ok & ~ending & (~np.isfinite(en) | ~np.all(np.isfinite(v), -1)
+                              | (en > c.divergence_factor * np.maximum(e0i, 1e-300)))
+        status[idx[div]] = DIVERGED
+        why[idx[div], 0], why[idx[div], 2] = 4, k
         ending |= div
         if k == K:
-            status[active & ~ending] = MAX_ITERATIONS
-            ending |= active
-        v = np.where((active & ~ending)[:, None], v, 0.0)
-        F[k], E[k], V[k], P[k], G[k], valid[k] = f, e, v, cMo, img.centre, active
-        final = np.where(active, en, final)
-        iterations += active & ~ending
-        active &= ~ending
-        if not active.any():
+            status[idx[ok & ~ending]] = MAX_ITERATIONS
+            ending |= ok
+        going = ok & ~ending
+        v = np.where(going[:, None], v, 0.0)
+        if trace:
+            rows = idx[ok]
+            F[k, rows], E[k, rows], V[k, rows] = f[ok], e[ok], v[ok]
+            P[k, rows], G[k, rows], valid[k, rows] = cMo[ok], img.centre[ok], True
+        final[idx[ok]] = en[ok]
+        final_cMo[idx] = cMo
+        iterations[idx[going]] += 1
+        if not going.any():
             break
-        cMo = np.where(active[:, None, None], move_camera(cMo, v, c.period), cMo)
-    last = k + 1
-    return BatchResult(F[:last], E[:last], V[:last], P[:last], G[:last], valid[:last], status,
-                       reason, iterations, final)
+        keep = np.nonzero(going)[0]
+        cMo_next = move_camera(cMo[keep], v[keep], c.period)
+        # camera centre (target frame) is -R^T t: accumulate the path length
+        c0 = -np.einsum("...ji,...j->...i", cMo[keep, :3, :3], cMo[keep, :3, 3])
+        c1 = -np.einsum("...ji,...j->...i", cMo_next[:, :3, :3], cMo_next[:, :3, 3])
+        path[idx[keep]] += np.linalg.norm(c1 - c0, axis=-1)
+        if len(keep) < len(idx):
+            idx = idx[keep]
+            prm = params.take(idx)
+            rf, fst, axs = _take(ref, idx), f_star[idx], _take(aux_star, idx)
+        cMo = cMo_next
+    reason = [_reason(w, names, c.divergence_factor) for w in why]
+    out = BatchResult(status, reason, iterations, final, e0, path, final_cMo)
+    if trace:
+        last = k + 1
+        out.f, out.e, out.v, out.cMo = F[:last], E[:last], V[:last], P[:last]
+        out.centre, out.valid = G[:last], valid[:last]
+    return out
+
+
+def _reason(w, names, factor):
+    kind, d, k = (int(x) for x in w)
+    if kind == 1:
+        return f"sphere {LOST_REASONS[d]} at k={k}"
+    if kind == 2:
+        return f"mark {names[d // 10]} {MARK_REASONS[d % 10]} at k={k}"
+    if kind == 3:
+        return f"mark {names[d]}: invalid eq-32 root (r^2 <= sin^2 phi) at k={k}"
+    if kind == 4:
+        return f"|e| > {factor:g} |e_0| or not finite at k={k}"
+    return ""
 
 
 @dataclass

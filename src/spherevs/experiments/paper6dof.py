@@ -8,7 +8,7 @@ import numpy as np
 
 from ..features.sixdof import interaction_sn
 from ..geometry import exp_so3, inv_pose, make_pose
-from ..simulation import result_of
+from ..simulation import result_of, run_batch
 from .claims import Claim, figure, run
 from .setups import PERSPECTIVE
 from .table1 import Table1Config, run_table1
@@ -75,7 +75,8 @@ def claims_sixdof(out):
     both = np.nonzero(detail["scc"]["success"] & detail["sn"]["success"])[0]
     r = detail["scc"]["path"][both] / detail["sn"]["path"][both]
     i = int(both[np.argsort(r)[len(r) // 2]])
-    res = {n: result_of(detail[n]["batch"], detail[n]["scenario"], i) for n in ("scc", "sn")}
+    res = {n: result_of(run_batch(detail[n]["scenario"], detail["starts"][i:i + 1]), detail[n]["scenario"])
+           for n in ("scc", "sn")}
     f16 = _fig16(out, res)
     side = {n: _side_motion(res[n]) for n in res}
     rows.append(Claim("fig16_side_motion", "Fig 16 (CC target, ideal case): scc makes a large side motion of "

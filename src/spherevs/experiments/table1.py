@@ -21,7 +21,7 @@ from ..scenario import scenario_from_dict
 from ..simulation import CONVERGED, run_batch
 from .setups import PERSPECTIVE
 
-__all__ = ["Table1Config", "table1_scenario", "draw_starts", "run_table1", "path_lengths"]
+__all__ = ["Table1Config", "table1_scenario", "draw_starts", "run_table1"]
 
 
 @dataclass(frozen=True)
@@ -106,14 +106,6 @@ def draw_starts(cfg, scenario):
     return np.concatenate(out)[: cfg.runs]
 
 
-def path_lengths(batch):
-    """Length (m) of each run's camera-centre path over its valid rows, ``(N,)``."""
-    C = inv_pose(batch.cMo)[..., :3, 3]                                   # (K+1, N, 3)
-    step = np.linalg.norm(np.diff(C, axis=0), axis=-1)
-    both = batch.valid[1:] & batch.valid[:-1]
-    return np.sum(np.where(both, step, 0.0), axis=0)
-
-
 def run_table1(cfg=Table1Config(), out_dir=None, progress=None):
     """Run the campaign; write ``table1.json`` and ``table1_paths.png`` into ``out_dir`` (if given).
 
@@ -131,9 +123,9 @@ def run_table1(cfg=Table1Config(), out_dir=None, progress=None):
         if progress:
             progress(f"Table I: {name}")
         sc = table1_scenario(cfg, name)
-        b = run_batch(sc, starts)
+        b = run_batch(sc, starts, record="summary")
         ok = b.status == CONVERGED
-        L = path_lengths(b)
+        L = b.path_length
         detail[name] = {"batch": b, "success": ok, "path": L, "scenario": sc}
         summary[name] = {"failures": int((~ok).sum()),
                          "mean_path_length_m": float(L[ok].mean()) if ok.any() else float("nan")}
@@ -150,13 +142,13 @@ def run_table1(cfg=Table1Config(), out_dir=None, progress=None):
 
 
 def plot_table1(detail, path, max_paths=30):
-    """Camera paths of both sets (target frame), failures dashed."""
+    """Camera paths of both sets (target frame) for the first ``max_paths`` starts, failures dashed."""
     import matplotlib.pyplot as plt
     from ..plotting import _ax  # noqa: F401 (sets the Agg backend)
     fig = plt.figure(figsize=(11, 5))
     for j, name in enumerate(("scc", "sn")):
         ax = fig.add_subplot(1, 2, j + 1, projection="3d")
-        b = detail[name]["batch"]
+        b = run_batch(detail[name]["scenario"], detail["starts"][:max_paths])     # traces, same runs
         C = inv_pose(b.cMo)[..., :3, 3]
         for i in range(min(max_paths, C.shape[1])):
             rows = b.valid[:, i]

@@ -101,13 +101,18 @@ def cowan_chang_V(p1, p2):
 
 
 def _sinc_coeff(tu):
-    """``K = [theta u]x`` and ``c(theta)/theta^2`` with ``c = 1 - sinc(theta)/sinc^2(theta/2)`` (series near 0)."""
+    """``K = [theta u]x`` and ``c(theta)/theta^2`` with ``c = 1 - sinc(theta)/sinc^2(theta/2)`` (series near 0).
+
+    ``c = 1 - (theta/2) cot(theta/2)``: the same value as ``1 - theta sin(theta)/(2(1 - cos theta))``
+    without the rounding of ``1 - cos theta`` (which made ``c/theta^2`` wrong by up to 600% just above
+    the series threshold).
+    """
     tu = np.asarray(tu, float)
     t = np.linalg.norm(tu, axis=-1)
     small = t < 1e-4
     ts = np.where(small, 1.0, t)
     c = np.where(small, 1 / 12 + t * t / 720,
-                 (1 - ts * np.sin(ts) / (2 * (1 - np.cos(ts)))) / (ts * ts))
+                 (1 - 0.5 * ts / np.tan(0.5 * ts)) / (ts * ts))
     return skew(tu), c[..., None, None]
 
 
