@@ -7,7 +7,11 @@ centres at integer coordinates.
 Unified model (SPEC section 3): ``ms = X/|X|``, ``m = (msx, msy)/(msz + xi)`` (eq 10),
 ``u = u0 + px (phi - xi) mx``, ``v = v0 + py (phi - xi) my`` (inverse of eq 20). ``xi = 0, phi = 1``
 is the perspective camera, ``xi = 1`` the paracatadioptric one. It equals OpenCV's
-``cv2.omnidir`` model with focal lengths ``px (phi - xi)``, ``py (phi - xi)`` and no distortion.
+``cv2.omnidir`` model with focal lengths ``px (phi - xi)``, ``py (phi - xi)``. Optional radial-tangential
+distortion (OpenCV's ``k1, k2, p1, p2, k3``; all 0 by default, which is the undistorted model above) acts
+on ``m`` between eq (10) and eq (20), as in ``cv2.omnidir`` (``k1, k2, p1, p2``) and OpenCV's pinhole
+model (``k1, k2, p1, p2, k3``). With distortion the image of a sphere is no longer a conic: only the
+contour (plane-fit) route applies, and ``lift`` undistorts iteratively.
 
 Fisheye (SPEC section 12.1): OpenCV's ``cv2.fisheye`` (Kannala-Brandt)
 ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, ``u = u0 + px theta_d cos(ph)``.
@@ -26,6 +30,10 @@ __all__ = ["UnifiedCamera", "PerspectiveCamera", "FisheyeCamera", "camera_from_c
 
 class CameraError(ValueError):
     """Invalid camera parameters (the message names the field)."""
+
+
+#: radial-tangential distortion fields of the unified and perspective cameras (OpenCV's order)
+_DISTORTION = ("k1", "k2", "p1", "p2", "k3")
 
 
 def _check_common(cam, strict):
@@ -62,6 +70,10 @@ class UnifiedCamera:
     dead_zone_radius : float
         Radius (px) of the central disc around (u0, v0) that sees nothing (the paracatadioptric
         dead angle); 0 for none.
+    k1, k2, p1, p2, k3 : float
+        Optional radial-tangential distortion of the normalised point ``m`` (OpenCV's model, with
+        ``r^2 = mx^2 + my^2``): ``md = m (1 + k1 r^2 + k2 r^4 + k3 r^6) + (2 p1 mx my + p2 (r^2 + 2 mx^2),
+        p1 (r^2 + 2 my^2) + 2 p2 mx my)``. All 0 by default (no distortion).
     """
 
     px: float
@@ -73,6 +85,11 @@ class UnifiedCamera:
     xi: float = 0.0
     phi: float = 1.0
     dead_zone_radius: float = 0.0
+    k1: float = 0.0
+    k2: float = 0.0
+    p1: float = 0.0
+    p2: float = 0.0
+    k3: float = 0.0
     model = "unified"
 
     # -- construction -------------------------------------------------------------------------
@@ -85,7 +102,51 @@ class UnifiedCamera:
             raise CameraError(f"camera.phi must be > xi = {self.xi}, got {self.phi}")
         if not (self.dead_zone_radius >= 0):
             raise CameraError(f"camera.dead_zone_radius must be >= 0, got {self.dead_zone_radius}")
+        for f in _DISTORTION:
+            if not np.all(np.isfinite(getattr(self, f))):
+                raise CameraError(f"camera.{f} must be finite, got {getattr(self, f)}")
         return self
+
+    @property
+    def distorted(self):
+        """True when any radial-tangential coefficient is non-zero."""
+        for f in _DISTORTION:
+            v = getattr(self, f)
+            if (v != 0) if isinstance(v, (int, float)) else np.any(np.asarray(v) != 0):
+                return True
+        return False
+
+    def distort(self, m):
+        """Radial-tangential distortion of normalised points (OpenCV's model). ``(..., 2) -> (..., 2)``."""
+        m = np.asarray(m, float)
+        x, y = m[..., 0], m[..., 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        xy = x * y
+        return np.stack([x * radial + 2 * self.p1 * xy + self.p2 * (r2 + 2 * x * x),
+                         y * radial + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * xy], -1)
+
+    def undistort(self, md, iterations=50):
+        """Inverse of :meth:`distort` by Newton's method on the 2x2 Jacobian. ``(..., 2) -> (..., 2)``."""
+        md = np.asarray(md, float)
+        m = md.copy()
+        k1, k2, k3, p1, p2 = self.k1, self.k2, self.k3, self.p1, self.p2
+        for _ in range(iterations):
+            x, y = m[..., 0], m[..., 1]
+            r2 = x * x + y * y
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)          # d radial / d r2
+            res = self.distort(m) - md
+            a = radial + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x       # d xd / dx
+            b = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y                # d xd / dy = d yd / dx
+            d = radial + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x       # d yd / dy
+            det = a * d - b * b
+            step = np.stack([(d * res[..., 0] - b * res[..., 1]) / det,
+                             (a * res[..., 1] - b * res[..., 0]) / det], -1)
+            m = m - step
+            if not np.any(np.abs(step) > 1e-15 * (1 + np.abs(m))):
+                break
+        return m
 
     def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
         """The same camera with each listed intrinsic multiplied by ``1 + error``."""
@@ -128,7 +189,8 @@ class UnifiedCamera:
 
     def project(self, X):
         """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
-        return self.normalised_to_pixel(self.project_normalised(X))
+        m = self.project_normalised(X)
+        return self.normalised_to_pixel(self.distort(m) if self.distorted else m)
 
     def lift_normalised(self, m):
         """Unit-sphere point of normalised image points (exact inverse of eq 10). ``(..., 2) -> (..., 3)``."""
@@ -140,7 +202,8 @@ class UnifiedCamera:
 
     def lift(self, uv):
         """Unit vectors (camera frame) of the rays through pixels. ``(..., 2) -> (..., 3)``."""
-        return self.lift_normalised(self.pixel_to_normalised(uv))
+        m = self.pixel_to_normalised(uv)
+        return self.lift_normalised(self.undistort(m) if self.distorted else m)
 
     def visible_directions(self, ms):
         """Directions that the camera can image at all: ``msz + xi > 0``. ``(..., 3) -> (...)``."""
@@ -165,9 +228,12 @@ class UnifiedCamera:
         return ok & self.in_image(uv)
 
     def to_config(self):
-        """The ``[camera]`` table of a scenario file for this camera."""
+        """The ``[camera]`` table of a scenario file for this camera (zero distortion terms omitted)."""
         d = {"model": self.model}
         d.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self)})
+        if not self.distorted:
+            for k in _DISTORTION:
+                d.pop(k)
         return d
 
 

@@ -64,34 +64,60 @@ def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
 
 
 @app.command()
-def campaign(name: str = typer.Argument(..., help="Campaign name: table1."),
-             runs: int = typer.Option(100, "--runs", min=1, help="Number of random starts."),
-             seed: int = typer.Option(0, "--seed", help="Random seed."),
+def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'table1' (the paper's Table I)."),
              out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out", help="Output folder."),
-             setting: list[str] = typer.Option([], "--set", help="Override a parameter, KEY=VALUE "
+             resume: bool = typer.Option(False, "--resume", help="Keep the chunks already written in --out."),
+             scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address tcp://HOST:PORT."),
+             workers: int = typer.Option(None, "--workers", min=1,
+                                         help="Local Dask cluster of N worker processes (127.0.0.1)."),
+             runs: int = typer.Option(None, "--runs", min=1, help="table1: number of random starts (100)."),
+             seed: int = typer.Option(None, "--seed", help="table1: random seed (0)."),
+             law: str = typer.Option("classical", "--law", help="table1: control law (classical)."),
+             setting: list[str] = typer.Option([], "--set", help="table1: override a parameter, KEY=VALUE "
                                                "(e.g. cap_half_angle_deg=45).")):
-    """Run a campaign of closed loops (Table I: scc vs sn from the same random starts)."""
-    import dataclasses
-    from .experiments.table1 import Table1Config, run_table1
-    if name != "table1":
-        _fail(f"campaign: unknown campaign {name!r} (expected 'table1')")
-    fields = {f.name: f.type for f in dataclasses.fields(Table1Config)}
-    kw = {"runs": runs, "seed": seed}
-    for item in setting:
-        key, _, val = item.partition("=")
-        if key not in fields or key in ("runs", "seed"):
-            _fail(f"--set {key}: unknown parameter (expected one of {sorted(set(fields) - {'runs', 'seed'})})")
-        try:
-            kw[key] = int(val) if fields[key] in (int, "int") else float(val)
-        except ValueError:
-            _fail(f"--set {key}: not a number: {val!r}")
-    from rich.progress import Progress
-    with Progress(transient=True) as prog:
-        task = prog.add_task("Table I", total=2)
-        summary, _ = run_table1(Table1Config(**kw), out,
-                                progress=lambda t: prog.update(task, advance=0.5, description=t))
-    typer.echo(json.dumps(summary, indent=2))
-    typer.echo(f"wrote {out}/table1.json, {out}/table1_paths.png")
+    """Run a campaign of closed loops, chunk by chunk (resumable, optionally on a Dask cluster)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from .campaign import load_campaign, run_campaign
+    from .scenario import ScenarioError
+    cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    try:
+        if name == "table1":
+            import dataclasses
+            from .experiments.table1 import Table1Config, run_table1
+            if law != "classical":
+                _fail(f"--law: unknown law {law!r} (expected 'classical')")
+            fields = {f.name: f.type for f in dataclasses.fields(Table1Config)}
+            kw = {k: v for k, v in (("runs", runs), ("seed", seed)) if v is not None}
+            for item in setting:
+                key, _, val = item.partition("=")
+                if key not in fields or key in ("runs", "seed"):
+                    _fail(f"--set {key}: unknown parameter (expected one of "
+                          f"{sorted(set(fields) - {'runs', 'seed'})})")
+                try:
+                    kw[key] = int(val) if fields[key] in (int, "int") else float(val)
+                except ValueError:
+                    _fail(f"--set {key}: not a number: {val!r}")
+            with Progress(*cols, transient=True) as prog:
+                task = prog.add_task("Table I chunks", total=None)
+                summary, _ = run_table1(Table1Config(**kw), out, scheduler=scheduler, workers=workers,
+                                        resume=resume,
+                                        progress=lambda d, n: prog.update(task, completed=d, total=n))
+            typer.echo(json.dumps(summary, indent=2))
+            typer.echo(f"wrote {out}/table1.json, {out}/table1_paths.png, {out}/runs.csv")
+            return
+        if runs is not None or seed is not None or setting or law != "classical":
+            _fail("--runs, --seed, --set and --law apply to 'table1'; a campaign file sets them in [campaign]")
+        cfg = load_campaign(name)
+        with Progress(*cols, transient=True) as prog:
+            task = prog.add_task("chunks", total=cfg.n_chunks)
+            summary = run_campaign(cfg, out, resume=resume, scheduler=scheduler, workers=workers,
+                                   progress=lambda d, n: prog.update(task, completed=d, total=n))
+    except ScenarioError as exc:
+        _fail(str(exc))
+    for f, d in summary["features"].items():
+        typer.echo(f"{f}: success rate {d['success_rate']:.3f} ({d['failures']} failures of "
+                   f"{summary['runs']})")
+    typer.echo(f"wrote {out}/runs.csv, {out}/summary.json, {out}/summary.md and plots")
 
 
 @app.command()

@@ -57,7 +57,7 @@ def claims_sixdof(out):
     cfg = Table1Config()
     summary, detail = run_table1(cfg, out)
     scc, sn = summary["scc"], summary["sn"]
-    reasons = sorted({r.split(" at")[0] for r in detail["scc"]["batch"].reason if r})
+    reasons = sorted({r.split(" at")[0] for r in detail["scc"]["reason"] if r})
     rows.append(Claim("table1_sn", "Table I: with sn the simple law (19) fails in no case",
                       f"{sn['failures']} failures / {cfg.runs} (seed {cfg.seed}); paper: 0 / 100",
                       sn["failures"] == 0, "table1_paths.png"))

@@ -18,10 +18,11 @@ import numpy as np
 from ..geometry import exp_so3, inv_pose, make_pose
 from ..measurement import image_marks, visibility
 from ..scenario import scenario_from_dict
-from ..simulation import CONVERGED, run_batch
+from ..simulation import run_batch
 from .setups import PERSPECTIVE
 
-__all__ = ["Table1Config", "table1_scenario", "draw_starts", "run_table1"]
+__all__ = ["Table1Config", "table1_scenario", "table1_scenario_dict", "table1_campaign", "draw_starts",
+           "run_table1", "visible_starts"]
 
 
 @dataclass(frozen=True)
@@ -45,17 +46,32 @@ class Table1Config:
         return dataclasses.replace(self, **kw)
 
 
-def table1_scenario(cfg, features):
-    """The CC-target scenario of Table I for ``features`` ("scc" or "sn")."""
+def table1_scenario_dict(cfg, features):
+    """The CC-target scenario of Table I for ``features`` ("scc" or "sn"), as a scenario dictionary."""
     R = cfg.radius
     P1 = [0.0, 0.0, -R]
-    d = {"camera": dict(PERSPECTIVE),
-         "target": {"kind": "cc", "radius": R, "marks": [P1, [R / 2, 0.0, -R]]},
-         "control": {"features": features, "gain": cfg.gain, "radius_estimate": R, "interaction": "current",
-                     "period": cfg.period, "iterations": cfg.iterations, "stop_relative": cfg.success_ratio},
-         "start": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, cfg.goal_distance], [0, 0, 0, 1]]},
-         "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, cfg.goal_distance], [0, 0, 0, 1]]}}
-    return scenario_from_dict(d)
+    goal = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, cfg.goal_distance], [0, 0, 0, 1]]
+    return {"camera": dict(PERSPECTIVE),
+            "target": {"kind": "cc", "radius": R, "marks": [P1, [R / 2, 0.0, -R]]},
+            "control": {"features": features, "gain": cfg.gain, "radius_estimate": R, "interaction": "current",
+                        "period": cfg.period, "iterations": cfg.iterations, "stop_relative": cfg.success_ratio},
+            "start": {"cMo": goal}, "goal": {"cMo": goal}}
+
+
+def table1_scenario(cfg, features):
+    """The CC-target scenario of Table I for ``features`` ("scc" or "sn")."""
+    return scenario_from_dict(table1_scenario_dict(cfg, features))
+
+
+def table1_campaign(cfg, chunk=None):
+    """Table I as a campaign: scc and sn on the same draws of the Table I start distribution."""
+    from ..campaign import CampaignConfig
+    start = {"kind": "table1"}
+    start.update({f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+                  if f.name.startswith(("distance", "cap", "roll"))})
+    return CampaignConfig(table1_scenario_dict(cfg, "sn"), runs=cfg.runs, seed=cfg.seed,
+                          chunk=chunk or min(cfg.runs, 2000), features=("scc", "sn"),
+                          success_ratio=cfg.success_ratio, start=start)
 
 
 def _min_rotation(a, b):
@@ -85,48 +101,57 @@ def _draw(cfg, rng, n, cam):
     return inv_pose(make_pose(oRc, C))
 
 
-def draw_starts(cfg, scenario):
-    """``cfg.runs`` start poses ``cMo`` ``(N, 4, 4)`` from ``cfg.seed``; draws with the sphere or a mark
-    not visible (or an invalid eq-32 root) are rejected and redrawn."""
+def visible_starts(scenario, cMo):
+    """Mask ``(N,)`` of start poses whose sphere (and, for a six-DOF set, every mark) is visible
+    with a valid eq-32 root."""
     from ..measurement import controller_measurement, image_sphere
-    from ..features import get_feature_set
-    rng = np.random.default_rng(cfg.seed)
+    from ..simulation import feature_set_of
     cam, tg = scenario.camera, scenario.target
-    fs = get_feature_set("sn", "cc")
-    out = []
-    while sum(len(o) for o in out) < cfg.runs:
-        cMo = _draw(cfg, rng, 4 * cfg.runs, cam)
-        ok = visibility(cam, cMo[:, :3, 3], tg.radius) == 0
+    ok = visibility(cam, cMo[:, :3, 3], tg.radius) == 0
+    fs = feature_set_of(scenario)
+    if fs.needs_marks:
         px, code = image_marks(cam, cMo, tg.radius, tg.marks, tg.on_surface)
         ok &= np.all(code == 0, axis=-1)
         with np.errstate(all="ignore"):
-            s, _ = controller_measurement(image_sphere(cam, cMo[:, :3, 3], tg.radius), cam)
-            ok &= fs.marks_valid(s, cam.lift(px)) < 0
-        out.append(cMo[ok])
-    return np.concatenate(out)[: cfg.runs]
+            hat = scenario.camera_hat
+            s, _ = controller_measurement(image_sphere(cam, cMo[:, :3, 3], tg.radius), hat)
+            ok &= fs.marks_valid(s, hat.lift(px)) < 0
+    return ok
 
 
-def run_table1(cfg=Table1Config(), out_dir=None, progress=None):
-    """Run the campaign; write ``table1.json`` and ``table1_paths.png`` into ``out_dir`` (if given).
+def draw_starts(cfg, scenario=None):
+    """The ``cfg.runs`` start poses ``cMo`` ``(N, 4, 4)`` of the Table I campaign (seeded per chunk)."""
+    from ..campaign import chunk_draws
+    camp = table1_campaign(cfg)
+    return np.concatenate([chunk_draws(camp, c)[1] for c in range(camp.n_chunks)])
+
+
+def run_table1(cfg=Table1Config(), out_dir=None, progress=None, scheduler=None, workers=None, resume=False):
+    """Run the Table I campaign; with ``out_dir``, write ``table1.json`` and ``table1_paths.png`` there
+    (and the campaign's files: ``runs.csv``, ``summary.json``, robustness plots).
 
     Returns
     -------
     summary : dict
         The ``table1.json`` content.
     detail : dict
-        Per-set ``BatchResult`` objects, success masks and path lengths.
+        Start poses, and per set: success mask, path lengths, scenario.
     """
-    starts = draw_starts(cfg, table1_scenario(cfg, "sn"))
+    from ..campaign import read_rows, run_campaign, run_chunk
+    camp = table1_campaign(cfg)
+    if out_dir is not None:
+        run_campaign(camp, out_dir, resume=resume, scheduler=scheduler, workers=workers, progress=progress)
+        rows = read_rows(out_dir, camp)
+    else:
+        rows = [r for c in range(camp.n_chunks) for r in run_chunk(camp, c)]
     summary = {"runs": int(cfg.runs), "seed": int(cfg.seed)}
-    detail = {"starts": starts}
+    detail = {"starts": draw_starts(cfg)}
     for name in ("scc", "sn"):
-        if progress:
-            progress(f"Table I: {name}")
-        sc = table1_scenario(cfg, name)
-        b = run_batch(sc, starts, record="summary")
-        ok = b.status == CONVERGED
-        L = b.path_length
-        detail[name] = {"batch": b, "success": ok, "path": L, "scenario": sc}
+        rs = sorted((r for r in rows if r["features"] == name), key=lambda r: int(r["run"]))
+        ok = np.array([int(r["success"]) == 1 for r in rs])
+        L = np.array([float(r["path_length_m"]) for r in rs])
+        detail[name] = {"success": ok, "path": L, "scenario": table1_scenario(cfg, name),
+                        "reason": [r["reason"] for r in rs]}
         summary[name] = {"failures": int((~ok).sum()),
                          "mean_path_length_m": float(L[ok].mean()) if ok.any() else float("nan")}
     both = detail["scc"]["success"] & detail["sn"]["success"]
@@ -135,7 +160,6 @@ def run_table1(cfg=Table1Config(), out_dir=None, progress=None):
                                                 if both.any() else float("nan"))
     if out_dir is not None:
         out = pathlib.Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
         (out / "table1.json").write_text(json.dumps(summary, indent=2) + "\n")
         plot_table1(detail, out / "table1_paths.png")
     return summary, detail
