@@ -526,23 +526,37 @@ def _weight_matrix(weights, n):
     return 0.5 * (w + w.T)
 
 
-def _solve(P, q, G, h, solver, tol, initvals=None):
+def _solve(P, q, G, h, solver, tol):
+    """``argmin (1/2) x^T P x + q^T x`` s.t. ``G x <= h`` with qpsolvers; ``(x or None, message)``."""
     import qpsolvers
     problem = qpsolvers.Problem(P, q, G if G.shape[0] else None, h if h.shape[0] else None)
     opts = {"eps_abs": tol, "eps_rel": 0.0} if solver == "proxqp" else {}
     try:
-        sol = qpsolvers.solve_problem(problem, solver=solver, initvals=initvals, **opts)
+        sol = qpsolvers.solve_problem(problem, solver=solver, **opts)
     except Exception as exc:                                    # solver errors -> handled as failure
-        return None, repr(exc)
+        return None, f"{type(exc).__name__}: {exc}"
     if not sol.found or sol.x is None or not np.all(np.isfinite(sol.x)):
-        return None, "not found"
-    return np.asarray(sol.x, float), "found"
+        return None, "no solution found"
+    return np.asarray(sol.x, float), "solved"
+
+
+def default_solver():
+    """The first installed of ``proxqp`` (package ``proxsuite``, BSD) and ``quadprog`` (GPL), as
+    qpsolvers names them; None if neither (or qpsolvers) is installed."""
+    try:
+        import qpsolvers
+    except ImportError:
+        return None
+    for name in ("proxqp", "quadprog"):
+        if name in qpsolvers.available_solvers:
+            return name
+    return None
 
 
 def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1e-10,
-                      v_classical=None, solver="proxqp", tol=1e-9, active_tol=1e-7,
+                      v_classical=None, solver=None, tol=1e-9, active_tol=1e-7,
                       relax_penalty=1e6, check_classical=True):
-    """One step of the QP law (Q1)-(Q2), with details. See :func:`qp_velocity`."""
+    """One step of the QP law (Q1)-(Q2), with details: a :class:`QPSolution`. See :func:`qp_velocity`."""
     t0 = time.perf_counter()
     L = np.asarray(L, float)
     e = np.asarray(e, float)
@@ -558,7 +572,15 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
             raise ValueError("qp_velocity: weights must be positive semi-definite")
         S = np.sqrt(np.maximum(lw, 0.0))[:, None] * Q.T         # S^T S = W
         Lw, ew = S @ L, S @ e                                   # |S (L v + lambda e)|^2 = |.|_W^2
-    u = np.linalg.pinv(Lw, rtol=1e-6) @ ew                     # (W^1/2 L)^+ W^1/2 e
+    # SVD of the weighted task: (W^1/2 L)^+ and the preconditioner of (Q1)
+    U, sig, Vt = np.linalg.svd(Lw, full_matrices=True)
+    sig6 = np.zeros(6)
+    sig6[:sig.size] = sig
+    rank = int(np.sum(sig6 > 1e-6 * max(sig6[0], 1e-300)))
+    Uew = U.T @ ew
+    y = np.zeros(6)
+    y[:rank] = Uew[:rank] / sig6[:rank]
+    u = Vt.T @ y                                                # (W^1/2 L)^+ W^1/2 e
     lam = float(gain(np.max(np.abs(u)))) if callable(gain) else float(gain)
     v0 = -lam * u if v_classical is None else np.asarray(v_classical, float)
 
@@ -568,45 +590,60 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     dropped = tuple(nm for nm, k, bi in zip(names, keep, b) if not k and bi < 0)
     A, b, hard = A[keep] / norms[keep, None], b[keep] / norms[keep], hard[keep]
     names = tuple(nm for nm, k in zip(names, keep) if k)
+    solver = solver or default_solver()
 
     def finish(v, status, **info):
         r = A @ v - b if len(b) else np.zeros(0)
         act = tuple(nm for nm, ri in zip(names, r) if ri > -active_tol)
-        info["unfixable_rows"] = dropped
+        if status == "constrained" and not act:
+            status = "unconstrained"
+        info.update(unfixable_rows=dropped, solver=solver)
         return QPSolution(v, status, v0, act, float(r.max()) if r.size else 0.0, lam,
                           time.perf_counter() - t0, info)
 
     if check_classical and (not len(b) or np.all(A @ v0 - b <= tol)):
         return finish(v0.copy(), "unconstrained")
+    if solver is None:
+        raise ImportError("qp_velocity: install qpsolvers with a solver (pip install qpsolvers quadprog)")
 
-    H = Lw.T @ Lw
-    eps = regularisation * max(np.trace(H) / 6.0, 1e-300)
-    H = H + eps * np.eye(6)
-    c = lam * (Lw.T @ ew)
-    v, msg = _solve(H, c, A, b, solver, tol)
-    if v is not None and (not len(b) or np.max(A @ v - b) <= 10 * tol * max(1.0, np.abs(b).max())):
-        return finish(v, "constrained" if len(b) else "unconstrained", solver=msg)
-    # (Q2): elastic slacks on the soft rows
+    # (Q1) in preconditioned variables x: v = V D^-1/2 x, D = sigma^2 + eps, so that H becomes I:
+    # (1/2)|x|^2 + (lambda D^-1/2 Sigma U^T W^1/2 e)^T x, rows A V D^-1/2 (renormalised).
+    eps = regularisation * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    d = 1.0 / np.sqrt(sig6 ** 2 + eps)
+    Tm = Vt.T * d                                               # v = Tm x
+    Uew6 = np.zeros(6)
+    Uew6[:min(n, 6)] = Uew[:6]
+    cx = lam * d * sig6 * Uew6
+    Ax = A @ Tm
+    nx = np.linalg.norm(Ax, axis=1)
+    nx = np.where(nx > 0, nx, 1.0)
+    Ax, bx = Ax / nx[:, None], b / nx
+    x, msg = _solve(np.eye(6), cx, Ax, bx, solver, tol)
+    if x is not None:
+        worst = float(np.max(Ax @ x - bx)) if len(b) else 0.0      # in the solver's variables
+        if worst <= 10 * tol * max(1.0, np.abs(bx).max(initial=0.0)):
+            return finish(Tm @ x, "constrained", message=msg)
+        msg = f"solution violates the rows by {worst:.3g}"
+    # (Q2): elastic slacks on the soft rows (unit-normalised in v space, so t is a twist distance)
     soft = ~hard
     ms = int(soft.sum())
-    rho = relax_penalty * max(np.max(np.diag(H)), 1e-300)
-    H2 = np.zeros((6 + ms, 6 + ms))
-    H2[:6, :6] = H
-    H2[6:, 6:] = rho * np.eye(ms)
-    c2 = np.concatenate([c, np.zeros(ms)])
+    rho = relax_penalty
+    P2 = np.eye(6 + ms)
+    P2[6:, 6:] *= rho
+    c2 = np.concatenate([cx, np.zeros(ms)])
     G2 = np.zeros((len(b) + ms, 6 + ms))
-    G2[:len(b), :6] = A
-    G2[np.nonzero(soft)[0], 6 + np.arange(ms)] = -1.0
+    G2[:len(b), :6] = Ax
+    G2[np.nonzero(soft)[0], 6 + np.arange(ms)] = -1.0 / nx[soft]
     G2[len(b):, 6:] = -np.eye(ms)
-    h2 = np.concatenate([b, np.zeros(ms)])
-    x, msg2 = _solve(H2, c2, G2, h2, solver, tol)
-    if x is not None:
-        return finish(x[:6], "relaxed", solver=msg2, slack=x[6:])
-    return finish(np.zeros(6), "failed", solver=f"{msg}; elastic: {msg2}")
+    h2 = np.concatenate([bx, np.zeros(ms)])
+    z, msg2 = _solve(P2, c2, G2, h2, solver, tol)
+    if z is not None:
+        return finish(Tm @ z[:6], "relaxed", message=f"{msg}; elastic: {msg2}", slack=z[6:])
+    return finish(np.zeros(6), "failed", message=f"{msg}; elastic: {msg2}")
 
 
 def qp_velocity(L, e, gain, constraints=(), weights=None, regularisation=1e-10, v_classical=None,
-                solver="proxqp", tol=1e-9, relax_penalty=1e6, check_classical=True):
+                solver=None, tol=1e-9, relax_penalty=1e6, check_classical=True):
     """Camera twist of the constrained law (Q1) (module docstring), for one run.
 
     Parameters

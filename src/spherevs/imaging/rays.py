@@ -1,0 +1,182 @@
+"""Per-camera ray tables and exact lifting of arbitrary (sub-)pixel points.
+
+The renderer and the measurement share, for each camera, the ray of every pixel centre (the exact
+``camera.lift`` of the integer pixel grid, computed once and cached), the mask of pixels that see
+the scene at all (outside the unified camera's dead zone, inside the fisheye's field) and each
+pixel's distance to the nearest pixel that does not (or to the image border).
+
+Pixels are OpenCV's: ``u`` the column, ``v`` the row, pixel centres at integer coordinates.
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..cameras import FisheyeCamera, UnifiedCamera
+
+__all__ = ["CameraTables", "tables", "lift_points", "camera_key", "check_camera"]
+
+_CACHE: "OrderedDict[tuple, CameraTables]" = OrderedDict()
+_CACHE_SIZE = 6
+
+
+def check_camera(camera):
+    """Raise ``ValueError`` unless ``camera`` is one unbatched spherevs camera with a sane image size."""
+    if not isinstance(camera, (UnifiedCamera, FisheyeCamera)):
+        raise ValueError(f"imaging: expected a spherevs camera, got {type(camera).__name__}")
+    for f in dataclasses.fields(camera):
+        v = getattr(camera, f.name)
+        if isinstance(v, np.ndarray) and v.ndim > 0:
+            raise ValueError(f"imaging: camera.{f.name} is batched (an array); image functions take one camera")
+    w, h = camera.width, camera.height
+    if not (isinstance(w, (int, np.integer)) and isinstance(h, (int, np.integer)) and 0 < w <= 16384
+            and 0 < h <= 16384):
+        raise ValueError(f"imaging: camera width x height must be integers in [1, 16384], got {w} x {h}")
+    camera.validate()
+    return camera
+
+
+def camera_key(camera):
+    """Hashable key of a camera (its model and every field)."""
+    return (type(camera).__name__,) + tuple(
+        None if getattr(camera, f.name) is None else float(getattr(camera, f.name))
+        for f in dataclasses.fields(camera))
+
+
+@dataclass(frozen=True)
+class CameraTables:
+    """What the imaging functions precompute once per camera.
+
+    Attributes
+    ----------
+    rays : ndarray, shape (H, W, 3), float32
+        Unit ray (camera frame) of every pixel centre, ``camera.lift``.
+    valid : ndarray, shape (H, W), bool
+        Pixels that image the scene: not in the unified camera's dead zone, not beyond the
+        fisheye's largest incidence angle.
+    edge_distance : ndarray, shape (H, W), float32
+        Euclidean distance (px) from each pixel centre to the nearest invalid pixel centre, or to the
+        first pixel centre outside the image (so 1 on the image's outermost rows and columns).
+    coarse_rays : ndarray, shape (ceil(H/4), ceil(W/4), 3), float32
+        Rays at the centres of the 4 x 4 pixel blocks, ``(4 i + 1.5, 4 j + 1.5)`` (for backgrounds
+        drawn at a quarter of the resolution and upsampled with ``cv2.resize``).
+    """
+
+    rays: np.ndarray
+    valid: np.ndarray
+    edge_distance: np.ndarray
+    coarse_rays: np.ndarray
+
+
+def tables(camera):
+    """The (cached) :class:`CameraTables` of ``camera``; about 10 ms (unified) to 40 ms (fisheye) at
+    640 x 480 the first time, a dictionary look-up afterwards."""
+    key = camera_key(camera)
+    t = _CACHE.get(key)
+    if t is not None:
+        _CACHE.move_to_end(key)
+        return t
+    check_camera(camera)
+    W, H = int(camera.width), int(camera.height)
+    v, u = np.mgrid[0:H, 0:W].astype(float)
+    uv = np.stack([u, v], -1)
+    rays = lift_points(camera, uv).astype(np.float32)
+    valid = _valid_pixels(camera, uv)
+    padded = np.zeros((H + 2, W + 2), np.uint8)
+    padded[1:-1, 1:-1] = valid
+    dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    cv, cu = np.mgrid[0:(H + 3) // 4, 0:(W + 3) // 4].astype(float) * 4 + 1.5
+    coarse = lift_points(camera, np.stack([cu, cv], -1)).astype(np.float32)
+    rays.setflags(write=False)
+    valid.setflags(write=False)
+    dist.setflags(write=False)
+    coarse.setflags(write=False)
+    t = CameraTables(rays, valid, dist, coarse)
+    _CACHE[key] = t
+    if len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return t
+
+
+def _valid_pixels(camera, uv):
+    """Pixels that see the scene (see :attr:`CameraTables.valid`)."""
+    if isinstance(camera, FisheyeCamera):
+        x = (uv[..., 0] - camera.u0) / camera.px
+        y = (uv[..., 1] - camera.v0) / camera.py
+        return np.hypot(x, y) < camera._theta_d(camera.theta_max)
+    ok = np.ones(uv.shape[:-1], bool)
+    if camera.dead_zone_radius > 0:
+        ok &= np.hypot(uv[..., 0] - camera.u0, uv[..., 1] - camera.v0) > camera.dead_zone_radius
+    return ok
+
+
+_FISHEYE_INV: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def _fisheye_inverse_table(camera):
+    """``(theta_d samples, theta samples)`` on ``[0, theta_max]`` for an initial guess of the inverse."""
+    key = camera_key(camera)
+    tab = _FISHEYE_INV.get(key)
+    if tab is None:
+        th = np.linspace(0.0, camera.theta_max, 4097)
+        tab = (camera._theta_d(th), th)
+        _FISHEYE_INV[key] = tab
+        if len(_FISHEYE_INV) > 16:
+            _FISHEYE_INV.popitem(last=False)
+    return tab
+
+
+def lift_points(camera, uv):
+    """Exact unit rays of arbitrary pixel points, as ``camera.lift`` but faster for the fisheye.
+
+    Unified/perspective cameras without distortion: the closed form of SPEC 3 (lifting); with
+    distortion: ``camera.lift`` (iterative undistortion). Fisheye: Newton's method on
+    ``theta_d(theta) = r`` (SPEC 12.1) from a tabulated initial guess, to machine precision.
+
+    Parameters
+    ----------
+    camera : UnifiedCamera or FisheyeCamera
+    uv : array_like, shape (..., 2)
+        Pixel points (u, v), px.
+
+    Returns
+    -------
+    ndarray, shape (..., 3), float64
+    """
+    uv = np.asarray(uv, float)
+    if isinstance(camera, FisheyeCamera):
+        x = (uv[..., 0] - camera.u0) / camera.px
+        y = (uv[..., 1] - camera.v0) / camera.py
+        rr = np.hypot(x, y)
+        td, th = _fisheye_inverse_table(camera)
+        theta = np.interp(rr, td, th)                       # clamps to theta_max beyond the field
+        for _ in range(3):                                  # Newton, quadratic from a 4096-entry guess
+            theta = theta - (camera._theta_d(theta) - rr) / camera._dtheta_d(theta)
+        theta = np.clip(theta, 0.0, camera.theta_max)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            k = np.where(rr > 0, np.sin(theta) / np.where(rr > 0, rr, 1.0), 0.0)
+        return np.stack([k * x, k * y, np.cos(theta)], -1)
+    if camera.distorted:
+        return camera.lift(uv)
+    xi = float(camera.xi)
+    mx = (uv[..., 0] - camera.u0) / camera.ax                   # eq (20)
+    my = (uv[..., 1] - camera.v0) / camera.ay
+    rho2 = mx * mx + my * my
+    w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)   # inverse of eq (10), SPEC 3
+    return np.stack([w * mx, w * my, w - xi], -1)
+
+
+def pixel_scale(camera, uv):
+    """Angular size (rad) of one pixel at ``uv`` ``(..., 2)``: the mean of the angles to the rays one
+    pixel right and one pixel down."""
+    uv = np.asarray(uv, float)
+    d0 = lift_points(camera, uv)
+    du = lift_points(camera, uv + (1.0, 0.0))
+    dv = lift_points(camera, uv + (0.0, 1.0))
+    a = np.linalg.norm(du - d0, axis=-1)
+    b = np.linalg.norm(dv - d0, axis=-1)
+    return 0.5 * (a + b)

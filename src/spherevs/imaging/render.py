@@ -1,0 +1,492 @@
+"""Ray-casting renderer: images of a (marked) ball for every central camera model.
+
+Each pixel's ray is the exact lift of its centre (``camera.lift``, cached per camera in
+:func:`spherevs.imaging.rays.tables`); it is intersected with the sphere analytically, so the image is
+exact for perspective, unified (xi, phi, dead zone) and Kannala-Brandt fisheye cameras alike. Work is
+restricted to the bounding box of the ball's image; only the pixels on an edge (silhouette or mark
+border) are supersampled, on an ``n x n`` rotated grid, with their own exactly lifted sub-pixel rays.
+
+Scene model (all positions in the target frame, which is also the world frame: the target is static
+and the camera moves):
+
+* the ball: radius ``R``, albedo ``colour``, Lambert + ambient shading
+  ``colour * (ambient + (1 - ambient) max(0, n . l))`` with a directional light ``l`` fixed to the world;
+* marks on the surface (``target.on_surface``): dark discs of geodesic radius ``mark_radius[i]`` (m,
+  measured along the surface) centred on the mark;
+* a mark off the surface (the CC target's P3): a small dark *bead*, a sphere of radius
+  ``mark_radius[i]`` centred on the mark itself, so that the ray to its image centre is the
+  direction of P3 (what the CC features use); it hides the ball where it is in front of it;
+* optional distractor balls (:class:`Distractor`), drawn far to near (painter's order);
+* a background: ``"uniform"``, ``"textured"`` (smooth sinusoidal texture) or ``"cluttered"`` (the
+  texture plus random rectangles and discs, some brighter than their surroundings), painted on the
+  plane ``z = background_distance`` of the target frame, so fixed to the world; rays that miss the
+  plane see the uniform colour. Textures are drawn at a quarter of the resolution and upsampled;
+* optical blur (Gaussian, ``blur_sigma`` px), then Gaussian sensor noise (``noise_sigma`` grey
+  levels, seeded), then 8-bit quantisation. Pixels that see nothing (the unified camera's dead zone,
+  beyond the fisheye's field) are black.
+
+Output: ``uint8``, ``(H, W)`` grey (luma 0.299 R + 0.587 G + 0.114 B of the colours) or ``(H, W, 3)``
+in **RGB** order (convert with ``cv2.cvtColor(img, cv2.COLOR_RGB2BGR)`` before ``cv2.imwrite``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from ..cameras import FisheyeCamera
+from ..projection import contour_on_sphere, min_msz_on_contour
+from ..targets import Sphere
+from .rays import check_camera, lift_points, tables
+
+__all__ = ["RenderOptions", "Distractor", "Scene", "render", "truth", "default_mark_radii",
+           "BACKGROUNDS", "supersampling_offsets"]
+
+BACKGROUNDS = ("uniform", "textured", "cluttered")
+_LUMA = np.array([0.299, 0.587, 0.114])
+
+
+@dataclass(frozen=True)
+class Distractor:
+    """A plain ball in the scene that is not the target.
+
+    Parameters
+    ----------
+    centre : tuple of 3 float
+        Centre in the target (world) frame, m.
+    radius : float
+        m.
+    colour : tuple of 3 float
+        Albedo (RGB in [0, 1]).
+    """
+
+    centre: tuple
+    radius: float
+    colour: tuple = (0.92, 0.92, 0.92)
+
+
+@dataclass(frozen=True)
+class RenderOptions:
+    """How to draw the scene (see the module docstring for the model).
+
+    Parameters
+    ----------
+    rgb : bool
+        ``(H, W, 3)`` RGB output instead of ``(H, W)`` grey.
+    colour : tuple of 3 float
+        Ball albedo, RGB in [0, 1].
+    ambient : float
+        Fraction of the albedo seen where the light does not reach, in [0, 1].
+    light : tuple of 3 float
+        Direction from the scene towards the light, target frame (need not be unit). The default
+        lights the ``-z`` hemisphere, which faces a camera placed as in the scenario files.
+    mark_radius : tuple of float or None
+        Per mark, m: the geodesic radius of a surface disc, or the radius of an off-surface bead. The
+        default is :func:`default_mark_radii` (mark 0 larger than mark 1, so the measurement tells
+        them apart by size).
+    mark_colour : tuple of RGB tuples
+        Albedo of each mark.
+    background : {"uniform", "textured", "cluttered"}
+    background_colour : tuple of 3 float
+        Uniform background colour, and mean colour of the textures (RGB in [0, 1]).
+    background_distance : float
+        The textured plane is ``z = background_distance`` in the target frame, m.
+    background_seed : int
+        Seed of the texture and the clutter.
+    distractors : tuple of Distractor
+    supersampling : int
+        ``n``: each edge pixel is the mean of ``n x n`` rays on a rotated grid (1: no anti-aliasing).
+    noise_sigma : float
+        Standard deviation of the additive Gaussian noise, grey levels (of 255).
+    noise_seed : int
+        Seed of the noise; frame ``k`` of a sequence uses the seed ``(noise_seed, k)``.
+    blur_sigma : float
+        Standard deviation of the Gaussian optical blur, px (0: none).
+    """
+
+    rgb: bool = False
+    colour: tuple = (0.92, 0.92, 0.92)
+    ambient: float = 0.6
+    light: tuple = (-0.35, -0.45, -1.0)
+    mark_radius: tuple | None = None
+    mark_colour: tuple = ((0.06, 0.06, 0.06), (0.06, 0.06, 0.06))
+    background: str = "uniform"
+    background_colour: tuple = (0.12, 0.12, 0.12)
+    background_distance: float = 0.5
+    background_seed: int = 0
+    distractors: tuple = field(default_factory=tuple)
+    supersampling: int = 4
+    noise_sigma: float = 0.0
+    noise_seed: int = 0
+    blur_sigma: float = 0.0
+
+    def validate(self):
+        """Raise ``ValueError`` naming the first bad field."""
+        def rgb(name, c):
+            a = np.asarray(c, float)
+            if a.shape != (3,) or not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > 1):
+                raise ValueError(f"render.{name}: expected an RGB triple in [0, 1], got {c!r}")
+        rgb("colour", self.colour)
+        rgb("background_colour", self.background_colour)
+        for c in self.mark_colour:
+            rgb("mark_colour", c)
+        if not (0.0 <= self.ambient <= 1.0):
+            raise ValueError(f"render.ambient must be in [0, 1], got {self.ambient!r}")
+        lt = np.asarray(self.light, float)
+        if lt.shape != (3,) or not np.all(np.isfinite(lt)) or not np.linalg.norm(lt) > 0:
+            raise ValueError(f"render.light: expected a non-zero 3-vector, got {self.light!r}")
+        if self.background not in BACKGROUNDS:
+            raise ValueError(f"render.background: expected one of {BACKGROUNDS}, got {self.background!r}")
+        if not (isinstance(self.supersampling, int) and 1 <= self.supersampling <= 16):
+            raise ValueError(f"render.supersampling must be an integer in [1, 16], got {self.supersampling!r}")
+        for f in ("noise_sigma", "blur_sigma"):
+            v = getattr(self, f)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"render.{f} must be a finite number >= 0, got {v!r}")
+        if not (math.isfinite(self.background_distance) and self.background_distance > 0):
+            raise ValueError(f"render.background_distance must be > 0, got {self.background_distance!r}")
+        if self.mark_radius is not None:
+            for r in self.mark_radius:
+                if not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
+                    raise ValueError(f"render.mark_radius: each radius must be > 0, got {self.mark_radius!r}")
+        for d in self.distractors:
+            if not isinstance(d, Distractor) or np.shape(d.centre) != (3,) or not d.radius > 0:
+                raise ValueError(f"render.distractors: expected Distractor(centre, radius > 0), got {d!r}")
+            rgb("distractors.colour", d.colour)
+        return self
+
+
+def default_mark_radii(target):
+    """Default mark sizes, m: ``(0.2 R, 0.1 R)`` (P1 a surface disc; P2 a disc or P3 a bead)."""
+    R = target.radius
+    return (0.2 * R, 0.1 * R)
+
+
+def supersampling_offsets(n):
+    """Sub-pixel offsets ``(n*n, 2)`` of the rotated-grid pattern: every sample has its own column and
+    row on the ``n^2 x n^2`` sub-grid (so a straight edge gives up to ``n^2 + 1`` coverage levels)."""
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    ox = (i + (j + 0.5) / n) / n - 0.5
+    oy = (j + (i + 0.5) / n) / n - 0.5
+    return np.stack([ox.ravel(), oy.ravel()], -1)
+
+
+# --------------------------------------------------------------------------------------------------
+# scene objects in the camera frame
+@dataclass
+class _Ball:
+    O: np.ndarray                  # centre, camera frame (3,)
+    R: float
+    colour: np.ndarray             # (C,) in grey levels (0..255)
+    discs: list                    # [(axis M (3,) from O with |M| = R, cos(geodesic angle), colour)]
+    beads: list                    # [(centre P (3,), radius, colour)]
+
+
+def _to_camera(cMo, p):
+    return cMo[:3, :3] @ np.asarray(p, float) + cMo[:3, 3]
+
+
+def _colour(c, rgb):
+    c = np.asarray(c, float) * 255.0
+    return c if rgb else np.array([_LUMA @ c])
+
+
+def _scene_balls(cMo, target, opt):
+    R = float(target.radius)
+    O = cMo[:3, 3].astype(float)
+    discs, beads = [], []
+    marks = getattr(target, "marks", None)
+    if marks is not None:
+        radii = opt.mark_radius or default_mark_radii(target)
+        if len(radii) < len(marks):
+            raise ValueError(f"render.mark_radius: {len(marks)} marks need {len(marks)} radii, got {radii!r}")
+        cols = opt.mark_colour
+        if len(cols) < len(marks):
+            raise ValueError(f"render.mark_colour: {len(marks)} marks need {len(marks)} colours")
+        for i, m in enumerate(np.asarray(marks, float)):
+            col = _colour(cols[i], opt.rgb)
+            if target.on_surface[i]:
+                M = cMo[:3, :3] @ (m / np.linalg.norm(m) * R)
+                discs.append((M, math.cos(min(radii[i] / R, math.pi)), col))
+            else:
+                beads.append((_to_camera(cMo, m), float(radii[i]), col))
+    balls = [_Ball(O, R, _colour(opt.colour, opt.rgb), discs, beads)]
+    for d in opt.distractors:
+        balls.append(_Ball(_to_camera(cMo, d.centre), float(d.radius), _colour(d.colour, opt.rgb), [], []))
+    return balls
+
+
+def _shade(d, ball, light, ambient):
+    """Label ``(n,)`` (0 miss, 1 ball, 2 + i mark i: discs first, then beads) and colour ``(n, C)`` of
+    rays ``d`` ``(n, 3)`` (camera frame) on one ball."""
+    O, R = ball.O, ball.R
+    vecs = [O, light] + [m[0] for m in ball.discs] + [b[0] for b in ball.beads]
+    G = d @ np.stack(vecs, 1).astype(d.dtype)                   # every dot product in one product
+    b = G[:, 0]
+    disc = b * b - (O @ O - R * R)                               # ray-sphere: t^2 - 2 b t + |O|^2 - R^2 = 0
+    hit = (disc >= 0) & (b > 0)
+    t = b - np.sqrt(np.maximum(disc, 0))                         # nearest intersection
+    ndotl = (t * G[:, 1] - O @ light) / R                        # Lambert: n = (t d - O) / R
+    shade = ambient + (1 - ambient) * np.maximum(ndotl, 0)
+    label = hit.astype(np.uint8)
+    base = np.broadcast_to(ball.colour, (d.shape[0], ball.colour.size)).copy()
+    for i, (M, cosr, col) in enumerate(ball.discs):
+        inside = hit & ((t * G[:, 2 + i] - O @ M) >= R * R * cosr)   # geodesic angle to the mark < rho / R
+        label[inside] = 2 + i
+        base[inside] = col
+    k0 = 2 + len(ball.discs)
+    for j, (P, rb, col) in enumerate(ball.beads):
+        b3 = G[:, k0 + j]
+        disc3 = b3 * b3 - (P @ P - rb * rb)
+        t3 = b3 - np.sqrt(np.maximum(disc3, 0))
+        front = (disc3 >= 0) & (b3 > 0) & (~hit | (t3 < t))
+        label[front] = k0 + j
+        base[front] = col
+        nl3 = (t3 * G[:, 1] - P @ light) / rb
+        shade = np.where(front, ambient + (1 - ambient) * np.maximum(nl3, 0), shade)
+        hit = hit | front
+    return label, base * shade[:, None].astype(base.dtype)
+
+
+def _sphere_bbox(camera, C, r, pad=2):
+    """Pixel box ``(x0, y0, x1, y1)`` (half-open) holding the image of the sphere (C, r), ``None`` when it
+    is certainly out of the image, or ``"full"`` when its image is not bounded by its contour."""
+    W, H = int(camera.width), int(camera.height)
+    dist = float(np.linalg.norm(C))
+    if dist <= r * (1 + 1e-9):
+        return "full"
+    if isinstance(camera, FisheyeCamera):
+        beta = math.acos(max(-1.0, min(1.0, C[2] / dist)))
+        if beta + math.asin(r / dist) >= camera.theta_max - 1e-6:
+            return "full"
+    elif float(min_msz_on_contour(C, r)) + camera.xi <= 1e-6:
+        return "full"
+    return _contour_box(camera, C, r, pad, W, H)
+
+
+def _contour_box(camera, C, r, pad, W, H):
+    pts = camera.project(contour_on_sphere(C, r, 128))
+    if not np.all(np.isfinite(pts)):
+        return "full"
+    size = float(np.max(pts.max(0) - pts.min(0)))
+    p = pad + 0.002 * size                                        # chord sagitta of the 128-gon
+    x0 = max(0, int(math.floor(pts[:, 0].min() - p)))
+    y0 = max(0, int(math.floor(pts[:, 1].min() - p)))
+    x1 = min(W, int(math.ceil(pts[:, 0].max() + p)) + 1)
+    y1 = min(H, int(math.ceil(pts[:, 1].max() + p)) + 1)
+    if x0 >= x1 or y0 >= y1:
+        return None
+    return x0, y0, x1, y1
+
+
+def _union(a, b):
+    if a is None:
+        return b
+    if b is None:
+        return a
+    if a == "full" or b == "full":
+        return "full"
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
+def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
+    box = _sphere_bbox(camera, ball.O, ball.R)
+    for P, rb, _ in ball.beads:
+        box = _union(box, _sphere_bbox(camera, P, rb))
+    if box is None:
+        return
+    if box == "full":
+        box = (0, 0, int(camera.width), int(camera.height))
+    x0, y0, x1, y1 = box
+    h, w = y1 - y0, x1 - x0
+    d = tab.rays[y0:y1, x0:x1].reshape(-1, 3)
+    label, col = _shade(d, ball, light.astype(np.float32), ambient)
+    label = label.reshape(h, w)
+    label[~tab.valid[y0:y1, x0:x1]] = 0
+    k = np.ones((3, 3), np.uint8)
+    edge = cv2.dilate(label, k) != cv2.erode(label, k)       # a pixel whose square an edge may cross
+    sub = img[y0:y1, x0:x1]
+    inner = (label > 0) & ~edge
+    sub[inner] = col.reshape(h, w, -1)[inner]
+    ey, ex = np.nonzero(edge)
+    if ey.size == 0:
+        return
+    S = offsets.shape[0]
+    uv = np.empty((ey.size, S, 2))
+    uv[..., 0] = (ex + x0)[:, None] + offsets[:, 0]
+    uv[..., 1] = (ey + y0)[:, None] + offsets[:, 1]
+    ds = lift_points(camera, uv.reshape(-1, 2))                # exact sub-pixel rays
+    lab_s, col_s = _shade(ds, ball, light, ambient)
+    behind = sub[ey, ex]                                       # what is already there (background)
+    col_s = col_s.reshape(ey.size, S, -1)
+    miss = (lab_s == 0).reshape(ey.size, S)
+    col_s[miss] = np.repeat(behind[:, None, :], S, 1)[miss]
+    sub[ey, ex] = col_s.mean(1)
+
+
+# --------------------------------------------------------------------------------------------------
+# background
+def _background(camera, tab, cMo, opt, C):
+    W, H = int(camera.width), int(camera.height)
+    base = _colour(opt.background_colour, opt.rgb).astype(np.float32)
+    if opt.background == "uniform":
+        img = np.empty((H, W, C), np.float32)
+        img[...] = base
+        return img
+    Rc, O = cMo[:3, :3], cMo[:3, 3]
+    wdir = tab.coarse_rays.reshape(-1, 3) @ Rc.astype(np.float32)   # ray directions, target frame
+    cam = -Rc.T @ O                                                  # camera centre, target frame
+    wz = wdir[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (opt.background_distance - cam[2]) / wz
+    on = np.isfinite(lam) & (lam > 0)
+    lam = np.where(on, lam, 0)
+    x = cam[0] + lam * wdir[:, 0]
+    y = cam[1] + lam * wdir[:, 1]
+    rng = np.random.default_rng(opt.background_seed)
+    per = rng.uniform(0.03, 0.09, 3)
+    ph = rng.uniform(0, 2 * np.pi, 3)
+    tex = (0.5 * np.sin(2 * np.pi * x / per[0] + ph[0]) * np.cos(2 * np.pi * y / per[1] + ph[1])
+           + 0.3 * np.sin(2 * np.pi * (x + 0.6 * y) / per[2] + ph[2]))
+    val = 1.0 + 0.8 * tex                                            # in [0.36, 1.64] times the mean
+    grey = np.where(on, val, 1.0)[:, None] * base[None, :]
+    if opt.background == "cluttered":
+        for _ in range(24):
+            cx, cy = rng.uniform(-0.35, 0.35, 2)
+            level = _colour(rng.uniform(0.05, 0.75, 3) if opt.rgb else [rng.uniform(0.05, 0.75)] * 3, opt.rgb)
+            if rng.random() < 0.6:                                   # a rectangle
+                a, b = rng.uniform(0.005, 0.05, 2)
+                th = rng.uniform(0, np.pi)
+                c, s = math.cos(th), math.sin(th)
+                px_, py_ = (x - cx) * c + (y - cy) * s, -(x - cx) * s + (y - cy) * c
+                inside = on & (np.abs(px_) <= a) & (np.abs(py_) <= b)
+            else:                                                    # a small disc
+                rr = rng.uniform(0.002, 0.008)
+                inside = on & ((x - cx) ** 2 + (y - cy) ** 2 <= rr * rr)
+            grey[inside] = level
+    h4, w4 = tab.coarse_rays.shape[:2]
+    small = grey.reshape(h4, w4, C).astype(np.float32)
+    big = cv2.resize(small, (w4 * 4, h4 * 4), interpolation=cv2.INTER_LINEAR)
+    if big.ndim == 2:
+        big = big[..., None]
+    return np.ascontiguousarray(big[:H, :W])
+
+
+# --------------------------------------------------------------------------------------------------
+def _as_target(target):
+    if isinstance(target, (int, float)) and not isinstance(target, bool):
+        return Sphere(float(target)).validate()
+    if not hasattr(target, "radius"):
+        raise ValueError(f"render: expected a target (Sphere, CCTarget, SpecialSphere) or a radius, got {target!r}")
+    return target
+
+
+def _check_pose(cMo):
+    M = np.asarray(cMo, float)
+    if M.shape != (4, 4) or not np.all(np.isfinite(M)):
+        raise ValueError(f"render: cMo must be a finite 4x4 matrix, got shape {M.shape}")
+    if not np.allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-6):
+        raise ValueError("render: the rotation block of cMo is not orthonormal")
+    return M
+
+
+def render(camera, cMo, target, options=None, frame=0):
+    """Image of ``target`` seen from the pose ``cMo`` by ``camera``.
+
+    Parameters
+    ----------
+    camera : PerspectiveCamera, UnifiedCamera or FisheyeCamera
+        One camera (not batched). Its ray table is computed on the first call and cached.
+    cMo : array_like, shape (4, 4)
+        Target (world) pose in the camera frame, metres.
+    target : Sphere, CCTarget, SpecialSphere or float
+        The target (a float is the radius of a plain ball, m).
+    options : RenderOptions, optional
+    frame : int
+        Frame index, for frame-to-frame varying noise: the noise seed is ``(options.noise_seed, frame)``.
+
+    Returns
+    -------
+    ndarray of uint8
+        ``(H, W)`` grey, or ``(H, W, 3)`` RGB when ``options.rgb``.
+
+    Raises
+    ------
+    ValueError
+        Bad camera, pose, target or option (the message names the field).
+    """
+    opt = (options or RenderOptions()).validate()
+    check_camera(camera)
+    target = _as_target(target)
+    M = _check_pose(cMo)
+    tab = tables(camera)
+    C = 3 if opt.rgb else 1
+    img = _background(camera, tab, M, opt, C)
+    light = M[:3, :3] @ np.asarray(opt.light, float)
+    light /= np.linalg.norm(light)
+    offsets = supersampling_offsets(opt.supersampling)
+    balls = _scene_balls(M, target, opt)
+    for ball in sorted(balls, key=lambda b: -float(np.linalg.norm(b.O))):   # painter's order, far first
+        _draw_ball(img, camera, tab, ball, light, float(opt.ambient), offsets)
+    if opt.blur_sigma > 0:
+        img = cv2.GaussianBlur(img, (0, 0), float(opt.blur_sigma), borderType=cv2.BORDER_REPLICATE)
+        img = img.reshape(int(camera.height), int(camera.width), C)
+    if opt.noise_sigma > 0:
+        cv2.setRNGSeed((int(opt.noise_seed) * 1000003 + int(frame)) % (2 ** 31 - 1))
+        noise = np.empty((img.shape[0], img.shape[1] * C), np.float32)
+        cv2.randn(noise, 0.0, float(opt.noise_sigma))
+        img += noise.reshape(img.shape)
+    img[~tab.valid] = 0.0                                         # the dead zone / outside the lens field
+    out = cv2.add(img.reshape(img.shape[0], -1), 0.0, dtype=cv2.CV_8U)   # round and saturate
+    return out.reshape(img.shape) if opt.rgb else out.reshape(img.shape[:2])
+
+
+def truth(camera, cMo, target):
+    """Ground truth of a rendered view, for tests and overlays.
+
+    Returns
+    -------
+    dict
+        ``O`` (3,) centre in the camera frame (m), ``s`` (3,) = O / R, ``radius``, ``mark_directions``
+        ``(m, 3)`` unit rays to the mark centres (surface marks, and the bead centre for an
+        off-surface mark) and ``mark_pixels`` ``(m, 2)`` their projections (empty for a plain ball).
+    """
+    target = _as_target(target)
+    M = _check_pose(cMo)
+    O = M[:3, 3].copy()
+    marks = getattr(target, "marks", None)
+    if marks is None:
+        dirs = np.zeros((0, 3))
+    else:
+        P = (M[:3, :3] @ np.asarray(marks, float).T).T + O
+        dirs = P / np.linalg.norm(P, axis=-1, keepdims=True)
+    with np.errstate(all="ignore"):
+        pix = camera.project(dirs) if len(dirs) else np.zeros((0, 2))
+    return {"O": O, "s": O / target.radius, "radius": float(target.radius),
+            "mark_directions": dirs, "mark_pixels": pix}
+
+
+@dataclass
+class Scene:
+    """A camera, a target and how to draw them: ``Scene(cam, target).render(cMo)``.
+
+    Parameters
+    ----------
+    camera : PerspectiveCamera, UnifiedCamera or FisheyeCamera
+    target : Sphere, CCTarget, SpecialSphere or float
+    options : RenderOptions
+    """
+
+    camera: object
+    target: object
+    options: RenderOptions = field(default_factory=RenderOptions)
+
+    def render(self, cMo, frame=0):
+        """See :func:`render`."""
+        return render(self.camera, cMo, self.target, self.options, frame)
+
+    def truth(self, cMo):
+        """See :func:`truth`."""
+        return truth(self.camera, cMo, self.target)
