@@ -1,7 +1,21 @@
-"""Benchmarks, reported as ratios against baselines measured in the same invocation."""
+"""Benchmarks, reported against baselines measured in the same invocation.
+
+* one control step (pixel moments [and marks] -> twist) of the library for 3 and 6 DOF, next to a
+  plain-numpy baseline and, where Debian's libvisp-dev is installed, ViSP's ``vpServo`` (a small
+  C++ program in ``bench/``);
+* batched throughput (run-steps per second) for N = 1, 1e2, 1e4, 1e5 runs, with peak memory;
+* a 1e5-run campaign end to end, and the Table I campaign (100 runs, both feature sets).
+"""
 from __future__ import annotations
 
+import json
+import pathlib
+import shutil
+import subprocess
+import tempfile
+import time
 import timeit
+import tracemalloc
 
 import numpy as np
 
@@ -10,7 +24,8 @@ from .control import control_law
 from .features import get_feature_set, s_from_moments
 from .projection import moments_to_normalised, pixel_moments
 
-__all__ = ["step_3dof", "numpy_baseline_step_3dof", "bench"]
+__all__ = ["step_3dof", "step_6dof", "numpy_baseline_step_3dof", "numpy_baseline_step_6dof",
+           "visp_baseline", "throughput", "bench"]
 
 
 def step_3dof(mp, cam_hat, s_star, R_hat, gain, fs=None):
@@ -20,41 +35,213 @@ def step_3dof(mp, cam_hat, s_star, R_hat, gain, fs=None):
     return control_law(fs or get_feature_set("s"), s, s_star, R_hat, gain)[0]
 
 
+def step_6dof(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain):
+    """One 6-DOF step (special sphere, sn): moments and two mark pixels -> twist (eqs 20, 13-16, 29-37, 27, 40)."""
+    mn = moments_to_normalised(mp, cam_hat.ax, cam_hat.ay, cam_hat.u0, cam_hat.v0)
+    s = s_from_moments(mn, cam_hat.xi)
+    f = fs.value(s, mn, cam_hat.lift(marks_px), ref)
+    return control_law(fs, f, f_star, R_hat, gain)[0]
+
+
+def _skew(a):
+    return np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+
+
+def _s_plain(mp, cam):
+    gx = (mp[0] - cam.u0) / cam.px
+    gy = (mp[1] - cam.v0) / cam.py
+    n20 = mp[2] / cam.px ** 2
+    n11 = mp[3] / (cam.px * cam.py)
+    n02 = mp[4] / cam.py ** 2
+    h2 = (gx ** 2 + gy ** 2) / (4 * n20 * gy ** 2 + 4 * n02 * gx ** 2 - 8 * n11 * gx * gy)
+    return np.array([gx * h2 / np.sqrt(h2 + 1), gy * h2 / np.sqrt(h2 + 1), np.sqrt(h2 + 1)])
+
+
 def numpy_baseline_step_3dof(mp, cam_hat, s_star, R_hat, gain):
     """The same step written plainly with numpy: eq (16) and ``v = -lambda pinv(Ls) e``."""
-    gx = (mp[0] - cam_hat.u0) / cam_hat.px
-    gy = (mp[1] - cam_hat.v0) / cam_hat.py
-    n20 = mp[2] / cam_hat.px ** 2
-    n11 = mp[3] / (cam_hat.px * cam_hat.py)
-    n02 = mp[4] / cam_hat.py ** 2
-    h2 = (gx ** 2 + gy ** 2) / (4 * n20 * gy ** 2 + 4 * n02 * gx ** 2 - 8 * n11 * gx * gy)
-    s = np.array([gx * h2 / np.sqrt(h2 + 1), gy * h2 / np.sqrt(h2 + 1), np.sqrt(h2 + 1)])
-    S = np.array([[0, -s[2], s[1]], [s[2], 0, -s[0]], [-s[1], s[0], 0]])
-    L = np.hstack([-np.eye(3) / R_hat, S])
+    s = _s_plain(mp, cam_hat)
+    L = np.hstack([-np.eye(3) / R_hat, _skew(s)])
     return -gain * np.linalg.pinv(L) @ (s - s_star)
+
+
+def numpy_baseline_step_6dof(mp, marks_px, cam_hat, cdRo, R_hat, gain):
+    """The 6-DOF step written plainly: s, marks lifted, cRo (eqs 29-37), theta u, ``pinv(Lsn)``."""
+    s = _s_plain(mp, cam_hat)
+    x = (marks_px[:, 0] - cam_hat.u0) / cam_hat.px
+    y = (marks_px[:, 1] - cam_hat.v0) / cam_hat.py
+    p = np.stack([x, y, np.ones(2)], 1)
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    r = 1 / np.linalg.norm(s)
+    c = (p @ s) * r
+    K = c - np.sqrt(r * r - 1 + c * c)
+    P1, P2 = (K[0] / r) * p[0], (K[1] / r) * p[1]
+    r3 = s - P1
+    a = P2 - P1
+    r2 = a - (a @ r3) * r3
+    r2 /= np.linalg.norm(r2)
+    cRo = np.stack([np.cross(r2, r3), r2, r3], 1)
+    Rm = cdRo @ cRo.T
+    th = np.arccos(np.clip((np.trace(Rm) - 1) / 2, -1, 1))
+    w = np.array([Rm[2, 1] - Rm[1, 2], Rm[0, 2] - Rm[2, 0], Rm[1, 0] - Rm[0, 1]]) / 2
+    tu = w * (th / np.sin(th)) if th > 1e-12 else w
+    U = _skew(tu)
+    Lw = np.eye(3) + U / 2 + (1 - th * np.sin(th) / (2 * (1 - np.cos(th)))) / th ** 2 * U @ U
+    L = np.block([[-np.eye(3) / R_hat, _skew(s)], [np.zeros((3, 3)), Lw]])
+    e = np.concatenate([s - np.array([0, 0, 20.0]), tu])
+    return -gain * np.linalg.pinv(L) @ e
+
+
+def visp_baseline(build_dir=None):
+    """Times (us) of ViSP's step for 3 and 6 DOF from ``bench/visp_step.cpp``, or None where
+    libvisp-dev (pkg-config ``visp``) or a C++ compiler is missing."""
+    src = pathlib.Path(__file__).resolve().parents[2] / "bench" / "visp_step.cpp"
+    if not src.exists() or shutil.which("pkg-config") is None or shutil.which("g++") is None:
+        return None
+    if subprocess.run(["pkg-config", "--exists", "visp"]).returncode != 0:
+        return None
+    build = pathlib.Path(build_dir or tempfile.mkdtemp(prefix="spherevs-visp-"))
+    exe = build / "visp_step"
+    flags = subprocess.run(["pkg-config", "--cflags", "--libs", "visp"], capture_output=True, text=True).stdout.split()
+    r = subprocess.run(["g++", "-O2", "-std=c++17", "-o", str(exe), str(src)] + flags, capture_output=True, text=True)
+    if r.returncode != 0:
+        return None
+    out = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
+    return json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else None
 
 
 def _best_us(fn, repeat=7, number=2000):
     return min(timeit.repeat(fn, repeat=repeat, number=number)) / number * 1e6
 
 
-def bench(quick=False):
-    """Time one 3-DOF step (moments -> v) of the library and of the plain-numpy baseline.
+def _six_dof_case():
+    from .scenario import scenario_from_dict
+    from .simulation import feature_set_of, goal_view
+    from .measurement import image_marks
+    R = 0.02
+    d = {"camera": {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0},
+         "target": {"kind": "special", "radius": R},
+         "control": {"features": "sn", "gain": 0.5, "radius_estimate": R},
+         "start": {"cMo": [[1, 0, 0, 0.05], [0, 1, 0, -0.03], [0, 0, 1, 0.45], [0, 0, 0, 1]]},
+         "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.4], [0, 0, 0, 1]]}}
+    sc = scenario_from_dict(d)
+    from .geometry import exp_so3
+    cMo = np.array(sc.start_cMo)
+    cMo[:3, :3] = exp_so3([0.1, -0.2, 0.3])
+    ref, star = goal_view(sc)
+    mp = pixel_moments(cMo[:3, 3], R, sc.camera)
+    px, _ = image_marks(sc.camera, cMo, R, sc.target.marks, sc.target.on_surface)
+    return sc, feature_set_of(sc), ref, star.f, mp, px
+
+
+def throughput(sizes=(1, 100, 10_000, 100_000), steps=20, features="s"):
+    """Run-steps per second and peak memory (MB) of the batched engine for each N (summary mode)."""
+    from .scenario import scenario_from_dict
+    from .simulation import run_batch
+    from .geometry import make_pose
+    d = {"camera": {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0},
+         "target": {"kind": "sphere", "radius": 0.02},
+         "control": {"features": features, "gain": 0.5, "radius_estimate": 0.02, "iterations": steps},
+         "start": {"cMo": [[1, 0, 0, 0.05], [0, 1, 0, -0.03], [0, 0, 1, 0.45], [0, 0, 0, 1]]},
+         "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.4], [0, 0, 0, 1]]}}
+    sc = scenario_from_dict(d)
+    out = {}
+    for N in sizes:
+        rng = np.random.default_rng(0)
+        t = np.stack([rng.uniform(-0.05, 0.05, N), rng.uniform(-0.05, 0.05, N), rng.uniform(0.35, 0.6, N)], 1)
+        starts = make_pose(t=t)
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        run_batch(sc, starts, record="summary")
+        dt = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        out[N] = {"steps_per_s": N * steps / dt, "seconds": dt, "peak_mb": peak / 1e6}
+    return out
+
+
+def _campaign_1e5(runs=100_000):
+    from .campaign import campaign_from_dict, run_campaign
+    d = {"campaign": {"runs": runs, "seed": 0, "chunk": 20_000, "features": ["s"], "iterations": 600,
+                      "success_ratio": 1e-3},
+         "scenario": {"camera": {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0},
+                      "target": {"kind": "sphere", "radius": 0.02},
+                      "control": {"gain": 0.5, "radius_estimate": 0.02},
+                      "start": {"cMo": [[1, 0, 0, 0.05], [0, 1, 0, -0.03], [0, 0, 1, 0.6], [0, 0, 0, 1]]},
+                      "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.4], [0, 0, 0, 1]]}},
+         "sweep": {"radius_ratio": {"loguniform": [0.5, 2.0]}, "calibration_error.px": {"uniform": [-0.2, 0.2]}},
+         "start": {"kind": "box", "translation": [0.05, 0.05, 0.15], "rotation_deg": 10.0}}
+    cfg = campaign_from_dict(d)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_campaign(cfg, tmp)
+        return time.perf_counter() - t0
+
+
+def _table1_s():
+    from .experiments.table1 import Table1Config, run_table1
+    t0 = time.perf_counter()
+    run_table1(Table1Config())
+    return time.perf_counter() - t0
+
+
+def bench(quick=False, out_dir=None):
+    """Run the benchmarks (``quick``: the step times only, fewer repetitions; the rest ``None``).
 
     Returns
     -------
     dict
-        ``{"step_us": {"3dof": float}, "baseline_us": {"numpy": {"3dof": float}}}``
+        ``{"step_us": {"3dof", "6dof"}, "baseline_us": {"numpy": {"3dof", "6dof"}, "visp": {...} or
+        None}, "throughput_steps_per_s": {"1", "100", "10000", "100000"}, "campaign_1e5_s",
+        "table1_s"}`` (and ``"peak_memory_mb"`` per N).
     """
     cam = PerspectiveCamera(800.0, 800.0, 320.0, 240.0)
     R = 0.02
     mp = pixel_moments(np.array([0.12, -0.08, 0.8]), R, cam)
     s_star = np.array([0.0, 0.0, 20.0])
     fs = get_feature_set("s")
-    v1 = step_3dof(mp, cam, s_star, R, 0.5, fs)
-    v2 = numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5)
-    assert np.allclose(v1, v2, rtol=1e-9, atol=1e-12), "library and baseline steps disagree"
+    assert np.allclose(step_3dof(mp, cam, s_star, R, 0.5, fs), numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5),
+                       rtol=1e-9, atol=1e-12), "library and baseline 3-DOF steps disagree"
+    sc, fs6, ref, f_star, mp6, px6 = _six_dof_case()
+    assert np.allclose(step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5),
+                       numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), rtol=1e-8, atol=1e-12), \
+        "library and baseline 6-DOF steps disagree"
     number = 200 if quick else 2000
-    ours = _best_us(lambda: step_3dof(mp, cam, s_star, R, 0.5, fs), number=number)
-    base = _best_us(lambda: numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5), number=number)
-    return {"step_us": {"3dof": ours}, "baseline_us": {"numpy": {"3dof": base}}}
+    res = {"step_us": {"3dof": _best_us(lambda: step_3dof(mp, cam, s_star, R, 0.5, fs), number=number),
+                       "6dof": _best_us(lambda: step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5),
+                                        number=number)},
+           "baseline_us": {"numpy": {
+               "3dof": _best_us(lambda: numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5), number=number),
+               "6dof": _best_us(lambda: numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), number=number)},
+               "visp": None if quick else visp_baseline()}}
+    sizes = (1, 100, 10_000, 100_000)
+    if quick:
+        res["throughput_steps_per_s"] = {str(n): None for n in sizes}
+        res["campaign_1e5_s"] = res["table1_s"] = None
+        return res
+    tp = throughput(sizes)
+    res["throughput_steps_per_s"] = {str(n): tp[n]["steps_per_s"] for n in sizes}
+    res["peak_memory_mb"] = {str(n): tp[n]["peak_mb"] for n in sizes}
+    res["campaign_1e5_s"] = _campaign_1e5()
+    res["table1_s"] = _table1_s()
+    if out_dir is not None:
+        _plot_scaling(tp, pathlib.Path(out_dir))
+    return res
+
+
+def _plot_scaling(tp, out):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out.mkdir(parents=True, exist_ok=True)
+    N = np.array(sorted(tp))
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    ax[0].loglog(N, [tp[n]["seconds"] for n in N], "o-")
+    ax[0].set_xlabel("runs N")
+    ax[0].set_ylabel("time of 20 steps (s)")
+    ax[1].loglog(N, [tp[n]["peak_mb"] for n in N], "o-")
+    ax[1].set_xlabel("runs N")
+    ax[1].set_ylabel("peak memory (MB)")
+    fig.suptitle("batched engine: time and memory against N")
+    fig.tight_layout()
+    fig.savefig(out / "bench_scaling.png", dpi=90)
+    plt.close(fig)

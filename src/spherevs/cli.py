@@ -135,16 +135,30 @@ def stability(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML f
 
 @app.command()
 def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
-          quick: bool = typer.Option(False, "--quick", help="Fewer repetitions.")):
-    """Time one control step (moments -> v) against a plain-numpy baseline run in the same invocation."""
+          quick: bool = typer.Option(False, "--quick", help="Step times only, fewer repetitions."),
+          out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
+                                           help="Folder for bench.json and bench_scaling.png.")):
+    """Time the control step against plain numpy (and ViSP where installed), the batched throughput,
+    a 1e5-run campaign and Table I, in one invocation."""
     from .bench import bench as run
-    res = run(quick=quick)
+    res = run(quick=quick, out_dir=None if quick else out)
+    if not quick:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench.json").write_text(json.dumps(res, indent=2) + "\n")
     if as_json:
         typer.echo(json.dumps(res))
         return
-    ours, base = res["step_us"]["3dof"], res["baseline_us"]["numpy"]["3dof"]
-    typer.echo(f"3-DOF step (moments -> v): {ours:.2f} us; plain numpy baseline {base:.2f} us "
-               f"(ratio {ours / base:.2f})")
+    st, nb, vi = res["step_us"], res["baseline_us"]["numpy"], res["baseline_us"]["visp"]
+    for k in ("3dof", "6dof"):
+        line = f"{k} step (moments -> v): {st[k]:.2f} us; numpy baseline {nb[k]:.2f} us (x{st[k] / nb[k]:.2f})"
+        if vi:
+            line += f"; ViSP {vi[k]:.2f} us (x{st[k] / vi[k]:.2f})"
+        typer.echo(line)
+    if res["throughput_steps_per_s"]["1"] is not None:
+        for n, v in res["throughput_steps_per_s"].items():
+            typer.echo(f"batched N = {n}: {v:.3g} run-steps/s, peak {res['peak_memory_mb'][n]:.1f} MB")
+        typer.echo(f"1e5-run campaign: {res['campaign_1e5_s']:.1f} s; Table I (100 runs x 2 sets): "
+                   f"{res['table1_s']:.2f} s")
 
 
 def main():

@@ -16,16 +16,23 @@ the classical law (19) ``v = -lambda L^+ e`` is the least-squares solution of ``
     minimise   (1/2) |L^ v + lambda e|_W^2 + (eps/2) |v|^2      subject to   A v <= b         (Q1)
 
 i.e. ``(1/2) v^T H v + c^T v`` with ``H = L^T W L + eps I6``, ``c = lambda L^T W e``, where ``W`` is a
-diagonal (or full) weight on the feature errors (default ``I``) and
-``eps = regularisation * trace(L^T W L) / 6`` makes ``H`` positive definite (for rank-deficient
-``L^``, such as the 3-feature sets on 6 DOF, the limit ``eps -> 0`` of (Q1) is the minimum-norm
-solution ``-lambda L^+ e``, so (Q1) extends (19) rather than changes it).
+diagonal (or full, positive semi-definite) weight on the feature errors (default ``I``) and
+``eps = regularisation * sigma_r^2`` (``sigma_r`` the smallest non-zero singular value of
+``W^1/2 L^``) makes ``H`` positive definite while biasing the task by at most ``regularisation``
+(relative). For a rank-deficient ``L^`` (the 3-feature sets on 6 DOF) the limit ``eps -> 0`` of (Q1)
+is the minimum-norm solution ``-lambda L^+ e``: (Q1) extends (19) rather than changes it.
+
+Numerics: with ``W^1/2 L^ = U Sigma V^T`` and ``D = Sigma^T Sigma + eps I``, the solver sees the
+variables ``x = D^1/2 V^T v``, in which the Hessian is the identity (``v = V D^-1/2 x``; rows
+re-normalised); this makes the solution accurate even when ``L^`` mixes 1/R-scaled translations with
+unit rotations or has a null space.
 
 Unconstrained step: the classical twist ``v0 = -lambda (W^1/2 L^)^+ W^1/2 e`` (``= -lambda L^+ e`` for
 ``W = I``; or the twist the caller passes as ``v_classical``) is computed first; when it satisfies every
 constraint (to ``tol``) it is returned unchanged with status ``"unconstrained"``: away from the
 constraints the QP law *is* the classical law, bit for bit. Otherwise (Q1) is solved with
-``qpsolvers`` (default solver ``proxqp`` of the ``proxsuite`` package), status ``"constrained"``.
+``qpsolvers`` (default solver: ``proxqp`` from the BSD-licensed ``proxsuite``, else ``quadprog``);
+status ``"constrained"`` (or ``"unconstrained"`` if no row ends up active).
 
 Infeasible constraints (e.g. a mark already inside its angular margin that cannot be brought back in
 one step within the twist bounds): every constraint is either *hard* (twist bounds and joint limits,
@@ -35,11 +42,13 @@ solution, the elastic problem
     minimise   (1/2) v^T H v + c^T v + (rho/2) |t|^2   s.t.  A_soft v - t <= b_soft,  t >= 0,
                A_hard v <= b_hard                                                         (Q2)
 
-is solved (``rho = relax_penalty * max(diag H)``): it is always feasible (``v = 0``), and its twist
-(approximately) minimises the squared violations of the soft rows -- rows scaled to unit norm, so that
-``t_i`` is the Euclidean distance, in twist space, from ``v`` to the half-space of row ``i`` -- and
-then the task. Status ``"relaxed"``. If the solver fails even then, the zero twist is returned with
-status ``"failed"`` (it satisfies every hard row and every soft row that holds now).
+is solved (``rho = relax_penalty`` in the variables ``x`` above, where the task Hessian is ``I``): it
+is always feasible (``v = 0``), and its twist (approximately) minimises the squared violations of the
+soft rows -- rows scaled to unit norm, so that ``t_i`` is the Euclidean distance, in twist space, from
+``v`` to the half-space of row ``i`` -- and then the task. Status ``"relaxed"``. It may be abrupt (it
+goes as far towards the soft rows as the hard rows allow): ``gamma < 1`` below makes recovery gradual.
+If the solver fails even then, the zero twist is returned with status ``"failed"`` (it satisfies every
+hard row and every soft row that holds now).
 
 First-order constraints
 -----------------------
@@ -80,8 +89,8 @@ damper). Motion of scene points seen from the moving camera (SPEC 1): a fixed po
     (and the same with ``Oy`` for ``y``; it needs ``Oz > R``, the tangent cone in front of the camera),
     the same box as ``gx +- 2 sqrt(n20)`` from the moments; ``X*`` is the foot of the perpendicular from
     ``O`` to that plane. Other cameras: ``X*`` is the extreme of ``n_contour`` sampled tangent points
-    ``K_O ms_j`` (eq 6, ``K_O = sqrt(|O|^2 - R^2)``); the value error is ``O((pi/n_contour)^2)`` of the
-    image radius. The paracatadioptric dead zone and ``msz + xi > 0`` are not constrained.
+    ``K_O ms_j`` (eq 6, ``K_O = sqrt(|O|^2 - R^2)``), refined by a parabola through the extreme sample
+    and its neighbours (error ~1e-8 of the image size for 64 samples). The paracatadioptric dead zone and ``msz + xi > 0`` are not constrained.
 
 (c) Each mark ``P`` on the visible dome hat with an angular margin (:func:`mark_visibility_constraints`).
     With the outward normal ``n = (P - O)/R`` and the direction to the camera ``-P/|P|``,
@@ -618,7 +627,8 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     nx = np.linalg.norm(Ax, axis=1)
     nx = np.where(nx > 0, nx, 1.0)
     Ax, bx = Ax / nx[:, None], b / nx
-    x, msg = _solve(np.eye(6), cx, Ax, bx, solver, tol)
+    # rows tightened by tol, so that an iterative solver's tolerance does not leave A v > b
+    x, msg = _solve(np.eye(6), cx, Ax, bx - tol, solver, tol)
     if x is not None:
         worst = float(np.max(Ax @ x - bx)) if len(b) else 0.0      # in the solver's variables
         if worst <= 10 * tol * max(1.0, np.abs(bx).max(initial=0.0)):
@@ -635,7 +645,7 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     G2[:len(b), :6] = Ax
     G2[np.nonzero(soft)[0], 6 + np.arange(ms)] = -1.0 / nx[soft]
     G2[len(b):, 6:] = -np.eye(ms)
-    h2 = np.concatenate([bx, np.zeros(ms)])
+    h2 = np.concatenate([bx - tol, np.zeros(ms)])
     z, msg2 = _solve(P2, c2, G2, h2, solver, tol)
     if z is not None:
         return finish(Tm @ z[:6], "relaxed", message=f"{msg}; elastic: {msg2}", slack=z[6:])

@@ -53,8 +53,9 @@ class CameraTables:
 
     Attributes
     ----------
-    rays : ndarray, shape (H, W, 3), float32
-        Unit ray (camera frame) of every pixel centre, ``camera.lift``.
+    rays_t : ndarray, shape (3, H, W), float32
+        Unit ray (camera frame) of every pixel centre, ``camera.lift``, channel first (contiguous
+        rows for vectorised dot products); ``rays`` is the same table as an ``(H, W, 3)`` view.
     valid : ndarray, shape (H, W), bool
         Pixels that image the scene: not in the unified camera's dead zone, not beyond the
         fisheye's largest incidence angle.
@@ -64,12 +65,21 @@ class CameraTables:
     coarse_rays : ndarray, shape (ceil(H/4), ceil(W/4), 3), float32
         Rays at the centres of the 4 x 4 pixel blocks, ``(4 i + 1.5, 4 j + 1.5)`` (for backgrounds
         drawn at a quarter of the resolution and upsampled with ``cv2.resize``).
+    reach : ndarray, shape (H, W), float32
+        Largest angle (rad) between a pixel's centre ray and the rays of its four corners: every
+        ray through the pixel's square is within about this angle of the centre ray.
     """
 
-    rays: np.ndarray
+    rays_t: np.ndarray
     valid: np.ndarray
     edge_distance: np.ndarray
     coarse_rays: np.ndarray
+    reach: np.ndarray
+
+    @property
+    def rays(self):
+        """``(H, W, 3)`` view of :attr:`rays_t`."""
+        return self.rays_t.transpose(1, 2, 0)
 
 
 def tables(camera):
@@ -84,7 +94,14 @@ def tables(camera):
     W, H = int(camera.width), int(camera.height)
     v, u = np.mgrid[0:H, 0:W].astype(float)
     uv = np.stack([u, v], -1)
-    rays = lift_points(camera, uv).astype(np.float32)
+    rays64 = lift_points(camera, uv)
+    rays = np.ascontiguousarray(np.moveaxis(rays64, -1, 0), dtype=np.float32)
+    reach = np.zeros((H, W))
+    for du, dv in ((-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)):
+        c = np.einsum("...i,...i->...", rays64, lift_points(camera, uv + (du, dv)))
+        reach = np.maximum(reach, np.arccos(np.clip(c, -1.0, 1.0)))
+    reach = reach.astype(np.float32)
+    del rays64
     valid = _valid_pixels(camera, uv)
     padded = np.zeros((H + 2, W + 2), np.uint8)
     padded[1:-1, 1:-1] = valid
@@ -95,7 +112,8 @@ def tables(camera):
     valid.setflags(write=False)
     dist.setflags(write=False)
     coarse.setflags(write=False)
-    t = CameraTables(rays, valid, dist, coarse)
+    reach.setflags(write=False)
+    t = CameraTables(rays, valid, dist, coarse, reach)
     _CACHE[key] = t
     if len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -168,15 +186,3 @@ def lift_points(camera, uv):
     rho2 = mx * mx + my * my
     w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)   # inverse of eq (10), SPEC 3
     return np.stack([w * mx, w * my, w - xi], -1)
-
-
-def pixel_scale(camera, uv):
-    """Angular size (rad) of one pixel at ``uv`` ``(..., 2)``: the mean of the angles to the rays one
-    pixel right and one pixel down."""
-    uv = np.asarray(uv, float)
-    d0 = lift_points(camera, uv)
-    du = lift_points(camera, uv + (1.0, 0.0))
-    dv = lift_points(camera, uv + (0.0, 1.0))
-    a = np.linalg.norm(du - d0, axis=-1)
-    b = np.linalg.norm(dv - d0, axis=-1)
-    return 0.5 * (a + b)

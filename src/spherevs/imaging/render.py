@@ -218,36 +218,53 @@ def _scene_balls(cMo, target, opt):
     return balls
 
 
-def _shade(d, ball, light, ambient):
-    """Label ``(n,)`` (0 miss, 1 ball, 2 + i mark i: discs first, then beads) and colour ``(n, C)`` of
-    rays ``d`` ``(n, 3)`` (camera frame) on one ball."""
+def _shade(D, ball, light, ambient):
+    """Rays ``D`` ``(3, n)`` (camera frame) cast on one ball.
+
+    Returns
+    -------
+    label : ndarray (n,) uint8
+        0 miss, 1 ball, ``2 + i`` mark i (the discs first, then the beads).
+    shade : ndarray (n,)
+        Lambert + ambient factor.
+    cos_theta : ndarray (n,)
+        Cosine of the angle between each ray and the centre direction ``O / |O|``.
+    """
     O, R = ball.O, ball.R
-    vecs = [O, light] + [m[0] for m in ball.discs] + [b[0] for b in ball.beads]
-    G = d @ np.stack(vecs, 1).astype(d.dtype)                   # every dot product in one product
-    b = G[:, 0]
+    V = np.stack([O, light] + [m[0] for m in ball.discs] + [b[0] for b in ball.beads])
+    G = V.astype(D.dtype) @ D                                     # every dot product in one product
+    b = G[0]
     disc = b * b - (O @ O - R * R)                               # ray-sphere: t^2 - 2 b t + |O|^2 - R^2 = 0
     hit = (disc >= 0) & (b > 0)
     t = b - np.sqrt(np.maximum(disc, 0))                         # nearest intersection
-    ndotl = (t * G[:, 1] - O @ light) / R                        # Lambert: n = (t d - O) / R
-    shade = ambient + (1 - ambient) * np.maximum(ndotl, 0)
-    label = hit.astype(np.uint8)
-    base = np.broadcast_to(ball.colour, (d.shape[0], ball.colour.size)).copy()
-    for i, (M, cosr, col) in enumerate(ball.discs):
-        inside = hit & ((t * G[:, 2 + i] - O @ M) >= R * R * cosr)   # geodesic angle to the mark < rho / R
-        label[inside] = 2 + i
-        base[inside] = col
+    ndotl = (t * G[1] - O @ light) * (1.0 / R)                   # Lambert: n = (t d - O) / R
+    label = hit.view(np.uint8)
+    for i, (M, cosr, _) in enumerate(ball.discs):
+        inside = hit & ((t * G[2 + i] - O @ M) >= R * R * cosr)   # geodesic angle to the mark < rho / R
+        label = np.where(inside, np.uint8(2 + i), label)
     k0 = 2 + len(ball.discs)
-    for j, (P, rb, col) in enumerate(ball.beads):
-        b3 = G[:, k0 + j]
+    for j, (P, rb, _) in enumerate(ball.beads):
+        b3 = G[k0 + j]
         disc3 = b3 * b3 - (P @ P - rb * rb)
         t3 = b3 - np.sqrt(np.maximum(disc3, 0))
-        front = (disc3 >= 0) & (b3 > 0) & (~hit | (t3 < t))
-        label[front] = k0 + j
-        base[front] = col
-        nl3 = (t3 * G[:, 1] - P @ light) / rb
-        shade = np.where(front, ambient + (1 - ambient) * np.maximum(nl3, 0), shade)
-        hit = hit | front
-    return label, base * shade[:, None].astype(base.dtype)
+        front = (disc3 >= 0) & (b3 > 0) & (~hit | (t3 < t))      # the bead hides the ball
+        label = np.where(front, np.uint8(k0 + j), label)
+        ndotl = np.where(front, (t3 * G[1] - P @ light) * (1.0 / rb), ndotl)
+    shade = ambient + (1 - ambient) * np.maximum(ndotl, 0)
+    return label, shade, b * (1.0 / math.sqrt(O @ O))
+
+
+def _lut(ball):
+    """Colour of each label ``(labels, C)``."""
+    return np.stack([ball.colour * 0, ball.colour] + [m[2] for m in ball.discs] + [b[2] for b in ball.beads])
+
+
+def _silhouette_band(cos_t, C, r, delta):
+    """Rays whose pixel square the silhouette of the sphere (C, r) (a cone of half-angle alpha) may
+    cross: ``cos(alpha + delta) <= cos_theta <= cos(alpha - delta)``, with bounds that only widen it."""
+    sa = r / math.sqrt(C @ C)
+    ca = math.sqrt(max(0.0, 1 - sa * sa))
+    return (cos_t >= ca - sa * delta - 0.5 * delta * delta) & (cos_t <= ca + sa * delta)
 
 
 def _sphere_bbox(camera, C, r, pad=2):
@@ -267,11 +284,11 @@ def _sphere_bbox(camera, C, r, pad=2):
 
 
 def _contour_box(camera, C, r, pad, W, H):
-    pts = camera.project(contour_on_sphere(C, r, 128))
+    pts = camera.project(contour_on_sphere(C, r, 64))
     if not np.all(np.isfinite(pts)):
         return "full"
     size = float(np.max(pts.max(0) - pts.min(0)))
-    p = pad + 0.002 * size                                        # chord sagitta of the 128-gon
+    p = pad + 0.0025 * size                                       # chord sagitta of the 64-gon
     x0 = max(0, int(math.floor(pts[:, 0].min() - p)))
     y0 = max(0, int(math.floor(pts[:, 1].min() - p)))
     x1 = min(W, int(math.ceil(pts[:, 0].max() + p)) + 1)
@@ -301,29 +318,40 @@ def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
         box = (0, 0, int(camera.width), int(camera.height))
     x0, y0, x1, y1 = box
     h, w = y1 - y0, x1 - x0
-    d = tab.rays[y0:y1, x0:x1].reshape(-1, 3)
-    label, col = _shade(d, ball, light.astype(np.float32), ambient)
-    label = label.reshape(h, w)
-    label[~tab.valid[y0:y1, x0:x1]] = 0
+    D = tab.rays_t[:, y0:y1, x0:x1].reshape(3, -1)
+    label, shade, cos_t = _shade(D, ball, light.astype(np.float32), ambient)
+    valid = tab.valid[y0:y1, x0:x1].ravel()
+    label = np.where(valid, label, np.uint8(0))
+    delta = tab.reach[y0:y1, x0:x1].ravel() * np.float32(1.05)
+    edge = _silhouette_band(cos_t, ball.O, ball.R, delta)
+    for P, rb, _ in ball.beads:
+        cos_b = (P.astype(np.float32) / np.float32(np.linalg.norm(P))) @ D
+        edge |= _silhouette_band(cos_b, P, rb, delta)
+    edge = edge.reshape(h, w)
+    lab2 = np.maximum(label, np.uint8(1)).reshape(h, w)            # misses as ball: mark borders only
     k = np.ones((3, 3), np.uint8)
-    edge = cv2.dilate(label, k) != cv2.erode(label, k)       # a pixel whose square an edge may cross
-    sub = img[y0:y1, x0:x1]
+    edge |= cv2.dilate(lab2, k) != cv2.erode(lab2, k)
+    edge &= valid.reshape(h, w)
+    label = label.reshape(h, w)
     inner = (label > 0) & ~edge
-    sub[inner] = col.reshape(h, w, -1)[inner]
+    lut = _lut(ball).astype(np.float32)
+    sub = img[y0:y1, x0:x1]
+    shade = shade.reshape(h, w)
+    for c in range(sub.shape[2]):
+        np.copyto(sub[..., c], np.take(lut[:, c], label) * shade, where=inner)
     ey, ex = np.nonzero(edge)
     if ey.size == 0:
         return
     S = offsets.shape[0]
-    uv = np.empty((ey.size, S, 2))
-    uv[..., 0] = (ex + x0)[:, None] + offsets[:, 0]
-    uv[..., 1] = (ey + y0)[:, None] + offsets[:, 1]
-    ds = lift_points(camera, uv.reshape(-1, 2))                # exact sub-pixel rays
-    lab_s, col_s = _shade(ds, ball, light, ambient)
-    behind = sub[ey, ex]                                       # what is already there (background)
-    col_s = col_s.reshape(ey.size, S, -1)
-    miss = (lab_s == 0).reshape(ey.size, S)
-    col_s[miss] = np.repeat(behind[:, None, :], S, 1)[miss]
-    sub[ey, ex] = col_s.mean(1)
+    u = ((ex + x0)[:, None] + offsets[:, 0]).ravel()
+    v = ((ey + y0)[:, None] + offsets[:, 1]).ravel()
+    Ds = lift_points(camera, np.stack([u, v], -1)).T                # exact sub-pixel rays (3, n S)
+    lab_s, shade_s, _ = _shade(np.ascontiguousarray(Ds), ball, light, ambient)
+    cover = (lab_s > 0).reshape(ey.size, S).mean(1)
+    behind = sub[ey, ex]                                         # what is already there (background)
+    for c in range(sub.shape[2]):
+        col = (np.take(lut[:, c], lab_s) * shade_s).reshape(ey.size, S).mean(1)
+        sub[ey, ex, c] = col + (1 - cover) * behind[:, c]
 
 
 # --------------------------------------------------------------------------------------------------
