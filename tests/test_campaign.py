@@ -179,3 +179,14 @@ def test_summary_mode_equals_trace_mode():
     C = inv_pose(a.cMo)[:, 1, :3, 3]
     rows = a.valid[:, 1]
     assert a.path_length[1] == pytest.approx(np.linalg.norm(np.diff(C[rows], axis=0), axis=1).sum(), rel=1e-12)
+
+
+def test_summary_mode_runs_in_chunks():
+    sc = scenario_from_dict(scenario_dict(iterations=60, stop_relative=1e-2))
+    rng = np.random.default_rng(1)
+    starts = make_pose(t=np.stack([rng.uniform(-0.04, 0.04, 10), rng.uniform(-0.04, 0.04, 10),
+                                   rng.uniform(0.3, 0.5, 10)], 1))
+    whole = run_batch(sc, starts, record="summary")
+    parts = run_batch(sc, starts, record="summary", chunk=3)
+    for k in ("status", "iterations", "final_error_norm", "path_length", "final_cMo"):
+        np.testing.assert_array_equal(getattr(whole, k), getattr(parts, k))

@@ -157,7 +157,7 @@ def test_no_active_constraint_equals_classical_law(solver):
     s3 = np.array([1.0, -2.0, 0.5])
     r = R / np.linalg.norm(O)
     Lscc = interaction_scc(np.r_[r, O / np.linalg.norm(O), 0.1, -0.2, 0.05], R, P[0] / R, P[1] / R)
-    for LL, ee in ((L, e), (Ls, s3), (Lscc, np.r_[0.01, 0.05, -0.04, 0.02, 0.1, -0.2, 0.05])):
+    for LL, ee in ((L, e), (Ls, s3), (Lscc, np.r_[0.002, 0.01, -0.01, 0.005, 0.02, -0.03, 0.01])):
         classical = -0.5 * np.linalg.pinv(LL) @ ee
         for check in (True, False):                       # the shortcut, and the solver itself
             for cc in ([], cons):
@@ -203,31 +203,43 @@ def test_sphere_kept_inside_the_image(solver):
     assert np.linalg.norm(sol.v - v_des) < np.linalg.norm(v_des)
 
 
+def _marks_near_limb(O, angle_deg):
+    """P1 facing the camera, P2 at ``angle_deg`` from P1 on the sphere (towards +y in the image)."""
+    d = -O / np.linalg.norm(O)
+    perp = np.cross(d, [1.0, 0.0, 0.0])
+    perp /= np.linalg.norm(perp)
+    a = np.radians(angle_deg)
+    return np.array([O + R * d, O + R * (np.cos(a) * d + np.sin(a) * perp)])
+
+
 @needs_qp
 @solver_param
 def test_mark_kept_on_the_visible_dome(solver):
-    """sn task on a special sphere whose P2 is near the limb; the classical step hides it past the margin."""
+    """sn task on a special sphere whose P2 is near the limb; the classical step turns it past the margin."""
     O, L, _ = _sn_case(1)
-    a = np.radians(75.0)
-    P = O + R * np.array([[0.0, 0.0, -1.0], [0.0, np.sin(a), -np.cos(a)]])
-    margin = np.radians(14.0)
-    # an error whose classical twist translates the camera away from P2's side
-    v_des = np.array([0.0, -0.15, 0.02, 0.0, 0.0, 0.05])
-    e = -L @ v_des / 0.5
+    P = _marks_near_limb(O, 70.0)
+    before = mark_visibility_margin(O, P)
+    assert np.degrees(before[1]) == pytest.approx(17.87, abs=0.01)
+    v_des = np.array([0.0, 0.15, 0.02, 0.05, 0.0, 0.05])    # translating along +y hides P2
+    e = -L @ v_des / 0.5                                    # the sn error whose classical twist is v_des
     classical = -0.5 * np.linalg.solve(L, e)
     np.testing.assert_allclose(classical, v_des, atol=1e-12)
+    after_classical = mark_visibility_margin(moved(O, classical, T), moved(P, classical, T))
+    margin = 0.5 * (before[1] + after_classical[1])          # halfway: the classical step overshoots
+    assert before[1] - after_classical[1] > np.radians(0.5)
     cons = [mark_visibility_constraints(O, P, margin, T, mark_names=["P1", "P2"]),
             image_constraints(CAM, O, R, P, 10.0, T), twist_bound_constraints(0.5, 1.0)]
-    before = mark_visibility_margin(O, P)
-    assert before[1] > margin
-    after_classical = mark_visibility_margin(moved(O, classical, T), moved(P, classical, T))
-    assert after_classical[1] < margin - np.radians(0.5)
     sol = solve_velocity_qp(L, e, 0.5, cons, solver=solver)
     assert sol.status == "constrained" and sol.active == ("mark P2 visibility",)
     assert np.all(cons[0].residual(sol.v) <= 1e-9)
     after = mark_visibility_margin(moved(O, sol.v, T), moved(P, sol.v, T))
     assert after[1] >= margin - 1e-5                    # rad: the second-order term only
-    assert after[1] <= margin + 1e-3
+    assert after[1] <= margin + 1e-4                    # and it does use the room it has
+    # optimal: no worse for the task than the classical twist scaled down to meet the row
+    A, b = cons[0].A[1], cons[0].b[1]
+    scaled = classical * min(1.0, b / (A @ classical))
+    cost = lambda v: np.linalg.norm(L @ v + 0.5 * e)
+    assert cost(sol.v) < cost(scaled)
 
 
 @needs_qp
@@ -263,8 +275,8 @@ def test_joint_limits_mapped_through_the_plant(solver):
 @solver_param
 def test_infeasible_soft_rows_are_relaxed_and_hard_rows_kept(solver):
     O, L, e = _sn_case(2)
-    P = O + R * np.array([[0.0, np.sin(1.35), -np.cos(1.35)]])     # 13 deg from the limb
-    assert np.degrees(mark_visibility_margin(O, P)[0]) == pytest.approx(12.65, abs=0.1)
+    P = _marks_near_limb(O, 75.0)[1:]
+    assert np.degrees(mark_visibility_margin(O, P)[0]) == pytest.approx(12.82, abs=0.01)
     cons = [mark_visibility_constraints(O, P, np.radians(30.0), T),    # needs 17 deg back in one step
             twist_bound_constraints(0.1, 0.5)]
     sol = solve_velocity_qp(L, e, 0.5, cons, solver=solver)

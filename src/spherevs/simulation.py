@@ -128,7 +128,7 @@ class RunParams:
         The controller's intrinsics; its px, py, u0, v0, xi may be ``(N, 1)`` arrays.
     noise_px : ndarray (N,) or None
         Gaussian pixel noise on the contour points and marks, px.
-    seed : int
+    seed : int or list of int
         Seed of the noise.
     """
 
@@ -136,7 +136,7 @@ class RunParams:
     gain: object
     camera_hat: object
     noise_px: np.ndarray | None = None
-    seed: int = 0
+    seed: object = 0
 
     @classmethod
     def of(cls, scenario, n):
@@ -177,10 +177,12 @@ class BatchResult:
     valid: np.ndarray | None = None      # (K+1, N) bool
 
 
-def run_batch(scenario, start_cMo=None, params=None, record="trace"):
+def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_000):
     """Run N closed loops together (the same step functions as one run).
 
-    Finished, lost or diverged runs leave the batch; the others go on.
+    Finished, lost or diverged runs leave the batch; the others go on. In summary mode, more than
+    ``chunk`` runs are advanced ``chunk`` at a time (memory ``O(chunk)``; the noise of chunk j is
+    seeded by ``(seed, j)``).
 
     Parameters
     ----------
@@ -202,6 +204,17 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace"):
     cMo = np.array(scenario.start_cMo if start_cMo is None else start_cMo, float).reshape(-1, 4, 4)
     N, K = cMo.shape[0], c.iterations
     params = RunParams.of(scenario, N) if params is None else params
+    if record == "summary" and N > chunk:
+        parts = []
+        for j, lo in enumerate(range(0, N, chunk)):
+            sl = np.arange(lo, min(N, lo + chunk))
+            p = params.take(sl)
+            p.seed = [params.seed, j]
+            parts.append(run_batch(scenario, cMo[sl], p, "summary", chunk))
+        return BatchResult(*(np.concatenate([getattr(b, f) for b in parts]) if f != "reason"
+                             else sum((b.reason for b in parts), [])
+                             for f in ("status", "reason", "iterations", "final_error_norm",
+                                       "initial_error_norm", "path_length", "final_cMo")))
     noisy = params.noise_px is not None and np.any(params.noise_px > 0)
     rng = np.random.default_rng(params.seed) if noisy else None
     ref, star = goal_view(scenario, params.camera_hat, N)

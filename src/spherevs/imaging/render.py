@@ -234,24 +234,24 @@ def _shade(D, ball, light, ambient):
     V = np.stack([O, light] + [m[0] for m in ball.discs] + [b[0] for b in ball.beads])
     G = V.astype(D.dtype) @ D                                     # every dot product in one product
     b = G[0]
-    disc = b * b - (O @ O - R * R)                               # ray-sphere: t^2 - 2 b t + |O|^2 - R^2 = 0
+    disc = b * b - float(O @ O - R * R)                          # ray-sphere: t^2 - 2 b t + |O|^2 - R^2 = 0
     hit = (disc >= 0) & (b > 0)
     t = b - np.sqrt(np.maximum(disc, 0))                         # nearest intersection
-    ndotl = (t * G[1] - O @ light) * (1.0 / R)                   # Lambert: n = (t d - O) / R
+    ndotl = (t * G[1] - float(O @ light)) * (1.0 / R)            # Lambert: n = (t d - O) / R
     label = hit.view(np.uint8)
     for i, (M, cosr, _) in enumerate(ball.discs):
-        inside = hit & ((t * G[2 + i] - O @ M) >= R * R * cosr)   # geodesic angle to the mark < rho / R
+        inside = hit & ((t * G[2 + i] - float(O @ M)) >= R * R * cosr)   # geodesic angle to the mark < rho / R
         label = np.where(inside, np.uint8(2 + i), label)
     k0 = 2 + len(ball.discs)
     for j, (P, rb, _) in enumerate(ball.beads):
         b3 = G[k0 + j]
-        disc3 = b3 * b3 - (P @ P - rb * rb)
+        disc3 = b3 * b3 - float(P @ P - rb * rb)
         t3 = b3 - np.sqrt(np.maximum(disc3, 0))
         front = (disc3 >= 0) & (b3 > 0) & (~hit | (t3 < t))      # the bead hides the ball
         label = np.where(front, np.uint8(k0 + j), label)
-        ndotl = np.where(front, (t3 * G[1] - P @ light) * (1.0 / rb), ndotl)
+        ndotl = np.where(front, (t3 * G[1] - float(P @ light)) * (1.0 / rb), ndotl)
     shade = ambient + (1 - ambient) * np.maximum(ndotl, 0)
-    return label, shade, b * (1.0 / math.sqrt(O @ O))
+    return label, shade, b * (1.0 / math.sqrt(float(O @ O)))
 
 
 def _lut(ball):
@@ -262,7 +262,7 @@ def _lut(ball):
 def _silhouette_band(cos_t, C, r, delta):
     """Rays whose pixel square the silhouette of the sphere (C, r) (a cone of half-angle alpha) may
     cross: ``cos(alpha + delta) <= cos_theta <= cos(alpha - delta)``, with bounds that only widen it."""
-    sa = r / math.sqrt(C @ C)
+    sa = r / math.sqrt(float(C @ C))
     ca = math.sqrt(max(0.0, 1 - sa * sa))
     return (cos_t >= ca - sa * delta - 0.5 * delta * delta) & (cos_t <= ca + sa * delta)
 
