@@ -1,6 +1,4 @@
 """Constrained QP law: first-order constraint rows (finite differences) and the QP step."""
-import importlib.util
-
 import numpy as np
 import pytest
 
@@ -27,9 +25,10 @@ TWISTS = np.array([[0.1, -0.2, 0.05, 0.3, -0.2, 0.4], [-0.05, 0.02, -0.1, -0.1, 
 
 
 def _solvers():
-    if importlib.util.find_spec("qpsolvers") is None:
+    try:
+        import qpsolvers
+    except ImportError:
         return []
-    import qpsolvers
     return [s for s in ("proxqp", "quadprog") if s in qpsolvers.available_solvers]
 
 
@@ -245,7 +244,7 @@ def test_mark_kept_on_the_visible_dome(solver):
 @needs_qp
 @solver_param
 def test_joint_limits_mapped_through_the_plant(solver):
-    pytest.importorskip("pinocchio")
+    pytest.importorskip("pinocchio", reason="pinocchio (pip install pin) is not installed")
     from spherevs.plants import ArmPlant
     q0 = np.array([0.3, -1.2, 1.4, -1.8, -1.4, 0.5])
     lo, hi = q0 - 0.5, q0 + 0.5
@@ -301,3 +300,9 @@ def test_linear_constraint_validation():
     assert len(c) == 1 and c.names == ("row 0",)
     with pytest.raises(ValueError, match="L must be"):
         qp_velocity(np.zeros((3, 5)), np.zeros(3), 0.5)
+    # the classical shortcut needs no solver; an unknown one is refused, not silently replaced
+    v, status = qp_velocity(np.eye(6), np.ones(6), 0.5, [c], solver="no-such-solver")
+    assert status == "unconstrained"
+    if SOLVERS:
+        with pytest.raises(ValueError, match="not installed"):
+            qp_velocity(np.eye(6), np.ones(6), 0.5, [c], solver="no-such-solver", check_classical=False)

@@ -5,9 +5,17 @@ import pytest
 from spherevs.geometry import exp_se3, exp_so3, inv_pose, make_pose, skew, thetau
 from spherevs.plants import ArmPlant, FreeCamera, PLANT_STATUSES, ur5_urdf_path
 
+
+def _has_pinocchio():
+    try:
+        import pinocchio  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
 # the free camera needs nothing; every arm test needs the optional pinocchio ("pin")
-needs_pin = pytest.mark.skipif(__import__("importlib").util.find_spec("pinocchio") is None,
-                               reason="pinocchio (pip install pin) is not installed")
+needs_pin = pytest.mark.skipif(not _has_pinocchio(), reason="pinocchio (pip install pin) is not installed")
 
 # UR5 standard DH table (d, a, alpha), theta_i = q_i
 DH = [(0.089159, 0.0, np.pi / 2), (0.0, -0.425, 0.0), (0.0, -0.39225, 0.0),
@@ -42,7 +50,8 @@ def log_se3(M):
 
 @pytest.fixture(scope="module")
 def arm():
-    pytest.importorskip("pinocchio")
+    if not _has_pinocchio():
+        pytest.skip("pinocchio (pip install pin) is not installed")
     return ArmPlant.ur5(eMc=EMC, q0=HOME)
 
 

@@ -133,8 +133,9 @@ def _six_dof_case():
     return sc, feature_set_of(sc), ref, star.f, mp, px
 
 
-def throughput(sizes=(1, 100, 10_000, 100_000), steps=20, features="s"):
-    """Run-steps per second and peak memory (MB) of the batched engine for each N (summary mode)."""
+def throughput(sizes=(1, 100, 10_000, 100_000), steps=None, features="s"):
+    """Run-steps per second and peak memory (MB) of the batched engine for each N (summary mode);
+    ``steps`` per run (default: 200 for N <= 100, else 20), no early stop."""
     from .scenario import scenario_from_dict
     from .simulation import run_batch
     from .geometry import make_pose
@@ -143,19 +144,22 @@ def throughput(sizes=(1, 100, 10_000, 100_000), steps=20, features="s"):
          "control": {"features": features, "gain": 0.5, "radius_estimate": 0.02, "iterations": steps},
          "start": {"cMo": [[1, 0, 0, 0.05], [0, 1, 0, -0.03], [0, 0, 1, 0.45], [0, 0, 0, 1]]},
          "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.4], [0, 0, 0, 1]]}}
-    sc = scenario_from_dict(d)
     out = {}
     for N in sizes:
+        d["control"]["iterations"] = steps or (200 if N <= 100 else 20)
+        sc = scenario_from_dict(d)
         rng = np.random.default_rng(0)
         t = np.stack([rng.uniform(-0.05, 0.05, N), rng.uniform(-0.05, 0.05, N), rng.uniform(0.35, 0.6, N)], 1)
         starts = make_pose(t=t)
-        tracemalloc.start()
         t0 = time.perf_counter()
         run_batch(sc, starts, record="summary")
         dt = time.perf_counter() - t0
+        tracemalloc.start()                       # memory in a second run: tracing slows Python down
+        run_batch(sc.replace(control={"iterations": 2}), starts, record="summary")
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
-        out[N] = {"steps_per_s": N * steps / dt, "seconds": dt, "peak_mb": peak / 1e6}
+        out[N] = {"steps_per_s": N * sc.control.iterations / dt, "seconds": dt, "peak_mb": peak / 1e6,
+                  "steps": sc.control.iterations}
     return out
 
 
@@ -235,9 +239,9 @@ def _plot_scaling(tp, out):
     out.mkdir(parents=True, exist_ok=True)
     N = np.array(sorted(tp))
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
-    ax[0].loglog(N, [tp[n]["seconds"] for n in N], "o-")
+    ax[0].loglog(N, [tp[n]["seconds"] / tp[n]["steps"] for n in N], "o-")
     ax[0].set_xlabel("runs N")
-    ax[0].set_ylabel("time of 20 steps (s)")
+    ax[0].set_ylabel("time per step (s)")
     ax[1].loglog(N, [tp[n]["peak_mb"] for n in N], "o-")
     ax[1].set_xlabel("runs N")
     ax[1].set_ylabel("peak memory (MB)")

@@ -90,7 +90,8 @@ damper). Motion of scene points seen from the moving camera (SPEC 1): a fixed po
     the same box as ``gx +- 2 sqrt(n20)`` from the moments; ``X*`` is the foot of the perpendicular from
     ``O`` to that plane. Other cameras: ``X*`` is the extreme of ``n_contour`` sampled tangent points
     ``K_O ms_j`` (eq 6, ``K_O = sqrt(|O|^2 - R^2)``), refined by a parabola through the extreme sample
-    and its neighbours (error ~1e-8 of the image size for 64 samples). The paracatadioptric dead zone and ``msz + xi > 0`` are not constrained.
+    and its neighbours (error ~1e-8 of the image size for 64 samples). The paracatadioptric dead zone
+    and ``msz + xi > 0`` are not constrained.
 
 (c) Each mark ``P`` on the visible dome hat with an angular margin (:func:`mark_visibility_constraints`).
     With the outward normal ``n = (P - O)/R`` and the direction to the camera ``-P/|P|``,
@@ -236,29 +237,32 @@ def point_pixel_interaction(camera, X):
         px per (m/s) and px per (rad/s).
     """
     X = np.asarray(X, float)
+    if not isinstance(camera, FisheyeCamera) and camera.xi == 0.0:                # closed form
+        iz = 1.0 / X[..., 2]
+        x, y = X[..., 0] * iz, X[..., 1] * iz
+        z = np.zeros_like(x)
+        L = np.stack([np.stack([-iz, z, x * iz, x * y, -(1 + x * x), y], -1),
+                      np.stack([z, -iz, y * iz, 1 + y * y, -x * y, -x], -1)], -2)
+        return L * np.array([camera.ax, camera.ay])[:, None]
     motion = np.concatenate([np.broadcast_to(-np.eye(3), X.shape[:-1] + (3, 3)), skew(X)], -1)
     return _projection_jacobian(camera, X) @ motion
 
 
 # -- (b) sphere inside the image ---------------------------------------------------------------------
 def _perspective_tangent_points(O, R):
-    """Tangent points ``X*`` ``(4, 3)`` of the extremes (C2): x_min, x_max, y_min, y_max."""
-    Ox, Oy, Oz = O
+    """Normalised extremes ``(x_min, x_max, y_min, y_max)`` (C2) and their tangent points ``X*`` ``(4, 3)``."""
+    Oz = O[2]
     a = Oz * Oz - R * R
     if not a > 0 or not Oz > 0:
         raise ValueError("image_constraints: the sphere's tangent cone is not in front of the camera "
                          f"(Oz = {Oz:.6g} m <= R = {R:.6g} m): its image is unbounded")
-    pts = []
-    for axis in (0, 1):
-        c = O[axis]
-        D = np.sqrt(c * c + a)
-        for sign in (-1.0, 1.0):
-            x = (c * Oz + sign * R * D) / a                                           # (C2)
-            n = np.zeros(3)
-            n[axis], n[2] = 1.0, -x                                                   # plane X_axis = x Z
-            n /= np.linalg.norm(n)
-            pts.append(O - (n @ O) * n)                                               # foot from O
-    return np.array(pts)
+    c = O[[0, 0, 1, 1]]
+    x = (c * Oz + np.array([-1.0, 1.0, -1.0, 1.0]) * R * np.sqrt(c * c + a)) / a      # (C2)
+    n = np.zeros((4, 3))                                      # unit normals of the planes X_i = x Z
+    n[[0, 1, 2, 3], [0, 0, 1, 1]] = 1.0
+    n[:, 2] = -x
+    n /= np.sqrt(1.0 + x * x)[:, None]
+    return x, O - (n @ O)[:, None] * n                        # feet of the perpendiculars from O
 
 
 def sphere_image_extremes(camera, O, R, n_contour=64):
@@ -284,9 +288,9 @@ def sphere_image_extremes(camera, O, R, n_contour=64):
     O = np.asarray(O, float)
     R = float(R)
     if not isinstance(camera, FisheyeCamera) and camera.xi == 0.0:
-        X = _perspective_tangent_points(O, R)
-        uv = camera.project(X)
-        return np.array([uv[0, 0], uv[1, 0], uv[2, 1], uv[3, 1]]), X
+        x, X = _perspective_tangent_points(O, R)
+        return np.array([camera.u0, camera.u0, camera.v0, camera.v0]) + np.repeat(
+            [camera.ax, camera.ay], 2) * x, X
     d = np.linalg.norm(O)
     if not d > R:
         raise ValueError("image_constraints: the camera is inside the sphere")
@@ -314,16 +318,6 @@ def sphere_image_extremes(camera, O, R, n_contour=64):
     uv = camera.project(X)
     ext = np.array([uv[0, 0], uv[1, 0], uv[2, 1], uv[3, 1]])
     return ext, X
-
-
-def _box_rows(camera, X, values, margin, T, gamma, prefix):
-    """Rows (C1) keeping image coordinates ``values`` (min u, max u, min v, max v) of points ``X`` in the box."""
-    L = point_pixel_interaction(camera, X)                                            # (4, 2, 6)
-    rows = np.stack([-L[0, 0], L[1, 0], -L[2, 1], L[3, 1]]) * T
-    b = gamma * np.array([values[0] - margin, camera.width - margin - values[1],
-                          values[2] - margin, camera.height - margin - values[3]])
-    names = tuple(f"{prefix} {s}" for s in ("u_min", "u_max", "v_min", "v_max"))
-    return rows, b, names
 
 
 def image_constraints(camera, O, R, marks_P=None, margin_px=10.0, T=0.04, gamma=1.0,
@@ -358,23 +352,31 @@ def image_constraints(camera, O, R, marks_P=None, margin_px=10.0, T=0.04, gamma=
     LinearConstraint
         Soft rows, px units: ``4 (sphere) + 4 m`` rows.
     """
-    rows, bs, names = [], [], []
+    # each row bounds one image coordinate of one point: (point X, coordinate 0/1, side -1 min/+1 max)
+    pts, vals, coord, side, names = [], [], [], [], []
     if sphere:
         ext, X = sphere_image_extremes(camera, O, R, n_contour)
-        r, b, n = _box_rows(camera, X, ext, margin_px, T, gamma, "sphere")
-        rows.append(r), bs.append(b), names.extend(n)
+        pts.append(X), vals.append(ext)
+        names += ["sphere u_min", "sphere u_max", "sphere v_min", "sphere v_max"]
     if marks_P is not None:
         P = np.atleast_2d(np.asarray(marks_P, float))
         labels = mark_names or [f"P{i + 1}" for i in range(P.shape[0])]
         uv = camera.project(P)
-        for j in range(P.shape[0]):
-            X = np.repeat(P[j:j + 1], 4, 0)
-            vals = (uv[j, 0], uv[j, 0], uv[j, 1], uv[j, 1])
-            r, b, n = _box_rows(camera, X, vals, margin_px, T, gamma, f"mark {labels[j]}")
-            rows.append(r), bs.append(b), names.extend(n)
-    if not rows:
+        pts.append(np.repeat(P, 4, 0))
+        vals.append(uv[:, [0, 0, 1, 1]].reshape(-1))
+        names += [f"mark {lab} {c}" for lab in labels for c in ("u_min", "u_max", "v_min", "v_max")]
+    if not pts:
         return LinearConstraint(np.zeros((0, 6)), np.zeros(0), ())
-    return LinearConstraint(np.concatenate(rows), np.concatenate(bs), tuple(names))
+    X = np.concatenate(pts)
+    vals = np.concatenate(vals)
+    m = X.shape[0] // 4
+    coord = np.tile([0, 0, 1, 1], m)
+    side = np.tile([-1.0, 1.0, -1.0, 1.0], m)
+    Lp = point_pixel_interaction(camera, X)                                          # (4m, 2, 6)
+    A = T * side[:, None] * Lp[np.arange(4 * m), coord]                              # (C1)
+    size = np.where(coord == 0, camera.width, camera.height)
+    b = gamma * np.where(side < 0, vals - margin_px, size - margin_px - vals)
+    return LinearConstraint(A, b, tuple(names))
 
 
 # -- (c) marks on the visible dome hat ---------------------------------------------------------------
@@ -613,7 +615,11 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     if check_classical and (not len(b) or np.all(A @ v0 - b <= tol)):
         return finish(v0.copy(), "unconstrained")
     if solver is None:
-        raise ImportError("qp_velocity: install qpsolvers with a solver (pip install qpsolvers quadprog)")
+        raise ImportError("qp_velocity: the QP needs qpsolvers and a solver (pip install qpsolvers proxsuite)")
+    import qpsolvers
+    if solver not in qpsolvers.available_solvers:
+        raise ValueError(f"qp_velocity: solver {solver!r} is not installed "
+                         f"(available: {qpsolvers.available_solvers})")
 
     # (Q1) in preconditioned variables x: v = V D^-1/2 x, D = sigma^2 + eps, so that H becomes I:
     # (1/2)|x|^2 + (lambda D^-1/2 Sigma U^T W^1/2 e)^T x, rows A V D^-1/2 (renormalised).

@@ -10,7 +10,7 @@ import numpy as np
 
 __all__ = [
     "unstack", "stack", "skew", "exp_so3", "exp_se3", "thetau", "inv_pose", "make_pose", "check_pose",
-    "apply_twist_to_point",
+    "apply_twist_to_point", "apply_inverse_twist", "exp_parts",
 ]
 
 def unstack(x):
@@ -80,6 +80,22 @@ def exp_so3(p):
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
 
 
+def exp_parts(twist, dt):
+    """``(Rd, td)`` of ``exp_SE3(dt v, dt w)`` with ``[p]x^2 = p p^T - |p|^2 I`` (no matrix products)."""
+    twist = np.asarray(twist, dtype=float) * np.asarray(dt, dtype=float)[..., None]
+    v, p = twist[..., :3], twist[..., 3:]
+    t2 = np.einsum("...i,...i->...", p, p)
+    a, b, c = _so3_coeffs(np.sqrt(t2))
+    K = skew(p)
+    ppT = p[..., :, None] * p[..., None, :]
+    eye = np.eye(3)
+    R = (1 - b * t2)[..., None, None] * eye + a[..., None, None] * K + b[..., None, None] * ppT
+    # V = I + b K + c K^2, applied to v: v + b (p x v) + c (p (p.v) - |p|^2 v)
+    pv = np.einsum("...i,...i->...", p, v)[..., None]
+    td = v + b[..., None] * np.cross(p, v) + c[..., None] * (p * pv - t2[..., None] * v)
+    return R, td
+
+
 def exp_se3(twist, dt=1.0):
     """SE(3) exponential of a twist held constant for ``dt`` seconds (SPEC section 1).
 
@@ -99,19 +115,24 @@ def exp_se3(twist, dt=1.0):
     ndarray, shape (..., 4, 4)
         Homogeneous transform ``c(k) M c(k+1)``.
     """
-    twist = np.asarray(twist, dtype=float) * np.asarray(dt, dtype=float)[..., None]
-    v, p = twist[..., :3], twist[..., 3:]
-    theta = np.linalg.norm(p, axis=-1)
-    a, b, c = _so3_coeffs(theta)
-    K = skew(p)
-    K2 = K @ K
-    eye = np.eye(3)
-    R = eye + a[..., None, None] * K + b[..., None, None] * K2
-    V = eye + b[..., None, None] * K + c[..., None, None] * K2
-    out = np.zeros(twist.shape[:-1] + (4, 4))
+    R, td = exp_parts(twist, dt)
+    out = np.zeros(R.shape[:-2] + (4, 4))
     out[..., :3, :3] = R
-    out[..., :3, 3] = np.einsum("...ij,...j->...i", V, v)
+    out[..., :3, 3] = td
     out[..., 3, 3] = 1.0
+    return out
+
+
+def apply_inverse_twist(M, twist, dt, parts=None):
+    """``exp_SE3(dt twist)^-1 M`` for poses ``M`` ``(..., 4, 4)``: ``[Rd^T R, Rd^T (t - td)]``.
+
+    ``parts``: ``(Rd, td)`` if already computed (see :func:`exp_parts`)."""
+    Rd, td = exp_parts(twist, dt) if parts is None else parts
+    out = np.empty_like(M)
+    RdT = np.swapaxes(Rd, -1, -2)
+    out[..., :3, :3] = RdT @ M[..., :3, :3]
+    out[..., :3, 3] = np.einsum("...ij,...j->...i", RdT, M[..., :3, 3] - td)
+    out[..., 3, :] = (0.0, 0.0, 0.0, 1.0)
     return out
 
 

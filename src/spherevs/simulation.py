@@ -15,7 +15,7 @@ import numpy as np
 
 from .control import AdaptiveGain, control_law
 from .features import get_feature_set
-from .geometry import exp_se3, inv_pose
+from .geometry import apply_inverse_twist, exp_parts, inv_pose
 from .measurement import LOST_REASONS, MARK_REASONS, controller_measurement, image_marks, image_sphere
 from .projection import polygon_moments
 
@@ -103,7 +103,7 @@ def desired_features(scenario):
 def move_camera(cMo, v, T):
     """Target pose after the camera applied twist ``v`` ``(..., 6)`` for ``T`` s:
     ``cMo(k+1) = expSE3(v T)^-1 cMo(k)`` (the same as ``wMc(k+1) = wMc(k) expSE3(v T)``)."""
-    return inv_pose(exp_se3(v, T)) @ cMo
+    return apply_inverse_twist(cMo, v, T)
 
 
 def _take(x, idx):
@@ -291,17 +291,19 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         if not going.any():
             break
         keep = np.nonzero(going)[0]
-        cMo_next = move_camera(cMo[keep], v[keep], c.period)
-        # camera centre (target frame) is -R^T t: accumulate the path length
-        c0 = -np.einsum("...ji,...j->...i", cMo[keep, :3, :3], cMo[keep, :3, 3])
-        c1 = -np.einsum("...ji,...j->...i", cMo_next[:, :3, :3], cMo_next[:, :3, 3])
-        path[idx[keep]] += np.linalg.norm(c1 - c0, axis=-1)
+        if len(keep) < len(idx):
+            cMo, v = cMo[keep], v[keep]
+        parts = exp_parts(v, c.period)
+        cMo_next = apply_inverse_twist(cMo, v, c.period, parts)        # = move_camera(cMo, v, T)
+        # the camera centre c = -R^T t (target frame) moves by R^T td, td the translation of
+        # exp(v T): the path grows by |td|
+        path[idx[keep]] += np.linalg.norm(parts[1], axis=-1)
         if len(keep) < len(idx):
             idx = idx[keep]
             prm = params.take(idx)
             rf, fst, axs = _take(ref, idx), f_star[idx], _take(aux_star, idx)
         cMo = cMo_next
-    reason = [_reason(w, names, c.divergence_factor) for w in why]
+    reason = [_reason(w, names, c.divergence_factor) if w[0] else "" for w in why]
     out = BatchResult(status, reason, iterations, final, e0, path, final_cMo)
     if trace:
         last = k + 1

@@ -68,6 +68,8 @@ class CameraTables:
     reach : ndarray, shape (H, W), float32
         Largest angle (rad) between a pixel's centre ray and the rays of its four corners: every
         ray through the pixel's square is within about this angle of the centre ray.
+    all_valid : bool
+        True when every pixel sees the scene.
     """
 
     rays_t: np.ndarray
@@ -75,6 +77,7 @@ class CameraTables:
     edge_distance: np.ndarray
     coarse_rays: np.ndarray
     reach: np.ndarray
+    all_valid: bool
 
     @property
     def rays(self):
@@ -113,7 +116,7 @@ def tables(camera):
     dist.setflags(write=False)
     coarse.setflags(write=False)
     reach.setflags(write=False)
-    t = CameraTables(rays, valid, dist, coarse, reach)
+    t = CameraTables(rays, valid, dist, coarse, reach, bool(valid.all()))
     _CACHE[key] = t
     if len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
@@ -166,9 +169,19 @@ def lift_points(camera, uv):
     ndarray, shape (..., 3), float64
     """
     uv = np.asarray(uv, float)
+    shape = uv.shape[:-1]
+    r = lift_uv(camera, uv[..., 0].ravel(), uv[..., 1].ravel())
+    return r.T.reshape(shape + (3,))
+
+
+def lift_uv(camera, u, v):
+    """:func:`lift_points` for flat arrays ``u``, ``v`` ``(n,)``; returns ``(3, n)`` float64 (contiguous rows)."""
+    u = np.asarray(u, float)
+    v = np.asarray(v, float)
+    out = np.empty((3,) + u.shape)
     if isinstance(camera, FisheyeCamera):
-        x = (uv[..., 0] - camera.u0) / camera.px
-        y = (uv[..., 1] - camera.v0) / camera.py
+        x = (u - camera.u0) * (1.0 / camera.px)
+        y = (v - camera.v0) * (1.0 / camera.py)
         rr = np.hypot(x, y)
         td, th = _fisheye_inverse_table(camera)
         theta = np.interp(rr, td, th)                       # clamps to theta_max beyond the field
@@ -177,12 +190,21 @@ def lift_points(camera, uv):
         theta = np.clip(theta, 0.0, camera.theta_max)
         with np.errstate(invalid="ignore", divide="ignore"):
             k = np.where(rr > 0, np.sin(theta) / np.where(rr > 0, rr, 1.0), 0.0)
-        return np.stack([k * x, k * y, np.cos(theta)], -1)
+        out[0] = k * x
+        out[1] = k * y
+        out[2] = np.cos(theta)
+        return out
     if camera.distorted:
-        return camera.lift(uv)
+        return np.ascontiguousarray(camera.lift(np.stack([u, v], -1)).T)
     xi = float(camera.xi)
-    mx = (uv[..., 0] - camera.u0) / camera.ax                   # eq (20)
-    my = (uv[..., 1] - camera.v0) / camera.ay
+    mx = (u - float(camera.u0)) * (1.0 / float(camera.ax))        # eq (20)
+    my = (v - float(camera.v0)) * (1.0 / float(camera.ay))
     rho2 = mx * mx + my * my
-    w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)   # inverse of eq (10), SPEC 3
-    return np.stack([w * mx, w * my, w - xi], -1)
+    if xi == 0.0:
+        w = 1.0 / np.sqrt(1.0 + rho2)
+    else:
+        w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)   # inverse of eq (10), SPEC 3
+    np.multiply(w, mx, out=out[0])
+    np.multiply(w, my, out=out[1])
+    np.subtract(w, xi, out=out[2])
+    return out

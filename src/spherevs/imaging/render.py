@@ -37,9 +37,9 @@ import cv2
 import numpy as np
 
 from ..cameras import FisheyeCamera
-from ..projection import contour_on_sphere, min_msz_on_contour
+from ..projection import contour_on_sphere, min_msz_on_contour, pixel_moments
 from ..targets import Sphere
-from .rays import check_camera, lift_points, tables
+from .rays import check_camera, lift_uv, tables
 
 __all__ = ["RenderOptions", "Distractor", "Scene", "render", "truth", "default_mark_radii",
            "BACKGROUNDS", "supersampling_offsets"]
@@ -280,6 +280,12 @@ def _sphere_bbox(camera, C, r, pad=2):
             return "full"
     elif float(min_msz_on_contour(C, r)) + camera.xi <= 1e-6:
         return "full"
+    elif not camera.distorted:                                    # the image is the conic of eq (12)
+        g = pixel_moments(C, r, camera)
+        hu, hv = 2 * math.sqrt(max(g[2], 0.0)), 2 * math.sqrt(max(g[4], 0.0))
+        if not (math.isfinite(hu) and math.isfinite(hv) and math.isfinite(g[0]) and math.isfinite(g[1])):
+            return "full"
+        return _clip_box(g[0] - hu, g[1] - hv, g[0] + hu, g[1] + hv, pad, W, H)
     return _contour_box(camera, C, r, pad, W, H)
 
 
@@ -287,12 +293,16 @@ def _contour_box(camera, C, r, pad, W, H):
     pts = camera.project(contour_on_sphere(C, r, 64))
     if not np.all(np.isfinite(pts)):
         return "full"
-    size = float(np.max(pts.max(0) - pts.min(0)))
-    p = pad + 0.0025 * size                                       # chord sagitta of the 64-gon
-    x0 = max(0, int(math.floor(pts[:, 0].min() - p)))
-    y0 = max(0, int(math.floor(pts[:, 1].min() - p)))
-    x1 = min(W, int(math.ceil(pts[:, 0].max() + p)) + 1)
-    y1 = min(H, int(math.ceil(pts[:, 1].max() + p)) + 1)
+    lo, hi = pts.min(0), pts.max(0)
+    p = pad + 0.0025 * float(np.max(hi - lo))                    # chord sagitta of the 64-gon
+    return _clip_box(lo[0], lo[1], hi[0], hi[1], p, W, H)
+
+
+def _clip_box(u0, v0, u1, v1, pad, W, H):
+    x0 = max(0, int(math.floor(u0 - pad)))
+    y0 = max(0, int(math.floor(v0 - pad)))
+    x1 = min(W, int(math.ceil(u1 + pad)) + 1)
+    y1 = min(H, int(math.ceil(v1 + pad)) + 1)
     if x0 >= x1 or y0 >= y1:
         return None
     return x0, y0, x1, y1
@@ -343,10 +353,10 @@ def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
     if ey.size == 0:
         return
     S = offsets.shape[0]
-    u = ((ex + x0)[:, None] + offsets[:, 0]).ravel()
-    v = ((ey + y0)[:, None] + offsets[:, 1]).ravel()
-    Ds = lift_points(camera, np.stack([u, v], -1)).T                # exact sub-pixel rays (3, n S)
-    lab_s, shade_s, _ = _shade(np.ascontiguousarray(Ds), ball, light, ambient)
+    u = (ex + float(x0))[:, None] + offsets[:, 0]
+    v = (ey + float(y0))[:, None] + offsets[:, 1]
+    Ds = lift_uv(camera, u.ravel(), v.ravel())                    # exact sub-pixel rays (3, n S)
+    lab_s, shade_s, _ = _shade(Ds, ball, light, ambient)
     cover = (lab_s > 0).reshape(ey.size, S).mean(1)
     behind = sub[ey, ex]                                         # what is already there (background)
     for c in range(sub.shape[2]):
@@ -466,7 +476,8 @@ def render(camera, cMo, target, options=None, frame=0):
         noise = np.empty((img.shape[0], img.shape[1] * C), np.float32)
         cv2.randn(noise, 0.0, float(opt.noise_sigma))
         img += noise.reshape(img.shape)
-    img[~tab.valid] = 0.0                                         # the dead zone / outside the lens field
+    if not tab.all_valid:
+        img[~tab.valid] = 0.0                                     # the dead zone / outside the lens field
     out = cv2.add(img.reshape(img.shape[0], -1), 0.0, dtype=cv2.CV_8U)   # round and saturate
     return out.reshape(img.shape) if opt.rgb else out.reshape(img.shape[:2])
 
