@@ -141,7 +141,7 @@ from .projection import _orthonormal_basis
 __all__ = ["LinearConstraint", "QPSolution", "QP_STATUSES", "qp_velocity", "solve_velocity_qp",
            "point_pixel_interaction", "sphere_image_extremes", "image_constraints",
            "mark_visibility_cosine", "mark_visibility_margin", "mark_visibility_constraints",
-           "joint_limit_constraints", "twist_bound_constraints", "stack_constraints"]
+           "joint_limit_constraints", "twist_bound_constraints", "stack_constraints", "default_solver"]
 
 #: statuses of one QP step (see the module docstring)
 QP_STATUSES = ("unconstrained", "constrained", "relaxed", "failed")
