@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "unstack", "stack", "skew", "exp_so3", "exp_se3", "thetau", "inv_pose", "make_pose", "check_pose",
+    "unstack", "stack", "skew", "cross", "norm", "exp_so3", "exp_se3", "thetau", "inv_pose", "make_pose", "check_pose",
     "apply_twist_to_point", "apply_inverse_twist", "exp_parts",
 ]
 
@@ -42,12 +42,28 @@ def skew(a):
     ndarray, shape (..., 3, 3)
     """
     a = np.asarray(a, dtype=float)
-    z = np.zeros_like(a[..., 0])
-    return np.stack([
-        np.stack([z, -a[..., 2], a[..., 1]], -1),
-        np.stack([a[..., 2], z, -a[..., 0]], -1),
-        np.stack([-a[..., 1], a[..., 0], z], -1),
-    ], -2)
+    S = np.zeros(a.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2] = -a[..., 2], a[..., 1]
+    S[..., 1, 0], S[..., 1, 2] = a[..., 2], -a[..., 0]
+    S[..., 2, 0], S[..., 2, 1] = -a[..., 1], a[..., 0]
+    return S
+
+
+def cross(a, b):
+    """``a x b`` for ``(..., 3)`` arrays (``np.cross`` without its axis handling: cheaper in loops)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
+def norm(a, keepdims=False):
+    """Euclidean norm over the last axis (``np.linalg.norm`` without its generality)."""
+    a = np.asarray(a, float)
+    return np.sqrt(np.einsum("...i,...i->...", a, a))[..., None] if keepdims else \
+        np.sqrt(np.einsum("...i,...i->...", a, a))
 
 
 def _so3_coeffs(theta):
@@ -74,7 +90,7 @@ def exp_so3(p):
     ndarray, shape (..., 3, 3)
     """
     p = np.asarray(p, dtype=float)
-    theta = np.linalg.norm(p, axis=-1)
+    theta = norm(p)
     a, b, _ = _so3_coeffs(theta)
     K = skew(p)
     return np.eye(3) + a[..., None, None] * K + b[..., None, None] * (K @ K)
@@ -92,7 +108,7 @@ def exp_parts(twist, dt):
     R = (1 - b * t2)[..., None, None] * eye + a[..., None, None] * K + b[..., None, None] * ppT
     # V = I + b K + c K^2, applied to v: v + b (p x v) + c (p (p.v) - |p|^2 v)
     pv = np.einsum("...i,...i->...", p, v)[..., None]
-    td = v + b[..., None] * np.cross(p, v) + c[..., None] * (p * pv - t2[..., None] * v)
+    td = v + b[..., None] * cross(p, v) + c[..., None] * (p * pv - t2[..., None] * v)
     return R, td
 
 
@@ -154,7 +170,7 @@ def thetau(Rm):
     w = 0.5 * np.stack([Rm[..., 2, 1] - Rm[..., 1, 2],
                         Rm[..., 0, 2] - Rm[..., 2, 0],
                         Rm[..., 1, 0] - Rm[..., 0, 1]], -1)   # sin(theta) u
-    sin_t = np.linalg.norm(w, axis=-1)
+    sin_t = norm(w)
     cos_t = np.clip(0.5 * (tr - 1.0), -1.0, 1.0)
     theta = np.arctan2(sin_t, cos_t)
     # regular and small-angle branch: theta u = theta / sin(theta) * w

@@ -13,6 +13,7 @@ import numpy as np
 
 from .cameras import FisheyeCamera
 from .features import s_from_directions, s_from_moments
+from .geometry import norm
 from .projection import (contour_on_sphere, ellipse_points, min_msz_on_contour, moments_to_normalised,
                          pixel_moments)
 
@@ -69,7 +70,7 @@ def visibility(camera, O, R, mp=None, n=128):
         Pixel moments, if already computed (unified cameras).
     """
     O = np.asarray(O, float)
-    dist = np.linalg.norm(O, axis=-1)
+    dist = norm(O)
     code = np.zeros(O.shape[:-1], dtype=np.int8)
     inside = dist <= R
     safe_O = np.where(inside[..., None], [0.0, 0.0, 1.0 + 2 * R], O)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import stack, unstack
+from .geometry import cross, norm, stack, unstack
 
 __all__ = [
     "contour_on_sphere", "ellipse_coefficients", "moments_from_conic", "normalised_moments",
@@ -20,9 +20,9 @@ __all__ = [
 def _orthonormal_basis(os):
     """Two unit vectors e1, e2 with (e1, e2, os) orthonormal, ``(..., 3)`` each."""
     a = np.where(np.abs(os[..., 0:1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    e1 = np.cross(os, a)
-    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
-    return e1, np.cross(os, e1)
+    e1 = cross(os, a)
+    e1 /= norm(e1, keepdims=True)
+    return e1, cross(os, e1)
 
 
 def contour_on_sphere(O, R, n=64):
@@ -35,7 +35,7 @@ def contour_on_sphere(O, R, n=64):
     ndarray, shape (..., n, 3)
     """
     O = np.asarray(O, float)
-    d = np.linalg.norm(O, axis=-1, keepdims=True)
+    d = norm(O, keepdims=True)
     os = O / d
     r = np.asarray(R, float)[..., None] / d
     e1, e2 = _orthonormal_basis(os)
@@ -53,7 +53,7 @@ def min_msz_on_contour(O, R):
     The image is a bounded ellipse iff this exceeds ``-xi``.
     """
     O = np.asarray(O, float)
-    d = np.linalg.norm(O, axis=-1)
+    d = norm(O)
     beta = np.arccos(np.clip(O[..., 2] / d, -1, 1))
     alpha = np.arcsin(np.clip(np.asarray(R, float) / d, 0, 1))
     return np.cos(np.minimum(beta + alpha, np.pi))

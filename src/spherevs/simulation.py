@@ -15,7 +15,7 @@ import numpy as np
 
 from .control import AdaptiveGain, control_law
 from .features import get_feature_set
-from .geometry import apply_inverse_twist, exp_parts, inv_pose
+from .geometry import apply_inverse_twist, exp_parts, inv_pose, norm
 from .measurement import LOST_REASONS, MARK_REASONS, controller_measurement, image_marks, image_sphere
 from .projection import polygon_moments
 
@@ -261,7 +261,7 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
             aux = None if view.aux is None else tuple(np.where(ok[:, None], a, 1.0) for a in view.aux)
             v, e = control_law(fs, f, fst, prm.radius_estimate, prm.gain, c.interaction,
                                c.max_linear_velocity, c.max_angular_velocity, aux, axs)
-        en = np.linalg.norm(e, axis=-1)
+        en = norm(e)
         if k == 0:
             e0[:] = en
         e0i = e0[idx]
@@ -297,7 +297,7 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         cMo_next = apply_inverse_twist(cMo, v, c.period, parts)        # = move_camera(cMo, v, T)
         # the camera centre c = -R^T t (target frame) moves by R^T td, td the translation of
         # exp(v T): the path grows by |td|
-        path[idx[keep]] += np.linalg.norm(parts[1], axis=-1)
+        path[idx[keep]] += norm(parts[1])
         if len(keep) < len(idx):
             idx = idx[keep]
             prm = params.take(idx)

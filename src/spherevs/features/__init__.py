@@ -17,7 +17,7 @@ from .sphere import (interaction_s, interaction_sp, pinv_s_times, pinv_sp_times,
 from .sixdof import (cowan_chang_V, cRo_from_marks, interaction_scc, interaction_sn, interaction_st,
                      L_omega, mark_depths, points_over_R, zeta_of)
 from .sr import interaction_sr, sr_from_s
-from ..geometry import skew, thetau
+from ..geometry import cross, thetau
 
 __all__ = ["FeatureSet", "get_feature_set", "FEATURE_SETS", "s_from_moments", "s_from_directions",
            "interaction_s", "interaction_sp", "interaction_ellipse", "interaction_sr"]
@@ -214,7 +214,7 @@ class SixDofSn(SixDof):
         # block-triangular Lsn (27): L_omega u_w = e_theta, u_v = -R (e_s - [s]x u_w)   (40)
         uw = np.linalg.solve(L_omega(f[..., 3:]), e[..., 3:, None])[..., 0]
         R = np.asarray(R, float)[..., None]
-        return np.concatenate([-R * (e[..., :3] - np.cross(f[..., :3], uw)), uw], -1)
+        return np.concatenate([-R * (e[..., :3] - cross(f[..., :3], uw)), uw], -1)
 
 
 class SixDofSt(SixDofSn):

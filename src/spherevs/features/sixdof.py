@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import exp_so3, skew, thetau
+from ..geometry import cross, exp_so3, norm, skew, thetau
 
 __all__ = ["mark_depths", "points_over_R", "cRo_from_marks", "cowan_chang_V", "L_omega", "J_l_inv",
            "interaction_sn", "interaction_st", "interaction_scc", "omega_translation"]
@@ -24,7 +24,7 @@ def _dot(a, b):
 
 
 def _unit(a):
-    return a / np.linalg.norm(a, axis=-1, keepdims=True)
+    return a / norm(a, keepdims=True)
 
 
 def mark_depths(s, p):
@@ -48,7 +48,7 @@ def mark_depths(s, p):
     p = np.asarray(p, float)
     if p.ndim == s.ndim + 1:
         s = s[..., None, :]
-    n = np.linalg.norm(s, axis=-1)
+    n = norm(s)
     r = 1.0 / n
     cphi = _dot(s, p) * r
     root = r * r - 1.0 + cphi * cphi                        # r^2 - sin^2(phi)
@@ -89,7 +89,7 @@ def cRo_from_marks(s, p1, p2, kind):
     r3 = s - P1                                                                   # (33)
     a = P2 - P1                                                                   # (36) a12/R or a13/R
     r2 = _unit(a - _dot(a, r3)[..., None] * r3)                                   # (37), T11
-    r1 = np.cross(r2, r3)
+    r1 = cross(r2, r3)
     return np.stack([r1, r2, r3], -1), ok
 
 
@@ -97,7 +97,7 @@ def cowan_chang_V(p1, p2):
     """``V = [v1 v2 v3]`` (columns) of eq (25): ``v1 = p1``, ``v2 = unit(Phi_v1 p2)``, ``v3 = v1 x v2``."""
     v1 = np.asarray(p1, float)
     v2 = _unit(p2 - _dot(v1, p2)[..., None] * v1)
-    return np.stack([v1, v2, np.cross(v1, v2)], -1)
+    return np.stack([v1, v2, cross(v1, v2)], -1)
 
 
 def _sinc_coeff(tu):
@@ -108,7 +108,7 @@ def _sinc_coeff(tu):
     the series threshold).
     """
     tu = np.asarray(tu, float)
-    t = np.linalg.norm(tu, axis=-1)
+    t = norm(tu)
     small = t < 1e-4
     ts = np.where(small, 1.0, t)
     c = np.where(small, 1 / 12 + t * t / 720,
@@ -161,20 +161,20 @@ def omega_translation(P1, P2):
     """
     P1 = np.asarray(P1, float)
     P2 = np.asarray(P2, float)
-    n1 = np.linalg.norm(P1, axis=-1)[..., None, None]
+    n1 = norm(P1)[..., None, None]
     v1 = P1 / n1[..., 0]
     eye = np.eye(3)
     Phi1 = eye - v1[..., :, None] * v1[..., None, :]
     D1 = -Phi1 / n1
     u = P2 - _dot(v1, P2)[..., None] * v1
-    nu = np.linalg.norm(u, axis=-1)[..., None, None]
+    nu = norm(u)[..., None, None]
     v2 = u / nu[..., 0]
     U = (-eye - _dot(v1, P2)[..., None, None] * D1 - v1[..., :, None] * (P2[..., None, :] @ D1)
          + v1[..., :, None] * v1[..., None, :])
     D2 = (eye - v2[..., :, None] * v2[..., None, :]) @ U / nu
     S1, S2 = skew(v1), skew(v2)
     D3 = -S2 @ D1 + S1 @ D2
-    return 0.5 * (S1 @ D1 + S2 @ D2 + skew(np.cross(v1, v2)) @ D3)
+    return 0.5 * (S1 @ D1 + S2 @ D2 + skew(cross(v1, v2)) @ D3)
 
 
 def interaction_scc(scc, R, P1, P2):
