@@ -677,16 +677,17 @@ def qp_velocity(L, e, gain, constraints=(), weights=None, regularisation=1e-10, 
     weights : array_like, shape (n,) or (n, n), optional
         ``W`` of (Q1) (default identity).
     regularisation : float
-        ``eps / (trace(L^T W L) / 6)`` of (Q1).
+        ``eps / sigma_r^2`` of (Q1) (``sigma_r`` the smallest non-zero singular value of ``W^1/2 L^``).
     v_classical : array_like, shape (6,), optional
         Candidate twist returned as is when it satisfies every row (default ``-lambda L^+ e``);
         pass the classical law's output to keep its exact twist away from the constraints.
-    solver : str
-        A ``qpsolvers`` solver name (default ``"proxqp"``, package ``proxsuite``).
+    solver : str, optional
+        A ``qpsolvers`` solver name (default :func:`default_solver`: ``"proxqp"`` if ``proxsuite`` is
+        installed, else ``"quadprog"``). Only needed when the classical twist is infeasible.
     tol : float
         Feasibility tolerance on the unit-normalised rows (twist units), and the solver's ``eps_abs``.
     relax_penalty : float
-        ``rho / max(diag H)`` of the elastic problem (Q2).
+        ``rho`` of the elastic problem (Q2), relative to the (unit) task Hessian of the solver's variables.
     check_classical : bool
         Return the classical twist when it is feasible (default); False always solves (Q1).
 
@@ -697,6 +698,22 @@ def qp_velocity(L, e, gain, constraints=(), weights=None, regularisation=1e-10, 
     status : str
         ``"unconstrained"`` (classical twist, feasible), ``"constrained"`` (QP solved, A v <= b),
         ``"relaxed"`` (infeasible soft rows, elastic solution (Q2)) or ``"failed"`` (zero twist).
+
+    Raises
+    ------
+    ValueError
+        Bad shapes or weights, or a solver that is not installed.
+    ImportError
+        The QP must be solved but qpsolvers (or any solver) is missing.
+
+    Examples
+    --------
+    >>> from spherevs.features.sixdof import interaction_sn
+    >>> L = interaction_sn(np.array([2.0, 1.0, 20.0, 0.1, 0.0, 0.0]), 0.02)
+    >>> v, status = qp_velocity(L, np.array([0.1, 0, 0, 0, 0, 0]), 0.5,
+    ...                         [twist_bound_constraints(0.5, 1.0)])
+    >>> status
+    'unconstrained'
     """
     sol = solve_velocity_qp(L, e, gain, constraints, weights, regularisation, v_classical, solver,
                             tol, relax_penalty=relax_penalty, check_classical=check_classical)

@@ -36,7 +36,8 @@ Rule of :meth:`ArmPlant.joint_velocities` (exactly this, in this order):
    ``alpha = 0``: the arm stops.
 3. Status: ``"singular"`` if ``sigma_min(J) < singular_threshold`` (default 1e-2: for the UR5
    ``sigma_min ~ 0.27 |q5|`` near the wrist singularity, so ``|q5| < ~2 deg``) or ``q_dot_raw`` is
-   not finite (which gives ``q_dot = 0``); else ``"joint_limit"`` if ``alpha < 1 - limit_tolerance``; else ``"ok"``.
+   not finite (then ``q_dot = 0``; otherwise ``q_dot`` is still that of step 2); else
+   ``"joint_limit"`` if ``alpha < 1 - limit_tolerance``; else ``"ok"``.
    ``sigma_min`` is the ``min(6, n)``-th singular value of the ``6 x n`` Jacobian; its unit mixes
    m/rad (translation rows) and rad/rad (rotation rows), as the twist does. ``"ok"`` means the
    camera moves with the commanded twist (exactly to first order for ``pinv`` and a full-rank ``J``;
