@@ -133,6 +133,33 @@ def _six_dof_case():
     return sc, feature_set_of(sc), ref, star.f, mp, px
 
 
+def qp_step_us(number=300):
+    """Time (us) of one QP-law step (6 DOF, sn, special sphere: constraints built from the image and
+    solved; unconstrained and constrained cases) next to the classical law's step on the same view."""
+    try:
+        import qpsolvers  # noqa: F401
+    except ImportError:
+        return None
+    from .simulation import RunParams, _qp_step, observe, view_of
+    sc, fs, ref, f_star, mp, px = _six_dof_case()
+    cMo = np.array(sc.start_cMo)
+    from .geometry import exp_so3
+    cMo[:3, :3] = exp_so3([0.1, -0.2, 0.3])
+    img = observe(sc, cMo[None], True)
+    prm = RunParams.of(sc, 1)
+    ref1 = ref[None]
+    view = view_of(sc, img, prm.camera_hat, ref1)
+    fst = np.broadcast_to(f_star, (1, fs.size))
+    v, e = control_law(fs, view.f, fst, prm.radius_estimate, prm.gain)
+    out = {"classical": _best_us(lambda: control_law(fs, view.f, fst, prm.radius_estimate, prm.gain), number=number)}
+    out["qp_unconstrained"] = _best_us(lambda: _qp_step(sc, fs, view, 0, view.f, fst, e, v[0], prm, None, None, None),
+                                       number=number)
+    tight = sc.replace(control={"margin_px": 300.0})      # every image row active: the QP is solved
+    out["qp_constrained"] = _best_us(lambda: _qp_step(tight, fs, view, 0, view.f, fst, e, v[0], prm, None, None,
+                                                      None), number=max(50, number // 3))
+    return out
+
+
 def throughput(sizes=(1, 100, 10_000, 100_000), steps=None, features="s"):
     """Run-steps per second and peak memory (MB) of the batched engine for each N (summary mode);
     ``steps`` per run (default: 200 for N <= 100, else 20), no early stop."""
@@ -216,7 +243,8 @@ def bench(quick=False, out_dir=None):
            "baseline_us": {"numpy": {
                "3dof": _best_us(lambda: numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5), number=number),
                "6dof": _best_us(lambda: numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), number=number)},
-               "visp": None if quick else visp_baseline()}}
+               "visp": None if quick else visp_baseline()},
+           "qp_step_us": qp_step_us(50 if quick else 300)}
     sizes = (1, 100, 10_000, 100_000)
     if quick:
         res["throughput_steps_per_s"] = {str(n): None for n in sizes}

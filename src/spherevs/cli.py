@@ -72,7 +72,7 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
                                          help="Local Dask cluster of N worker processes (127.0.0.1)."),
              runs: int = typer.Option(None, "--runs", min=1, help="table1: number of random starts (100)."),
              seed: int = typer.Option(None, "--seed", help="table1: random seed (0)."),
-             law: str = typer.Option("classical", "--law", help="table1: control law (classical)."),
+             law: str = typer.Option("classical", "--law", help="table1: control law, classical (19) or qp."),
              setting: list[str] = typer.Option([], "--set", help="table1: override a parameter, KEY=VALUE "
                                                "(e.g. cap_half_angle_deg=45).")):
     """Run a campaign of closed loops, chunk by chunk (resumable, optionally on a Dask cluster)."""
@@ -84,10 +84,11 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
         if name == "table1":
             import dataclasses
             from .experiments.table1 import Table1Config, run_table1
-            if law != "classical":
-                _fail(f"--law: unknown law {law!r} (expected 'classical')")
-            fields = {f.name: f.type for f in dataclasses.fields(Table1Config)}
+            if law not in ("classical", "qp"):
+                _fail(f"--law: unknown law {law!r} (expected 'classical' or 'qp')")
+            fields = {f.name: f.type for f in dataclasses.fields(Table1Config) if f.name != "law"}
             kw = {k: v for k, v in (("runs", runs), ("seed", seed)) if v is not None}
+            kw["law"] = law
             for item in setting:
                 key, _, val = item.partition("=")
                 if key not in fields or key in ("runs", "seed"):
@@ -154,6 +155,10 @@ def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
         if vi:
             line += f"; ViSP {vi[k]:.2f} us (x{st[k] / vi[k]:.2f})"
         typer.echo(line)
+    if res.get("qp_step_us"):
+        q = res["qp_step_us"]
+        typer.echo(f"6dof QP law step: {q['qp_unconstrained']:.1f} us (no constraint active), "
+                   f"{q['qp_constrained']:.1f} us (QP solved); classical law step {q['classical']:.1f} us")
     if res["throughput_steps_per_s"]["1"] is not None:
         for n, v in res["throughput_steps_per_s"].items():
             typer.echo(f"batched N = {n}: {v:.3g} run-steps/s, peak {res['peak_memory_mb'][n]:.1f} MB")

@@ -59,6 +59,12 @@ class ControlConfig:
         A run whose ``|e|`` exceeds this multiple of ``|e_0|`` ends as ``diverged``.
     n_contour : int
         Contour points sampled for the contour route and the noisy measurement.
+    law : {"classical", "qp"}
+        The law (19), or the constrained QP law of ``spherevs.control_qp`` (visibility of the sphere
+        and the marks, twist bounds, the arm's joint limits).
+    margin_px, mark_margin_deg, qp_gamma : float
+        QP law: image margin (px), angular margin of the marks below the limb (deg), and the
+        fraction of the distance to a bound that one step may close.
     """
 
     features: str = "s"
@@ -76,6 +82,10 @@ class ControlConfig:
     route: str = "moments"
     divergence_factor: float = 1e3
     n_contour: int = 64
+    law: str = "classical"
+    margin_px: float = 10.0
+    mark_margin_deg: float = 5.0
+    qp_gamma: float = 1.0
 
     @property
     def gain_law(self):
@@ -92,6 +102,12 @@ class Scenario:
     start_cMo: np.ndarray
     goal_cMo: np.ndarray
     calibration_error: dict = field(default_factory=dict)
+    plant_config: dict = field(default_factory=lambda: {"kind": "free"})
+
+    @property
+    def plant(self):
+        """The plant: None for the free-flying camera, else an ``spherevs.plants.ArmPlant``."""
+        return make_plant(self.plant_config)
 
     @property
     def camera_hat(self):
@@ -133,12 +149,13 @@ def control_from_config(cfg, radius, target_kind="sphere"):
             raise ScenarioError(str(exc)) from None
         out["features"] = cfg["features"]
     for key, choices in (("interaction", INTERACTION_MODES), ("h2", ("paper", "lambda_min")),
-                         ("route", ROUTES)):
+                         ("route", ROUTES), ("law", ("classical", "qp"))):
         if key in cfg:
             if cfg[key] not in choices:
                 raise ScenarioError(f"control.{key}: expected one of {list(choices)}, got {cfg[key]!r}")
             out[key] = cfg[key]
-    for key in ("gain", "radius_estimate", "period", "divergence_factor"):
+    for key in ("gain", "radius_estimate", "period", "divergence_factor", "margin_px", "mark_margin_deg",
+                "qp_gamma"):
         if key in cfg:
             out[key] = _number(cfg, key, "control", positive=True)
     out.setdefault("radius_estimate", radius)
@@ -181,6 +198,46 @@ def check_visible(camera, R, cMo, section):
         raise ScenarioError(f"{section}.cMo: {what}")
 
 
+PLANT_KEYS = {"kind", "urdf", "q0", "eMc", "method", "damping", "joint_velocity_limits",
+              "joint_position_limits", "singular_threshold", "base_pose"}
+
+
+def plant_from_config(cfg):
+    """Validated ``[plant]`` table (a dict); the arm itself is built by :func:`make_plant`."""
+    cfg = dict(cfg or {"kind": "free"})
+    kind = cfg.get("kind", "free")
+    if kind not in ("free", "arm"):
+        raise ScenarioError(f"plant.kind: expected 'free' or 'arm', got {kind!r}")
+    unknown = sorted(set(cfg) - PLANT_KEYS)
+    if unknown:
+        raise ScenarioError(f"plant.{unknown[0]}: unknown key")
+    cfg["kind"] = kind
+    if kind == "arm":
+        make_plant(cfg)                        # validates (names the field) and checks the extra
+    return cfg
+
+
+def make_plant(cfg):
+    if cfg.get("kind", "free") == "free":
+        return None
+    try:
+        from .plants import ArmPlant, ur5_urdf_path
+    except ImportError:
+        raise ScenarioError("plant.kind: 'arm' needs the optional extra: pip install 'spherevs[robot]'") from None
+    urdf = cfg.get("urdf", "ur5")
+    kw = {k: cfg[k] for k in ("q0", "eMc", "method", "damping", "joint_velocity_limits",
+                              "singular_threshold", "base_pose") if k in cfg}
+    if "joint_position_limits" in cfg:
+        kw["joint_position_limits"] = tuple(cfg["joint_position_limits"])
+    try:
+        return ArmPlant(ur5_urdf_path() if urdf == "ur5" else urdf, **kw)
+    except ImportError:
+        raise ScenarioError("plant.kind: 'arm' needs the optional extra: pip install 'spherevs[robot]'") from None
+    except (ValueError, OSError, RuntimeError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ScenarioError(msg if msg.startswith("plant.") else f"plant.urdf: {msg}") from None
+
+
 def check_marks(scen, cMo, section):
     """Raise naming ``section.cMo`` when a mark is not visible or its eq-32 root is invalid."""
     from .features import get_feature_set
@@ -221,7 +278,13 @@ def scenario_from_dict(d):
         if k not in allowed:
             raise ScenarioError(f"calibration_error.{k}: unknown key for model {camera.model!r}")
         ce[k] = _number(ce, k, "calibration_error")
-    scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce)
+    plant = plant_from_config(d.get("plant"))
+    if control.law == "qp":
+        try:
+            import qpsolvers  # noqa: F401
+        except ImportError:
+            raise ScenarioError("control.law: 'qp' needs the optional extra: pip install 'spherevs[qp]'") from None
+    scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce, plant)
     hat = scen.camera_hat
     for f in ("px", "py"):
         if getattr(hat, f) <= 0:

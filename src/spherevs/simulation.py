@@ -22,8 +22,8 @@ from .projection import polygon_moments
 __all__ = ["STATUSES", "desired_features", "observe", "move_camera", "run_batch", "Simulation",
            "RunResult"]
 
-STATUSES = ("running", "converged", "max_iterations", "target_lost", "diverged")
-RUNNING, CONVERGED, MAX_ITERATIONS, TARGET_LOST, DIVERGED = range(5)
+STATUSES = ("running", "converged", "max_iterations", "target_lost", "diverged", "joint_limit", "singular")
+RUNNING, CONVERGED, MAX_ITERATIONS, TARGET_LOST, DIVERGED, JOINT_LIMIT, SINGULAR = range(7)
 
 
 def feature_set_of(scenario):
@@ -64,6 +64,8 @@ class ControllerView:
     f: np.ndarray
     aux: object
     bad_mark: np.ndarray      # (...,) index of a mark with an invalid eq-32 root, or -1
+    s: np.ndarray = None      # (..., 3) the controller's s
+    marks: np.ndarray = None  # (..., m, 3) marks lifted with the controller's intrinsics
 
 
 def view_of(scenario, image, camera_hat, ref):
@@ -73,7 +75,7 @@ def view_of(scenario, image, camera_hat, ref):
     s, mn = controller_measurement(image, camera_hat, c.route, c.h2)
     marks = camera_hat.lift(image.marks) if fs.needs_marks else None
     bad = fs.marks_valid(s, marks) if fs.needs_marks else np.full(np.shape(s)[:-1], -1)
-    return ControllerView(fs.value(s, mn, marks, ref), fs.aux(s, marks), bad)
+    return ControllerView(fs.value(s, mn, marks, ref), fs.aux(s, marks), bad, s, marks)
 
 
 def goal_view(scenario, camera_hat=None, n=None):
@@ -236,7 +238,11 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     final_cMo = cMo.copy()
     idx = np.arange(N)                # the runs still going
     prm, rf, fst, axs = params, ref, f_star, aux_star
-    centre_prev = None
+    arm = scenario.plant
+    if arm is not None:                 # eye-in-hand: the target sits at wMo = wMc(q0) cMo(0)
+        q = np.broadcast_to(arm.q0, (N, arm.n)).copy()
+        wMo = arm.camera_pose(arm.q0) @ cMo
+    qp = c.law == "qp"
     for k in range(K + 1):
         img = observe(scenario, cMo, fs.needs_marks, prm.noise_px if noisy else None, rng)
         with np.errstate(all="ignore"):
@@ -280,6 +286,20 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
             status[idx[ok & ~ending]] = MAX_ITERATIONS
             ending |= ok
         going = ok & ~ending
+        if qp:
+            for j in np.nonzero(going)[0]:
+                v[j] = _qp_step(scenario, fs, view, j, f, fst, e, v[j], prm, axs, aux,
+                                None if arm is None else (arm, q[j]))
+        if arm is not None:
+            q_next = q.copy()
+            for j in np.nonzero(going)[0]:
+                q_next[j], st = arm.step(q[j], v[j], c.period)
+                assert np.all(q_next[j] >= arm.lower - 1e-9) and np.all(q_next[j] <= arm.upper + 1e-9), \
+                    "joint limits violated"
+                if st != "ok":                   # the arm cannot follow this twist: the run ends here
+                    status[idx[j]] = JOINT_LIMIT if st == "joint_limit" else SINGULAR
+                    why[idx[j]] = (5, status[idx[j]], k)
+                    going[j] = False
         v = np.where(going[:, None], v, 0.0)
         if trace:
             rows = idx[ok]
@@ -293,11 +313,19 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         keep = np.nonzero(going)[0]
         if len(keep) < len(idx):
             cMo, v = cMo[keep], v[keep]
-        parts = exp_parts(v, c.period)
-        cMo_next = apply_inverse_twist(cMo, v, c.period, parts)        # = move_camera(cMo, v, T)
-        # the camera centre c = -R^T t (target frame) moves by R^T td, td the translation of
-        # exp(v T): the path grows by |td|
-        path[idx[keep]] += norm(parts[1])
+        if arm is None:
+            parts = exp_parts(v, c.period)
+            cMo_next = apply_inverse_twist(cMo, v, c.period, parts)    # = move_camera(cMo, v, T)
+            # the camera centre c = -R^T t (target frame) moves by R^T td, td the translation of
+            # exp(v T): the path grows by |td|
+            path[idx[keep]] += norm(parts[1])
+        else:
+            q, wMo = q_next[keep], wMo[keep]
+            wMc = np.stack([arm.camera_pose(qi) for qi in q])
+            cMo_next = inv_pose(wMc) @ wMo
+            c0 = -np.einsum("...ji,...j->...i", cMo[:, :3, :3], cMo[:, :3, 3])
+            c1 = -np.einsum("...ji,...j->...i", cMo_next[:, :3, :3], cMo_next[:, :3, 3])
+            path[idx[keep]] += norm(c1 - c0)
         if len(keep) < len(idx):
             idx = idx[keep]
             prm = params.take(idx)
@@ -322,7 +350,45 @@ def _reason(w, names, factor):
         return f"mark {names[d]}: invalid eq-32 root (r^2 <= sin^2 phi) at k={k}"
     if kind == 4:
         return f"|e| > {factor:g} |e_0| or not finite at k={k}"
+    if kind == 5:
+        return f"the arm cannot follow the twist ({STATUSES[d]}) at k={k}"
     return ""
+
+
+def _camera_of_run(cam, j):
+    """The run-``j`` camera of a camera whose intrinsics may be per-run ``(N, 1)`` arrays."""
+    per = {f.name: float(np.ravel(getattr(cam, f.name))[j]) for f in dataclasses.fields(cam)
+           if isinstance(getattr(cam, f.name), np.ndarray)}
+    return dataclasses.replace(cam, **per) if per else cam
+
+
+def _qp_step(scenario, fs, view, j, f, fst, e, v_classical, prm, axs, aux, arm_q):
+    """Twist of run ``j`` under the QP law (``spherevs.control_qp``): the classical twist when it
+    keeps every constraint, else the constrained optimum. Constraints use the controller's estimates
+    ``O^ = R^ s`` and ``P^ = R^ (P/R)`` from the image."""
+    from . import control_qp as cq
+    from .features.sixdof import points_over_R
+    c = scenario.control
+    Rh = float(prm.radius_estimate[j])
+    L = fs.interaction_estimate(f[j], fst[j], Rh, c.interaction, _take(aux, j), _take(axs, j))
+    O = Rh * view.s[j]
+    P = marks_surface = None
+    if fs.needs_marks:
+        P1, P2, _ = points_over_R(view.s[j], view.marks[j, 0], view.marks[j, 1], fs.kind)
+        P = Rh * np.stack([P1, P2])
+        marks_surface = P[list(np.nonzero(scenario.target.on_surface)[0])]
+    cam = _camera_of_run(prm.camera_hat, j)
+    cons = [cq.image_constraints(cam, O, Rh, P, margin_px=c.margin_px, T=c.period, gamma=c.qp_gamma,
+                                 mark_names=scenario.target.mark_names or None)]
+    if marks_surface is not None:
+        cons.append(cq.mark_visibility_constraints(O, marks_surface, np.radians(c.mark_margin_deg), c.period,
+                                                   c.qp_gamma))
+    if c.max_linear_velocity is not None or c.max_angular_velocity is not None:
+        cons.append(cq.twist_bound_constraints(c.max_linear_velocity, c.max_angular_velocity))
+    if arm_q is not None:
+        cons.append(cq.joint_limit_constraints(arm_q[0], arm_q[1], c.period))
+    gain = prm.gain if isinstance(prm.gain, AdaptiveGain) else float(prm.gain[j])
+    return cq.qp_velocity(L, e[j], gain, cons, v_classical=v_classical)[0]
 
 
 @dataclass

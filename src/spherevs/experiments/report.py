@@ -7,6 +7,7 @@ import time
 
 from .claims import Claim
 from .paper3dof import claims_paracatadioptric, claims_perspective, claims_stability
+from .beyond import claims_qp
 from .paper6dof import claims_sixdof
 
 __all__ = ["Claim", "reproduce", "CLAIM_GROUPS"]
@@ -16,7 +17,8 @@ CLAIM_GROUPS = [("Section VI-A: perspective camera (Figs 7-10)", claims_perspect
                 ("Sections VI-B and VI-C: paracatadioptric camera (Figs 12-14)", claims_paracatadioptric),
                 ("Section IV: stability analysis", claims_stability),
                 ("Sections V and VI-D: six DOF, CC target and special sphere (Table I, Figs 16-18)",
-                 claims_sixdof)]
+                 claims_sixdof),
+                ("Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
 
 
 def reproduce(out_dir="results", progress=None):

@@ -41,6 +41,8 @@ class Table1Config:
     period: float = 0.04
     iterations: int = 2500
     success_ratio: float = 1e-3
+    radius_ratio: float = 1.0
+    law: str = "classical"
 
     def replace(self, **kw):
         return dataclasses.replace(self, **kw)
@@ -53,8 +55,9 @@ def table1_scenario_dict(cfg, features):
     goal = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, cfg.goal_distance], [0, 0, 0, 1]]
     return {"camera": dict(PERSPECTIVE),
             "target": {"kind": "cc", "radius": R, "marks": [P1, [R / 2, 0.0, -R]]},
-            "control": {"features": features, "gain": cfg.gain, "radius_estimate": R, "interaction": "current",
-                        "period": cfg.period, "iterations": cfg.iterations, "stop_relative": cfg.success_ratio},
+            "control": {"features": features, "gain": cfg.gain, "radius_estimate": cfg.radius_ratio * R,
+                        "interaction": "current", "period": cfg.period, "iterations": cfg.iterations,
+                        "stop_relative": cfg.success_ratio, "law": cfg.law},
             "start": {"cMo": goal}, "goal": {"cMo": goal}}
 
 
@@ -120,9 +123,10 @@ def visible_starts(scenario, cMo):
 
 
 def draw_starts(cfg, scenario=None):
-    """The ``cfg.runs`` start poses ``cMo`` ``(N, 4, 4)`` of the Table I campaign (seeded per chunk)."""
+    """The ``cfg.runs`` start poses ``cMo`` ``(N, 4, 4)`` of the Table I campaign (seeded per chunk;
+    the same for both laws)."""
     from ..campaign import chunk_draws
-    camp = table1_campaign(cfg)
+    camp = table1_campaign(cfg.replace(law="classical"))
     return np.concatenate([chunk_draws(camp, c)[1] for c in range(camp.n_chunks)])
 
 
