@@ -314,8 +314,10 @@ def test_interaction_sp_finite_differences(xi, data):
     cam = unified_camera(xi, **data.draw(camera_params()))
     sp = fs.sp_from_s(measure(O, R, cam)[0])
     dt = 1e-4 * min(1.0, sin_beta) * min(1.0, np.linalg.norm(O))   # theta curvature ~ 1/sin(beta)^2
-    fp, _ = finite_difference(lambda Op: fs.sp_from_s(measure(Op, R, cam)[0]), O, dt=dt)
-    FD = fs.sp_error(fp[:6], fp[6:]).T / (2 * dt)           # theta difference wrapped
+    def central(h):
+        fp, _ = finite_difference(lambda Op: fs.sp_from_s(measure(Op, R, cam)[0]), O, dt=h)
+        return fs.sp_error(fp[:6], fp[6:]).T / (2 * h)       # theta difference wrapped
+    FD = (4 * central(dt) - central(2 * dt)) / 3             # Richardson: O(dt^4) truncation
     assert_jacobian_close(FD, fs.interaction_sp(sp, R))
 
 

@@ -421,7 +421,7 @@ PERSP = PerspectiveCamera(px=800.0, py=800.0, u0=320.0, v0=240.0, width=640, hei
 def test_lost_reasons_table():
     assert LOST_REASONS[0] == ""
     assert LOST_REASONS[1:] == ("camera_inside_sphere", "behind_camera", "outside_image", "dead_zone",
-                                "outside_field")
+                                "outside_field", "no_ball", "ball_clipped", "mark_missing", "ambiguous")
 
 
 @pytest.mark.parametrize("O, code", [

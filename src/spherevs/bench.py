@@ -245,6 +245,11 @@ def bench(quick=False, out_dir=None):
                "6dof": _best_us(lambda: numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), number=number)},
                "visp": None if quick else visp_baseline()},
            "qp_step_us": qp_step_us(50 if quick else 300)}
+    try:
+        from .imaging.bench import bench_imaging
+        res["imaging"] = bench_imaging(quick=quick)
+    except ImportError:
+        res["imaging"] = None
     sizes = (1, 100, 10_000, 100_000)
     if quick:
         res["throughput_steps_per_s"] = {str(n): None for n in sizes}

@@ -33,16 +33,30 @@ def _load(path):
 @app.command()
 def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML file."),
              out: pathlib.Path = typer.Option(None, "--out", help="Output folder (default results/<name>)."),
-             plot: bool = typer.Option(False, "--plot", help="Also write run.png (paper-style panels).")):
+             plot: bool = typer.Option(False, "--plot", help="Also write run.png (paper-style panels)."),
+             images: bool = typer.Option(False, "--images", help="Close the loop through rendered images "
+                                         "(render, measure from pixels, control, move)."),
+             video: pathlib.Path = typer.Option(None, "--video", help="Save the camera view with overlays "
+                                                "(FILE.gif, or .mp4 with imageio-ffmpeg).")):
     """Run one closed loop; write DIR/trace.csv and DIR/summary.json."""
     from .simulation import Simulation
     sc = _load(scenario)
+    if images and sc.images_config is None:
+        sc = sc.replace(images_config={})
+    if video is not None and video.suffix.lower() not in (".gif", ".mp4"):
+        _fail(f"--video: expected a .gif or .mp4 file name, got {video}")
     out = out or pathlib.Path("results") / scenario.stem
     res = Simulation(sc).run()
     res.write(out)
     if plot:
         from .plotting import run_figure
         run_figure(res, sc.camera, scenario.stem, out / "run.png")
+    if video is not None:
+        from .plotting import save_video
+        try:
+            save_video(res, sc if sc.images_config is not None else sc.replace(images_config={}), video)
+        except ValueError as exc:
+            _fail(str(exc))
     s = res.summary()
     typer.echo(f"{s['status']}: {s['iterations']} iterations, final |e| = {s['final_error_norm']:.3e}"
                + (f" ({s['reason']})" if s["reason"] else "") + f"; wrote {out}/trace.csv, summary.json")
@@ -61,6 +75,35 @@ def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
     for c in claims:
         console.print(f"[{'green' if c.holds else 'red'}]{'holds' if c.holds else 'FAILS'}[/] {c.id}")
     typer.echo(f"{held} of {len(claims)} claims hold; wrote {out}/report.md, {out}/claims.json")
+
+
+@app.command()
+def measure(image: pathlib.Path = typer.Argument(..., help="Image file (8-bit grey or RGB)."),
+            camera: pathlib.Path = typer.Option(..., "--camera", help="Camera: spherevs TOML, OpenCV "
+                                                "FileStorage YAML/XML, Kalibr camchain YAML or ViSP XML."),
+            radius: float = typer.Option(..., "--radius", help="Ball radius, m."),
+            marks: int = typer.Option(0, "--marks", min=0, help="Number of marks to expect."),
+            polarity: str = typer.Option("bright", "--polarity", help="bright | dark ball."),
+            kind: str = typer.Option(None, "--kind", help="Target kind for the marks: cc | special."),
+            as_json: bool = typer.Option(False, "--json", help="Print JSON.")):
+    """Measure s = O/R (and the marks) in one image file."""
+    from .imaging.commands import measure_command
+    raise typer.Exit(measure_command(str(image), str(camera), radius, marks=marks, polarity=polarity,
+                                     as_json=as_json, kind=kind))
+
+
+@app.command()
+def track(video: pathlib.Path = typer.Argument(..., help="Video file or folder of images."),
+          camera: pathlib.Path = typer.Option(..., "--camera", help="Camera file (as for measure)."),
+          radius: float = typer.Option(..., "--radius", help="Ball radius, m."),
+          goal: pathlib.Path = typer.Option(..., "--goal", help="Goal TOML: s = [...], image = ..., or cMo."),
+          out: pathlib.Path = typer.Option(pathlib.Path("results/track.csv"), "--out", help="Output CSV."),
+          marks: int = typer.Option(0, "--marks", min=0, help="Number of marks to expect."),
+          polarity: str = typer.Option("bright", "--polarity", help="bright | dark ball.")):
+    """Per-frame s, e and the velocity command of a video, to CSV."""
+    from .imaging.commands import track_command
+    raise typer.Exit(track_command(str(video), str(camera), radius, str(goal), str(out), marks=marks,
+                                   polarity=polarity))
 
 
 @app.command()
@@ -159,6 +202,8 @@ def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
         q = res["qp_step_us"]
         typer.echo(f"6dof QP law step: {q['qp_unconstrained']:.1f} us (no constraint active), "
                    f"{q['qp_constrained']:.1f} us (QP solved); classical law step {q['classical']:.1f} us")
+    if res.get("imaging"):
+        typer.echo(f"imaging (640x480): {json.dumps(res['imaging'])}")
     if res["throughput_steps_per_s"]["1"] is not None:
         for n, v in res["throughput_steps_per_s"].items():
             typer.echo(f"batched N = {n}: {v:.3g} run-steps/s, peak {res['peak_memory_mb'][n]:.1f} MB")

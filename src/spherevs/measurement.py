@@ -20,9 +20,10 @@ from .projection import (contour_on_sphere, ellipse_points, min_msz_on_contour, 
 __all__ = ["SphereImage", "LOST_REASONS", "MARK_REASONS", "image_sphere", "visibility",
            "mark_visibility", "image_marks", "controller_measurement", "ROUTES"]
 
-#: reason codes for a sphere that cannot be measured; index 0 means "visible"
+#: reason codes for a sphere that cannot be measured; index 0 means "visible" (codes 6-9 are those of
+#: a measurement from pixels, ``spherevs.imaging.measure``)
 LOST_REASONS = ("", "camera_inside_sphere", "behind_camera", "outside_image", "dead_zone",
-                "outside_field")
+                "outside_field", "no_ball", "ball_clipped", "mark_missing", "ambiguous")
 #: reason codes for a mark: 0 visible, 1 hidden by the sphere, 2 outside the image (or the lens's field)
 MARK_REASONS = ("", "hidden", "outside_image")
 ROUTES = ("moments", "contour")

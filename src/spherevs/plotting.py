@@ -99,3 +99,60 @@ def run_figure(result, camera, title, path):
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def _draw_ellipse(img, moments, colour, thickness=1):
+    """Draw the ellipse of pixel moments ``(gu, gv, n20, n11, n02)`` (semi-axes 2 sqrt(eig N))."""
+    import cv2
+    gu, gv, n20, n11, n02 = (float(x) for x in moments)
+    lam, vec = np.linalg.eigh(np.array([[n20, n11], [n11, n02]]))
+    if not np.all(np.isfinite(lam)) or lam.min() <= 0:
+        return
+    ang = float(np.degrees(np.arctan2(vec[1, 1], vec[0, 1])))
+    axes = (int(round(2 * np.sqrt(lam[1]) * 16)), int(round(2 * np.sqrt(lam[0]) * 16)))
+    cv2.ellipse(img, (int(round(gu * 16)), int(round(gv * 16))), axes, ang, 0, 360, colour, thickness,
+                cv2.LINE_AA, 4)
+
+
+def save_video(result, scenario, path, max_frames=150, fps=12):
+    """Camera view of a run with overlays (measured ellipse green, desired ellipse red, marks, error),
+    rendered with ``spherevs.imaging``; a ``.gif`` (pillow) or, where imageio-ffmpeg is installed,
+    an ``.mp4``."""
+    import pathlib
+    import cv2
+    from .imaging import measure, render
+    from .simulation import feature_set_of
+    path = pathlib.Path(path)
+    ro, mo = scenario.image_options()
+    fs = feature_set_of(scenario)
+    m = len(scenario.target.mark_names) if fs.needs_marks else 0
+    mo = type(mo)(**{**mo.__dict__, "marks": m})
+    hat = scenario.camera_hat
+    goal = measure(render(scenario.camera, scenario.goal_cMo, scenario.target, ro), hat, None, mo)
+    rows = np.unique(np.linspace(0, len(result.k) - 1, min(max_frames, len(result.k))).astype(int))
+    frames = []
+    for r in rows:
+        img = render(scenario.camera, result.cMo[r], scenario.target, ro, frame=int(result.k[r]))
+        rgb = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB) if img.ndim == 2 else img.copy()
+        meas = measure(img, hat, None, mo)
+        if goal.moments is not None:
+            _draw_ellipse(rgb, goal.moments, (220, 40, 40))
+        if meas.moments is not None:
+            _draw_ellipse(rgb, meas.moments, (40, 220, 40))
+        for mk in meas.marks:
+            cv2.circle(rgb, (int(round(mk.pixel[0] * 16)), int(round(mk.pixel[1] * 16))), 5 * 16,
+                       (40, 120, 255), 1, cv2.LINE_AA, 4)
+        txt = f"k={int(result.k[r])}  |e|={np.linalg.norm(result.e[r]):.3g}  {meas.status}"
+        cv2.putText(rgb, txt, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 0), 1, cv2.LINE_AA)
+        frames.append(rgb)
+    if path.suffix.lower() == ".mp4":
+        try:
+            import imageio.v3 as iio
+            iio.imwrite(path, np.stack(frames), fps=fps, codec="libx264")
+            return path
+        except Exception as exc:        # imageio-ffmpeg missing or unusable: say so, write nothing
+            raise ValueError(f"--video: cannot write mp4 ({exc}); use a .gif") from None
+    from PIL import Image
+    ims = [Image.fromarray(f) for f in frames]
+    ims[0].save(path, save_all=True, append_images=ims[1:], duration=int(1000 / fps), loop=0)
+    return path

@@ -103,6 +103,12 @@ class Scenario:
     goal_cMo: np.ndarray
     calibration_error: dict = field(default_factory=dict)
     plant_config: dict = field(default_factory=lambda: {"kind": "free"})
+    images_config: dict | None = None
+
+    def image_options(self):
+        """``(RenderOptions, MeasureOptions)`` of the loop from pixels (the ``[images]`` table)."""
+        from .imaging import MeasureOptions, RenderOptions
+        return split_image_options(self.images_config or {}, RenderOptions, MeasureOptions)
 
     @property
     def plant(self):
@@ -238,6 +244,25 @@ def make_plant(cfg):
         raise ScenarioError(msg if msg.startswith("plant.") else f"plant.urdf: {msg}") from None
 
 
+def split_image_options(cfg, render_cls, measure_cls):
+    """Split an ``[images]`` table into render and measure options by field name."""
+    rf = {f.name for f in dataclasses.fields(render_cls)}
+    mf = {f.name for f in dataclasses.fields(measure_cls)} - {"marks", "route", "h2"}
+    r, m = {}, {}
+    for k, v in cfg.items():
+        if k in rf:
+            r[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
+        elif k in mf:
+            m[k] = tuple(v) if isinstance(v, list) else v
+        else:
+            raise ScenarioError(f"images.{k}: unknown key (render options: {sorted(rf)}; "
+                                f"measure options: {sorted(mf)})")
+    try:
+        return render_cls(**r).validate(), measure_cls(**m).validate()
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(f"images: {exc}") from None
+
+
 def check_marks(scen, cMo, section):
     """Raise naming ``section.cMo`` when a mark is not visible or its eq-32 root is invalid."""
     from .features import get_feature_set
@@ -261,7 +286,7 @@ def scenario_from_dict(d):
         if sec not in d:
             raise ScenarioError(f"[{sec}]: missing table")
     unknown = sorted(set(d) - {"camera", "target", "control", "calibration_error", "start", "goal",
-                               "name", "description", "plant"})
+                               "name", "description", "plant", "images"})
     if unknown:
         raise ScenarioError(f"[{unknown[0]}]: unknown table")
     try:
@@ -269,6 +294,9 @@ def scenario_from_dict(d):
         target = target_from_config(d["target"])
     except (CameraError, ValueError) as exc:
         raise ScenarioError(str(exc)) from None
+    if getattr(camera, "distorted", False):
+        raise ScenarioError("camera.k1..k3, p1, p2: lens distortion is handled by the image pipeline "
+                            "(spherevs measure / track) only; the simulator's analytic image has none")
     control = control_from_config(d.get("control", {}), target.radius, target.kind)
     if control.features == "ellipse" and (isinstance(camera, FisheyeCamera) or camera.xi != 0):
         raise ScenarioError("control.features: 'ellipse' needs a perspective camera (xi = 0)")
@@ -284,7 +312,10 @@ def scenario_from_dict(d):
             import qpsolvers  # noqa: F401
         except ImportError:
             raise ScenarioError("control.law: 'qp' needs the optional extra: pip install 'spherevs[qp]'") from None
-    scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce, plant)
+    scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce, plant,
+                    None if "images" not in d else dict(d["images"]))
+    if scen.images_config is not None:
+        scen.image_options()                   # validates the [images] table
     hat = scen.camera_hat
     for f in ("px", "py"):
         if getattr(hat, f) <= 0:

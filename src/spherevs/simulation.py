@@ -57,6 +57,44 @@ def observe(scenario, cMo, with_marks=None, noise_px=None, rng=None):
     return img
 
 
+def observe_images(scenario, cMo, frame=0):
+    """The loop from pixels: render each run's view (``spherevs.imaging.render``, the true camera)
+    and measure it (``spherevs.imaging.measure``, with the controller's camera, as a user would):
+    a :class:`SphereImage` of the measured pixel moments or contour and marks, whose lost codes are
+    the measurement's (``no_ball``, ``ball_clipped``, ``mark_missing``, ``ambiguous``)."""
+    from .imaging import MeasureOptions, RenderOptions, measure, render
+    from .measurement import SphereImage
+    ro, mo = scenario.image_options()
+    fs = feature_set_of(scenario)
+    m = len(scenario.target.mark_names) if fs.needs_marks else 0
+    mo = dataclasses.replace(mo, marks=m, route=scenario.control.route, h2=scenario.control.h2,
+                             mark_on_surface=tuple(scenario.target.on_surface) if m else None)
+    hat = scenario.camera_hat
+    N = cMo.shape[0]
+    moments = np.full((N, 5), np.nan)
+    contours, lost = [], np.zeros(N, np.int8)
+    marks = np.full((N, m, 2), np.nan)
+    for i in range(N):
+        img = render(scenario.camera, cMo[i], scenario.target, ro, frame=frame)
+        meas = measure(img, hat, None, mo)
+        if not meas.ok:
+            lost[i] = LOST_REASONS.index(meas.reason)
+        if meas.moments is not None and meas.route == "moments":
+            moments[i] = meas.moments
+        contours.append(meas.contour)
+        for j, mk in enumerate(meas.marks[:m]):
+            marks[i, j] = mk.pixel
+    use_contour = any(c is not None for c in contours) and (np.isnan(moments).any() or
+                                                            scenario.control.route == "contour")
+    contour = None
+    if use_contour:
+        if N != 1:
+            raise ValueError("images: the contour route runs one loop at a time")
+        contour = contours[0][None] if contours[0] is not None else np.full((1, 8, 2), np.nan)
+    return SphereImage(None if use_contour and np.isnan(moments).all() else moments, contour, lost,
+                       marks if m else None, np.zeros((N, m), np.int8) if m else None)
+
+
 @dataclass
 class ControllerView:
     """What the controller computes from one image: features, interaction data, mark validity."""
@@ -243,8 +281,13 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         q = np.broadcast_to(arm.q0, (N, arm.n)).copy()
         wMo = arm.camera_pose(arm.q0) @ cMo
     qp = c.law == "qp"
+    images = scenario.images_config is not None
     for k in range(K + 1):
-        img = observe(scenario, cMo, fs.needs_marks, prm.noise_px if noisy else None, rng)
+        if images:
+            img = observe_images(scenario, cMo, frame=k)
+            img.lost = np.where(norm(cMo[:, :3, 3]) <= scenario.target.radius, 1, img.lost).astype(np.int8)
+        else:
+            img = observe(scenario, cMo, fs.needs_marks, prm.noise_px if noisy else None, rng)
         with np.errstate(all="ignore"):
             view = view_of(scenario, img, prm.camera_hat, rf)
             lost = img.lost != 0

@@ -8,6 +8,7 @@ import time
 from .claims import Claim
 from .paper3dof import claims_paracatadioptric, claims_perspective, claims_stability
 from .beyond import claims_qp
+from .images import claims_images
 from .paper6dof import claims_sixdof
 
 __all__ = ["Claim", "reproduce", "CLAIM_GROUPS"]
@@ -18,6 +19,8 @@ CLAIM_GROUPS = [("Section VI-A: perspective camera (Figs 7-10)", claims_perspect
                 ("Section IV: stability analysis", claims_stability),
                 ("Sections V and VI-D: six DOF, CC target and special sphere (Table I, Figs 16-18)",
                  claims_sixdof),
+                ("Images in the loop: rendered images, measurement from pixels (Figs 7-14, Fig 20)",
+                 claims_images),
                 ("Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
 
 

@@ -4,38 +4,52 @@ Pipeline (:func:`measure`):
 
 1. **Detection** on the image subsampled by 4 (2 or 1 for small images): Otsu threshold and 8-connected
    components; the candidates are the blobs of at least ``min_area`` px (full resolution), largest first.
-2. **Region** at full resolution in a window around a candidate: threshold at the local mid-level
-   between the background and the ball, outer contour (holes, i.e. the marks, filled), and a shape
-   test (an ellipse fitted to the contour points must fit them to ``shape_tolerance``). The first
-   candidate that passes is the ball; if another one of at least ``ambiguity`` times its area also
-   passes, the result is ``lost`` / ``ambiguous`` (two balls: never a blend).
-3. **Sub-pixel coverage**: in a band of half-width ``1.5 + 2.5 psf_sigma`` px around the region's edge
-   every pixel gets the fraction ``alpha = (I - B) / (F - B)`` of its area covered by the ball, with the
-   background ``B`` and ball ``F`` levels estimated locally (box-filtered means of the pixels just
-   outside and just inside the band); inside the band alpha = 1, outside 0. Sampling the
-   box-filtered indicator of the region at pixel centres keeps the area and the centroid and adds
-   ``1/12 px^2`` to ``n20`` and ``n02`` (plus ``psf_sigma^2`` for a Gaussian blur), which is removed.
-4. **Moment route** (unified and perspective cameras without distortion, the default):
-   ``cv2.moments`` of alpha on the window -> pixel moments ``(gu, gv, n20, n11, n02)`` ->
+2. **Region** at full resolution in a window around a candidate: threshold just above the background
+   of the window's border, outer contour (holes, i.e. the marks, filled), and a shape test (an ellipse
+   fitted to the contour points away from invalid pixels must fit them to ``shape_tolerance``). The
+   first candidate that passes is the ball; if another one of at least ``ambiguity`` times its area
+   also passes, the result is ``lost`` / ``ambiguous`` (two balls: never a blend).
+3. **Sub-pixel coverage** of the pixels of a band of half-width ``1.5 + 2.5 psf_sigma`` px around the
+   region's edge: ``alpha = (I - B) / (F - B)``, the fraction of the pixel covered by the ball, with the
+   background ``B`` and the ball's level ``F`` over the covered part. A first pass uses the mean
+   levels; each geometric pass (up to ``refine``, until ``s`` settles) then takes the edge geometry of the current
+   ``s`` (exact, from the camera's ray table: every pixel's angular depth inside the silhouette cone,
+   SPEC 2) and fits the ball's brightness next to the limb with
+   ``F = a + b(phi) mu + c(phi) sqrt(1 - mu^2)`` (``mu``: cosine between the surface normal at a
+   pixel's ray and the ray; b, c: order-2 Fourier series of the azimuth), with Lambert's
+   ``max(0, .)`` when the fit finds a shadow, and the background with a linear model in depth. This
+   is exact for a matte (Lambertian) ball under ambient and distant or camera-mounted light, and the
+   generic first terms of any shading that depends on the normal, which turns like ``sqrt(depth)``
+   at an occluding contour; the covered part of each edge pixel is integrated in depth
+   (:func:`spherevs.imaging.rays.covered_depths`). Inside the band alpha = 1, outside 0.
+4. **Moment route** (unified and perspective cameras without distortion, the default): moments of
+   alpha (sampling the box-filtered indicator of the region at pixel centres keeps the area and the
+   centroid and adds ``1/12 px^2`` to ``n20`` and ``n02``, plus ``psf_sigma^2`` for a Gaussian blur,
+   which are removed) -> pixel moments ``(gu, gv, n20, n11, n02)`` ->
    :func:`spherevs.projection.moments_to_normalised` (eq 20) -> :func:`spherevs.features.s_from_moments`
    (eqs 13-16).
-   **Contour route** (always for the fisheye and for distorted cameras, on request for all): the
-   sub-pixel points where alpha crosses 1/2 (linear interpolation along rows where the edge is
-   closer to vertical, along columns elsewhere), lifted with the camera (exact) and fitted by
-   :func:`spherevs.features.s_from_directions` (SPEC 12.2).
+   **Contour route** (always for the fisheye and for distorted cameras, on request for all): one
+   sub-pixel edge point per row where the edge is closer to vertical (per column elsewhere), from the
+   sum of alpha across the edge (exact for a straight edge at any angle), lifted with the camera
+   (exact) and fitted by :func:`spherevs.features.s_from_directions` (SPEC 12.2).
 5. **Clipping**: a ball whose edge band comes within ``clip_margin`` px of the image border or of a
    pixel that sees nothing (dead zone, beyond the fisheye's field) is ``clipped``. The moment route
    then returns ``lost`` / ``ball_clipped``; the contour route keeps only the contour points away from
    invalid pixels and is ``ok`` (``clipped=True``) if they span at least ``min_arc`` of the circle.
-6. **Marks** (``marks > 0``): dark blobs inside the ball region (below the mid-level between the ball
-   and the darkest mark pixel), sub-pixel centroids weighted by darkness ``max(F_local - I, 0)``, told
-   apart by size (target order = decreasing area: mark 0 is the largest, as the renderer's default
-   sizes) or by colour (``mark_colours``, RGB images), lifted to the unit sphere with the camera.
+6. **Marks** (``marks > 0``): dark blobs inside the ball region (the holes of the thresholded region).
+   Each one's pixels, weighted by darkness ``max(F_local - I, 0)`` and solid angle, are back-projected
+   onto the ball ``s``; the surface-area-weighted centroid lies on the axis of a disc painted on the
+   ball, and gives its direction. An off-surface bead (``mark_on_surface``; the CC target's P3) uses
+   the solid-angle-weighted centroid of its rays, whose image on the unit sphere is a circle around
+   its centre's direction. ``pixel`` is the projection of the direction (or the darkness centroid).
+   Marks are told apart by size (target order = decreasing area: mark 0 is the largest, as the
+   renderer's default sizes) or by colour (``mark_colours``, RGB images).
 
-Accuracy (see ``tests/test_imaging_measure.py``): better than 1e-3 relative on ``s`` for balls 40-200 px
-across on noise-free rendered images for every camera model. The coverage model assumes the ball's
-brightness is locally uniform across the last 1-2 pixels inside its edge; strong limb darkening
-(a Lambert ball lit from the camera with little ambient light) biases the edge inwards.
+Accuracy (see ``tests/test_imaging_measure.py``): better than 5e-4 relative on ``s`` for balls 40-200 px
+across on noise-free renders (camera-mounted light) for every camera model; about 1e-3 at worst with
+sigma = 2 grey-level noise. Limits: a ball that is not a sphere, a shading that does not depend on the
+normal alone (specular highlights at the limb, strong inter-reflections), marks that touch the limb
+and clutter touching the ball bias the edge.
 """
 from __future__ import annotations
 
@@ -48,7 +62,7 @@ import numpy as np
 from ..cameras import FisheyeCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
-from .rays import check_camera, lift_points, tables
+from .rays import check_camera, covered_depths, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
            "as_gray"]
@@ -97,6 +111,14 @@ class MeasureOptions:
         Smallest ball-background contrast, grey levels.
     min_mark_area : float
         Smallest mark, px^2.
+    refine : int
+        Largest number of geometric passes of the edge coverage (0: mean levels only, about twice
+        as fast and about 5e-3 accurate; see the module doc).
+    refine_tol : float
+        The passes stop once ``s`` changes by less than this (relative).
+    mark_on_surface : tuple of bool or None
+        Per mark (target order): a disc painted on the surface (True, the default for all) or a bead
+        off the surface (False: the CC target's P3 as the renderer draws it, ``(True, False)``).
     """
 
     polarity: str = "bright"
@@ -114,6 +136,9 @@ class MeasureOptions:
     min_arc: float = math.radians(120.0)
     min_contrast: float = 8.0
     min_mark_area: float = 2.0
+    refine: int = 2
+    refine_tol: float = 3e-4
+    mark_on_surface: tuple | None = None
 
     def validate(self):
         """Raise ``ValueError`` naming the first bad field."""
@@ -130,7 +155,9 @@ class MeasureOptions:
         if self.mark_identify == "colour" and self.marks and (
                 self.mark_colours is None or len(self.mark_colours) < self.marks):
             raise ValueError("measure.mark_colours: one colour per mark is needed to identify marks by colour")
-        for f in ("min_area", "ambiguity", "shape_tolerance", "psf_sigma", "clip_margin", "min_arc",
+        if not (isinstance(self.refine, (int, np.integer)) and 0 <= self.refine <= 5):
+            raise ValueError(f"measure.refine must be an integer in [0, 5], got {self.refine!r}")
+        for f in ("refine_tol", "min_area", "ambiguity", "shape_tolerance", "psf_sigma", "clip_margin", "min_arc",
                   "min_contrast", "min_mark_area"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -148,9 +175,10 @@ class MarkMeasurement:
     Attributes
     ----------
     pixel : ndarray (2,)
-        Sub-pixel centroid (u, v), px.
+        Sub-pixel image of the mark's centre (u, v), px: the projection of ``direction``, so that
+        ``camera.lift(pixel)`` gives ``direction`` back.
     direction : ndarray (3,)
-        Unit ray (camera frame) of ``pixel``: the mark lifted to the unit sphere.
+        Unit ray (camera frame) to the mark's centre (see the module docstring, item 6).
     area : float
         Apparent area, px^2.
     """
@@ -304,6 +332,17 @@ def _disk(r):
     return k
 
 
+_RECTS = {}
+
+
+def _rect(r):
+    k = _RECTS.get(r)
+    if k is None:
+        k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
+        _RECTS[r] = k
+    return k
+
+
 @dataclass
 class _Region:
     x0: int
@@ -313,7 +352,8 @@ class _Region:
     filled: np.ndarray       # outer contour filled (uint8 0/1)
     contour: np.ndarray      # (n, 2) integer contour points, window coordinates
     area: float              # px^2 (filled pixels)
-    mid: float
+    mid: float               # threshold
+    background: float        # background level on the window's border
 
 
 def _window(stats_row, f, pad, W, H):
@@ -327,17 +367,29 @@ def _window(stats_row, f, pad, W, H):
 
 
 def _region(img, box, thr_hint, opt):
-    """Full-resolution region of a candidate blob in the window ``box`` (or None)."""
+    """Full-resolution region of a candidate blob in the window ``box`` (or None).
+
+    The threshold is just above the background on the window's border (its median plus the largest of ``min_contrast``,
+    3 robust standard deviations and a tenth of the contrast), low enough to keep a dim (shaded) limb in the
+    region; the edge itself is located later at sub-pixel level, so the threshold only has to
+    separate the ball from the background.
+    """
     x0, y0, x1, y1 = box
     roi = img.gray(x0, y0, x1, y1)
-    above = roi > thr_hint
-    if not above.any() or above.all():
+    above = (roi > thr_hint).view(np.uint8)
+    na = int(np.count_nonzero(above))
+    if na == 0 or na == above.size:
         return None
-    F0 = float(roi[above].mean())
-    B0 = float(roi[~above].mean())
+    F0 = cv2.mean(roi, above)[0]
+    edge = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])   # the window's border
+    edge = edge[edge <= thr_hint]
+    if edge.size < 8:
+        return None
+    B0 = float(np.median(edge))
+    sB = 1.4826 * float(np.median(np.abs(edge - B0)))             # robust spread (noise, texture)
     if F0 - B0 < opt.min_contrast:
         return None
-    mid = 0.5 * (F0 + B0)                                      # local mid-level
+    mid = B0 + max(opt.min_contrast, 3.0 * sB, 0.1 * (F0 - B0))    # just above the background
     raw = (roi > mid).view(np.uint8)
     contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -348,7 +400,7 @@ def _region(img, box, thr_hint, opt):
     filled = np.zeros_like(raw)
     cv2.drawContours(filled, [c], -1, 1, thickness=cv2.FILLED)
     area = float(np.count_nonzero(filled))
-    return _Region(x0, y0, roi, raw, filled, c[:, 0, :], area, mid)
+    return _Region(x0, y0, roi, raw, filled, c[:, 0, :], area, mid, B0)
 
 
 def _shape_ok(pts, opt):
@@ -366,7 +418,7 @@ def _shape_ok(pts, opt):
     q = (-dx * s + dy * c) / b
     r = np.sqrt(p * p + q * q)
     tol = opt.shape_tolerance + 1.5 / min(a, b)                # integer contour points: about 1 px
-    return bool(np.percentile(np.abs(r - 1), 95) <= tol)
+    return bool(np.mean(np.abs(r - 1)) <= 0.5 * tol and np.max(np.abs(r - 1)) <= 2 * tol)
 
 
 def _valid_contour_points(reg, tab, margin):
@@ -376,88 +428,261 @@ def _valid_contour_points(reg, tab, margin):
 
 
 # --------------------------------------------------------------------------------------------------
-# sub-pixel coverage and routes
-def _box_mean(img, mask, k):
-    num = cv2.boxFilter(img * mask, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.boxFilter(mask, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
-    return num, den
+# sub-pixel coverage (SPEC 4 moments of a box-filtered region) and the two routes
+@dataclass
+class _Zone:
+    """Pixels near the region's edge as flat arrays (window coordinates), and the interior mask."""
+
+    iy: np.ndarray
+    ix: np.ndarray
+    I: np.ndarray            # grey levels (float64)
+    band: np.ndarray         # edge pixels: coverage in [0, 1] to be estimated
+    filled: np.ndarray       # inside the region (marks filled)
+    core: np.ndarray         # bright ball pixels away from the marks
+    hole: np.ndarray         # dark pixels inside the region (marks)
+    E: np.ndarray            # window mask (uint8) of the interior pixels, coverage 1
+    w: float                 # half-width of the band, px
 
 
-def _coverage(reg, opt):
-    """Sub-pixel coverage alpha (float32 window), band mask and (B, F) mean levels."""
-    kb = int(math.ceil(1.5 + 2.5 * opt.psf_sigma))
-    filled = reg.filled
-    inner = cv2.erode(filled, _disk(kb), borderType=cv2.BORDER_CONSTANT, borderValue=1)
-    outer = cv2.dilate(filled, _disk(kb))
-    ring_b = cv2.dilate(filled, _disk(kb + 3)) & (1 - outer)      # just outside the band
-    deep = cv2.erode(filled, _disk(kb + 3), borderType=cv2.BORDER_CONSTANT, borderValue=1)
-    ring_f = inner & (1 - deep) & cv2.erode(reg.raw, _disk(1))    # just inside, away from marks
-    band = outer & (1 - inner)
-    roi = reg.roi
-    k = 4 * kb + 7
-    mb = ring_b.astype(np.float32)
-    mf = ring_f.astype(np.float32)
-    nb, db = _box_mean(roi, mb, k)
-    nf, df = _box_mean(roi, mf, k)
-    sb, sf = float(mb.sum()), float(mf.sum())
-    if sb == 0 or sf == 0:
+def _zone(reg, opt):
+    w = 1.5 + 2.5 * opt.psf_sigma
+    kb = int(math.ceil(w))
+    filled, raw = reg.filled, reg.raw
+    E = cv2.erode(filled, _disk(kb))
+    D = cv2.dilate(filled, _disk(kb))
+    zone = cv2.dilate(D, _rect(4)) & (1 - cv2.erode(E, _rect(7)))
+    iy, ix = np.nonzero(zone)
+    f1 = filled[iy, ix].astype(bool)
+    r1 = raw[iy, ix].astype(bool)
+    band = D[iy, ix].astype(bool) & ~E[iy, ix].astype(bool)
+    hole = f1 & ~r1
+    core = cv2.erode(raw, _rect(1))[iy, ix].astype(bool)
+    if hole.any():
+        holes = filled & (1 - raw)
+        core &= ~cv2.dilate(holes, _rect(3))[iy, ix].astype(bool)
+    return _Zone(iy, ix, reg.roi[iy, ix].astype(np.float64), band, f1, core, hole, E, w), D
+
+
+def _alpha_pass1(z, reg):
+    """Coverage of the band pixels with the region's mean levels (first estimate)."""
+    B = reg.background
+    sel = z.core & z.E[z.iy, z.ix].astype(bool)
+    if not sel.any():
         return None
-    Bg = float((roi * mb).sum()) / sb
-    Fg = float((roi * mf).sum()) / sf
+    F = float(z.I[sel].mean())
+    if not F - B > 0:
+        return None
+    a = (z.I[z.band] - B) / (F - B)
+    return a, (B, F)
+
+
+def _basis(c1, s1):
+    """Fourier basis of order 2 in the azimuth, from its cosine and sine, ``(n, 5)``."""
+    return np.stack([np.ones_like(c1), c1, s1, c1 * c1 - s1 * s1, 2 * c1 * s1], -1)
+
+
+def _solve(A, b):
+    """Least squares by the normal equations, with a tiny ridge."""
+    AtA = A.T @ A
+    AtA.flat[::AtA.shape[0] + 1] += 1e-9 * (np.trace(AtA) / len(AtA) + 1e-30)
+    return np.linalg.solve(AtA, A.T @ b)
+
+
+def _frame(os_):
+    """Two unit vectors completing the unit vector ``os_`` to an orthonormal frame."""
+    ox, oy, oz = (float(v) for v in os_)
+    if abs(ox) < 0.9:                                                # e1 = os x (1, 0, 0)
+        e1 = np.array([0.0, oz, -oy])
+    else:                                                            # e1 = os x (0, 1, 0)
+        e1 = np.array([-oz, 0.0, ox])
+    e1 /= math.sqrt(float(e1 @ e1))
+    e2 = np.array([oy * e1[2] - oz * e1[1], oz * e1[0] - ox * e1[2], ox * e1[1] - oy * e1[0]])
+    return e1, e2
+
+
+def _alpha_geometric(z, reg, s, camera, tab, opt):
+    """Coverage of the band pixels given the edge geometry of an estimate ``s`` (SPEC 2).
+
+    Each zone pixel gets its depth inside the silhouette cone of ``s`` (exact angular depth from the
+    ray table, divided by the angular size of a pixel across the edge, from the neighbouring rays),
+    in px, and, inside, the cosine ``mu = sqrt(1 - |s|^2 sin^2(theta))`` between the surface normal at
+    its ray's hit point and the ray. The ball's brightness next to the limb (pixels 1.5 to 7.5 px
+    deep, as pixel averages) is fitted by ``F = a + L``, ``L = b(phi) mu + c(phi) sqrt(1 - mu^2)`` (b,
+    c: order-2 Fourier series of the azimuth phi around the centre direction), or by
+    ``F = a + max(0, L)`` when that fits markedly better (a shadow: Lambert's terminator). This is
+    exact for a Lambertian ball under ambient light and a distant or camera-mounted light, and the
+    generic first terms of any shading that depends on the normal, which turns like ``sqrt(depth)`` at
+    an occluding contour. The background is fitted by ``B = d(phi) + e(phi) depth``. Each band pixel's
+    coverage is ``(I - B) / (F averaged over its covered part - B)``. None if it cannot fit.
+    """
+    n = math.sqrt(float(s @ s))
+    os_ = s / n
+    e1, e2 = _frame(os_)
+    Hh, W = tab.valid.shape
+    gy, gx = z.iy + reg.y0, z.ix + reg.x0
+    flat = tab.rays_t.reshape(3, -1)
+    R3 = np.stack([os_, e1, e2]).astype(np.float32)
+    c, x, y = R3 @ np.take(flat, gy * W + gx, axis=1)               # cos(theta), and the azimuth frame
+    cu = os_.astype(np.float32) @ (np.take(flat, gy * W + np.minimum(gx + 1, W - 1), axis=1)
+                                    - np.take(flat, gy * W + np.maximum(gx - 1, 0), axis=1))
+    cv = os_.astype(np.float32) @ (np.take(flat, np.minimum(gy + 1, Hh - 1) * W + gx, axis=1)
+                                    - np.take(flat, np.maximum(gy - 1, 0) * W + gx, axis=1))
+    st = np.maximum(np.hypot(x, y), 1e-12)
+    gnorm = np.maximum(0.5 * np.hypot(cu, cv), 1e-20)                # |grad cos(theta)| per px
+    theta = np.arctan2(st, c)
+    depth = ((math.asin(1.0 / n) - theta) * st / gnorm).astype(np.float64)   # px inside the cone (SPEC 2)
+    w = z.w
+    fr = np.flatnonzero(z.core & (depth > w) & (depth < w + 6.0))
+    br = np.flatnonzero(~z.filled & (depth < -w) & (depth > -w - 3.0))
+    if fr.size < 60 or br.size < 30:
+        return None
+    fr = fr[::max(1, fr.size // 300)]                                # a few hundred samples suffice
+    br = br[::max(1, br.size // 200)]
+    cph, sph = (x / st).astype(np.float64), (y / st).astype(np.float64)
+    P = _basis(cph, sph)
+
+    def radial(sin_t):
+        """mu = cos of the angle between the surface normal at the ray's hit point and the ray (its
+        sine is |s| sin(theta), SPEC 2), and sqrt(1 - mu^2)."""
+        mu2 = np.clip(1.0 - (n * sin_t) ** 2, 0.0, 1.0)
+        return np.sqrt(mu2), np.sqrt(1.0 - mu2)
+    Pf = P[fr]
+    alpha_c = math.asin(1.0 / n)
+    ang = (gnorm / st).astype(np.float64)                             # rad per px across the edge
+    # pixel averages of the basis (a pixel's depths have variance 1/12: 2-point Gauss rule)
+    dkf = depth[fr, None] + np.array([-1.0, 1.0]) / math.sqrt(12.0)
+    muf, qf = radial(np.sin(alpha_c - dkf * ang[fr, None]))
+    mu, q = muf.mean(1), qf.mean(1)
+    Af = np.concatenate([np.ones((len(fr), 1)), Pf * mu[:, None], Pf * q[:, None]], 1)
+    If = z.I[fr]
+
+    def fit(lit):
+        c = _solve(np.concatenate([Af[:, :1], Af[:, 1:] * lit[:, None]], 1), If)
+        Lc = Af[:, 1:] @ c[1:]
+        return c, Lc, float(np.sqrt(np.mean((If - c[0] - np.where(lit, Lc, 0.0)) ** 2)))
+    cf, _, rms = fit(np.ones(len(fr), bool))                     # no shadow: F = a + L (a shadow, and
+    # only then, leaves residuals above the 8-bit quantisation's 0.3 grey level)
+    clamp = False
+    a0 = float(np.partition(If, len(If) // 50)[len(If) // 50])    # a shadow would sit at the ambient level
+    lit = If > a0 + max(2.0, 0.05 * (float(If.max()) - a0))
+    if rms > 1.0 and 0.05 < (~lit).mean() < 0.7:                  # F = a + max(0, L): Lambert + ambient
+        for _ in range(4):
+            c2, L2, rms2 = fit(lit)
+            new = L2 > 0
+            if new.mean() < 0.3 or np.array_equal(new, lit):
+                break
+            lit = new
+        if rms2 < 0.7 * rms:                                      # a real shadow, not an over-fit
+            cf, clamp = c2, True
+    Pb, db = P[br], depth[br]
+    cb = _solve((Pb[:, None, :] * np.stack([np.ones_like(db), db], 1)[:, :, None]).reshape(len(br), 10),
+                z.I[br])
+    bi = z.band
+    Pk = P[bi]
+    dd = depth[bi]
+    fa, fb, fc = cf[0], Pk @ cf[1:6], Pk @ cf[6:]
+    F = np.empty_like(dd)
+    part = np.abs(dd) < 0.75                                          # the pixels the edge crosses
+    if part.any():
+        gn = 2 * gnorm[bi][part]
+        mu_, mv_ = (cu[bi][part] / gn).astype(np.float64), (cv[bi][part] / gn).astype(np.float64)
+        dk, wk = covered_depths(dd[part], mu_, mv_)                   # the covered part, in depth
+        mu_k, q_k = radial(np.sin(alpha_c - dk * ang[bi][part, None]))
+        Lk = fb[part, None] * mu_k + fc[part, None] * q_k
+        Fk = fa + (np.maximum(Lk, 0.0) if clamp else Lk)
+        sw = wk.sum(1)
+        F[part] = np.where(sw > 1e-9, (Fk * wk).sum(1) / np.maximum(sw, 1e-12), Fk[:, 0])
+    full = ~part
+    if full.any():                                                    # inside or outside: pixel averages
+        dk = np.maximum(dd[full], 0.0)[:, None] + np.array([-1.0, 1.0]) / math.sqrt(12.0)
+        mu_k, q_k = radial(np.sin(alpha_c - np.maximum(dk, 0.0) * ang[bi][full, None]))
+        Lk = fb[full, None] * mu_k + fc[full, None] * q_k
+        F[full] = fa + (np.maximum(Lk, 0.0) if clamp else Lk).mean(1)
+    B = Pk @ cb[:5] + dd * (Pk @ cb[5:])
     with np.errstate(invalid="ignore", divide="ignore"):
-        B = np.where(db > 0, nb / np.maximum(db, 1e-6), Bg)
-        F = np.where(df > 0, nf / np.maximum(df, 1e-6), Fg)
-        alpha = (roi - B) / (F - B)
-    alpha = np.clip(np.nan_to_num(alpha, nan=0.0), -0.5, 1.5)
-    holes = filled & (1 - reg.raw)                                # marks: dark pixels inside the ball
-    if holes.any():
-        inside_marks = cv2.dilate(holes, _disk(2)) & filled
-        alpha[inside_marks.astype(bool)] = 1.0
-    a = np.where(band.astype(bool), alpha, inner.astype(np.float32)).astype(np.float32)
-    return a, band, (Bg, Fg), F
+        a = (z.I[bi] - B) / (F - B)
+    return a if np.all(np.isfinite(a)) else None
 
 
-def _moments(alpha, reg, opt):
-    m = cv2.moments(alpha)
-    m00 = m["m00"]
+def _band_moments(z, a, ME, opt):
+    """Pixel moments ``(gu, gv, n20, n11, n02)`` (window coordinates) and area of the coverage:
+    interior pixels (binary moments ``ME`` of ``z.E``) plus the band's coverage ``a``.
+
+    Sampling the box-filtered indicator of the region at pixel centres keeps the area and the
+    centroid and adds ``1/12`` px^2 (plus ``psf_sigma^2``) to n20 and n02, which is removed.
+    """
+    a = np.where(z.hole[z.band], 1.0, np.clip(a, -0.5, 1.5))       # marks at the edge count as ball
+    x = z.ix[z.band].astype(np.float64)
+    y = z.iy[z.band].astype(np.float64)
+    m00 = ME["m00"] + a.sum()
     if not m00 > 0:
         return None
-    corr = 1.0 / 12.0 + opt.psf_sigma ** 2                        # box (pixel) + Gaussian blur variance
-    return np.array([m["m10"] / m00 + reg.x0, m["m01"] / m00 + reg.y0,
-                     m["mu20"] / m00 - corr, m["mu11"] / m00, m["mu02"] / m00 - corr]), m00
+    m10 = ME["m10"] + (a * x).sum()
+    m01 = ME["m01"] + (a * y).sum()
+    m20 = ME["m20"] + (a * x * x).sum()
+    m11 = ME["m11"] + (a * x * y).sum()
+    m02 = ME["m02"] + (a * y * y).sum()
+    gu, gv = m10 / m00, m01 / m00
+    corr = 1.0 / 12.0 + opt.psf_sigma ** 2                         # pixel box + Gaussian blur variance
+    return np.array([gu, gv, m20 / m00 - gu * gu - corr, m11 / m00 - gu * gv,
+                     m02 / m00 - gv * gv - corr]), m00
+
+
+def _runs_edge(alpha, band, g_along, g_across):
+    """Edge positions along the rows of ``alpha`` (transpose the inputs for columns).
+
+    In each row, a run of band pixels that crosses the edge holds all the partial coverage there: for
+    a straight edge, the sum of alpha over the run is the covered length, so the edge is at
+    ``x_end + 1/2 - sum`` (ball to the right) or ``x_start - 1/2 + sum`` (ball to the left), at any
+    edge angle. Runs where the edge is closer to horizontal (``|g_across| > |g_along|``) are left to
+    the other direction. Returns ``(x, y)`` arrays.
+    """
+    h, w = band.shape
+    m = np.zeros((h, w + 2), bool)
+    m[:, 1:-1] = band
+    d = np.diff(m.view(np.int8), axis=1)
+    ys, xs = np.nonzero(d == 1)                                      # run starts (x index)
+    ye, xe = np.nonzero(d == -1)                                     # one past the run ends
+    if ys.size == 0:
+        return np.zeros(0), np.zeros(0)
+    flat = np.zeros(h * (w + 1))
+    a = np.where(band, alpha, 0.0)
+    flat.reshape(h, w + 1)[:, 1:] = a
+    cs = np.cumsum(flat)
+    ga = np.zeros(h * (w + 1))
+    ga.reshape(h, w + 1)[:, 1:] = np.where(band, g_along, 0.0)
+    gb = np.zeros(h * (w + 1))
+    gb.reshape(h, w + 1)[:, 1:] = np.where(band, g_across, 0.0)
+    csa, csb = np.cumsum(ga), np.cumsum(gb)
+    i0 = ys * (w + 1) + xs                                           # flat index before the run
+    i1 = ye * (w + 1) + xe                                           # flat index of the run's last pixel
+    total = cs[i1] - cs[i0]
+    sa = csa[i1] - csa[i0]
+    sb = np.abs(csb[i1] - csb[i0])
+    start, end = xs.astype(float), xe.astype(float) - 1.0
+    ok = (np.abs(sa) >= sb) & (end > start)
+    # the run must go from outside (alpha ~ 0) to inside (alpha ~ 1)
+    a_first, a_last = a[ys, xs], a[ye, np.maximum(xe - 1, 0)]
+    left = sa > 0                                                    # alpha increases: ball to the right
+    ok &= np.where(left, (a_first < 0.4) & (a_last > 0.6), (a_first > 0.6) & (a_last < 0.4))
+    x = np.where(left, end + 0.5 - total, start - 0.5 + total)
+    return x[ok], ys[ok].astype(float)
 
 
 def _contour_points(alpha, band):
-    """Sub-pixel points where alpha crosses 1/2 (window coordinates), ``(n, 2)``."""
-    gx = cv2.Sobel(alpha, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(alpha, cv2.CV_32F, 0, 1, ksize=3)
-    b = band.astype(bool)
-    out = []
-    # along rows: crossing between (y, x) and (y, x + 1), where the edge is closer to vertical
-    a0, a1 = alpha[:, :-1], alpha[:, 1:]
-    sel = ((a0 - 0.5) * (a1 - 0.5) < 0) & (b[:, :-1] | b[:, 1:])
-    sel &= np.abs(gx[:, :-1] + gx[:, 1:]) >= np.abs(gy[:, :-1] + gy[:, 1:])
-    yy, xx = np.nonzero(sel)
-    if yy.size:
-        t = (0.5 - a0[yy, xx]) / (a1[yy, xx] - a0[yy, xx])
-        out.append(np.stack([xx + t, yy.astype(np.float64)], -1))
-    a0, a1 = alpha[:-1, :], alpha[1:, :]
-    sel = ((a0 - 0.5) * (a1 - 0.5) < 0) & (b[:-1, :] | b[1:, :])
-    sel &= np.abs(gy[:-1, :] + gy[1:, :]) > np.abs(gx[:-1, :] + gx[1:, :])
-    yy, xx = np.nonzero(sel)
-    if yy.size:
-        t = (0.5 - a0[yy, xx]) / (a1[yy, xx] - a0[yy, xx])
-        out.append(np.stack([xx.astype(np.float64), yy + t], -1))
-    return np.concatenate(out) if out else np.zeros((0, 2))
+    """Sub-pixel edge points ``(n, 2)`` (window coordinates) from the coverage map: one per row where
+    the edge is closer to vertical and one per column elsewhere (see :func:`_runs_edge`)."""
+    alpha = alpha.astype(np.float64)
+    gx = cv2.Sobel(alpha, cv2.CV_64F, 1, 0, ksize=3)
+    gy = cv2.Sobel(alpha, cv2.CV_64F, 0, 1, ksize=3)
+    xr, yr = _runs_edge(alpha, band, gx, gy)
+    yc, xc = _runs_edge(alpha.T, band.T, gy.T, gx.T)
+    return np.concatenate([np.stack([xr, yr], -1), np.stack([xc, yc], -1)])
 
 
 def _arc_span(ms, s):
     """Angle (rad) spanned around the circle by unit vectors ``ms`` ``(n, 3)`` of a contour with ``s``."""
-    os_ = s / np.linalg.norm(s)
-    a = np.array([1.0, 0, 0]) if abs(os_[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = np.cross(os_, a)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(os_, e1)
+    e1, e2 = _frame(s / np.linalg.norm(s))
     ang = np.sort(np.arctan2(ms @ e2, ms @ e1))
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
     return 2 * np.pi - float(gaps.max())
@@ -465,7 +690,32 @@ def _arc_span(ms, s):
 
 # --------------------------------------------------------------------------------------------------
 # marks
-def _find_marks(reg, alpha_F, camera, img, opt):
+def _mark_direction(rays, wgt, s, surface=True):
+    """Direction of the centre of a mark on the ball ``s`` (units of R) from its pixels' rays ``(n, 3)``
+    and weights ``(n,)`` (darkness times solid angle): the pixels are back-projected onto the sphere and the
+    surface-area-weighted centroid of those points (weight ``wgt t^2 / cos(incidence)``), which lies on
+    the axis of a disc-shaped mark just below its centre, gives the direction (for the CC target's
+    bead, the points lie behind it along its rays). Rays that miss the sphere (a bead seen beyond the
+    limb) fall back to the centroid on the unit sphere. ``surface=False`` (a bead, i.e. a small
+    sphere, whose image is a circle on the unit sphere around its centre's direction): that centroid."""
+    b = rays @ s
+    disc = b * b - (float(s @ s) - 1.0)
+    hit = (disc > 0) & (b > 0)
+    if surface and hit.sum() >= max(3, 0.8 * len(b)):
+        t = b[hit] - np.sqrt(disc[hit])
+        X = t[:, None] * rays[hit]                                    # points on the sphere
+        cosi = np.abs(np.einsum("ij,ij->i", X - s, rays[hit]))        # |n . d|
+        w = wgt[hit] * t * t / np.maximum(cosi, 0.05)
+        C = (w @ X) / w.sum()                                         # on the mark's axis, just inside
+        nc = float(np.linalg.norm(C))
+        if nc > 0:
+            return C / nc
+    dsum = wgt @ rays
+    nd = float(np.linalg.norm(dsum))
+    return dsum / nd if nd > 0 else None
+
+
+def _find_marks(reg, camera, tab, img, s, opt):
     filled = reg.filled
     inner = cv2.erode(filled, _disk(1), borderType=cv2.BORDER_CONSTANT, borderValue=1)
     holes = inner & (1 - reg.raw)
@@ -495,14 +745,30 @@ def _find_marks(reg, alpha_F, camera, img, opt):
         area = mass / (Fl - dark)
         if area < opt.min_mark_area:
             continue
-        vv, uu = np.mgrid[ya:yb, xa:xb]
-        pu = float((wgt * uu).sum() / mass) + reg.x0
-        pv = float((wgt * vv).sum() / mass) + reg.y0
+        sel = wgt > 0
+        Y0, X0 = reg.y0 + ya, reg.x0 + xa
+        Hh, Ww = tab.valid.shape
+        rt = tab.rays                                                 # (H, W, 3) view
+        pad = rt[max(Y0 - 1, 0):min(reg.y0 + yb + 1, Hh), max(X0 - 1, 0):min(reg.x0 + xb + 1, Ww)]
+        oy, ox = Y0 - max(Y0 - 1, 0), X0 - max(X0 - 1, 0)
+        pad = np.pad(pad.astype(np.float64), ((oy == 0, (reg.y0 + yb + 1 > Hh)), (ox == 0, (reg.x0 + xb + 1 > Ww)),
+                                             (0, 0)), mode="edge")
+        hh, ww = yb - ya, xb - xa
+        rays = pad[1:1 + hh, 1:1 + ww]
+        ddu = 0.5 * (pad[1:1 + hh, 2:2 + ww] - pad[1:1 + hh, 0:ww])
+        ddv = 0.5 * (pad[2:2 + hh, 1:1 + ww] - pad[0:hh, 1:1 + ww])
+        domega = np.linalg.norm(np.cross(ddu, ddv), axis=-1)          # solid angle of each pixel
+        direction = _mark_direction(rays[sel], (wgt * domega)[sel], s, surface=True)
+        bead_dir = _mark_direction(rays[sel], (wgt * domega)[sel], s, surface=False)
+        if direction is None:
+            continue
+        with np.errstate(all="ignore"):
+            pu, pv = (float(v) for v in camera.project(direction))
         colour = None
         if opt.mark_identify == "colour" and img.image.ndim == 3 and img.image.shape[2] >= 3:
             core = blob.astype(bool)
             colour = img.image[reg.y0 + ya:reg.y0 + yb, reg.x0 + xa:reg.x0 + xb, :3][core].astype(float).mean(0)
-        found.append((area, pu, pv, colour))
+        found.append((area, pu, pv, colour, direction, bead_dir))
     if len(found) < opt.marks:
         return None, f"found {len(found)} of {opt.marks} marks"
     found.sort(key=lambda m: -m[0])
@@ -526,9 +792,16 @@ def _find_marks(reg, alpha_F, camera, img, opt):
                 return None, "marks: colour identification needs an RGB image"
             pool.remove(best)
             chosen.append(best)
-    px = np.array([[m[1], m[2]] for m in chosen])
-    dirs = lift_points(camera, px)
-    return [MarkMeasurement(px[i], dirs[i], float(chosen[i][0])) for i in range(len(chosen))], ""
+    out = []
+    for i, m in enumerate(chosen):
+        on = True if opt.mark_on_surface is None or i >= len(opt.mark_on_surface) else bool(opt.mark_on_surface[i])
+        d = m[4] if on else m[5]
+        with np.errstate(all="ignore"):
+            pix = np.array([float(v) for v in camera.project(d)])   # lifting it gives the direction back
+        if not np.all(np.isfinite(pix)):
+            pix = np.array([m[1], m[2]])
+        out.append(MarkMeasurement(pix, d, float(m[0])))
+    return out, ""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -563,7 +836,8 @@ def measure(image, camera, radius=None, options=None):
     if radius is not None and not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
         raise ValueError(f"measure: radius must be a number > 0, got {radius!r}")
     try:
-        return _measure(image, camera, radius, opt)
+        with np.errstate(all="ignore"):                           # degenerate cases end as lost, not warnings
+            return _measure(image, camera, radius, opt)
     except cv2.error as exc:                                      # never let OpenCV's errors escape
         return _lost("no_ball", f"OpenCV could not process the image: {str(exc).splitlines()[-1][:200]}")
 
@@ -614,56 +888,82 @@ def _bbox(reg):
 
 
 def _finish(reg, img, camera, tab, radius, opt):
-    cov = _coverage(reg, opt)
-    if cov is None:
+    z, D = _zone(reg, opt)
+    p1 = _alpha_pass1(z, reg)
+    if p1 is None:
         return _lost("no_ball", "no background or ball pixels around the edge", bbox=_bbox(reg))
-    alpha, band, levels, Fmap = cov
+    a, levels = p1
     if levels[1] - levels[0] < opt.min_contrast:
         return _lost("no_ball", "too little contrast", bbox=_bbox(reg), levels=levels)
-    h, w = alpha.shape
+    h, w = reg.filled.shape
     ed = tab.edge_distance[reg.y0:reg.y0 + h, reg.x0:reg.x0 + w]
-    kb = int(math.ceil(1.5 + 2.5 * opt.psf_sigma))
-    reach = cv2.dilate(reg.filled, _disk(kb + 1)).astype(bool)
-    clipped = bool(ed[reach].min() <= opt.clip_margin) if reach.any() else True
+    clipped = bool(cv2.minMaxLoc(ed, mask=D)[0] <= opt.clip_margin)   # the ball may touch invalid pixels
     route = "contour" if (isinstance(camera, FisheyeCamera) or camera.distorted or opt.route == "contour") \
         else "moments"
     common = dict(bbox=_bbox(reg), levels=levels, route=route, clipped=clipped, area=0.0)
-    mom = None
+    if route == "moments" and clipped:
+        return _lost("ball_clipped", "the ball touches the image border or the dead zone "
+                     "(the contour route can use the visible arc)", **common)
+    ME = cv2.moments(z.E, binaryImage=True)
+    res = _estimate(z, a, ME, reg, camera, tab, route, clipped, opt)
+    if isinstance(res[0], str):
+        return _lost(res[0], res[1], **common)
+    for _ in range(opt.refine):                                      # geometric passes, until s settles
+        a2 = _alpha_geometric(z, reg, res[0], camera, tab, opt)
+        if a2 is None:
+            break
+        res2 = _estimate(z, a2, ME, reg, camera, tab, route, clipped, opt)
+        if isinstance(res2[0], str):
+            break
+        change = float(np.linalg.norm(res2[0] - res[0]) / np.linalg.norm(res2[0]))
+        res = res2
+        if change < opt.refine_tol:
+            break
+    s, mom, contour, area = res
+    common["area"] = area
+    O = None if radius is None else radius * s
+    marks = []
+    if opt.marks:
+        marks, why = _find_marks(reg, camera, tab, img, s, opt)
+        if marks is None:
+            return _lost("mark_missing", why, s=s, O=O, moments=mom, contour=contour, **common)
+    return BallMeasurement("ok", None, s=s, O=O, moments=mom, contour=contour, marks=marks, **common)
+
+
+def _estimate(z, a, ME, reg, camera, tab, route, clipped, opt):
+    """``(s, pixel moments, contour, area)`` from the band coverage ``a``, or ``(reason, message)``."""
+    mom, area, contour = None, 0.0, None
     if not clipped:
-        mm = _moments(alpha, reg, opt)
+        mm = _band_moments(z, a, ME, opt)
         if mm is None:
-            return _lost("no_ball", "empty region", **common)
-        mom, common["area"] = mm
-    else:
-        common["area"] = float(alpha.sum())
-    contour = None
+            return "no_ball", "empty region"
+        mom, area = mm
+        mom = mom + (reg.x0, reg.y0, 0.0, 0.0, 0.0)
     if route == "moments":
-        if clipped:
-            return _lost("ball_clipped", "the ball touches the image border or the dead zone "
-                         "(the contour route can use the visible arc)", **common)
         mn = moments_to_normalised(mom, camera.ax, camera.ay, camera.u0, camera.v0)   # eq (20)
         s = s_from_moments(mn, camera.xi, opt.h2)                                       # eqs (13)-(16)
     else:
+        alpha = z.E.astype(np.float32)
+        aa = np.where(z.hole[z.band], 1.0, np.clip(a, -0.5, 1.5))
+        alpha[z.iy[z.band], z.ix[z.band]] = aa
+        band = np.zeros(alpha.shape, bool)
+        band[z.iy[z.band], z.ix[z.band]] = True
+        if clipped:
+            area = float(alpha.sum())
         pts = _contour_points(alpha, band) + (reg.x0, reg.y0)
         if clipped and len(pts):
             iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, tab.edge_distance.shape[1] - 1)
             iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, tab.edge_distance.shape[0] - 1)
-            pts = pts[tab.edge_distance[iv, iu] > opt.clip_margin + kb + 1]
+            pts = pts[tab.edge_distance[iv, iu] > opt.clip_margin + z.w + 1.5]
         if len(pts) < 8:
-            return _lost("ball_clipped" if clipped else "no_ball", "too few contour points", **common)
+            return ("ball_clipped" if clipped else "no_ball"), "too few contour points"
         ms = lift_points(camera, pts)
         s = s_from_directions(ms)                                                       # SPEC 12.2
         if not np.all(np.isfinite(s)):
-            return _lost("no_ball", "degenerate contour", **common)
+            return "no_ball", "degenerate contour"
         if clipped and _arc_span(ms, s) < opt.min_arc:
-            return _lost("ball_clipped", "the visible arc of the contour is too short", **common)
+            return "ball_clipped", "the visible arc of the contour is too short"
         contour = pts
     if not (np.all(np.isfinite(s)) and float(s @ s) > 1.0):
-        return _lost("no_ball", "degenerate moments (s is not finite or |s| <= 1)", **common)
-    O = None if radius is None else radius * s
-    marks = []
-    if opt.marks:
-        marks, why = _find_marks(reg, Fmap, camera, img, opt)
-        if marks is None:
-            return _lost("mark_missing", why, s=s, O=O, moments=mom, contour=contour, **common)
-    return BallMeasurement("ok", None, s=s, O=O, moments=mom, contour=contour, marks=marks, **common)
+        return "no_ball", "degenerate moments (s is not finite or |s| <= 1)"
+    return s, mom, contour, area

@@ -208,3 +208,43 @@ def lift_uv(camera, u, v):
     np.multiply(w, my, out=out[1])
     np.subtract(w, xi, out=out[2])
     return out
+
+
+_GL4 = np.polynomial.legendre.leggauss(4)
+
+
+def covered_depths(dc, mx, my):
+    """Quadrature over the part of a pixel square inside a straight edge, in depth.
+
+    A pixel (unit square centred on 0) is crossed by a straight edge; ``dc`` ``(n,)`` is the depth of
+    the pixel centre (its signed distance to the edge, px, positive inside) and ``(mx, my)`` the unit
+    normal towards the inside. The depth of a point ``o`` of the square is ``dc + o . m``, whose
+    distribution is a trapezoid (the sum of two uniform variables of widths ``|mx|``, ``|my|``). This
+    returns nodes and weights such that ``sum(w f(d))`` integrates ``f(depth)`` over the covered part
+    (``depth > 0``) of the square, exact for ``f`` polynomial in ``sqrt(depth)`` of low degree (the
+    trapezoid is split at its kinks, each piece clipped at depth 0 and mapped by ``depth = x^2``, then
+    Gauss-Legendre with 4 nodes): ``sum(w)`` is the covered fraction.
+
+    Returns
+    -------
+    depth, weight : ndarray, shape (n, 12)
+    """
+    dc = np.asarray(dc, float)[:, None, None]
+    a = np.maximum(np.maximum(np.abs(mx), np.abs(my)), 1e-12)[:, None, None]
+    b = np.minimum(np.abs(mx), np.abs(my))[:, None, None]
+    lo = np.concatenate([-(a + b) / 2, -(a - b) / 2, (a - b) / 2], 1)       # (n, 3, 1) pieces in tau
+    hi = np.concatenate([-(a - b) / 2, (a - b) / 2, (a + b) / 2], 1)
+    x0 = np.sqrt(np.maximum(dc + lo, 0.0))                                 # clipped to the covered side
+    x1 = np.sqrt(np.maximum(dc + hi, 0.0))
+    half = 0.5 * (x1 - x0)
+    xg, wg = _GL4
+    x = x0 + half * (xg + 1)                                               # (n, 3, 4)
+    d = x * x
+    tau = d - dc
+    bb = np.maximum(b, 1e-12)
+    rise = np.where(b > 1e-9, (tau + (a + b) / 2) / (a * bb), 0.0)         # the trapezoid's density
+    fall = np.where(b > 1e-9, ((a + b) / 2 - tau) / (a * bb), 0.0)
+    p = np.concatenate([rise[:, :1], np.broadcast_to(1.0 / a, rise[:, 1:2].shape), fall[:, 2:]], 1)
+    w = np.clip(p, 0, None) * 2 * x * half * wg
+    n = d.shape[0]
+    return d.reshape(n, 12), w.reshape(n, 12)

@@ -3,14 +3,19 @@
 Each pixel's ray is the exact lift of its centre (``camera.lift``, cached per camera in
 :func:`spherevs.imaging.rays.tables`); it is intersected with the sphere analytically, so the image is
 exact for perspective, unified (xi, phi, dead zone) and Kannala-Brandt fisheye cameras alike. Work is
-restricted to the bounding box of the ball's image; only the pixels on an edge (silhouette or mark
-border) are supersampled, on an ``n x n`` rotated grid, with their own exactly lifted sub-pixel rays.
+restricted to the bounding box of the ball's image. Anti-aliasing is a box filter (what a sensor
+pixel integrates): on the ball's silhouette the covered fraction of each pixel comes from a local
+second-order model of the exact cone function (about 1e-4 px) and the colour of the covered part from
+a quadrature in depth; pixels up to ``LIMB_PX`` px inside the silhouette, where the shading varies
+fast, are averaged over the pixel; mark borders (and beads) are supersampled on an ``n x n`` rotated
+grid of exactly lifted rays.
 
 Scene model (all positions in the target frame, which is also the world frame: the target is static
 and the camera moves):
 
 * the ball: radius ``R``, albedo ``colour``, Lambert + ambient shading
-  ``colour * (ambient + (1 - ambient) max(0, n . l))`` with a directional light ``l`` fixed to the world;
+  ``colour * (ambient + (1 - ambient) max(0, n . l))``, with a light at the camera centre (default) or a
+  directional light ``l`` fixed to the world;
 * marks on the surface (``target.on_surface``): dark discs of geodesic radius ``mark_radius[i]`` (m,
   measured along the surface) centred on the mark;
 * a mark off the surface (the CC target's P3): a small dark *bead*, a sphere of radius
@@ -39,12 +44,14 @@ import numpy as np
 from ..cameras import FisheyeCamera
 from ..projection import contour_on_sphere, min_msz_on_contour, pixel_moments
 from ..targets import Sphere
-from .rays import check_camera, lift_uv, tables
+from .rays import check_camera, covered_depths, lift_uv, tables
 
 __all__ = ["RenderOptions", "Distractor", "Scene", "render", "truth", "default_mark_radii",
            "BACKGROUNDS", "supersampling_offsets"]
 
 BACKGROUNDS = ("uniform", "textured", "cluttered")
+#: pixels up to this depth (px) inside the silhouette are shaded as pixel averages (box filter)
+LIMB_PX = 2.0
 _LUMA = np.array([0.299, 0.587, 0.114])
 
 
@@ -79,9 +86,11 @@ class RenderOptions:
         Ball albedo, RGB in [0, 1].
     ambient : float
         Fraction of the albedo seen where the light does not reach, in [0, 1].
-    light : tuple of 3 float
-        Direction from the scene towards the light, target frame (need not be unit). The default
-        lights the ``-z`` hemisphere, which faces a camera placed as in the scenario files.
+    light : "camera" or tuple of 3 float
+        ``"camera"`` (default): a point light at the camera centre (a ring light or flash on an
+        eye-in-hand camera), so ``n . l`` is the cosine between the normal and the viewing ray and no
+        shadow is visible. A tuple: the direction from the scene towards a distant light fixed to the
+        world (target frame; need not be unit), whose shadow (the terminator) may reach the limb.
     mark_radius : tuple of float or None
         Per mark, m: the geodesic radius of a surface disc, or the radius of an off-surface bead. The
         default is :func:`default_mark_radii` (mark 0 larger than mark 1, so the measurement tells
@@ -97,7 +106,9 @@ class RenderOptions:
         Seed of the texture and the clutter.
     distractors : tuple of Distractor
     supersampling : int
-        ``n``: each edge pixel is the mean of ``n x n`` rays on a rotated grid (1: no anti-aliasing).
+        ``n``: each edge pixel (silhouette or mark border) is shaded with ``n x n`` exactly lifted
+        rays on a rotated grid. On the ball's silhouette the covered fraction itself is computed
+        from the exact cone function (see ``_cone_coverage``), to about 1e-4 px, whatever ``n``.
     noise_sigma : float
         Standard deviation of the additive Gaussian noise, grey levels (of 255).
     noise_seed : int
@@ -109,7 +120,7 @@ class RenderOptions:
     rgb: bool = False
     colour: tuple = (0.92, 0.92, 0.92)
     ambient: float = 0.6
-    light: tuple = (-0.35, -0.45, -1.0)
+    light: object = "camera"
     mark_radius: tuple | None = None
     mark_colour: tuple = ((0.06, 0.06, 0.06), (0.06, 0.06, 0.06))
     background: str = "uniform"
@@ -117,7 +128,7 @@ class RenderOptions:
     background_distance: float = 0.5
     background_seed: int = 0
     distractors: tuple = field(default_factory=tuple)
-    supersampling: int = 4
+    supersampling: int = 3
     noise_sigma: float = 0.0
     noise_seed: int = 0
     blur_sigma: float = 0.0
@@ -134,9 +145,13 @@ class RenderOptions:
             rgb("mark_colour", c)
         if not (0.0 <= self.ambient <= 1.0):
             raise ValueError(f"render.ambient must be in [0, 1], got {self.ambient!r}")
-        lt = np.asarray(self.light, float)
-        if lt.shape != (3,) or not np.all(np.isfinite(lt)) or not np.linalg.norm(lt) > 0:
-            raise ValueError(f"render.light: expected a non-zero 3-vector, got {self.light!r}")
+        if isinstance(self.light, str):
+            if self.light != "camera":
+                raise ValueError(f"render.light: expected 'camera' or a non-zero 3-vector, got {self.light!r}")
+        else:
+            lt = np.asarray(self.light, float)
+            if lt.shape != (3,) or not np.all(np.isfinite(lt)) or not np.linalg.norm(lt) > 0:
+                raise ValueError(f"render.light: expected 'camera' or a non-zero 3-vector, got {self.light!r}")
         if self.background not in BACKGROUNDS:
             raise ValueError(f"render.background: expected one of {BACKGROUNDS}, got {self.background!r}")
         if not (isinstance(self.supersampling, int) and 1 <= self.supersampling <= 16):
@@ -231,13 +246,19 @@ def _shade(D, ball, light, ambient):
         Cosine of the angle between each ray and the centre direction ``O / |O|``.
     """
     O, R = ball.O, ball.R
+    at_camera = light is None
+    if at_camera:
+        light = np.zeros(3)
     V = np.stack([O, light] + [m[0] for m in ball.discs] + [b[0] for b in ball.beads])
     G = V.astype(D.dtype) @ D                                     # every dot product in one product
     b = G[0]
     disc = b * b - float(O @ O - R * R)                          # ray-sphere: t^2 - 2 b t + |O|^2 - R^2 = 0
     hit = (disc >= 0) & (b > 0)
     t = b - np.sqrt(np.maximum(disc, 0))                         # nearest intersection
-    ndotl = (t * G[1] - float(O @ light)) * (1.0 / R)            # Lambert: n = (t d - O) / R
+    if at_camera:                                                 # a light at the camera centre: n . (-d)
+        ndotl = np.sqrt(np.maximum(disc, 0)) * (1.0 / R)
+    else:
+        ndotl = (t * G[1] - float(O @ light)) * (1.0 / R)        # Lambert: n = (t d - O) / R
     label = hit.view(np.uint8)
     for i, (M, cosr, _) in enumerate(ball.discs):
         inside = hit & ((t * G[2 + i] - float(O @ M)) >= R * R * cosr)   # geodesic angle to the mark < rho / R
@@ -249,7 +270,8 @@ def _shade(D, ball, light, ambient):
         t3 = b3 - np.sqrt(np.maximum(disc3, 0))
         front = (disc3 >= 0) & (b3 > 0) & (~hit | (t3 < t))      # the bead hides the ball
         label = np.where(front, np.uint8(k0 + j), label)
-        ndotl = np.where(front, (t3 * G[1] - float(P @ light)) * (1.0 / rb), ndotl)
+        nl3 = (np.sqrt(np.maximum(disc3, 0)) if at_camera else t3 * G[1] - float(P @ light)) * (1.0 / rb)
+        ndotl = np.where(front, nl3, ndotl)
     shade = ambient + (1 - ambient) * np.maximum(ndotl, 0)
     return label, shade, b * (1.0 / math.sqrt(float(O @ O)))
 
@@ -259,12 +281,14 @@ def _lut(ball):
     return np.stack([ball.colour * 0, ball.colour] + [m[2] for m in ball.discs] + [b[2] for b in ball.beads])
 
 
-def _silhouette_band(cos_t, C, r, delta):
+def _silhouette_band(cos_t, C, r, delta, delta_in=None):
     """Rays whose pixel square the silhouette of the sphere (C, r) (a cone of half-angle alpha) may
-    cross: ``cos(alpha + delta) <= cos_theta <= cos(alpha - delta)``, with bounds that only widen it."""
+    cross: ``cos(alpha + delta) <= cos_theta <= cos(alpha - delta_in)``, with bounds that only widen
+    it (``delta_in`` defaults to ``delta``)."""
     sa = r / math.sqrt(float(C @ C))
     ca = math.sqrt(max(0.0, 1 - sa * sa))
-    return (cos_t >= ca - sa * delta - 0.5 * delta * delta) & (cos_t <= ca + sa * delta)
+    din = delta if delta_in is None else delta_in
+    return (cos_t >= ca - sa * delta - 0.5 * delta * delta) & (cos_t <= ca + sa * din)
 
 
 def _sphere_bbox(camera, C, r, pad=2):
@@ -329,11 +353,15 @@ def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
     x0, y0, x1, y1 = box
     h, w = y1 - y0, x1 - x0
     D = tab.rays_t[:, y0:y1, x0:x1].reshape(3, -1)
-    label, shade, cos_t = _shade(D, ball, light.astype(np.float32), ambient)
+    label, shade, cos_t = _shade(D, ball, None if light is None else light.astype(np.float32), ambient)
     valid = tab.valid[y0:y1, x0:x1].ravel()
     label = np.where(valid, label, np.uint8(0))
     delta = tab.reach[y0:y1, x0:x1].ravel() * np.float32(1.05)
-    edge = _silhouette_band(cos_t, ball.O, ball.R, delta)
+    # the silhouette's pixels, and those up to about 3 px inside it, where the shading varies fast
+    # (the normal turns like sqrt(depth)): they are box-filtered by quadrature in depth
+    sil_band = _silhouette_band(cos_t, ball.O, ball.R, delta, delta * np.float32(LIMB_PX * 1.42)) & valid
+    partial = (_silhouette_band(cos_t, ball.O, ball.R, delta) & valid).reshape(h, w)   # the edge crosses them
+    edge = sil_band.copy()
     for P, rb, _ in ball.beads:
         cos_b = (P.astype(np.float32) / np.float32(np.linalg.norm(P))) @ D
         edge |= _silhouette_band(cos_b, P, rb, delta)
@@ -352,16 +380,136 @@ def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
     ey, ex = np.nonzero(edge)
     if ey.size == 0:
         return
-    S = offsets.shape[0]
-    u = (ex + float(x0))[:, None] + offsets[:, 0]
-    v = (ey + float(y0))[:, None] + offsets[:, 1]
-    Ds = lift_uv(camera, u.ravel(), v.ravel())                    # exact sub-pixel rays (3, n S)
-    lab_s, shade_s, _ = _shade(Ds, ball, light, ambient)
-    cover = (lab_s > 0).reshape(ey.size, S).mean(1)
     behind = sub[ey, ex]                                         # what is already there (background)
-    for c in range(sub.shape[2]):
-        col = (np.take(lut[:, c], lab_s) * shade_s).reshape(ey.size, S).mean(1)
-        sub[ey, ex, c] = col + (1 - cover) * behind[:, c]
+    sil = sil_band.reshape(h, w)[ey, ex]
+    if ball.beads:                                               # a bead near the pixel: generic path
+        k0 = 2 + len(ball.discs)
+        near_bead = cv2.dilate((label >= k0).view(np.uint8), np.ones((3, 3), np.uint8))
+        sil &= ~near_bead[ey, ex].astype(bool)
+    C = sub.shape[2]
+    cover = np.empty(ey.size)
+    colour = np.empty((ey.size, C))
+    if sil.any():                                                 # the ball's silhouette
+        exact = partial[ey, ex]
+        cover[sil], colour[sil] = _silhouette_pixels(camera, ball, ex[sil] + x0, ey[sil] + y0, light, ambient,
+                                                     lut, shade[ey[sil], ex[sil]], exact[sil], tab)
+    gen = ~sil
+    if gen.any():                                                 # mark borders (and beads)
+        S = offsets.shape[0]
+        gy_, gx_ = ey[gen], ex[gen]
+        u = (gx_ + float(x0))[:, None] + offsets[:, 0]
+        v = (gy_ + float(y0))[:, None] + offsets[:, 1]
+        Ds = lift_uv(camera, u.ravel(), v.ravel())                # exact sub-pixel rays (3, n S)
+        lab_s, shade_s, _ = _shade(Ds, ball, light, ambient)
+        lab_s = lab_s.reshape(gy_.size, S)
+        hit_s = lab_s > 0
+        nhit = hit_s.sum(1)
+        cover[gen] = nhit / S
+        for c in range(C):
+            col_s = (np.take(lut[:, c], lab_s.ravel()) * shade_s).reshape(gy_.size, S)
+            colour[gen, c] = np.where(nhit > 0, (col_s * hit_s).sum(1) / np.maximum(nhit, 1),
+                                      lut[1, c] * shade[gy_, gx_])
+    sub[ey, ex] = cover[:, None] * colour + (1 - cover[:, None]) * behind
+
+
+def _mean_colour(ball, light, ambient, lut, ou, ov, w, taylor_rays, fallback):
+    """Weighted mean colour ``(n, C)`` of the rays at offsets ``(ou, ov)`` ``(n, K)`` (weights ``w``) from
+    the pixel centres, interpolated with the second-order ray model ``taylor_rays``."""
+    d0, du_, dv_, duu, dvv, duv = taylor_rays
+    n, K = ou.shape
+    rays = (d0[..., None] + du_[..., None] * ou + dv_[..., None] * ov + 0.5 * duu[..., None] * ou * ou
+            + 0.5 * dvv[..., None] * ov * ov + duv[..., None] * ou * ov)          # (3, n, K)
+    rays /= np.sqrt(np.einsum("inj,inj->nj", rays, rays))
+    lab, sh, _ = _shade(rays.reshape(3, -1), ball, light, ambient)
+    lab = np.maximum(lab, 1).reshape(n, K)                        # inside the cone: the ball (or a mark)
+    sh = sh.reshape(n, K)
+    sw = w.sum(1)
+    out = np.empty((n, lut.shape[1]))
+    for c in range(lut.shape[1]):
+        col = np.take(lut[:, c], lab) * sh
+        out[:, c] = np.where(sw > 1e-9, (col * w).sum(1) / np.maximum(sw, 1e-12), lut[1, c] * fallback)
+    return out
+
+
+def _silhouette_pixels(camera, ball, u, v, light, ambient, lut, centre_shade, exact, tab, slices=8):
+    """Covered fraction and mean colour of the covered part of pixels (centres ``u``, ``v`` ``(n,)``,
+    integer) on the silhouette of ``ball``.
+
+    Rays at the pixel and its 8 neighbours (exact float64 lifts where ``exact``, the pixels the edge
+    may cross; the float32 table elsewhere) give second-order Taylor models of the
+    ray field and of the cone function ``g = d . O/|O| - cos(alpha)`` (> 0 inside; SPEC 2:
+    ``sin(alpha) = R/|O|``) over the pixel. The coverage integrates the model of ``g`` with ``slices``
+    slices across the steeper axis, each solved for its crossing (about 1e-4 px); the colour is the
+    mean over the covered part, by a quadrature in depth along the normal through the centre
+    (:func:`spherevs.imaging.rays.covered_depths`, 12 interpolated rays).
+    """
+    n = u.size
+    du = np.array([-1, 0, 1, -1, 0, 1, -1, 0, 1], float)
+    dv = np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1], float)
+    uu = (u[:, None] + du).astype(np.intp)
+    vv = (v[:, None] + dv).astype(np.intp)
+    Hh, Ww = tab.valid.shape
+    flat = tab.rays_t.reshape(3, -1)                               # table rays for the inner limb pixels,
+    D = np.take(flat, (np.clip(vv, 0, Hh - 1) * Ww + np.clip(uu, 0, Ww - 1)).ravel(), axis=1)
+    D = D.astype(np.float64).reshape(3, n, 9)
+    if exact.any():                                                # exact float64 ones where the edge is
+        D[:, exact] = lift_uv(camera, uu[exact].ravel().astype(float),
+                              vv[exact].ravel().astype(float)).reshape(3, -1, 9)
+    dist = math.sqrt(float(ball.O @ ball.O))
+    sa = ball.R / dist
+    g = np.einsum("i,inj->nj", ball.O / dist, D) - math.sqrt(max(0.0, 1 - sa * sa))
+
+    def taylor(q):                                               # value, d/du, d/dv, d2/du2, d2/dv2, d2/dudv
+        return (q[..., 4], 0.5 * (q[..., 5] - q[..., 3]), 0.5 * (q[..., 7] - q[..., 1]),
+                q[..., 5] - 2 * q[..., 4] + q[..., 3], q[..., 7] - 2 * q[..., 4] + q[..., 1],
+                0.25 * (q[..., 8] - q[..., 6] - q[..., 2] + q[..., 0]))
+    g0, gu, gv, guu, gvv, guv = taylor(g)
+    d0, du_, dv_, duu, dvv, duv = taylor(D)                        # (3, n) each
+    gn = np.maximum(np.hypot(gu, gv), 1e-300)
+    mx, my = gu / gn, gv / gn                                      # unit normal, inwards (g grows inside)
+    cover = np.ones(n)
+    colour = np.empty((n, lut.shape[1]))
+    # the pixels the edge crosses: coverage, and the colour of the covered part
+    e = np.flatnonzero(exact)
+    if e.size:
+        swap = np.abs(gu[e]) > np.abs(gv[e])                        # solve along the steeper axis
+        ga, gb = np.where(swap, gv[e], gu[e]), np.where(swap, gu[e], gv[e])
+        gaa, gbb = np.where(swap, gvv[e], guu[e]), np.where(swap, guu[e], gvv[e])
+        ge0, gxy = g0[e], guv[e]
+        total = np.zeros(e.size)
+        gb_safe = np.where(gb == 0, 1e-300, gb)
+        for k in range(slices):
+            x = (k + 0.5) / slices - 0.5
+            a2 = 0.5 * gbb
+            b1 = gb + gxy * x
+            c0 = ge0 + ga * x + 0.5 * gaa * x * x
+            r = -c0 / gb_safe                                      # linear root, then 2 Newton steps
+            for _ in range(2):
+                f = (a2 * r + b1) * r + c0
+                fp = 2 * a2 * r + b1
+                r = r - f / np.where(fp == 0, 1e-300, fp)
+            length = np.where(b1 > 0, np.clip(0.5 - r, 0.0, 1.0), np.clip(r + 0.5, 0.0, 1.0))
+            total += np.where(np.isfinite(length), length, (c0 > 0).astype(float))
+        cover[e] = total / slices
+        gmm = guu[e] * mx[e] ** 2 + 2 * guv[e] * mx[e] * my[e] + gvv[e] * my[e] ** 2
+        se = -ge0 / gn[e]                                          # the edge on the normal line: g = 0
+        for _ in range(3):
+            den = gn[e] + gmm * se
+            se = se - (ge0 + gn[e] * se + 0.5 * gmm * se * se) / np.where(den == 0, 1e-300, den)
+        dc = -se                                                   # depth of the centre, px
+        dk, wk = covered_depths(dc, mx[e], my[e])                  # quadrature in depth along the normal
+        t = dk - dc[:, None]
+        colour[e] = _mean_colour(ball, light, ambient, lut, t * mx[e, None], t * my[e, None], wk,
+                                 [q[:, e] for q in (d0, du_, dv_, duu, dvv, duv)], centre_shade[e])
+    # the pixels just inside: box average of the shading, 2-point Gauss rule along the normal
+    i = np.flatnonzero(~exact)
+    if i.size:
+        t = np.array([-1.0, 1.0]) / math.sqrt(12.0)                 # the depth variance over a pixel is 1/12
+        colour[i] = _mean_colour(ball, light, ambient, lut, mx[i, None] * t, my[i, None] * t,
+                                 np.full((i.size, 2), 0.5), [q[:, i] for q in (d0, du_, dv_, duu, dvv, duv)],
+                                 centre_shade[i])
+    return cover, colour
+
 
 
 # --------------------------------------------------------------------------------------------------
@@ -462,8 +610,11 @@ def render(camera, cMo, target, options=None, frame=0):
     tab = tables(camera)
     C = 3 if opt.rgb else 1
     img = _background(camera, tab, M, opt, C)
-    light = M[:3, :3] @ np.asarray(opt.light, float)
-    light /= np.linalg.norm(light)
+    if isinstance(opt.light, str):                                # "camera": a light at the camera centre
+        light = None
+    else:
+        light = M[:3, :3] @ np.asarray(opt.light, float)
+        light /= np.linalg.norm(light)
     offsets = supersampling_offsets(opt.supersampling)
     balls = _scene_balls(M, target, opt)
     for ball in sorted(balls, key=lambda b: -float(np.linalg.norm(b.O))):   # painter's order, far first

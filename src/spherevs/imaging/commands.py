@@ -1,0 +1,402 @@
+"""Plain functions behind ``spherevs measure`` and ``spherevs track`` (registered on the CLI elsewhere).
+
+Both return a process exit code: 0 whenever a result was produced (``ok`` or ``lost`` frames alike), 2
+with a one- or two-line message on stderr (no traceback) for unreadable or malformed images, videos,
+goal files and calibrations.
+
+Images are read with ``cv2.imread(..., IMREAD_UNCHANGED)``: 8- or 16-bit grey, BGR or BGRA (converted
+to RGB, alpha ignored).
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import pathlib
+import sys
+import tomllib
+
+import cv2
+import numpy as np
+
+from ..control import control_law
+from ..features import get_feature_set
+from .calibration_io import CalibrationError, load_camera
+from .measure import MeasureOptions, measure
+
+__all__ = ["measure_command", "track_command", "read_image", "load_goal", "IMAGE_SUFFIXES"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp")
+
+
+class _Fail(Exception):
+    """A user error: its message is printed and the command exits with 2."""
+
+
+def _fail(msg):
+    print(f"error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _to_rgb(img, src):
+    if img is None:
+        raise _Fail(f"{src}: cannot read the image (missing, unreadable or not an image)")
+    if img.dtype not in (np.uint8, np.uint16, np.float32):
+        raise _Fail(f"{src}: unsupported pixel type {img.dtype}")
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
+        elif img.shape[2] == 3:
+            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        elif img.shape[2] == 1:
+            img = img[..., 0]
+        else:
+            raise _Fail(f"{src}: unsupported number of channels {img.shape[2]}")
+    elif img.ndim != 2:
+        raise _Fail(f"{src}: unsupported image shape {img.shape}")
+    return img
+
+
+def read_image(path):
+    """Image file -> ``(H, W)`` grey or ``(H, W, 3)`` RGB array (uint8 or uint16).
+
+    Raises
+    ------
+    ValueError
+        Unreadable or malformed file.
+    """
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise ValueError(f"{p}: no such image file")
+    try:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        return _to_rgb(img, p)
+    except cv2.error as exc:
+        raise ValueError(f"{p}: cannot decode the image: {str(exc).splitlines()[-1][:160]}") from None
+    except _Fail as exc:
+        raise ValueError(str(exc)) from None
+
+
+def _camera(camera_path):
+    try:
+        return load_camera(camera_path)
+    except CalibrationError as exc:
+        raise _Fail(f"bad calibration: {exc}") from None
+
+
+def _radius(radius):
+    if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not math.isfinite(radius) or radius <= 0:
+        raise _Fail(f"--radius must be a number > 0 (m), got {radius!r}")
+    return float(radius)
+
+
+def _check_size(img, cam, src):
+    if img.shape[:2] != (int(cam.height), int(cam.width)):
+        raise _Fail(f"{src}: the image is {img.shape[1]}x{img.shape[0]} px but the calibration is "
+                    f"{cam.width}x{cam.height}")
+
+
+def _options(marks, polarity, kind=None):
+    if polarity not in ("bright", "dark"):
+        raise _Fail(f"--polarity must be 'bright' or 'dark', got {polarity!r}")
+    if isinstance(marks, bool) or not isinstance(marks, int) or not 0 <= marks <= 16:
+        raise _Fail(f"--marks must be an integer in [0, 16], got {marks!r}")
+    if kind not in (None, "cc", "special"):
+        raise _Fail(f"kind must be 'cc' or 'special', got {kind!r}")
+    on = (True, False) if kind == "cc" else None                  # the CC target's P3 is off the surface
+    return MeasureOptions(marks=marks, polarity=polarity, mark_on_surface=on)
+
+
+def measure_command(image_path, camera_path, radius, marks=0, polarity="bright", as_json=False, kind=None):
+    """Measure ``s = O/R`` (and the marks) in one image file and print it.
+
+    Parameters
+    ----------
+    image_path : str or path-like
+        Image file (8/16-bit grey, colour or with alpha).
+    camera_path : str or path-like
+        Calibration (see :func:`spherevs.imaging.calibration_io.load_camera`).
+    radius : float
+        Ball radius, m (gives ``O = radius * s``).
+    marks : int
+        Number of marks expected (fewer found: ``lost`` / ``mark_missing``).
+    polarity : {"bright", "dark"}
+        The ball is brighter (default) or darker than its surroundings.
+    as_json : bool
+        Print exactly ``{"status": "ok"|"lost", "reason": str|null, "s": [sx, sy, sz], "O": [x, y, z],
+        "marks": [{"pixel": [u, v], "direction": [x, y, z]}, ...]}`` (``s`` and ``O`` are null when the
+        ball was not measured; marks in the target's order, ``direction`` the unit ray).
+    kind : {None, "cc", "special"}
+        Optional target kind: ``"cc"`` treats mark 2 (P3) as a bead off the surface (see
+        :class:`spherevs.imaging.measure.MeasureOptions`); otherwise every mark is a disc on the surface.
+
+    Returns
+    -------
+    int
+        0 when a result (ok or lost) was printed, 2 on bad input (message on stderr).
+    """
+    try:
+        R = _radius(radius)
+        opt = _options(marks, polarity, kind)
+        cam = _camera(camera_path)
+        try:
+            img = read_image(image_path)
+        except ValueError as exc:
+            raise _Fail(str(exc)) from None
+        _check_size(img, cam, image_path)
+        try:
+            res = measure(img, cam, R, opt)
+        except ValueError as exc:
+            raise _Fail(f"{image_path}: {exc}") from None
+    except _Fail as exc:
+        return _fail(exc)
+    if as_json:
+        print(json.dumps(res.to_dict()))
+        return 0
+    print(f"status: {res.status}" + (f" ({res.reason}: {res.message})" if res.reason else ""))
+    if res.s is not None:
+        print("s = [{:.9g}, {:.9g}, {:.9g}]".format(*res.s))
+        print("O = [{:.9g}, {:.9g}, {:.9g}] m".format(*res.O))
+    for i, m in enumerate(res.marks):
+        print("mark {}: pixel ({:.3f}, {:.3f})  direction ({:.9g}, {:.9g}, {:.9g})".format(i + 1, *m.pixel,
+                                                                                           *m.direction))
+    return 0
+
+
+# --------------------------------------------------------------------------------------------------
+def load_goal(goal_path, camera, radius, marks, polarity="bright"):
+    """Desired features from a goal TOML file.
+
+    The file gives the goal in one of three ways (relative paths are relative to the goal file)::
+
+        s = [0.0, 0.0, 15.0]         # the desired s* = O*/R directly ...
+        # mark_directions = [[x, y, z], [x, y, z]]   # ... and, with marks, the desired unit rays
+        image = "goal.png"           # ... or a goal image, measured like the video frames
+        cMo = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.3], [0, 0, 0, 1]]   # ... or the goal pose
+        # marks_target = [[0, 0, -0.02], [0.01, 0, -0.02]]  # with cMo and marks: marks in the target frame
+
+        kind = "cc"                  # with marks: "cc" (P1, tangent point P3) or "special" (P1, P2)
+
+        [control]                    # optional
+        gain = 0.5                   # lambda
+        radius_estimate = 0.02       # R^, m (default: --radius)
+
+    Without marks the feature set is ``s``; with marks it is ``sn = (s, theta u)`` (eqs 27-28, 40).
+
+    Returns
+    -------
+    dict
+        ``feature_set``, ``f_star``, ``ref`` (``c*Ro`` for ``sn``), ``gain``, ``radius_estimate``, ``kind``.
+    """
+    p = pathlib.Path(goal_path)
+    try:
+        cfg = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise _Fail(f"{p}: no such goal file") from None
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise _Fail(f"{p}: not a valid goal TOML: {exc}") from None
+    ways = [k for k in ("s", "image", "cMo") if k in cfg]
+    if len(ways) != 1:
+        raise _Fail(f"{p}: give exactly one of s, image or cMo (got {ways or 'none'})")
+    ctl = cfg.get("control", {})
+    if not isinstance(ctl, dict):
+        raise _Fail(f"{p}: [control] must be a table")
+    gain = ctl.get("gain", 0.5)
+    R_hat = ctl.get("radius_estimate", radius)
+    for name, v in (("control.gain", gain), ("control.radius_estimate", R_hat)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise _Fail(f"{p}: {name} must be a number > 0, got {v!r}")
+    kind = cfg.get("kind")
+    if marks:
+        if marks != 2:
+            raise _Fail("--marks: the six-DOF features use exactly 2 marks")
+        if kind not in ("cc", "special"):
+            raise _Fail(f"{p}: with marks, kind must be 'cc' or 'special', got {kind!r}")
+        fs = get_feature_set("sn", kind)
+    else:
+        fs = get_feature_set("s")
+    mdirs = None
+    way = ways[0]
+    if way == "s":
+        s_star = _vec(cfg["s"], 3, p, "s")
+        if marks:
+            mdirs = _mat(cfg.get("mark_directions"), (2, 3), p, "mark_directions")
+            mdirs = mdirs / np.linalg.norm(mdirs, axis=1, keepdims=True)
+    elif way == "image":
+        ip = pathlib.Path(cfg["image"])
+        ip = ip if ip.is_absolute() else p.parent / ip
+        try:
+            img = read_image(ip)
+        except ValueError as exc:
+            raise _Fail(f"{p}: goal image: {exc}") from None
+        _check_size(img, camera, ip)
+        res = measure(img, camera, radius, _options(marks, polarity, kind if marks else None))
+        if not res.ok:
+            raise _Fail(f"{p}: the goal image gives no measurement ({res.reason}: {res.message})")
+        s_star = res.s
+        if marks:
+            mdirs = np.array([m.direction for m in res.marks])
+    else:
+        M = _mat(cfg["cMo"], (4, 4), p, "cMo")
+        s_star = M[:3, 3] / radius
+        if marks:
+            mt = _mat(cfg.get("marks_target"), (2, 3), p, "marks_target")
+            P = (M[:3, :3] @ mt.T).T + M[:3, 3]
+            mdirs = P / np.linalg.norm(P, axis=1, keepdims=True)
+    if not float(s_star @ s_star) > 1:
+        raise _Fail(f"{p}: the goal has |s*| <= 1 (the camera inside the ball)")
+    ref = None
+    if marks:
+        if fs.marks_valid(s_star, mdirs) >= 0:
+            raise _Fail(f"{p}: a goal mark does not project inside the ball's image (eq 32 has no root)")
+        ref = fs.reference(s_star, None, mdirs)
+        f_star = fs.value(s_star, None, mdirs, ref)
+    else:
+        f_star = fs.value(s_star)
+    return {"feature_set": fs, "f_star": np.asarray(f_star, float), "ref": ref, "gain": float(gain),
+            "radius_estimate": float(R_hat), "kind": kind if marks else None}
+
+
+def _vec(v, n, p, name):
+    try:
+        a = np.asarray(v, float).ravel()
+    except (TypeError, ValueError):
+        raise _Fail(f"{p}: {name} must be {n} numbers") from None
+    if a.size != n or not np.all(np.isfinite(a)):
+        raise _Fail(f"{p}: {name} must be {n} finite numbers")
+    return a
+
+
+def _mat(v, shape, p, name):
+    if v is None:
+        raise _Fail(f"{p}: {name} is missing")
+    try:
+        a = np.asarray(v, float)
+    except (TypeError, ValueError):
+        raise _Fail(f"{p}: {name} must be a {shape[0]}x{shape[1]} array") from None
+    if a.shape != shape or not np.all(np.isfinite(a)):
+        raise _Fail(f"{p}: {name} must be a finite {shape[0]}x{shape[1]} array")
+    return a
+
+
+def _frames(video_path):
+    """Yield ``(index, name, image)``; a folder is read in sorted file-name order."""
+    p = pathlib.Path(video_path)
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise _Fail(f"{p}: no image files in the folder")
+
+        def gen():
+            for i, f in enumerate(files):
+                try:
+                    yield i, f.name, read_image(f)
+                except ValueError as exc:
+                    raise _Fail(str(exc)) from None
+        return gen()
+    if not p.is_file():
+        raise _Fail(f"{p}: no such video file or folder")
+    cap = cv2.VideoCapture(str(p))
+    if not cap.isOpened():
+        cap.release()
+        raise _Fail(f"{p}: cannot open the video")
+    ok, first = cap.read()
+    if not ok or first is None:
+        cap.release()
+        raise _Fail(f"{p}: the video has no readable frame")
+
+    def gen():
+        try:
+            i, frame = 0, first
+            while True:
+                yield i, str(i), _to_rgb(frame, p)
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    return
+                i += 1
+        finally:
+            cap.release()
+    return gen()
+
+
+def track_command(video_path, camera_path, radius, goal_path, out_csv, marks=0, polarity="bright"):
+    """Measure every frame of a video (or a folder of images) and write s, e and the velocity
+    command ``v = -lambda L^+ e`` (:func:`spherevs.control.control_law`, eq 19) to a CSV file.
+
+    Parameters
+    ----------
+    video_path : str or path-like
+        A video file read with ``cv2.VideoCapture``, or a folder of image files (sorted by name).
+    camera_path : str or path-like
+        Calibration (see :func:`spherevs.imaging.calibration_io.load_camera`).
+    radius : float
+        Ball radius, m.
+    goal_path : str or path-like
+        Goal TOML (see :func:`load_goal`): ``s``, ``image`` or ``cMo``, and ``[control]``.
+    out_csv : str or path-like
+        Output: one row per frame, columns ``frame, name, status, reason``, the features
+        ``f_<label>`` (``s_x, s_y, s_z`` for ``s``; plus ``thetau_x..z`` for ``sn``), the errors
+        ``e_<label>`` and the twist ``v_x, v_y, v_z, w_x, w_y, w_z`` (m/s, rad/s, camera frame). A lost
+        frame (or one whose marks give no valid rotation) has empty features and errors and a zero
+        twist (the robot stops); its ``reason`` says why.
+    marks : int
+        0 (feature set ``s``) or 2 (feature set ``sn``; the goal then needs ``kind``).
+    polarity : {"bright", "dark"}
+
+    Returns
+    -------
+    int
+        0 when the CSV was written, 2 on bad input (message on stderr).
+    """
+    try:
+        R = _radius(radius)
+        _options(marks, polarity)
+        cam = _camera(camera_path)
+        goal = load_goal(goal_path, cam, R, marks, polarity)
+        opt = _options(marks, polarity, goal["kind"])
+        fs, f_star, ref = goal["feature_set"], goal["f_star"], goal["ref"]
+        frames = _frames(video_path)
+        labels = list(fs.labels)
+        header = (["frame", "name", "status", "reason"] + [f"f_{x}" for x in labels] + [f"e_{x}" for x in labels]
+                  + ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z"])
+        out = pathlib.Path(out_csv)
+        n = lost = 0
+        try:
+            fh = out.open("w", newline="")
+        except OSError as exc:
+            raise _Fail(f"{out}: cannot write: {exc.strerror}") from None
+        with fh:
+            w = csv.writer(fh)
+            w.writerow(header)
+            for i, name, img in frames:
+                _check_size(img, cam, f"{video_path} frame {name}")
+                try:
+                    res = measure(img, cam, R, opt)
+                except ValueError as exc:
+                    raise _Fail(f"{video_path} frame {name}: {exc}") from None
+                row = [i, name, res.status, res.reason or ""]
+                v = None
+                if res.ok:
+                    if marks:
+                        md = np.array([m.direction for m in res.marks])
+                        if fs.marks_valid(res.s, md) >= 0:
+                            row[2:4] = ["lost", "mark_invalid"]
+                        else:
+                            f = fs.value(res.s, None, md, ref)
+                    else:
+                        f = fs.value(res.s)
+                    if row[2] == "ok":
+                        v, e = control_law(fs, f, f_star, goal["radius_estimate"], goal["gain"])   # (19)
+                        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(f))):
+                            row[2:4], v = ["lost", "degenerate"], None
+                if v is None:
+                    lost += 1
+                    row += [""] * (2 * len(labels)) + [0.0] * 6
+                else:
+                    row += [repr(float(x)) for x in f] + [repr(float(x)) for x in e] + [repr(float(x)) for x in v]
+                w.writerow(row)
+                n += 1
+    except _Fail as exc:
+        return _fail(exc)
+    print(f"wrote {n} frames to {out} ({lost} lost)")
+    return 0
