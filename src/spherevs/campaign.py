@@ -36,13 +36,12 @@ import json
 import math
 import os
 import pathlib
-import tomllib
 import warnings
 
 import numpy as np
 
 from .geometry import exp_so3, inv_pose, make_pose
-from .scenario import ScenarioError, scenario_from_dict
+from .scenario import ScenarioError, read_toml, scenario_from_dict
 from .simulation import CONVERGED, STATUSES, RunParams, feature_set_of, run_batch
 
 __all__ = ["CampaignConfig", "load_campaign", "campaign_from_dict", "run_campaign", "run_chunk",
@@ -115,10 +114,9 @@ def campaign_from_dict(d, base_dir="."):
     if "file" in sc:
         path = pathlib.Path(base_dir) / sc.pop("file")
         try:
-            with open(path, "rb") as fh:
-                sc = {**tomllib.load(fh), **sc}
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ScenarioError(f"scenario.file: cannot read {path} ({exc})") from None
+            sc = {**read_toml(path), **sc}
+        except ScenarioError as exc:
+            raise ScenarioError(f"scenario.file: {exc}") from None
     if not sc:
         raise ScenarioError("[scenario]: missing (inline tables or file = ...)")
     kw = {}
@@ -157,14 +155,7 @@ def campaign_from_dict(d, base_dir="."):
 
 def load_campaign(path):
     """Read and validate a campaign TOML file."""
-    try:
-        with open(path, "rb") as fh:
-            d = tomllib.load(fh)
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML ({exc})") from None
-    return campaign_from_dict(d, pathlib.Path(path).parent)
+    return campaign_from_dict(read_toml(path), pathlib.Path(path).parent)
 
 
 # -- drawing ------------------------------------------------------------------------------------------

@@ -329,13 +329,17 @@ def scenario_from_dict(d):
     return scen
 
 
-def load_scenario(path):
-    """Read and validate a scenario TOML file."""
+def read_toml(path):
+    """A TOML file as a dict; :class:`ScenarioError` naming the file when unreadable or invalid."""
     try:
         with open(path, "rb") as fh:
-            d = tomllib.load(fh)
+            return tomllib.load(fh)
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: invalid TOML ({exc})") from None
-    return scenario_from_dict(d)
+
+
+def load_scenario(path):
+    """Read and validate a scenario TOML file."""
+    return scenario_from_dict(read_toml(path))
