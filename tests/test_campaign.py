@@ -1,6 +1,5 @@
 """Campaigns: config validation, reproducibility, resume after kill -9, Dask = local, batch = single."""
 import csv
-import json
 import os
 import signal
 import subprocess

@@ -11,7 +11,7 @@ from spherevs.control_qp import (QP_STATUSES, LinearConstraint, image_constraint
                                  sphere_image_extremes, twist_bound_constraints)
 from spherevs.features import interaction_s
 from spherevs.features.sixdof import interaction_scc, interaction_sn
-from spherevs.geometry import exp_so3, make_pose
+from spherevs.geometry import make_pose
 from spherevs.measurement import mark_visibility
 from spherevs.projection import contour_on_sphere, pixel_moments
 from spherevs.simulation import move_camera

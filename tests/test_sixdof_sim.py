@@ -112,6 +112,7 @@ def test_campaign_table1_command(tmp_path):
     assert t["sn"]["failures"] == 0 and 0.2 < t["sn"]["mean_path_length_m"] < 2.0
     assert (tmp_path / "table1_paths.png").exists()
     again = runner.invoke(app, ["campaign", "table1", "--runs", "8", "--seed", "1", "--out", str(tmp_path / "b")])
+    assert again.exit_code == 0, again.output
     assert json.loads((tmp_path / "b" / "table1.json").read_text()) == t      # reproducible from the seed
 
 

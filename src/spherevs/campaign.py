@@ -42,7 +42,7 @@ import numpy as np
 
 from .geometry import exp_so3, inv_pose, make_pose
 from .scenario import ScenarioError, read_toml, scenario_from_dict
-from .simulation import CONVERGED, STATUSES, RunParams, feature_set_of, run_batch
+from .simulation import CONVERGED, STATUSES, RunParams, run_batch
 
 __all__ = ["CampaignConfig", "load_campaign", "campaign_from_dict", "run_campaign", "run_chunk",
            "chunk_draws", "read_rows", "AXES", "COLUMNS"]
