@@ -24,6 +24,11 @@ CLAIM_GROUPS = [("Section VI-A: perspective camera (Figs 7-10)", claims_perspect
                 ("Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
 
 
+def _cell(text):
+    """Text for a Markdown table cell (norms such as |e| would split the row)."""
+    return text.replace("|", "\\|")
+
+
 def reproduce(out_dir="results", progress=None):
     """Run every claim group; write ``report.md``, ``claims.json`` and figures into ``out_dir``.
 
@@ -50,13 +55,14 @@ def reproduce(out_dir="results", progress=None):
     (out / "claims.json").write_text(json.dumps([c.public() for c in claims], indent=2) + "\n")
     lines = ["# spherevs: reproduction of Tatsambon Fomena & Chaumette, T-RO 25(4) 2009", "",
              f"{sum(c.holds for c in claims)} of {len(claims)} claims hold "
-             f"({elapsed:.1f} s). Simulated with the exact analytic image of the sphere; the set-ups "
-             "(poses, cameras) are in `spherevs/experiments/setups.py`.", ""]
+             f"({elapsed:.1f} s). Simulated with the exact analytic image of the sphere, except the "
+             "'Images in the loop' rows (rendered images measured from pixels); the set-ups (poses, "
+             "cameras) are in `spherevs/experiments/`.", ""]
     for title, rows in sections:
         lines += [f"## {title}", "", "| paper claim | measured | holds? |", "|---|---|---|"]
         for c in rows:
             fig = f" ([figure]({c.figure}))" if c.figure else ""
-            lines.append(f"| {c.claim}{fig} | {c.measured} | {'yes' if c.holds else '**no**'} |")
+            lines.append(f"| {_cell(c.claim)}{fig} | {_cell(c.measured)} | {'yes' if c.holds else '**no**'} |")
         lines.append("")
         figs = sorted({c.figure for c in rows if c.figure})
         lines += [f"![{f}]({f})" for f in figs] + [""]
