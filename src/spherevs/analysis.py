@@ -152,6 +152,8 @@ def sixdof_eigenvalues(s_star, R, R_hat):
 
 def stability_report(scenario):
     """Section IV quantities at the scenario's goal (Section V-D for the six-DOF sets)."""
+    from .scenario import require_analytic_image
+    require_analytic_image(scenario)
     R, Rh = scenario.target.radius, scenario.control.radius_estimate
     O = scenario.goal_cMo[:3, 3]
     s_star = O / R

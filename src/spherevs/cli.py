@@ -46,7 +46,11 @@ def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML fi
     if video is not None and video.suffix.lower() not in (".gif", ".mp4"):
         _fail(f"--video: expected a .gif or .mp4 file name, got {video}")
     out = out or pathlib.Path("results") / scenario.stem
-    res = Simulation(sc).run()
+    from .scenario import ScenarioError
+    try:
+        res = Simulation(sc).run()
+    except ScenarioError as exc:            # e.g. a target that only the image loop can image
+        _fail(str(exc))
     res.write(out)
     if plot:
         from .plotting import run_figure
@@ -169,7 +173,11 @@ def stability(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML f
               as_json: bool = typer.Option(False, "--json", help="Print JSON.")):
     """Section IV at the scenario's goal: eigenvalues under modelling and calibration errors."""
     from .analysis import stability_report
-    rep = stability_report(_load(scenario)).as_dict()
+    from .scenario import ScenarioError
+    try:
+        rep = stability_report(_load(scenario)).as_dict()
+    except ScenarioError as exc:
+        _fail(str(exc))
     if as_json:
         typer.echo(json.dumps(rep, indent=2))
         return

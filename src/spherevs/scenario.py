@@ -21,7 +21,8 @@ from .measurement import (LOST_REASONS, MARK_REASONS, ROUTES, controller_measure
                           image_sphere, visibility)
 from .targets import target_from_config
 
-__all__ = ["ControlConfig", "Scenario", "ScenarioError", "load_scenario", "scenario_from_dict"]
+__all__ = ["ControlConfig", "Scenario", "ScenarioError", "load_scenario", "scenario_from_dict",
+           "require_analytic_image"]
 
 
 class ScenarioError(ValueError):
@@ -204,6 +205,34 @@ def check_visible(camera, R, cMo, section):
         raise ScenarioError(f"{section}.cMo: {what}")
 
 
+def require_analytic_image(scen):
+    """Raise naming ``target.kind`` when the analytic simulator cannot image the scenario's target (the
+    ellipsoid: only the loop through rendered images, an ``[images]`` table or ``--images``, can)."""
+    tg = scen.target
+    if not getattr(tg, "analytic_image", True):
+        raise ScenarioError(f"target.kind: {tg.kind!r} has no analytic image; close the loop through rendered "
+                            "images (an [images] table in the scenario, or spherevs simulate --images)")
+
+
+def check_ellipsoid_marks(scen, cMo, section):
+    """Raise naming ``section.cMo`` when a mark of the ellipsoid does not face the camera (its outward
+    normal ``R D^-2 P_o`` points away from the camera: the ellipsoid is convex, so it is then the only
+    way to hide it) or does not project inside the image. The eq-32 root is checked by the loop, on the
+    measured ``s`` (the analytic model cannot give it)."""
+    tg = scen.target
+    Rc, O = cMo[:3, :3], cMo[:3, 3]
+    marks = np.asarray(tg.marks, float)
+    P = marks @ Rc.T + O
+    n = (marks / np.asarray(tg.semi_axes, float) ** 2) @ Rc.T
+    with np.errstate(all="ignore"):
+        sees = np.asarray(scen.camera.sees(P), bool)
+    for j in range(len(marks)):
+        if not float(P[j] @ n[j]) < 0:
+            raise ScenarioError(f"{section}.cMo: mark {tg.mark_names[j]} is hidden")
+        if not sees[j]:
+            raise ScenarioError(f"{section}.cMo: mark {tg.mark_names[j]} is outside image")
+
+
 PLANT_KEYS = {"kind", "urdf", "q0", "eMc", "method", "damping", "joint_velocity_limits",
               "joint_position_limits", "singular_threshold", "base_pose"}
 
@@ -323,9 +352,13 @@ def scenario_from_dict(d):
                           "the loop is expected to diverge", stacklevel=2)
     fs = get_feature_set(control.features, target.kind)
     for sec, M in (("start", scen.start_cMo), ("goal", scen.goal_cMo)):
-        check_visible(camera, target.radius, M, sec)
+        # a non-spherical target: its bounding sphere (largest semi-axis), whose image holds its image
+        check_visible(camera, target.bounding_radius, M, sec)
         if fs.needs_marks:
-            check_marks(scen, M, sec)
+            if target.analytic_image:
+                check_marks(scen, M, sec)
+            else:
+                check_ellipsoid_marks(scen, M, sec)
     return scen
 
 

@@ -40,6 +40,9 @@ def observe(scenario, cMo, with_marks=None, noise_px=None, rng=None):
     as in SPEC 12.4.
     """
     c, tg = scenario.control, scenario.target
+    if not getattr(tg, "analytic_image", True):      # the ellipsoid: only the image loop can image it
+        from .scenario import require_analytic_image
+        require_analytic_image(scenario)
     noisy = noise_px is not None
     img = image_sphere(scenario.camera, cMo[..., :3, 3], tg.radius, "contour" if noisy else c.route,
                        c.n_contour)
@@ -62,7 +65,7 @@ def observe_images(scenario, cMo, frame=0):
     and measure it (``spherevs.imaging.measure``, with the controller's camera, as a user would):
     a :class:`SphereImage` of the measured pixel moments or contour and marks, whose lost codes are
     the measurement's (``no_ball``, ``ball_clipped``, ``mark_missing``, ``ambiguous``)."""
-    from .imaging import MeasureOptions, RenderOptions, measure, render
+    from .imaging import measure, render
     from .measurement import SphereImage
     ro, mo = scenario.image_options()
     fs = feature_set_of(scenario)
@@ -122,7 +125,15 @@ def goal_view(scenario, camera_hat=None, n=None):
     fs = feature_set_of(scenario)
     hat = scenario.camera_hat if camera_hat is None else camera_hat
     goal = scenario.goal_cMo if n is None else np.broadcast_to(scenario.goal_cMo, (n, 4, 4))
-    img = observe(scenario, goal)
+    if scenario.images_config is not None:
+        # the loop from pixels: the goal image is rendered and measured, as the loop's are (and as a
+        # user measures s* from a goal image)
+        img = observe_images(scenario, np.array(goal, float).reshape(-1, 4, 4))
+        if n is None:
+            img = dataclasses.replace(img, **{f.name: None if getattr(img, f.name) is None else getattr(img, f.name)[0]
+                                             for f in dataclasses.fields(img)})
+    else:
+        img = observe(scenario, goal)
     s, mn = controller_measurement(img, hat, scenario.control.route, scenario.control.h2)
     marks = hat.lift(img.marks) if fs.needs_marks else None
     ref = fs.reference(s, mn, marks)
@@ -285,7 +296,8 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     for k in range(K + 1):
         if images:
             img = observe_images(scenario, cMo, frame=k)
-            img.lost = np.where(norm(cMo[:, :3, 3]) <= scenario.target.radius, 1, img.lost).astype(np.int8)
+            img.lost = np.where(norm(cMo[:, :3, 3]) <= scenario.target.bounding_radius, 1,
+                                img.lost).astype(np.int8)
         else:
             img = observe(scenario, cMo, fs.needs_marks, prm.noise_px if noisy else None, rng)
         with np.errstate(all="ignore"):

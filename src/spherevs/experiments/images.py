@@ -6,6 +6,7 @@ import copy
 
 import numpy as np
 
+from ..geometry import thetau
 from . import setups
 from .claims import Claim, run
 
@@ -34,6 +35,29 @@ def fig20():
             "start": {"cMo": [[0.9950041652780258, 0, 0.09983341664682815, 0.25],
                               [0, 1, 0, -0.1], [-0.09983341664682815, 0, 0.9950041652780258, 0.7],
                               [0, 0, 0, 1]]},
+            "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.6], [0, 0, 0, 1]]}}
+
+
+def fig19():
+    """Fig 19: a non-spherical target (a decoration balloon: an ellipsoid whose semi-axes differ by 15%,
+    with two surface marks) servoed with the sphere model, R^ = 6.5 cm, sn, from images.
+
+    The controller's ``h2`` is ``lambda_min`` (SPEC 5): the paper's eq (13) takes the moment across the
+    centroid's direction, which for an elongated blob jumps at the image centre (where the goal image
+    is); the measurement uses the mean levels only (``refine = 0``: the refined edge model assumes a
+    sphere's silhouette). Also ``examples/fig19_balloon.toml``."""
+    start = [[0.968639698531532, -0.039649054564399, 0.245285725024699, 0.05],   # 0.102 m, 15 deg away
+             [0.057741536180823, 0.996079962316441, -0.067012115853442, -0.04],
+             [-0.241667228701414, 0.079073770264392, 0.967131991730163, 0.68],
+             [0, 0, 0, 1]]
+    return {"camera": {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0,
+                       "width": 640, "height": 480},
+            "target": {"kind": "ellipsoid", "semi_axes": [0.06, 0.065, 0.069],
+                       "marks": [[0.0, 0.0, -0.069], [0.0, 0.043233723178413, -0.051523944919097]]},
+            "control": {"features": "sn", "gain": 0.5, "radius_estimate": 0.065, "interaction": "current",
+                        "period": 0.04, "iterations": 300, "h2": "lambda_min"},
+            "images": {"refine": 0},
+            "start": {"cMo": start},
             "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.6], [0, 0, 0, 1]]}}
 
 
@@ -74,4 +98,14 @@ def claims_images(out):
                       f"{r.status}, {n} iterations to 1e-2 |e_0|, final |e| = {r.final_error_norm:.2e}, "
                       f"true position error at the end {pos:.1e} m",
                       n is not None and pos < 1e-3 and r.status != "target_lost"))
+    sc, r = run(fig19())
+    en = r.error_norm()
+    pos = float(np.linalg.norm(r.o[-1] - sc.goal_cMo[:3, 3]))
+    rot = float(np.degrees(np.linalg.norm(thetau(r.cMo[-1][:3, :3] @ sc.goal_cMo[:3, :3].T))))
+    rows.append(Claim("fig19_balloon_images", "Fig 19 (non-spherical target: an ellipsoid with semi-axes 15% "
+                      "apart, servoed with the sphere model, R^ = 6.5 cm, sn, from images): the loop converges",
+                      f"{r.status}, |e| {en[0]:.3g} -> {en[-1]:.2e} (x{en[0] / en[-1]:.0f}) in {len(en) - 1} "
+                      f"iterations; true position error at the end {pos * 1e3:.2f} mm (start "
+                      f"{np.linalg.norm(r.o[0] - sc.goal_cMo[:3, 3]) * 1e3:.0f} mm), rotation {rot:.3f} deg",
+                      r.status not in ("target_lost", "diverged") and en[-1] * 100 <= en[0] and pos < 3e-3))
     return rows

@@ -172,18 +172,19 @@ class CowanChangSr(FeatureSet):
 
 
 class SixDof(FeatureSet):
-    """Common part of the six-DOF sets: a target ``kind`` ("cc" or "special") and its two marks."""
+    """Common part of the six-DOF sets: a target ``kind`` ("cc", "special", or "ellipsoid": a
+    non-spherical target with two surface marks, modelled as a special sphere) and its two marks."""
 
     needs_marks = True
 
     def __init__(self, kind):
-        if kind not in ("cc", "special"):
+        if kind not in ("cc", "special", "ellipsoid"):
             raise ValueError(f"control.features: {self.name!r} needs a marked target "
-                             f"(target.kind 'cc' or 'special'), got {kind!r}")
+                             f"(target.kind 'cc', 'special' or 'ellipsoid'), got {kind!r}")
         self.kind = kind
 
     def marks_valid(self, s, marks):
-        _, ok = mark_depths(s, marks[..., : (2 if self.kind == "special" else 1), :])
+        _, ok = mark_depths(s, marks[..., : (1 if self.kind == "cc" else 2), :])
         bad = ~ok
         return np.where(bad.any(-1), np.argmax(bad, -1), -1)
 

@@ -60,13 +60,14 @@ def mark_depths(s, p):
 def points_over_R(s, p1, p2, kind):
     """Marks' positions over R in the camera frame, ``(P1/R, P2/R)``, and their validity.
 
-    ``kind = "special"``: both on the sphere, ``P_i/R = (K_i/r) p_i`` (eqs 32, 34).
+    ``kind = "special"`` (or ``"ellipsoid"``, modelled as a special sphere): both on the sphere,
+    ``P_i/R = (K_i/r) p_i`` (eqs 32, 34).
     ``kind = "cc"``: P1 on the sphere, P3 off it on the tangent through P1:
     ``mu = ((P1/R)^T r3) / (p3^T r3)``, ``P3/R = mu p3`` with ``r3 = s - P1/R`` (SPEC 8.2).
     """
     d1, ok1 = mark_depths(s, p1)
     P1 = d1[..., None] * p1
-    if kind == "special":
+    if kind in ("special", "ellipsoid"):
         d2, ok2 = mark_depths(s, p2)
         return P1, d2[..., None] * p2, ok1 & ok2
     r3 = s - P1                                                                   # (33), R r3 = O - P1

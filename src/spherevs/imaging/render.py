@@ -1,4 +1,4 @@
-"""Ray-casting renderer: images of a (marked) ball for every central camera model.
+"""Ray-casting renderer: images of a (marked) ball, or of an ellipsoid, for every central camera model.
 
 Each pixel's ray is the exact lift of its centre (``camera.lift``, cached per camera in
 :func:`spherevs.imaging.rays.tables`); it is intersected with the sphere analytically, so the image is
@@ -21,6 +21,15 @@ and the camera moves):
 * a mark off the surface (the CC target's P3): a small dark *bead*, a sphere of radius
   ``mark_radius[i]`` centred on the mark itself, so that the ray to its image centre is the
   direction of P3 (what the CC features use); it hides the ball where it is in front of it;
+* a non-spherical target, the :class:`spherevs.targets.Ellipsoid` (semi-axes ``a, b, c`` along the
+  target frame's axes): each ray is cast exactly in the ellipsoid's unit-sphere frame
+  ``x' = D^-1 R^T (x - O)`` (``D = diag(a, b, c)``, a closed-form quadratic), shaded as the ball with
+  the ellipsoid's normal ``R D^-2 R^T (x - O)``; its surface marks are dark discs, the parts of the
+  surface cut off by a plane normal to the surface at the mark (a spherical cap of angle
+  ``mark_radius[i] / r`` in the unit-sphere frame, ``r`` the mean semi-axis). Its silhouette, its
+  mark borders and a band of ``LIMB_PX`` px inside the silhouette are box-filtered by supersampling
+  on a rotated grid of at least ``ELLIPSOID_EDGE_SUPERSAMPLING`` squared exactly lifted rays per
+  pixel (the sphere's exact cone coverage does not apply);
 * optional distractor balls (:class:`Distractor`), drawn far to near (painter's order);
 * a background: ``"uniform"``, ``"textured"`` (smooth sinusoidal texture) or ``"cluttered"`` (the
   texture plus random rectangles and discs, some brighter than their surroundings), painted on the
@@ -43,7 +52,7 @@ import numpy as np
 
 from ..cameras import FisheyeCamera
 from ..projection import contour_on_sphere, min_msz_on_contour, pixel_moments
-from ..targets import Sphere
+from ..targets import Ellipsoid, Sphere
 from .rays import check_camera, covered_depths, lift_uv, tables
 
 __all__ = ["RenderOptions", "Distractor", "Scene", "render", "truth", "default_mark_radii",
@@ -52,6 +61,8 @@ __all__ = ["RenderOptions", "Distractor", "Scene", "render", "truth", "default_m
 BACKGROUNDS = ("uniform", "textured", "cluttered")
 #: pixels up to this depth (px) inside the silhouette are shaded as pixel averages (box filter)
 LIMB_PX = 2.0
+#: smallest ``n`` of the ``n x n`` supersampling of the ellipsoid's edge pixels (silhouette, marks, limb band)
+ELLIPSOID_EDGE_SUPERSAMPLING = 6
 _LUMA = np.array([0.299, 0.587, 0.114])
 
 
@@ -108,7 +119,8 @@ class RenderOptions:
     supersampling : int
         ``n``: each edge pixel (silhouette or mark border) is shaded with ``n x n`` exactly lifted
         rays on a rotated grid. On the ball's silhouette the covered fraction itself is computed
-        from the exact cone function (see ``_cone_coverage``), to about 1e-4 px, whatever ``n``.
+        from the exact cone function (see ``_cone_coverage``), to about 1e-4 px, whatever ``n``. The
+        ellipsoid's edge pixels use ``max(n, ELLIPSOID_EDGE_SUPERSAMPLING)`` (coverage and colour).
     noise_sigma : float
         Standard deviation of the additive Gaussian noise, grey levels (of 255).
     noise_seed : int
@@ -513,6 +525,113 @@ def _silhouette_pixels(camera, ball, u, v, light, ambient, lut, centre_shade, ex
 
 
 # --------------------------------------------------------------------------------------------------
+# the ellipsoid (a non-spherical target)
+@dataclass
+class _Ell:
+    O: np.ndarray                  # centre, camera frame (3,)
+    Rb: float                      # bounding radius (largest semi-axis)
+    M: np.ndarray                  # (3, 3) D^-1 R^T: camera-frame directions -> unit-sphere frame
+    b: np.ndarray                  # (3,) M O: a ray t d is at x' = t M d - b in the unit-sphere frame
+    N: np.ndarray                  # (3, 3) R D^-1: unit-sphere point -> outward normal (camera frame)
+    colour: np.ndarray             # (C,) grey levels
+    discs: list                    # [(unit axis in the unit-sphere frame (3,), cos(cap angle), colour)]
+
+
+def _scene_ellipsoid(cMo, target, opt):
+    Rc = cMo[:3, :3]
+    O = cMo[:3, 3].astype(float)
+    ax = np.asarray(target.semi_axes, float)
+    M = (Rc / ax[None, :]).T                                       # D^-1 R^T
+    discs = []
+    marks = np.asarray(target.marks, float)
+    radii = opt.mark_radius or default_mark_radii(target)
+    if len(radii) < len(marks):
+        raise ValueError(f"render.mark_radius: {len(marks)} marks need {len(marks)} radii, got {radii!r}")
+    if len(opt.mark_colour) < len(marks):
+        raise ValueError(f"render.mark_colour: {len(marks)} marks need {len(marks)} colours")
+    r = float(target.radius)
+    for i, m in enumerate(marks):
+        u = m / ax
+        discs.append((u / np.linalg.norm(u), math.cos(min(radii[i] / r, math.pi)),
+                      _colour(opt.mark_colour[i], opt.rgb)))
+    return _Ell(O, float(target.bounding_radius), M, M @ O, Rc / ax[None, :], _colour(opt.colour, opt.rgb), discs)
+
+
+def _shade_ellipsoid(D, ell, light, ambient):
+    """Rays ``D`` ``(3, n)`` (camera frame, float64) cast on the ellipsoid: ``label`` (0 miss, 1 surface,
+    ``2 + i`` mark i) and the Lambert + ambient ``shade``, as :func:`_shade`."""
+    A = ell.M @ D                                                  # ray directions, unit-sphere frame
+    aa = np.einsum("in,in->n", A, A)
+    ab = ell.b @ A
+    bb = float(ell.b @ ell.b)
+    disc = ab * ab - aa * (bb - 1.0)                              # |t A - b|^2 = 1
+    sq = np.sqrt(np.maximum(disc, 0.0))
+    t = (ab - sq if bb > 1.0 else ab + sq) / aa                   # the nearest hit in front (far one from inside)
+    hit = (disc >= 0) & (t > 0)
+    Y = t * A - ell.b[:, None]                                     # hit points on the unit sphere
+    n = ell.N @ Y
+    n /= np.maximum(np.sqrt(np.einsum("in,in->n", n, n)), 1e-300)
+    ndotl = -np.einsum("in,in->n", n, D) if light is None else light @ n
+    label = hit.astype(np.uint8)
+    for i, (u, cosr, _) in enumerate(ell.discs):
+        label = np.where(hit & (u @ Y >= cosr), np.uint8(2 + i), label)
+    shade = ambient + (1 - ambient) * np.maximum(ndotl, 0)
+    return label, shade
+
+
+def _draw_ellipsoid(img, camera, tab, ell, light, ambient, n_ss):
+    box = _sphere_bbox(camera, ell.O, ell.Rb)                      # the bounding sphere's image holds it
+    if box is None:
+        return
+    if box == "full":
+        box = (0, 0, int(camera.width), int(camera.height))
+    x0, y0, x1, y1 = box
+    h, w = y1 - y0, x1 - x0
+    D = tab.rays_t[:, y0:y1, x0:x1].reshape(3, -1).astype(np.float64)
+    label, shade = _shade_ellipsoid(D, ell, light, ambient)
+    valid = tab.valid[y0:y1, x0:x1]
+    label = np.where(valid.ravel(), label, np.uint8(0)).reshape(h, w)
+    shade = shade.reshape(h, w)
+    # edge pixels: a label change in the 3 x 3 neighbourhood (the silhouette, whose pixels a straight edge
+    # crosses are all caught so, and the mark borders), and the band up to LIMB_PX px inside the silhouette
+    k3 = np.ones((3, 3), np.uint8)
+    edge = cv2.dilate(label, k3) != cv2.erode(label, k3)
+    hit = (label > 0).view(np.uint8)
+    kl = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(math.ceil(LIMB_PX)) + 1,) * 2)
+    edge |= (hit > 0) & (cv2.erode(hit, kl, borderType=cv2.BORDER_REPLICATE) == 0)
+    edge &= valid
+    inner = (label > 0) & ~edge
+    lut = np.stack([ell.colour * 0, ell.colour] + [m[2] for m in ell.discs]).astype(np.float32)
+    sub = img[y0:y1, x0:x1]
+    for c in range(sub.shape[2]):
+        np.copyto(sub[..., c], (np.take(lut[:, c], label) * shade).astype(np.float32), where=inner)
+    ey, ex = np.nonzero(edge)
+    if ey.size == 0:
+        return
+    offsets = supersampling_offsets(max(int(n_ss), ELLIPSOID_EDGE_SUPERSAMPLING))
+    S = offsets.shape[0]
+    behind = sub[ey, ex].astype(np.float64)
+    C = sub.shape[2]
+    cover = np.empty(ey.size)
+    colour = np.empty((ey.size, C))
+    step = max(1, 200_000 // S)                                   # bounded memory: about 2e5 rays at a time
+    for lo in range(0, ey.size, step):
+        sl = slice(lo, min(ey.size, lo + step))
+        u = (ex[sl] + float(x0))[:, None] + offsets[:, 0]
+        v = (ey[sl] + float(y0))[:, None] + offsets[:, 1]
+        lab_s, shade_s = _shade_ellipsoid(lift_uv(camera, u.ravel(), v.ravel()), ell, light, ambient)
+        n = u.shape[0]
+        lab_s = lab_s.reshape(n, S)
+        hit_s = lab_s > 0
+        nhit = hit_s.sum(1)
+        cover[sl] = nhit / S
+        for c in range(C):
+            col_s = (np.take(lut[:, c], lab_s.ravel()) * shade_s).reshape(n, S)
+            colour[sl, c] = np.where(nhit > 0, (col_s * hit_s).sum(1) / np.maximum(nhit, 1), 0.0)
+    sub[ey, ex] = cover[:, None] * colour + (1 - cover[:, None]) * behind
+
+
+# --------------------------------------------------------------------------------------------------
 # background
 def _background(camera, tab, cMo, opt, C):
     W, H = int(camera.width), int(camera.height)
@@ -565,7 +684,8 @@ def _as_target(target):
     if isinstance(target, (int, float)) and not isinstance(target, bool):
         return Sphere(float(target)).validate()
     if not hasattr(target, "radius"):
-        raise ValueError(f"render: expected a target (Sphere, CCTarget, SpecialSphere) or a radius, got {target!r}")
+        raise ValueError(f"render: expected a target (Sphere, CCTarget, SpecialSphere, Ellipsoid) or a radius, "
+                         f"got {target!r}")
     return target
 
 
@@ -587,7 +707,7 @@ def render(camera, cMo, target, options=None, frame=0):
         One camera (not batched). Its ray table is computed on the first call and cached.
     cMo : array_like, shape (4, 4)
         Target (world) pose in the camera frame, metres.
-    target : Sphere, CCTarget, SpecialSphere or float
+    target : Sphere, CCTarget, SpecialSphere, Ellipsoid or float
         The target (a float is the radius of a plain ball, m).
     options : RenderOptions, optional
     frame : int
@@ -616,9 +736,19 @@ def render(camera, cMo, target, options=None, frame=0):
         light = M[:3, :3] @ np.asarray(opt.light, float)
         light /= np.linalg.norm(light)
     offsets = supersampling_offsets(opt.supersampling)
-    balls = _scene_balls(M, target, opt)
-    for ball in sorted(balls, key=lambda b: -float(np.linalg.norm(b.O))):   # painter's order, far first
-        _draw_ball(img, camera, tab, ball, light, float(opt.ambient), offsets)
+    if isinstance(target, Ellipsoid):                              # a non-spherical target, and the distractors
+        objs = [_scene_ellipsoid(M, target, opt)] + [
+            _Ball(_to_camera(M, d.centre), float(d.radius), _colour(d.colour, opt.rgb), [], [])
+            for d in opt.distractors]
+        for ob in sorted(objs, key=lambda b: -float(np.linalg.norm(b.O))):  # painter's order, far first
+            if isinstance(ob, _Ell):
+                _draw_ellipsoid(img, camera, tab, ob, light, float(opt.ambient), opt.supersampling)
+            else:
+                _draw_ball(img, camera, tab, ob, light, float(opt.ambient), offsets)
+    else:
+        balls = _scene_balls(M, target, opt)
+        for ball in sorted(balls, key=lambda b: -float(np.linalg.norm(b.O))):   # painter's order, far first
+            _draw_ball(img, camera, tab, ball, light, float(opt.ambient), offsets)
     if opt.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), float(opt.blur_sigma), borderType=cv2.BORDER_REPLICATE)
         img = img.reshape(int(camera.height), int(camera.width), C)
@@ -639,7 +769,8 @@ def truth(camera, cMo, target):
     Returns
     -------
     dict
-        ``O`` (3,) centre in the camera frame (m), ``s`` (3,) = O / R, ``radius``, ``mark_directions``
+        ``O`` (3,) centre in the camera frame (m), ``s`` (3,) = O / R (R: ``target.radius``, the mean
+        semi-axis of an ellipsoid), ``radius``, ``mark_directions``
         ``(m, 3)`` unit rays to the mark centres (surface marks, and the bead centre for an
         off-surface mark) and ``mark_pixels`` ``(m, 2)`` their projections (empty for a plain ball).
     """
@@ -665,7 +796,7 @@ class Scene:
     Parameters
     ----------
     camera : PerspectiveCamera, UnifiedCamera or FisheyeCamera
-    target : Sphere, CCTarget, SpecialSphere or float
+    target : Sphere, CCTarget, SpecialSphere, Ellipsoid or float
     options : RenderOptions
     """
 
