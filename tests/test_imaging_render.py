@@ -3,6 +3,8 @@ import time
 
 import cv2
 import numpy as np
+
+from spherevs.imaging.bench import R as BENCH_R, bench_pose
 import pytest
 
 from spherevs.cameras import FisheyeCamera, PerspectiveCamera, UnifiedCamera
@@ -23,15 +25,10 @@ SPECIAL = SpecialSphere(R, marks=np.array(default_marks("special", R))).validate
 
 
 def facing_pose(cam, pixel, diameter):
-    """Ball centred near ``pixel``, ``diameter`` px across, its -z side (the marks) facing the camera."""
-    d = cam.lift(np.asarray(pixel, float))
-    da = np.linalg.norm(cam.lift(np.asarray(pixel, float) + (1.0, 0)) - d)
-    x = np.cross([0.0, 1.0, 0.0], d)
-    x /= np.linalg.norm(x)
-    M = np.eye(4)
-    M[:3, :3] = np.column_stack([x, np.cross(d, x), d])
-    M[:3, 3] = d * R / np.sin(0.5 * diameter * da)
-    return M
+    """Ball (R = 2 cm) centred near ``pixel``, ``diameter`` px across, its -z side (the marks) facing
+    the camera: the benchmark's pose."""
+    assert R == BENCH_R
+    return bench_pose(cam, pixel, diameter)
 
 
 @pytest.mark.parametrize("name", list(CAMS))
