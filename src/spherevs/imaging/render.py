@@ -354,14 +354,18 @@ def _union(a, b):
     return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
 
 
+def _pixel_box(camera, box):
+    """A ``_sphere_bbox`` result as pixel bounds ``(x0, y0, x1, y1)``: None stays None, "full" is the image."""
+    return (0, 0, int(camera.width), int(camera.height)) if box == "full" else box
+
+
 def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
     box = _sphere_bbox(camera, ball.O, ball.R)
     for P, rb, _ in ball.beads:
         box = _union(box, _sphere_bbox(camera, P, rb))
+    box = _pixel_box(camera, box)
     if box is None:
         return
-    if box == "full":
-        box = (0, 0, int(camera.width), int(camera.height))
     x0, y0, x1, y1 = box
     h, w = y1 - y0, x1 - x0
     D = tab.rays_t[:, y0:y1, x0:x1].reshape(3, -1)
@@ -580,11 +584,9 @@ def _shade_ellipsoid(D, ell, light, ambient):
 
 
 def _draw_ellipsoid(img, camera, tab, ell, light, ambient, n_ss):
-    box = _sphere_bbox(camera, ell.O, ell.Rb)                      # the bounding sphere's image holds it
+    box = _pixel_box(camera, _sphere_bbox(camera, ell.O, ell.Rb))  # the bounding sphere's image holds it
     if box is None:
         return
-    if box == "full":
-        box = (0, 0, int(camera.width), int(camera.height))
     x0, y0, x1, y1 = box
     h, w = y1 - y0, x1 - x0
     D = tab.rays_t[:, y0:y1, x0:x1].reshape(3, -1).astype(np.float64)
