@@ -162,7 +162,8 @@ def qp_step_us(number=300):
 
 def throughput(sizes=(1, 100, 10_000, 100_000), steps=None, features="s"):
     """Run-steps per second and peak memory (MB) of the batched engine for each N (summary mode);
-    ``steps`` per run (default: 200 for N <= 100, else 20), no early stop."""
+    ``steps`` per run (default: 200 for N <= 1e4, else 100), no early stop; the compiled kernel
+    (``spherevs[fast]``) runs where it applies, as in a campaign."""
     from .scenario import scenario_from_dict
     from .simulation import run_batch
     from .geometry import make_pose
@@ -172,8 +173,10 @@ def throughput(sizes=(1, 100, 10_000, 100_000), steps=None, features="s"):
          "start": {"cMo": [[1, 0, 0, 0.05], [0, 1, 0, -0.03], [0, 0, 1, 0.45], [0, 0, 0, 1]]},
          "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.4], [0, 0, 0, 1]]}}
     out = {}
+    d["control"]["iterations"] = 2
+    run_batch(scenario_from_dict(d), record="summary")          # compile / warm up the kernels once
     for N in sizes:
-        d["control"]["iterations"] = steps or (200 if N <= 100 else 20)
+        d["control"]["iterations"] = steps or (200 if N <= 10_000 else 100)
         sc = scenario_from_dict(d)
         rng = np.random.default_rng(0)
         t = np.stack([rng.uniform(-0.05, 0.05, N), rng.uniform(-0.05, 0.05, N), rng.uniform(0.35, 0.6, N)], 1)
@@ -218,6 +221,9 @@ def _table1_s():
 def bench(quick=False, out_dir=None):
     """Run the benchmarks (``quick``: the step times only, fewer repetitions; the rest ``None``).
 
+    ``step_us["3dof"]`` is the compiled step (:func:`spherevs.fast.step_s`) where numba is installed,
+    else the NumPy one; ``step_us_by_path`` gives both.
+
     Returns
     -------
     dict
@@ -237,14 +243,23 @@ def bench(quick=False, out_dir=None):
                        numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), rtol=1e-8, atol=1e-12), \
         "library and baseline 6-DOF steps disagree"
     number = 200 if quick else 2000
-    res = {"step_us": {"3dof": _best_us(lambda: step_3dof(mp, cam, s_star, R, 0.5, fs), number=number),
+    from . import fast
+    numpy_3dof = _best_us(lambda: step_3dof(mp, cam, s_star, R, 0.5, fs), number=number)
+    if fast.available():               # the compiled step of the batched kernel (spherevs[fast])
+        assert np.allclose(fast.step_s(mp, cam, s_star, R, 0.5), step_3dof(mp, cam, s_star, R, 0.5, fs),
+                           rtol=1e-12, atol=1e-15), "compiled and NumPy 3-DOF steps disagree"
+        compiled_3dof = _best_us(lambda: fast.step_s(mp, cam, s_star, R, 0.5), number=10 * number)
+    else:
+        compiled_3dof = None
+    res = {"step_us": {"3dof": compiled_3dof if compiled_3dof is not None else numpy_3dof,
                        "6dof": _best_us(lambda: step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5),
                                         number=number)},
            "baseline_us": {"numpy": {
                "3dof": _best_us(lambda: numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5), number=number),
                "6dof": _best_us(lambda: numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), number=number)},
                "visp": None if quick else visp_baseline()},
-           "qp_step_us": qp_step_us(50 if quick else 300)}
+           "qp_step_us": qp_step_us(50 if quick else 300),
+           "step_us_by_path": {"3dof": {"numpy": numpy_3dof, "compiled": compiled_3dof}}}
     try:
         from .imaging.bench import bench_imaging
         res["imaging"] = bench_imaging(quick=quick)

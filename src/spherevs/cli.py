@@ -201,6 +201,9 @@ def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
         typer.echo(json.dumps(res))
         return
     st, nb, vi = res["step_us"], res["baseline_us"]["numpy"], res["baseline_us"]["visp"]
+    bp = res["step_us_by_path"]["3dof"]
+    if bp["compiled"] is not None:
+        typer.echo(f"3dof step: compiled (spherevs.fast) {bp['compiled']:.2f} us, NumPy path {bp['numpy']:.2f} us")
     for k in ("3dof", "6dof"):
         line = f"{k} step (moments -> v): {st[k]:.2f} us; numpy baseline {nb[k]:.2f} us (x{st[k] / nb[k]:.2f})"
         if vi:

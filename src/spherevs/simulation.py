@@ -228,7 +228,7 @@ class BatchResult:
     valid: np.ndarray | None = None      # (K+1, N) bool
 
 
-def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_000):
+def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_000, compiled=None):
     """Run N closed loops together (the same step functions as one run).
 
     Finished, lost or diverged runs leave the batch; the others go on. In summary mode, more than
@@ -244,6 +244,9 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         Per-run R^, gain, estimated intrinsics and noise (default: the scenario's, for every run).
     record : {"trace", "summary"}
         Keep the full traces (memory ``O(N K)``) or only the per-run summary (``O(N)``).
+    compiled : bool or None
+        ``False`` forces the NumPy path; otherwise the numba kernel of :mod:`spherevs.fast` runs the
+        batch when it applies (summary mode, feature set s, ...; see ``fast.applies``).
 
     Returns
     -------
@@ -261,7 +264,7 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
             sl = np.arange(lo, min(N, lo + chunk))
             p = params.take(sl)
             p.seed = [params.seed, j]
-            parts.append(run_batch(scenario, cMo[sl], p, "summary", chunk))
+            parts.append(run_batch(scenario, cMo[sl], p, "summary", chunk, compiled))
         return BatchResult(*(np.concatenate([getattr(b, f) for b in parts]) if f != "reason"
                              else sum((b.reason for b in parts), [])
                              for f in ("status", "reason", "iterations", "final_error_norm",
@@ -270,6 +273,12 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     rng = np.random.default_rng(params.seed) if noisy else None
     ref, star = goal_view(scenario, params.camera_hat, N)
     f_star, aux_star = star.f, star.aux
+    if compiled is not False:
+        from . import fast
+        if fast.applies(scenario, params, record):      # the same step, compiled (spherevs[fast])
+            st, why, its, fin, e0, path, fM = fast.run_s_summary(scenario, cMo, params, f_star)
+            return BatchResult(st, [_reason(w, names, c.divergence_factor) if w[0] else "" for w in why],
+                               its, fin, e0, path, fM)
     trace = record == "trace"
     if trace:
         F = np.full((K + 1, N, fs.size), np.nan)

@@ -1,0 +1,233 @@
+"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched 3-DOF loop.
+
+It runs the same step as :func:`spherevs.simulation.run_batch` — analytic image of the sphere by the
+unified model (eqs 12, 20), visibility, s from the moments (eqs 13-16, the paper's h2), the law
+(19) with the closed-form ``Ls^+`` (21) at the current s, optional ViSP saturation, and the SE(3)
+update of ``vpSimulatorCamera`` — for the case that campaigns run by the million: feature set
+``s``, a unified or perspective camera without dead zone, the classical law, a free camera, no
+noise, summary recording. ``run_batch`` uses it automatically when numba is installed and the
+scenario fits (:func:`applies`); tests check it against the NumPy path to 1e-12.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+    prange = numba.prange
+except ImportError:           # the NumPy path serves everywhere
+    numba = None
+    prange = range
+
+__all__ = ["available", "applies", "run_s_summary", "step_s"]
+
+
+def available():
+    return numba is not None
+
+
+def applies(scenario, params, record):
+    """Whether the compiled kernel can run this batch exactly like the NumPy path."""
+    from .cameras import UnifiedCamera
+    from .control import AdaptiveGain
+    c, cam = scenario.control, scenario.camera
+    return (numba is not None and record == "summary" and c.features == "s" and c.interaction == "current"
+            and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
+            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0
+            and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None
+            and (params.noise_px is None or not np.any(params.noise_px > 0))
+            and not isinstance(params.gain, AdaptiveGain))
+
+
+def _coeffs(theta):
+    t2 = theta * theta
+    if theta < 1e-4:
+        return (1 - t2 / 6 + t2 * t2 / 120, 0.5 - t2 / 24 + t2 * t2 / 720, 1 / 6 - t2 / 120 + t2 * t2 / 5040)
+    s = math.sin(theta)
+    h = math.sin(theta / 2) / theta
+    return s / theta, 2 * h * h, (theta - s) / theta ** 3
+
+
+def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, R_, lam, vmax, v):
+    """One control step from pixel moments: eq 20 with the estimated intrinsics, eqs 13-16 (the
+    paper's h2), the law (19) with the closed form (21), ViSP saturation; writes v (6,), returns |e|."""
+    qx, qy = (gu - hu0) / hax, (gv - hv0) / hay
+    q20, q11, q02 = m20 / (hax * hax), m11 / (hax * hay), m02 / (hay * hay)
+    num = qx * qx + qy * qy
+    den = 4 * q20 * qy * qy + 4 * q02 * qx * qx - 8 * q11 * qx * qy
+    cc = 1.0 if num == 0 else 0.0
+    h2 = (num + cc / (2 * (q20 + q02))) / (den + cc)
+    h1 = math.sqrt(h2 + 1 - hxi * hxi)
+    sx, sy = qx * h2 / h1, qy * h2 / h1
+    rho2 = sx * sx + sy * sy
+    sz = (h2 + 1 - hxi * hxi * rho2) / (h1 + hxi * math.sqrt(h2 + (1 - hxi * hxi) * rho2))
+    ex, ey, ez = sx - s0, sy - s1, sz - s2
+    r2 = 1.0 / (sx * sx + sy * sy + sz * sz)
+    cf = r2 / (r2 + R_ * R_)
+    a_, b_ = -R_ * cf, -R_ * R_ * cf
+    kk = R_ * R_ * (sx * ex + sy * ey + sz * ez)
+    v[0] = -lam * (a_ * (kk * sx + ex))
+    v[1] = -lam * (a_ * (kk * sy + ey))
+    v[2] = -lam * (a_ * (kk * sz + ez))
+    v[3] = -lam * (b_ * (sy * ez - sz * ey))
+    v[4] = -lam * (b_ * (sz * ex - sx * ez))
+    v[5] = -lam * (b_ * (sx * ey - sy * ex))
+    scale = 1.0
+    for j in range(6):
+        aj = abs(v[j])
+        if aj > vmax[j]:
+            scale = min(scale, vmax[j] / aj)
+    for j in range(6):
+        v[j] *= scale
+    return math.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, div_factor,
+            status, why, iterations, final, e0, path):
+    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch."""
+    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    ax, ay = px * (phi - xi), py * (phi - xi)
+    c = xi * xi - 1.0
+    N = cMo.shape[0]
+    for i in prange(N):                # runs are independent: one per thread
+        hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
+        hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
+        e0[i] = 0.0                    # as the NumPy path, where a view lost at k = 0 has e = 0
+        for k in range(K + 1):
+            Ox, Oy, Oz = cMo[i, 0, 3], cMo[i, 1, 3], cMo[i, 2, 3]
+            dd = Ox * Ox + Oy * Oy + Oz * Oz
+            d = math.sqrt(dd)
+            # visibility (measurement.visibility): inside, behind (msz + xi <= 0), outside the image
+            if d <= R:
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 1, 1, k
+                break
+            beta = math.acos(min(1.0, max(-1.0, Oz / d)))
+            alpha = math.asin(min(1.0, max(0.0, R / d)))
+            if math.cos(min(beta + alpha, math.pi)) + xi <= 0:
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 1, 2, k
+                break
+            KO = math.sqrt(dd - R * R)                                      # eq 12
+            D = KO + xi * Oz
+            D2 = D * D
+            k0 = D2 + c * Ox * Ox
+            k1 = D2 + c * Oy * Oy
+            k2 = c * Ox * Oy
+            k3 = Ox * (c * Oz - xi * D)
+            k4 = Oy * (c * Oz - xi * D)
+            k5 = D2 + c * Oz * Oz - 2 * xi * Oz * D
+            det = k0 * k1 - k2 * k2                                         # SPEC 4
+            gx = -(k1 * k3 - k2 * k4) / det
+            gy = -(k0 * k4 - k2 * k3) / det
+            kappa = k0 * gx * gx + 2 * k2 * gx * gy + k1 * gy * gy - k5
+            f = kappa / (4 * det)
+            n20, n11, n02 = f * k1, -f * k2, f * k0
+            gu, gv = u0 + ax * gx, v0 + ay * gy                             # pixel moments
+            m20, m11, m02 = ax * ax * n20, ax * ay * n11, ay * ay * n02
+            hu, hv = 2 * math.sqrt(m20), 2 * math.sqrt(m02)
+            if not (gu - hu >= 0 and gu + hu <= W and gv - hv >= 0 and gv + hv <= H):
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 1, 3, k
+                break
+            v = np.empty(6)
+            en = _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s_star[i, 0], s_star[i, 1],
+                          s_star[i, 2], Rh[i], gain[i], vmax, v)
+            if k == 0:
+                e0[i] = en
+            final[i] = en
+            if en <= stop_tol or en <= stop_rel * e0[i]:
+                status[i] = 1
+                break
+            finite = math.isfinite(en)
+            for j in range(6):
+                finite = finite and math.isfinite(v[j])
+            if (not finite) or en > div_factor * max(e0[i], 1e-300):
+                status[i] = 4
+                why[i, 0], why[i, 2] = 4, k
+                break
+            if k == K:
+                status[i] = 2
+                break
+            iterations[i] += 1
+            # SE(3) update: cMo <- [Rd^T R, Rd^T (t - td)] (geometry.exp_parts, apply_inverse_twist)
+            p0, p1, p2 = v[3] * T, v[4] * T, v[5] * T
+            w0, w1, w2 = v[0] * T, v[1] * T, v[2] * T
+            t2 = p0 * p0 + p1 * p1 + p2 * p2
+            ca, cb, cc3 = _coeffs(math.sqrt(t2))
+            Rd = np.empty((3, 3))
+            Pm = ((p0, p1, p2))
+            Kx = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
+            for r in range(3):
+                for q in range(3):
+                    Rd[r, q] = (1 - cb * t2) * (1.0 if r == q else 0.0) + ca * Kx[r][q] + cb * Pm[r] * Pm[q]
+            pv = p0 * w0 + p1 * w1 + p2 * w2
+            cx0, cx1, cx2 = p1 * w2 - p2 * w1, p2 * w0 - p0 * w2, p0 * w1 - p1 * w0
+            td0 = w0 + cb * cx0 + cc3 * (p0 * pv - t2 * w0)
+            td1 = w1 + cb * cx1 + cc3 * (p1 * pv - t2 * w1)
+            td2 = w2 + cb * cx2 + cc3 * (p2 * pv - t2 * w2)
+            path[i] += math.sqrt(td0 * td0 + td1 * td1 + td2 * td2)
+            Mr = np.empty((3, 3))
+            for r in range(3):
+                for q in range(3):
+                    Mr[r, q] = Rd[0, r] * cMo[i, 0, q] + Rd[1, r] * cMo[i, 1, q] + Rd[2, r] * cMo[i, 2, q]
+            t0, t1, t2b = cMo[i, 0, 3] - td0, cMo[i, 1, 3] - td1, cMo[i, 2, 3] - td2
+            for r in range(3):
+                cMo[i, r, 3] = Rd[0, r] * t0 + Rd[1, r] * t1 + Rd[2, r] * t2b
+                for q in range(3):
+                    cMo[i, r, q] = Mr[r, q]
+
+
+_compiled = {}
+
+
+def _get():
+    if "k" not in _compiled:
+        global _coeffs, _control
+        _coeffs = numba.njit(cache=True, nogil=True)(_coeffs)
+        _control = numba.njit(cache=True, nogil=True)(_control)
+        _compiled["k"] = numba.njit(cache=True, nogil=True, parallel=True)(_kernel)
+    return _compiled["k"]
+
+
+def run_s_summary(scenario, cMo, params, s_star):
+    """The summary of N runs (``BatchResult`` fields) computed by the compiled kernel."""
+    c, cam = scenario.control, scenario.camera
+    N = cMo.shape[0]
+    hat = params.camera_hat
+    H = np.empty((N, 6))
+    for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
+        H[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,)) \
+            if np.size(getattr(hat, name)) in (1, N) else np.nan
+    camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
+    vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
+    va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
+    vmax = np.array([vl] * 3 + [va] * 3, float)
+    M = np.array(cMo, float, copy=True)
+    status = np.zeros(N, np.int8)
+    why = np.zeros((N, 3), np.int64)
+    iterations = np.zeros(N, np.int64)
+    final = np.full(N, np.nan)
+    e0 = np.full(N, np.nan)
+    path = np.zeros(N)
+    _get()(M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
+           np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
+           np.ascontiguousarray(np.broadcast_to(params.gain, (N,)), dtype=float), vmax, int(c.iterations),
+           float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
+           -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
+           status, why, iterations, final, e0, path)
+    return status, why, iterations, final, e0, path, M
+
+
+def step_s(mp, cam_hat, s_star, R_hat, gain, vmax=None):
+    """One 3-DOF step, pixel moments ``(5,)`` -> twist ``(6,)``, compiled (the kernel's own step)."""
+    _get()
+    v = np.empty(6)
+    _control(mp[0], mp[1], mp[2], mp[3], mp[4], cam_hat.u0, cam_hat.v0, cam_hat.ax, cam_hat.ay, cam_hat.xi,
+             s_star[0], s_star[1], s_star[2], R_hat, gain, _NO_BOUND if vmax is None else vmax, v)
+    return v
+
+
+_NO_BOUND = np.full(6, np.inf)

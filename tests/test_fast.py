@@ -1,0 +1,65 @@
+"""The compiled 3-DOF kernel (spherevs.fast) gives the NumPy path's summaries to 1e-12."""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from helpers import scenario_dict
+from spherevs.geometry import exp_so3, make_pose
+from spherevs.scenario import scenario_from_dict
+from spherevs.simulation import RunParams, run_batch
+
+pytest.importorskip("numba")
+UNIFIED = {"model": "unified", "xi": 0.8, "phi": 1.6, "px": 300.0, "py": 300.0, "u0": 320.0, "v0": 240.0,
+           "width": 640, "height": 480}
+
+
+@pytest.mark.parametrize("camera", [None, UNIFIED])
+@pytest.mark.parametrize("control", [dict(stop_relative=1e-3), dict(stop_tolerance=1e-4, max_linear_velocity=0.05,
+                                                                    max_angular_velocity=0.2)])
+def test_compiled_kernel_equals_numpy(camera, control):
+    from spherevs import fast
+    d = scenario_dict(camera=camera, iterations=300, goal=(0.02, 0.01, 0.3), **control)
+    d["calibration_error"] = {"px": 0.1, "v0": -0.05}
+    sc = scenario_from_dict(d)
+    N = 120
+    rng = np.random.default_rng(4)
+    starts = make_pose(exp_so3(rng.normal(size=(N, 3)) * 0.1),
+                       np.stack([rng.uniform(-0.08, 0.08, N), rng.uniform(-0.08, 0.08, N), rng.uniform(0.2, 0.6, N)], 1))
+    hat = dataclasses.replace(sc.camera_hat, px=(sc.camera_hat.px * (1 + rng.uniform(-0.3, 0.3, N)))[:, None])
+    prm = RunParams(0.02 * np.exp(rng.uniform(-1.5, 1.5, N)), rng.uniform(0.2, 0.9, N), hat)
+    assert fast.applies(sc, prm, "summary")
+    a = run_batch(sc, starts, prm, record="summary", compiled=False)
+    b = run_batch(sc, starts, prm, record="summary")
+    assert len(set(a.status.tolist())) >= 2            # several outcomes are covered
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.iterations, b.iterations)
+    assert a.reason == b.reason
+    for k in ("final_error_norm", "initial_error_norm", "path_length", "final_cMo"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True)
+
+
+def test_kernel_does_not_apply_outside_its_case():
+    from spherevs import fast
+    sc = scenario_from_dict(scenario_dict(features="sp"))
+    assert not fast.applies(sc, RunParams.of(sc, 1), "summary")
+    sc = scenario_from_dict(scenario_dict())
+    assert not fast.applies(sc, RunParams.of(sc, 1), "trace")
+
+
+def test_compiled_step_equals_numpy_step():
+    from spherevs import fast
+    from spherevs.bench import step_3dof
+    from spherevs.cameras import UnifiedCamera
+    from spherevs.projection import pixel_moments
+    rng = np.random.default_rng(2)
+    for xi in (0.0, 0.5, 1.0):
+        cam = UnifiedCamera(300.0, 320.0, 320.0, 240.0, xi=xi, phi=1.0 + xi + 0.3)
+        hat = cam.with_errors(px=0.1, u0=-0.05)
+        for _ in range(20):
+            O = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.3, 0.8)])
+            mp = pixel_moments(O, 0.02, cam)
+            s_star = np.array([0.2, -0.1, 15.0])
+            np.testing.assert_allclose(fast.step_s(mp, hat, s_star, 0.03, 0.7), step_3dof(mp, hat, s_star, 0.03, 0.7),
+                                       rtol=1e-12, atol=1e-15)
