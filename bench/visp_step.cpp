@@ -29,6 +29,13 @@ static void set_Ls(vpGenericFeature &f, const double s[3], double R) {
   f.set_s(s[0], s[1], s[2]);
 }
 
+static void configure(vpServo &task) {
+  // the law (19): eye-in-hand, L at the current features, pseudo-inverse, lambda = 0.5
+  task.setServo(vpServo::EYEINHAND_CAMERA);
+  task.setInteractionMatrixType(vpServo::CURRENT, vpServo::PSEUDO_INVERSE);
+  task.setLambda(0.5);
+}
+
 int main() {
   const double R = 0.02, px = 800, py = 800, u0 = 320, v0 = 240;
   // pixel moments of a sphere at (0.12, -0.08, 0.8) (computed by spherevs.projection.pixel_moments)
@@ -38,9 +45,7 @@ int main() {
   double out3, out6;
   {
     vpServo task;
-    task.setServo(vpServo::EYEINHAND_CAMERA);
-    task.setInteractionMatrixType(vpServo::CURRENT, vpServo::PSEUDO_INVERSE);
-    task.setLambda(0.5);
+    configure(task);
     vpGenericFeature s(3), sd(3);
     sd.set_s(0, 0, 20);
     task.addFeature(s, sd);
@@ -59,9 +64,7 @@ int main() {
   }
   {
     vpServo task;
-    task.setServo(vpServo::EYEINHAND_CAMERA);
-    task.setInteractionMatrixType(vpServo::CURRENT, vpServo::PSEUDO_INVERSE);
-    task.setLambda(0.5);
+    configure(task);
     vpGenericFeature s(3), sd(3);
     sd.set_s(0, 0, 20);
     vpHomogeneousMatrix cdMc(0.01, -0.02, 0.03, 0.1, -0.2, 0.3);

@@ -199,8 +199,7 @@ def run_s_summary(scenario, cMo, params, s_star):
     hat = params.camera_hat
     H = np.empty((N, 6))
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
-        H[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,)) \
-            if np.size(getattr(hat, name)) in (1, N) else np.nan
+        H[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
     camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
