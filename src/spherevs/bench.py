@@ -36,11 +36,17 @@ def step_3dof(mp, cam_hat, s_star, R_hat, gain, fs=None):
 
 
 def step_6dof(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain):
-    """One 6-DOF step (special sphere, sn): moments and two mark pixels -> twist (eqs 20, 13-16, 29-37, 27, 40)."""
+    """One 6-DOF step with the library's NumPy functions: moments and two mark pixels -> twist.
+
+    Eqs 20, 13-16, 29-37, then sn (27, 40), st (38-40) or scc (25-26, SPEC 9) and the law (19) with
+    L^ at the current features; ``fs`` is the feature set (the benchmark's: sn, special sphere).
+    The compiled step is :func:`spherevs.fast6.step_6dof`.
+    """
     mn = moments_to_normalised(mp, cam_hat.ax, cam_hat.ay, cam_hat.u0, cam_hat.v0)
     s = s_from_moments(mn, cam_hat.xi)
-    f = fs.value(s, mn, cam_hat.lift(marks_px), ref)
-    return control_law(fs, f, f_star, R_hat, gain)[0]
+    p = cam_hat.lift(marks_px)
+    f = fs.value(s, mn, p, ref)
+    return control_law(fs, f, f_star, R_hat, gain, aux=fs.aux(s, p))[0]
 
 
 def _skew(a):
@@ -221,8 +227,9 @@ def _table1_s():
 def bench(quick=False, out_dir=None):
     """Run the benchmarks (``quick``: the step times only, fewer repetitions; the rest ``None``).
 
-    ``step_us["3dof"]`` is the compiled step (:func:`spherevs.fast.step_s`) where numba is installed,
-    else the NumPy one; ``step_us_by_path`` gives both.
+    ``step_us["3dof"]`` and ``step_us["6dof"]`` are the compiled steps (:func:`spherevs.fast.step_s`,
+    :func:`spherevs.fast6.step_6dof`) where numba is installed, else the NumPy ones
+    (:func:`step_3dof`, :func:`step_6dof`); ``step_us_by_path`` gives both.
 
     Returns
     -------
@@ -251,15 +258,24 @@ def bench(quick=False, out_dir=None):
         compiled_3dof = _best_us(lambda: fast.step_s(mp, cam, s_star, R, 0.5), number=10 * number)
     else:
         compiled_3dof = None
+    numpy_6dof = _best_us(lambda: step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5), number=number)
+    compiled_6dof = None
+    if fast.available():               # the compiled step of the six-DOF kernel
+        from . import fast6
+        assert np.allclose(fast6.step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5),
+                           step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5), rtol=1e-12, atol=1e-15), \
+            "compiled and NumPy 6-DOF steps disagree"
+        compiled_6dof = _best_us(lambda: fast6.step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5),
+                                 number=10 * number)
     res = {"step_us": {"3dof": compiled_3dof if compiled_3dof is not None else numpy_3dof,
-                       "6dof": _best_us(lambda: step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5),
-                                        number=number)},
+                       "6dof": compiled_6dof if compiled_6dof is not None else numpy_6dof},
            "baseline_us": {"numpy": {
                "3dof": _best_us(lambda: numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5), number=number),
                "6dof": _best_us(lambda: numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), number=number)},
                "visp": None if quick else visp_baseline()},
            "qp_step_us": qp_step_us(50 if quick else 300),
-           "step_us_by_path": {"3dof": {"numpy": numpy_3dof, "compiled": compiled_3dof}}}
+           "step_us_by_path": {"3dof": {"numpy": numpy_3dof, "compiled": compiled_3dof},
+                               "6dof": {"numpy": numpy_6dof, "compiled": compiled_6dof}}}
     try:
         from .imaging.bench import bench_imaging
         res["imaging"] = bench_imaging(quick=quick)

@@ -245,8 +245,9 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     record : {"trace", "summary"}
         Keep the full traces (memory ``O(N K)``) or only the per-run summary (``O(N)``).
     compiled : bool or None
-        ``False`` forces the NumPy path; otherwise the numba kernel of :mod:`spherevs.fast` runs the
-        batch when it applies (summary mode, feature set s, ...; see ``fast.applies``).
+        ``False`` forces the NumPy path; otherwise the numba kernels of :mod:`spherevs.fast` (feature
+        set s) and :mod:`spherevs.fast6` (sn, st, scc) run the batch when they apply (summary mode,
+        ...; see ``fast.applies``, ``fast6.applies``).
 
     Returns
     -------
@@ -274,9 +275,14 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     ref, star = goal_view(scenario, params.camera_hat, N)
     f_star, aux_star = star.f, star.aux
     if compiled is not False:
-        from . import fast
+        from . import fast, fast6
+        out = None
         if fast.applies(scenario, params, record):      # the same step, compiled (spherevs[fast])
-            st, why, its, fin, e0, path, fM = fast.run_s_summary(scenario, cMo, params, f_star)
+            out = fast.run_s_summary(scenario, cMo, params, f_star)
+        elif fast6.applies(scenario, params, record):   # the six-DOF sets sn, st, scc
+            out = fast6.run_summary(scenario, cMo, params, ref, f_star, aux_star)
+        if out is not None:
+            st, why, its, fin, e0, path, fM = out
             return BatchResult(st, [_reason(w, names, c.divergence_factor) if w[0] else "" for w in why],
                                its, fin, e0, path, fM)
     trace = record == "trace"

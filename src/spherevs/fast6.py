@@ -1,0 +1,752 @@
+"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched six-DOF loop.
+
+It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF feature sets ``sn``,
+``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, SPEC 9) on a CC target or a special sphere:
+
+* the analytic image of the sphere by the unified model (eqs 12, 20) and the pixels of the two
+  marks, with the visibility of the sphere and of each mark exactly as ``spherevs.measurement``
+  decides it (hidden, outside the image);
+* s from the moments with the estimated intrinsics (eqs 20, 13-16, the paper's h2), the marks lifted
+  to the unit sphere, the eq-32 roots (an invalid root ends the run as the NumPy path does);
+* cRo from the marks (eqs 29-37) and theta u of ``c*Rc`` (sn, st), or ``V`` and zeta (scc);
+* the exact interaction matrix at the current or desired features or their mean, and ``L^+ e`` by
+  the NumPy path's linear solves (block solve (40) for sn/st at the current features, else a
+  6x6 LU solve of ``L`` (n = 6) or of the normal equations ``L^T L`` (scc, n = 7));
+* the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
+
+Covered: summary recording, a unified or perspective camera without dead zone or distortion, the
+classical law, a free camera, no noise, a constant (per-run) gain. ``run_batch`` dispatches here
+when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
+checks it against the NumPy path to 1e-12.
+
+The sums follow NumPy's own order (``einsum``'s two SIMD lanes, the fused multiply-adds of the
+BLAS behind ``@``, in-order sums over strided views), so that the image and the features at a pose
+are NumPy's to the last bits (up to libm's sin/tan/atan2); only the linear solves (LAPACK there)
+differ by rounding. Near the singularity of ``Lscc`` (cond(L^T L) up to 1e13 in the Table I runs
+that lose the mark) that rounding is all the NumPy result is made of: there both give the same
+outcome, not the same digits.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+    prange = numba.prange
+except ImportError:           # the NumPy path serves everywhere
+    numba = None
+    prange = range
+
+__all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run_summary", "step_6dof"]
+
+#: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
+FEATURES = ("sn", "st", "scc")
+KINDS = ("cc", "special")
+MODES = ("current", "desired", "mean")
+SN, ST, SCC = 0, 1, 2
+CC, SPECIAL = 0, 1
+CURRENT, DESIRED, MEAN = 0, 1, 2
+
+
+def available():
+    """Whether numba is installed (the kernel can run at all)."""
+    return numba is not None
+
+
+def applies(scenario, params, record):
+    """Whether the compiled six-DOF kernel runs this batch exactly like the NumPy path.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    params : RunParams
+    record : {"trace", "summary"}
+
+    Returns
+    -------
+    bool
+    """
+    from .cameras import UnifiedCamera
+    from .control import AdaptiveGain
+    c, cam, hat = scenario.control, scenario.camera, params.camera_hat
+    return (numba is not None and record == "summary" and c.features in FEATURES
+            and getattr(scenario.target, "kind", None) in KINDS and c.interaction in MODES
+            and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
+            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
+            and isinstance(hat, UnifiedCamera) and not hat.distorted
+            and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None
+            and (params.noise_px is None or not np.any(params.noise_px > 0))
+            and not isinstance(params.gain, AdaptiveGain))
+
+
+# -- small pieces (compiled by _get; plain Python otherwise) ---------------------------------------------
+def _so3_coeffs(theta):
+    """sin(t)/t, (1 - cos t)/t^2, (t - sin t)/t^3 with the series near 0 (geometry._so3_coeffs)."""
+    t2 = theta * theta
+    if theta < 1e-4:
+        return (1 - t2 / 6 + t2 * t2 / 120, 0.5 - t2 / 24 + t2 * t2 / 720, 1 / 6 - t2 / 120 + t2 * t2 / 5040)
+    s = math.sin(theta)
+    h = math.sin(theta / 2) / theta
+    return s / theta, 2 * h * h, (theta - s) / theta ** 3
+
+
+def _fma(a, b, c):
+    """``a b + c`` (rounded once where compiled: ``llvm.fma``, as OpenBLAS's kernels behind NumPy's ``@``)."""
+    return a * b + c
+
+
+def _edot(a0, a1, a2, b0, b1, b2):
+    """``a . b`` in the order of NumPy's ``einsum("...i,...i")`` over 3 (its two SIMD lanes: 0 + 2, then 1),
+    which ``geometry.norm`` and ``features.sixdof._dot`` use."""
+    return (a0 * b0 + a2 * b2) + a1 * b1
+
+
+def _skew_into(a0, a1, a2, out):
+    """``out = [a]x`` (3x3)."""
+    out[0, 0], out[0, 1], out[0, 2] = 0.0, -a2, a1
+    out[1, 0], out[1, 1], out[1, 2] = a2, 0.0, -a0
+    out[2, 0], out[2, 1], out[2, 2] = -a1, a0, 0.0
+
+
+def _mm3(A, B, out):
+    """``out = A @ B`` (3x3), accumulated with fused multiply-adds as NumPy's ``@`` (BLAS)."""
+    for r in range(3):
+        for q in range(3):
+            out[r, q] = _fma(A[r, 2], B[2, q], _fma(A[r, 1], B[1, q], A[r, 0] * B[0, q]))
+
+
+def _mmt3(A, B, out):
+    """``out = A @ B^T`` (3x3), as :func:`_mm3`."""
+    for r in range(3):
+        for q in range(3):
+            out[r, q] = _fma(A[r, 2], B[q, 2], _fma(A[r, 1], B[q, 1], A[r, 0] * B[q, 0]))
+
+
+def _thetau(Rm):
+    """theta u of a rotation, theta in [0, pi], with the small-angle and near-pi branches of
+    ``geometry.thetau`` (log of SO(3))."""
+    tr = Rm[0, 0] + Rm[1, 1] + Rm[2, 2]
+    w0 = 0.5 * (Rm[2, 1] - Rm[1, 2])
+    w1 = 0.5 * (Rm[0, 2] - Rm[2, 0])
+    w2 = 0.5 * (Rm[1, 0] - Rm[0, 1])                     # sin(theta) u
+    sin_t = math.sqrt(_edot(w0, w1, w2, w0, w1, w2))
+    cos_t = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+    theta = math.atan2(sin_t, cos_t)
+    ratio = 1.0 + theta * theta / 6.0 if sin_t < 1e-12 else theta / sin_t
+    if not cos_t < -0.9:
+        return ratio * w0, ratio * w1, ratio * w2
+    # near pi: the axis from R + R^T = 2 cos I + 2 (1 - cos) u u^T, its sign from w
+    den = 1.0 - cos_t
+    d0 = (0.5 * (Rm[0, 0] + Rm[0, 0]) - cos_t) / den
+    d1 = (0.5 * (Rm[1, 1] + Rm[1, 1]) - cos_t) / den
+    d2 = (0.5 * (Rm[2, 2] + Rm[2, 2]) - cos_t) / den
+    i = 0 if (d0 >= d1 and d0 >= d2) else (1 if d1 >= d2 else 2)
+    dg = d0 if i == 0 else (d1 if i == 1 else d2)
+    c0 = d0 if i == 0 else 0.5 * (Rm[0, i] + Rm[i, 0]) / den
+    c1 = d1 if i == 1 else 0.5 * (Rm[1, i] + Rm[i, 1]) / den
+    c2 = d2 if i == 2 else 0.5 * (Rm[2, i] + Rm[i, 2]) / den
+    q = math.sqrt(max(dg, 1e-300))
+    u0, u1, u2 = c0 / q, c1 / q, c2 / q
+    sg = -1.0 if _edot(u0, u1, u2, w0, w1, w2) < 0 else 1.0
+    return theta * (u0 * sg), theta * (u1 * sg), theta * (u2 * sg)
+
+
+def _jac_into(t0, t1, t2, sign, K, KK, out):
+    """``out = I3 + sign (1/2) [tu]x + c [tu]x^2``, ``c = (1 - (theta/2) cot(theta/2))/theta^2``:
+    L_omega (sign +1, eq 28) or J_l^-1 (sign -1, SPEC 9)."""
+    t = math.sqrt(_edot(t0, t1, t2, t0, t1, t2))
+    c = 1 / 12 + t * t / 720 if t < 1e-4 else (1 - 0.5 * t / math.tan(0.5 * t)) / (t * t)
+    _skew_into(t0, t1, t2, K)
+    _mm3(K, K, KK)
+    for r in range(3):
+        for q in range(3):
+            out[r, q] = ((1.0 if r == q else 0.0) + sign * 0.5 * K[r, q]) + c * KK[r, q]
+
+
+def _exp_so3_into(t0, t1, t2, K, KK, out):
+    """``out = exp([tu]x)`` (Rodrigues, geometry.exp_so3)."""
+    a, b, _ = _so3_coeffs(math.sqrt(_edot(t0, t1, t2, t0, t1, t2)))
+    _skew_into(t0, t1, t2, K)
+    _mm3(K, K, KK)
+    for r in range(3):
+        for q in range(3):
+            out[r, q] = ((1.0 if r == q else 0.0) + a * K[r, q]) + b * KK[r, q]
+
+
+def _solve(A, b, n):
+    """``b <- A^-1 b`` by LU with partial pivoting (what np.linalg.solve does); A is overwritten."""
+    for j in range(n):
+        p, best = j, abs(A[j, j])
+        for r in range(j + 1, n):
+            if abs(A[r, j]) > best:
+                p, best = r, abs(A[r, j])
+        if p != j:
+            for q in range(n):
+                A[j, q], A[p, q] = A[p, q], A[j, q]
+            b[j], b[p] = b[p], b[j]
+        for r in range(j + 1, n):
+            m = A[r, j] / A[j, j]
+            for q in range(j + 1, n):
+                A[r, q] -= m * A[j, q]
+            b[r] -= m * b[j]
+    for r in range(n - 1, -1, -1):
+        acc = b[r]
+        for q in range(r + 1, n):
+            acc -= A[r, q] * b[q]
+        b[r] = acc / A[r, r]
+
+
+def _lift(u, v, hu0, hv0, hax, hay, hxi):
+    """Unit vector of the ray through pixel (u, v) with the estimated intrinsics (eq 20, inverse of eq 10)."""
+    mx, my = (u - hu0) / hax, (v - hv0) / hay
+    rho2 = mx * mx + my * my
+    w = (hxi + math.sqrt(1.0 + (1.0 - hxi * hxi) * rho2)) / (rho2 + 1.0)
+    return w * mx, w * my, w - hxi
+
+
+def _depth(s0, s1, s2, p0, p1, p2):
+    """``(valid, |P|/R)`` of a mark on the sphere: ``K = cos(phi) - sqrt(r^2 - sin^2(phi))`` (eqs 31-32)."""
+    r = 1.0 / math.sqrt(_edot(s0, s1, s2, s0, s1, s2))
+    cphi = _edot(s0, s1, s2, p0, p1, p2) * r
+    root = r * r - 1.0 + cphi * cphi                      # r^2 - sin^2(phi)
+    if not root > 0:
+        return False, math.nan
+    return True, (cphi - math.sqrt(root)) / r             # (32)
+
+
+def _omega_translation(P1, P2, Q, out):
+    """``Omega_v`` (features.sixdof.omega_translation): the translational part of the rate of V
+    built from P1, P2 ``(3,)``; ``Q`` is a ``(>=8, 3, 3)`` scratch."""
+    n1 = math.sqrt(_edot(P1[0], P1[1], P1[2], P1[0], P1[1], P1[2]))
+    v1a, v1b, v1c = P1[0] / n1, P1[1] / n1, P1[2] / n1
+    v1 = (v1a, v1b, v1c)
+    D1, U, Pr, D2, S1, S2, T1, T2 = Q[0], Q[1], Q[2], Q[3], Q[4], Q[5], Q[6], Q[7]
+    for r in range(3):
+        for q in range(3):
+            D1[r, q] = -((1.0 if r == q else 0.0) - v1[r] * v1[q]) / n1       # -Phi_v1 / |P1|
+    vp = _edot(v1a, v1b, v1c, P2[0], P2[1], P2[2])
+    ua, ub, uc = P2[0] - vp * v1a, P2[1] - vp * v1b, P2[2] - vp * v1c
+    nu = math.sqrt(_edot(ua, ub, uc, ua, ub, uc))
+    v2 = (ua / nu, ub / nu, uc / nu)
+    for q in range(3):
+        pd = _fma(P2[2], D1[2, q], _fma(P2[1], D1[1, q], P2[0] * D1[0, q]))   # P2^T D1 (NumPy's @)
+        for r in range(3):
+            U[r, q] = ((-(1.0 if r == q else 0.0) - vp * D1[r, q]) - v1[r] * pd) + v1[r] * v1[q]
+    for r in range(3):
+        for q in range(3):
+            Pr[r, q] = (1.0 if r == q else 0.0) - v2[r] * v2[q]
+    _mm3(Pr, U, D2)
+    for r in range(3):
+        for q in range(3):
+            D2[r, q] /= nu
+    _skew_into(v1[0], v1[1], v1[2], S1)
+    _skew_into(v2[0], v2[1], v2[2], S2)
+    _mm3(S2, D1, T1)
+    _mm3(S1, D2, T2)
+    for r in range(3):
+        for q in range(3):
+            Pr[r, q] = -T1[r, q] + T2[r, q]                                   # D3 = -[v2]x D1 + [v1]x D2
+    _mm3(S1, D1, T1)
+    _mm3(S2, D2, T2)
+    for r in range(3):
+        for q in range(3):
+            out[r, q] = T1[r, q] + T2[r, q]
+    v3 = (v1[1] * v2[2] - v1[2] * v2[1], v1[2] * v2[0] - v1[0] * v2[2], v1[0] * v2[1] - v1[1] * v2[0])
+    _skew_into(v3[0], v3[1], v3[2], S1)
+    _mm3(S1, Pr, T1)
+    for r in range(3):
+        for q in range(3):
+            out[r, q] = 0.5 * (out[r, q] + T1[r, q])
+
+
+def _interaction(fsid, f, R, P1, P2, L, Q):
+    """Interaction matrix at ``f`` for radius ``R`` into ``L`` ``(>=n, 6)``: Lsn (eq 27), Lst (eq 39)
+    or the exact Lscc (SPEC 9, with the marks' P1, P2 over R)."""
+    for r in range(L.shape[0]):
+        for q in range(6):
+            L[r, q] = 0.0
+    if fsid == SCC:
+        rr, o0, o1, o2 = f[0], f[1], f[2], f[3]
+        os = (o0, o1, o2)
+        a = rr * rr / R
+        b = -(rr / R)
+        for q in range(3):
+            L[0, q] = a * os[q]                                               # r' = (r^2/R) os^T v
+            for p in range(3):
+                L[1 + p, q] = b * ((1.0 if p == q else 0.0) - os[p] * os[q])
+        _skew_into(o0, o1, o2, Q[8])
+        for p in range(3):
+            for q in range(3):
+                L[1 + p, 3 + q] = Q[8][p, q]                                  # os' = ... + [os]x w
+        J = Q[9]
+        _jac_into(f[4], f[5], f[6], -1.0, Q[10], Q[11], J)                    # J_l^-1(zeta)
+        _omega_translation(P1, P2, Q, Q[12])
+        _mm3(J, Q[12], Q[13])
+        for p in range(3):
+            for q in range(3):
+                L[4 + p, q] = Q[13][p, q] / R                                 # zeta' = J_l^-1 Omega
+                L[4 + p, 3 + q] = -J[p, q]
+        return
+    Lw = Q[9]
+    _jac_into(f[3], f[4], f[5], 1.0, Q[10], Q[11], Lw)                        # L_omega (28)
+    if fsid == SN:
+        for p in range(3):
+            L[p, p] = -1.0 / R
+        _skew_into(f[0], f[1], f[2], Q[8])                                    # (27)
+    else:
+        _exp_so3_into(f[3], f[4], f[5], Q[10], Q[11], Q[8])                   # (39), c*Rc = exp(theta u)
+        for p in range(3):
+            for q in range(3):
+                L[p, q] = Q[8][p, q] / R
+        for p in range(3):
+            for q in range(3):
+                Q[8][p, q] = 0.0
+    for p in range(3):
+        for q in range(3):
+            L[p, 3 + q] = Q[8][p, q]
+            L[3 + p, 3 + q] = Lw[p, q]
+
+
+def _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
+    """s from pixel moments with the estimated intrinsics: eq (20), eqs (13)-(16) (the paper's h2)."""
+    qx, qy = (gu - hu0) / hax, (gv - hv0) / hay
+    q20, q11, q02 = m20 / (hax * hax), m11 / (hax * hay), m02 / (hay * hay)
+    num = qx * qx + qy * qy
+    den = 4 * q20 * qy * qy + 4 * q02 * qx * qx - 8 * q11 * qx * qy
+    cc = 1.0 if num == 0 else 0.0
+    h2 = (num + cc / (2 * (q20 + q02))) / (den + cc)                          # (13)
+    h1 = math.sqrt(h2 + 1 - hxi * hxi)
+    sx, sy = qx * h2 / h1, qy * h2 / h1
+    rho2 = sx * sx + sy * sy
+    sz = (h2 + 1 - hxi * hxi * rho2) / (h1 + hxi * math.sqrt(h2 + (1 - hxi * hxi) * rho2))   # (15)
+    return sx, sy, sz
+
+
+def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast,
+              R_, lam, vmax, f, e, L, L2, A, b, Q, v):
+    """One six-DOF control step from the pixel moments and the marks' pixels ``mk`` ``(2, 2)``.
+
+    Writes the twist into ``v`` (6,) and returns ``(bad, |e|)``: ``bad`` the index of the first mark
+    whose eq-32 root is invalid (then nothing else is computed), or -1. ``ref`` is ``c*Ro`` (sn, st)
+    or ``V*`` (scc), ``sref`` s* (st), ``fst`` f*, ``ast`` the goal's P1/R, P2/R (scc, desired/mean).
+    The other arrays are scratch.
+    """
+    s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+    a0, a1, a2 = _lift(mk[0, 0], mk[0, 1], hu0, hv0, hax, hay, hxi)
+    c0, c1, c2 = _lift(mk[1, 0], mk[1, 1], hu0, hv0, hax, hay, hxi)
+    ok1, d1 = _depth(s0, s1, s2, a0, a1, a2)
+    if not ok1:
+        return 0, math.nan
+    P1, P2 = Q[14][0], Q[14][1]
+    P1[0], P1[1], P1[2] = d1 * a0, d1 * a1, d1 * a2                           # (32), (34)
+    if kind == SPECIAL:
+        ok2, d2 = _depth(s0, s1, s2, c0, c1, c2)
+        if not ok2:
+            return 1, math.nan
+        P2[0], P2[1], P2[2] = d2 * c0, d2 * c1, d2 * c2
+    else:                                       # CC: P3 on the tangent through P1 (SPEC 8.2)
+        r0, r1, r2 = s0 - P1[0], s1 - P1[1], s2 - P1[2]
+        mu = _edot(P1[0], P1[1], P1[2], r0, r1, r2) / _edot(c0, c1, c2, r0, r1, r2)
+        P2[0], P2[1], P2[2] = mu * c0, mu * c1, mu * c2
+    # -- the features
+    if fsid == SCC:
+        n = math.sqrt((s0 * s0 + s1 * s1) + s2 * s2)                         # np.linalg.norm
+        f[0], f[1], f[2], f[3] = 1.0 / n, s0 / n, s1 / n, s2 / n                 # sr = (r, os)
+        V = Q[15]
+        pv = _edot(a0, a1, a2, c0, c1, c2)
+        t0, t1, t2 = c0 - pv * a0, c1 - pv * a1, c2 - pv * a2
+        nt = math.sqrt(_edot(t0, t1, t2, t0, t1, t2))
+        t0, t1, t2 = t0 / nt, t1 / nt, t2 / nt
+        V[0, 0], V[1, 0], V[2, 0] = a0, a1, a2                                 # (25): v1 = p1,
+        V[0, 1], V[1, 1], V[2, 1] = t0, t1, t2                                 # v2 = unit(Phi_v1 p2),
+        V[0, 2], V[1, 2], V[2, 2] = a1 * t2 - a2 * t1, a2 * t0 - a0 * t2, a0 * t1 - a1 * t0   # v3 = v1 x v2
+        _mmt3(V, ref, Q[16])
+        f[4], f[5], f[6] = _thetau(Q[16])                                      # zeta = theta u(V V*^T)
+        nf = 7
+    else:
+        r0, r1, r2 = s0 - P1[0], s1 - P1[1], s2 - P1[2]                        # (33) r3 = (O - P1)/R
+        g0, g1, g2 = P2[0] - P1[0], P2[1] - P1[1], P2[2] - P1[2]                # (36) a12/R or a13/R
+        ar = _edot(g0, g1, g2, r0, r1, r2)
+        t0, t1, t2 = g0 - ar * r0, g1 - ar * r1, g2 - ar * r2
+        nt = math.sqrt(_edot(t0, t1, t2, t0, t1, t2))
+        t0, t1, t2 = t0 / nt, t1 / nt, t2 / nt                                 # (37) r2
+        C = Q[15]
+        C[0, 0], C[1, 0], C[2, 0] = t1 * r2 - t2 * r1, t2 * r0 - t0 * r2, t0 * r1 - t1 * r0   # r1 = r2 x r3
+        C[0, 1], C[1, 1], C[2, 1] = t0, t1, t2
+        C[0, 2], C[1, 2], C[2, 2] = r0, r1, r2
+        D = Q[16]
+        _mmt3(ref, C, D)                                                       # c*Rc = c*Ro cRo^T
+        f[3], f[4], f[5] = _thetau(D)
+        if fsid == SN:
+            f[0], f[1], f[2] = s0, s1, s2                                      # (27)
+        else:
+            for p in range(3):                                                 # (38) st = s* - c*Rc s
+                f[p] = sref[p] - _edot(D[p, 0], D[p, 1], D[p, 2], s0, s1, s2)
+        nf = 6
+    lane0, lane1 = 0.0, 0.0                     # |e| as geometry.norm (einsum's two lanes: even, odd)
+    for j in range(nf):
+        e[j] = f[j] - fst[j]
+        if j % 2 == 0:
+            lane0 += e[j] * e[j]
+        else:
+            lane1 += e[j] * e[j]
+    # -- u = L^+ e
+    u = b
+    if fsid != SCC and mode == CURRENT:
+        Lw = Q[9]
+        _jac_into(f[3], f[4], f[5], 1.0, Q[10], Q[11], Lw)                    # L_omega (28)
+        for p in range(3):
+            u[p] = e[3 + p]
+            for q in range(3):
+                A[p, q] = Lw[p, q]
+        _solve(A, u, 3)                                                        # L_omega u_w = e_theta
+        w0, w1, w2 = u[0], u[1], u[2]
+        u[3], u[4], u[5] = w0, w1, w2
+        if fsid == SN:                                                         # (40)
+            u[0] = -R_ * (e[0] - (s1 * w2 - s2 * w1))
+            u[1] = -R_ * (e[1] - (s2 * w0 - s0 * w2))
+            u[2] = -R_ * (e[2] - (s0 * w1 - s1 * w0))
+        else:                                                                  # (39): u_v = R c*Rc^T e_t
+            E = Q[8]
+            _exp_so3_into(f[3], f[4], f[5], Q[10], Q[11], E)
+            for p in range(3):
+                u[p] = R_ * (E[0, p] * e[0] + E[1, p] * e[1] + E[2, p] * e[2])
+    else:
+        if mode == DESIRED:
+            _interaction(fsid, fst, R_, ast[0], ast[1], L, Q)
+        else:
+            _interaction(fsid, f, R_, P1, P2, L, Q)
+            if mode == MEAN:                                                   # ViSP's MEAN
+                _interaction(fsid, fst, R_, ast[0], ast[1], L2, Q)
+                for p in range(nf):
+                    for q in range(6):
+                        L[p, q] = 0.5 * (L[p, q] + L2[p, q])
+        if nf == 6:                                                            # L^-1 e
+            for p in range(6):
+                u[p] = e[p]
+                for q in range(6):
+                    A[p, q] = L[p, q]
+        else:                                                                  # (L^T L)^-1 L^T e
+            for p in range(6):
+                acc = 0.0
+                for j in range(nf):
+                    acc += L[j, p] * e[j]
+                u[p] = acc
+                for q in range(6):
+                    acc = L[0, p] * L[0, q]
+                    for j in range(1, nf):
+                        acc = _fma(L[j, p], L[j, q], acc)                      # L^T L as NumPy's @
+                    A[p, q] = acc
+        _solve(A, u, 6)
+    # -- the law (19) and ViSP's saturation
+    scale = 1.0
+    for j in range(6):
+        v[j] = -lam * u[j]
+        aj = abs(v[j])
+        if aj > vmax[j]:
+            scale = min(scale, vmax[j] / aj)
+    for j in range(6):
+        v[j] *= scale
+    return -1, math.sqrt(lane0 + lane1)
+
+
+def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, uv):
+    """Reason code of a mark at ``P`` (camera frame) as ``measurement.mark_visibility``: 1 hidden by
+    the sphere, 2 outside the image, else 0; writes its pixel (eq 10, inverse of eq 20) into ``uv``."""
+    PO = (P[0] * O0 + P[1] * O1) + P[2] * O2                                  # O: a strided view in NumPy
+    PP = _edot(P[0], P[1], P[2], P[0], P[1], P[2])
+    nP = math.sqrt((P[0] * P[0] + P[1] * P[1]) + P[2] * P[2])                 # np.linalg.norm
+    ms0, ms1, ms2 = P[0] / nP, P[1] / nP, P[2] / nP
+    uv[0] = u0 + ax * (ms0 / (ms2 + xi))
+    uv[1] = v0 + ay * (ms1 / (ms2 + xi))
+    if on_surface:
+        hidden = not (_edot(P[0], P[1], P[2], P[0] - O0, P[1] - O1, P[2] - O2) < 0)   # faces the camera
+    else:                                       # the segment camera-mark crosses the sphere
+        disc = PO * PO - PP * (((O0 * O0 + O1 * O1) + O2 * O2) - R * R)
+        t1 = (PO - math.sqrt(max(disc, 0.0))) / PP
+        hidden = not (disc <= 0 or t1 >= 1 or t1 <= 0)
+    if hidden:
+        return 1
+    sees = (ms2 + xi > 0 and uv[0] >= 0 and uv[0] <= W and uv[1] >= 0 and uv[1] <= H)
+    return 0 if sees else 2
+
+
+def _move(M, v, T):
+    """``M <- exp_SE3(v T)^-1 M`` (``[Rd^T R, Rd^T (t - td)]``, geometry.apply_inverse_twist); returns |td|."""
+    p0, p1, p2 = v[3] * T, v[4] * T, v[5] * T
+    w0, w1, w2 = v[0] * T, v[1] * T, v[2] * T
+    t2 = _edot(p0, p1, p2, p0, p1, p2)
+    ca, cb, cc3 = _so3_coeffs(math.sqrt(t2))
+    Pm = (p0, p1, p2)
+    Kx = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
+    pv = _edot(p0, p1, p2, w0, w1, w2)
+    cx0, cx1, cx2 = p1 * w2 - p2 * w1, p2 * w0 - p0 * w2, p0 * w1 - p1 * w0
+    td0 = w0 + cb * cx0 + cc3 * (p0 * pv - t2 * w0)
+    td1 = w1 + cb * cx1 + cc3 * (p1 * pv - t2 * w1)
+    td2 = w2 + cb * cx2 + cc3 * (p2 * pv - t2 * w2)
+    t0, t1, t2b = M[0, 3] - td0, M[1, 3] - td1, M[2, 3] - td2
+    # Rd = (1 - b t^2) I + a [p]x + b p p^T; new rows of M from the old columns
+    c00, c10, c20 = M[0, 0], M[1, 0], M[2, 0]
+    c01, c11, c21 = M[0, 1], M[1, 1], M[2, 1]
+    c02, c12, c22 = M[0, 2], M[1, 2], M[2, 2]
+    for r in range(3):
+        d0 = (1 - cb * t2) * (1.0 if r == 0 else 0.0) + ca * Kx[0][r] + cb * Pm[0] * Pm[r]   # Rd[0, r]
+        d1 = (1 - cb * t2) * (1.0 if r == 1 else 0.0) + ca * Kx[1][r] + cb * Pm[1] * Pm[r]
+        d2 = (1 - cb * t2) * (1.0 if r == 2 else 0.0) + ca * Kx[2][r] + cb * Pm[2] * Pm[r]
+        M[r, 0] = _fma(d2, c20, _fma(d1, c10, d0 * c00))                     # Rd^T R (NumPy's @)
+        M[r, 1] = _fma(d2, c21, _fma(d1, c11, d0 * c01))
+        M[r, 2] = _fma(d2, c22, _fma(d1, c12, d0 * c02))
+        M[r, 3] = d0 * t0 + d1 * t1 + d2 * t2b                                # Rd^T (t - td)
+    return math.sqrt(_edot(td0, td1, td2, td0, td1, td2))
+
+
+def _scratch():
+    """The scratch arrays of :func:`_control6`: f, e (7,), L, L2 (7, 6), A (6, 6), b, v (6,), Q (17, 3, 3)."""
+    return (np.zeros(7), np.zeros(7), np.zeros((7, 6)), np.zeros((7, 6)), np.zeros((6, 6)), np.zeros(6),
+            np.zeros((17, 3, 3)), np.zeros(6))
+
+
+def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, vmax, K,
+            T, stop_tol, stop_rel, div_factor, status, why, iterations, final, e0, path):
+    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch."""
+    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    ax, ay = px * (phi - xi), py * (phi - xi)
+    c = xi * xi - 1.0
+    N = cMo.shape[0]
+    for i in prange(N):                # runs are independent: one per thread
+        f, e, L, L2, A, b, Q, v = _scratch()
+        mk = np.zeros((2, 2))
+        P = np.zeros(3)
+        codes = np.zeros(2, np.int64)
+        hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
+        hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
+        M = cMo[i]
+        # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
+        # image whose root is invalid with this run's intrinsics)
+        z = 0.0
+        for j in range(7 if fsid == SCC else 6):
+            z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
+        e0[i] = math.sqrt(z)
+        for k in range(K + 1):
+            Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
+            # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
+            dd = (Ox * Ox + Oy * Oy) + Oz * Oz
+            d = math.sqrt(dd)
+            # visibility of the sphere (measurement.visibility): inside, behind (msz + xi <= 0), outside
+            if d <= R:
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 1, 1, k
+                break
+            dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
+            beta = math.acos(min(1.0, max(-1.0, Oz / dc)))
+            alpha = math.asin(min(1.0, max(0.0, R / dc)))
+            if math.cos(min(beta + alpha, math.pi)) + xi <= 0:
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 1, 2, k
+                break
+            KO = math.sqrt(dd - R * R)                                      # eq 12
+            D = KO + xi * Oz
+            D2 = D * D
+            k0 = D2 + c * Ox * Ox
+            k1 = D2 + c * Oy * Oy
+            k2 = c * Ox * Oy
+            k3 = Ox * (c * Oz - xi * D)
+            k4 = Oy * (c * Oz - xi * D)
+            k5 = D2 + c * Oz * Oz - 2 * xi * Oz * D
+            det = k0 * k1 - k2 * k2                                         # SPEC 4
+            gx = -(k1 * k3 - k2 * k4) / det
+            gy = -(k0 * k4 - k2 * k3) / det
+            kappa = k0 * gx * gx + 2 * k2 * gx * gy + k1 * gy * gy - k5
+            fk = kappa / (4 * det)
+            n20, n11, n02 = fk * k1, -fk * k2, fk * k0
+            gu, gv = u0 + ax * gx, v0 + ay * gy                             # pixel moments (eq 20)
+            m20, m11, m02 = ax * ax * n20, ax * ay * n11, ay * ay * n02
+            hu, hv = 2 * math.sqrt(m20), 2 * math.sqrt(m02)
+            if not (gu - hu >= 0 and gu + hu <= W and gv - hv >= 0 and gv + hv <= H):
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 1, 3, k
+                break
+            # the marks (measurement.image_marks): P = cRo P_o + t, pixel and visibility
+            for j in range(2):
+                for r in range(3):
+                    P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
+                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, mk[j])
+            if codes[0] != 0 or codes[1] != 0:
+                m = 0 if codes[0] != 0 else 1
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
+                break
+            bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
+                                sref[i], fstar[i], astar[i], Rh[i], gain[i], vmax, f, e, L, L2, A, b, Q, v)
+            if bad >= 0:
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
+                break
+            if k == 0:
+                e0[i] = en
+            final[i] = en
+            if en <= stop_tol or en <= stop_rel * e0[i]:
+                status[i] = 1
+                break
+            finite = math.isfinite(en)
+            for j in range(6):
+                finite = finite and math.isfinite(v[j])
+            if (not finite) or en > div_factor * max(e0[i], 1e-300):
+                status[i] = 4
+                why[i, 0], why[i, 2] = 4, k
+                break
+            if k == K:
+                status[i] = 2
+                break
+            iterations[i] += 1
+            path[i] += _move(M, v, T)  # vpSimulatorCamera: wMc <- wMc exp(v T)
+
+
+def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax):
+    """One step, allocating its scratch: the twist (6,) (nan if a root is invalid)."""
+    f, e, L, L2, A, b, Q, v = _scratch()
+    bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
+                       ref, sref, fst, ast, R_, lam, vmax, f, e, L, L2, A, b, Q, v)
+    if bad >= 0:
+        v[:] = math.nan
+    return v
+
+
+_HELPERS = ("_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
+            "_lift", "_depth", "_omega_translation", "_interaction", "_s_of", "_control6", "_mark_code",
+            "_move", "_scratch")
+_compiled = {}
+
+if numba is not None:
+    from llvmlite import ir as _ir
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _fma_llvm(typingctx, a, b, c):
+        """``llvm.fma.f64``: ``a b + c`` with one rounding."""
+        sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+
+        def codegen(context, builder, signature, args):
+            d = _ir.DoubleType()
+            fn = builder.module.declare_intrinsic("llvm.fma", [d], _ir.FunctionType(d, [d, d, d]))
+            return builder.call(fn, args)
+        return sig, codegen
+
+
+def _get():
+    """The compiled kernel and step (compiled once, cached on disk by numba)."""
+    if not _compiled:
+        g = globals()
+        g["_fma"] = _fma_llvm
+        opts = {"cache": True, "nogil": True, "error_model": "numpy"}   # NumPy's inf/nan, no Python exceptions
+        for name in _HELPERS:
+            g[name] = numba.njit(**opts)(g[name])
+        _compiled["kernel"] = numba.njit(parallel=True, **opts)(_kernel)
+        _compiled["step"] = numba.njit(**opts)(_step)
+    return _compiled
+
+
+def _per_run(x, shape):
+    """A writable C-contiguous float copy of ``x`` broadcast to ``shape`` (one compiled signature)."""
+    return np.array(np.broadcast_to(np.asarray(x, float), shape), float, order="C")
+
+
+def run_summary(scenario, cMo, params, ref, f_star, aux_star=None):
+    """The summary of N six-DOF runs (``BatchResult`` fields) computed by the compiled kernel.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    cMo : ndarray (N, 4, 4)
+        Start poses.
+    params : RunParams
+    ref : ndarray (N, 3, 3) or tuple
+        The controller's reference from the goal image (``simulation.goal_view``): ``c*Ro`` (sn),
+        ``(c*Ro, s*)`` (st) or ``V*`` (scc).
+    f_star : ndarray (N, n)
+    aux_star : tuple of ndarray (N, 3), optional
+        The goal's ``(P1/R, P2/R)`` (scc with L^ at the desired features or the mean).
+
+    Returns
+    -------
+    tuple
+        ``status, why, iterations, final, e0, path, final_cMo`` as ``fast.run_s_summary``.
+    """
+    c, cam, tg = scenario.control, scenario.camera, scenario.target
+    N = cMo.shape[0]
+    fsid, kind, mode = FEATURES.index(c.features), KINDS.index(tg.kind), MODES.index(c.interaction)
+    hat = params.camera_hat
+    Hh = np.empty((N, 6))
+    for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
+        Hh[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
+    camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
+    vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
+    va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
+    vmax = np.array([vl] * 3 + [va] * 3, float)
+    cdRo, s_ref = ref if fsid == ST else (ref, np.zeros(3))
+    fst = np.zeros((N, 7))
+    fst[:, :np.shape(f_star)[-1]] = f_star
+    ast = np.zeros((N, 2, 3))
+    if aux_star is not None:
+        ast[:, 0], ast[:, 1] = aux_star
+    M = np.array(cMo, float, copy=True)
+    status = np.zeros(N, np.int8)
+    why = np.zeros((N, 3), np.int64)
+    iterations = np.zeros(N, np.int64)
+    final = np.full(N, np.nan)
+    e0 = np.full(N, np.nan)
+    path = np.zeros(N)
+    _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
+                     np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
+                     _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
+                     _per_run(params.gain, (N,)), vmax, int(c.iterations), float(c.period),
+                     -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
+                     -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
+                     status, why, iterations, final, e0, path)
+    return status, why, iterations, final, e0, path, M
+
+
+_NO_BOUND = np.full(6, np.inf)
+_NO_S = np.zeros(3)
+_NO_AUX = np.zeros((2, 3))
+
+
+def step_6dof(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, vmax=None, interaction="current",
+              aux_star=None):
+    """One six-DOF step, compiled: pixel moments ``(5,)`` and the marks' pixels ``(2, 2)`` -> twist ``(6,)``.
+
+    The kernel's own step, the same as :func:`spherevs.bench.step_6dof` (``control_law`` on the
+    features of ``fs``): eqs 20, 13-16, 29-37, then sn/st (27-28, 38-40) or scc (25-26, SPEC 9) and
+    the law (19).
+
+    Parameters
+    ----------
+    mp : ndarray (5,)
+    marks_px : ndarray (2, 2)
+    cam_hat : UnifiedCamera
+        The controller's intrinsics (scalars).
+    fs : FeatureSet
+        ``sn``, ``st`` or ``scc`` for a "cc" or "special" target.
+    ref : ndarray (3, 3) or tuple
+        ``c*Ro`` (sn), ``(c*Ro, s*)`` (st), ``V*`` (scc), as ``fs.reference``.
+    f_star : ndarray (n,)
+    R_hat, gain : float
+    vmax : ndarray (6,), optional
+        Saturation bounds (ViSP's), none by default.
+    interaction : {"current", "desired", "mean"}
+    aux_star : tuple of 2 ndarray (3,), optional
+        The goal's marks over R (scc with ``"desired"`` or ``"mean"``).
+
+    Returns
+    -------
+    ndarray (6,)
+        NaN where a mark's eq-32 root is invalid.
+    """
+    fsid = FEATURES.index(fs.name)
+    cdRo, s_ref = ref if fsid == ST else (ref, _NO_S)
+    return _get()["step"](mp, marks_px, cam_hat.u0, cam_hat.v0, cam_hat.ax, cam_hat.ay, cam_hat.xi, fsid,
+                          KINDS.index(fs.kind), MODES.index(interaction), cdRo, s_ref, f_star,
+                          _NO_AUX if aux_star is None else np.array(aux_star, float), R_hat, gain,
+                          _NO_BOUND if vmax is None else vmax)

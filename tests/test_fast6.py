@@ -1,0 +1,187 @@
+"""The compiled six-DOF kernel (spherevs.fast6) gives the NumPy path's summaries to 1e-12.
+
+The kernel repeats the NumPy path's image and features in NumPy's own order of operations (its
+einsum and BLAS summations), so both see the same features at the same pose; the linear solves
+(LAPACK there, an in-kernel LU here) differ by rounding only. Where ``Lscc`` nears its singularity
+(cond(L^T L) ~ 1e13, as in the Table I runs that lose the mark) the NumPy result is itself only
+rounding: there the outcome, not the digits, is compared.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+from helpers import scenario_dict
+
+from spherevs.geometry import exp_so3, make_pose
+from spherevs.scenario import scenario_from_dict
+from spherevs.simulation import RunParams, run_batch
+
+pytest.importorskip("numba")
+UNIFIED = {"model": "unified", "xi": 0.8, "phi": 1.6, "px": 300.0, "py": 300.0, "u0": 320.0, "v0": 240.0,
+           "width": 640, "height": 480}
+
+
+def _case(kind, features, camera, N=40, seed=3, spread=0.35, **control):
+    d = scenario_dict(camera=camera, features=features, goal=(0.0, 0.0, 0.35), iterations=300,
+                      stop_relative=1e-4, **control)
+    d["target"] = {"kind": kind, "radius": 0.02}
+    d["start"]["cMo"] = make_pose(exp_so3([0.3, -0.2, 0.4]), [0.03, -0.02, 0.4]).tolist()
+    d["calibration_error"] = {"px": 0.1, "v0": -0.05}
+    sc = scenario_from_dict(d)
+    rng = np.random.default_rng(seed)
+    starts = make_pose(exp_so3(rng.normal(size=(N, 3)) * spread),
+                       np.stack([rng.uniform(-0.06, 0.06, N), rng.uniform(-0.05, 0.05, N),
+                                 rng.uniform(0.25, 0.6, N)], 1))
+    hat = dataclasses.replace(sc.camera_hat, px=(sc.camera_hat.px * (1 + rng.uniform(-0.2, 0.2, N)))[:, None])
+    prm = RunParams(0.02 * np.exp(rng.uniform(-0.7, 0.7, N)), rng.uniform(0.3, 0.9, N), hat)   # R^ != R
+    return sc, starts, prm
+
+
+def _assert_same(a, b, tol=1e-12):
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.iterations, b.iterations)
+    assert a.reason == b.reason
+    # the same image and features (to the last bits of NumPy's and libm's sin, tan, arctan2)
+    np.testing.assert_allclose(b.initial_error_norm, a.initial_error_norm, rtol=1e-14, atol=1e-15,
+                               equal_nan=True)
+    # |e| at the end, relative to the batch's error scale
+    np.testing.assert_allclose(b.final_error_norm, a.final_error_norm, rtol=tol,
+                               atol=tol * np.nanmax(a.initial_error_norm), equal_nan=True)
+    for k in ("path_length", "final_cMo"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_allclose(y, x, rtol=tol, atol=tol * np.nanmax(np.abs(x)), equal_nan=True)
+
+
+@pytest.mark.parametrize("kind", ["cc", "special"])
+@pytest.mark.parametrize("features,camera,control", [
+    ("sn", None, {}),
+    ("sn", UNIFIED, {"interaction": "mean", "max_linear_velocity": 0.05, "max_angular_velocity": 0.3}),
+    ("scc", None, {"max_linear_velocity": 0.05, "max_angular_velocity": 0.3}),
+    ("scc", UNIFIED, {"interaction": "desired"}),
+    ("st", None, {"interaction": "desired", "max_angular_velocity": 0.3}),
+    ("st", UNIFIED, {}),
+    ("sn", None, {"interaction": "desired"}),
+    ("scc", None, {"interaction": "mean"}),
+])
+def test_compiled_kernel_equals_numpy(kind, features, camera, control):
+    from spherevs import fast6
+    sc, starts, prm = _case(kind, features, camera, **control)
+    assert fast6.applies(sc, prm, "summary")
+    a = run_batch(sc, starts, prm, record="summary", compiled=False)
+    b = run_batch(sc, starts, prm, record="summary")
+    assert len(set(a.status.tolist())) >= 2                 # max_iterations, lost (converged, diverged)
+    assert any("mark" in r for r in a.reason)               # a mark is lost (hidden or invalid root)
+    _assert_same(a, b)
+
+
+def test_lost_sphere_and_marks_give_the_numpy_reasons():
+    # wide starts: the ball and the marks leave the image, marks hide behind the ball, roots fail
+    seen = set()
+    for kind in ("cc", "special"):
+        sc, starts, prm = _case(kind, "sn", None, N=200, seed=2, spread=1.5)
+        rng = np.random.default_rng(0)
+        starts[:, 0, 3], starts[:, 1, 3] = rng.uniform(-0.11, 0.11, 200), rng.uniform(-0.08, 0.08, 200)
+        a = run_batch(sc, starts, prm, record="summary", compiled=False)
+        b = run_batch(sc, starts, prm, record="summary")
+        seen |= {r.split(" at")[0] for r in a.reason if r}
+        # runs leaving the view have a fast-growing error: one ulp on a start moves the NumPy path's
+        # own end pose by 2.5e-12 here, so the values are compared to 1e-10, the outcomes exactly
+        _assert_same(a, b, tol=1e-10)
+    assert {"sphere outside_image", "mark P1 hidden", "mark P2 hidden", "mark P3 outside_image",
+            "mark P1: invalid eq-32 root (r^2 <= sin^2 phi)"} <= seen, seen
+
+
+@pytest.mark.parametrize("camera", [None, UNIFIED])
+def test_compiled_mark_visibility_equals_numpy(camera):
+    from helpers import PERSPECTIVE
+
+    from spherevs import fast6
+    from spherevs.cameras import camera_from_config
+    from spherevs.measurement import mark_visibility
+    cam = camera_from_config(camera or PERSPECTIVE)
+    fast6._get()
+    rng = np.random.default_rng(1)
+    R = 0.02
+    n = 4000
+    O = np.stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.2, 0.2, n), rng.uniform(-0.1, 0.6, n)], 1)
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    on = rng.uniform(size=n) < 0.5
+    P = O + R * u * np.where(on, 1.0, rng.uniform(1.0, 2.0, n))[:, None]     # on the sphere, or off it
+    want = np.array([mark_visibility(cam, O[i], R, P[i][None], [bool(on[i])])[0] for i in range(n)])
+    uv = np.zeros(2)
+    got = np.array([fast6._mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), cam.u0, cam.v0, cam.xi,
+                                     cam.ax, cam.ay, float(cam.width), float(cam.height), uv) for i in range(n)])
+    assert set(want.tolist()) == {0, 1, 2}
+    np.testing.assert_array_equal(got, want)
+
+
+def test_table1_outcomes_and_sn_values_equal_numpy():
+    from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
+    cfg = Table1Config(runs=40)
+    starts = draw_starts(cfg)
+    out = {}
+    for name in ("scc", "sn"):
+        sc = table1_scenario(cfg, name)
+        a = run_batch(sc, starts, record="summary", compiled=False)
+        b = run_batch(sc, starts, record="summary")
+        np.testing.assert_array_equal(a.status, b.status)
+        np.testing.assert_array_equal(a.iterations, b.iterations)
+        assert a.reason == b.reason
+        out[name] = a, b
+    _assert_same(*out["sn"])
+    a, b = out["scc"]
+    assert any(r.startswith("mark P1 hidden") for r in a.reason)
+
+
+def test_kernel_does_not_apply_outside_its_case():
+    from spherevs import fast6
+    d = scenario_dict(features="sn")
+    d["target"] = {"kind": "special", "radius": 0.02}
+    sc = scenario_from_dict(d)
+    prm = RunParams.of(sc, 1)
+    assert fast6.applies(sc, prm, "summary")
+    assert not fast6.applies(sc, prm, "trace")
+    assert not fast6.applies(sc.replace(control={"law": "qp"}), prm, "summary")
+    noisy = RunParams(prm.radius_estimate, prm.gain, prm.camera_hat, noise_px=np.ones(1))
+    assert not fast6.applies(sc, noisy, "summary")
+    assert not fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")
+
+
+@pytest.mark.parametrize("features", ["sn", "st", "scc"])
+@pytest.mark.parametrize("kind", ["cc", "special"])
+def test_compiled_step_equals_numpy_step(features, kind):
+    from spherevs import fast6
+    from spherevs.bench import step_6dof
+    from spherevs.cameras import PerspectiveCamera, UnifiedCamera
+    from spherevs.features import get_feature_set
+    from spherevs.measurement import SphereImage, controller_measurement, image_marks
+    from spherevs.projection import pixel_moments
+    from spherevs.targets import default_marks
+    R = 0.02
+    marks = np.array(default_marks(kind, R))
+    on = (True, False) if kind == "cc" else (True, True)
+    fs = get_feature_set(features, kind)
+    rng = np.random.default_rng(2)
+    for cam in (PerspectiveCamera(800.0, 800.0, 320.0, 240.0), UnifiedCamera(300.0, 320.0, 320.0, 240.0, xi=0.8,
+                                                                              phi=1.6)):
+        hat = cam.with_errors(px=0.1, u0=-0.05)
+        goal = make_pose(t=[0.0, 0.0, 0.4])
+        img = SphereImage(pixel_moments(goal[:3, 3], R, cam), None, 0)
+        p = hat.lift(image_marks(cam, goal, R, marks, on)[0])
+        s, mn = controller_measurement(img, hat)
+        ref = fs.reference(s, mn, p)
+        f_star = fs.value(s, mn, p, ref)
+        n = 0
+        while n < 20:
+            M = make_pose(exp_so3(rng.normal(size=3) * 0.3), [rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05),
+                                                                rng.uniform(0.25, 0.6)])
+            px, code = image_marks(cam, M, R, marks, on)
+            v = fast6.step_6dof(pixel_moments(M[:3, 3], R, cam), px, hat, fs, ref, f_star, 0.03, 0.7)
+            if code.any() or np.isnan(v).any():                # a mark not seen or an invalid root
+                continue
+            n += 1
+            w = step_6dof(pixel_moments(M[:3, 3], R, cam), px, hat, fs, ref, f_star, 0.03, 0.7)
+            # sn, st: the same features, a well-conditioned solve; scc: normal equations (cond^2)
+            tol = 1e-12 if features != "scc" else 1e-10
+            np.testing.assert_allclose(v, w, rtol=tol, atol=tol * np.abs(w).max())
