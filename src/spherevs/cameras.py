@@ -19,6 +19,7 @@ Fisheye (SPEC section 12.1): OpenCV's ``cv2.fisheye`` (Kannala-Brandt)
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -311,7 +312,7 @@ class FisheyeCamera:
         return dataclasses.replace(self, px=self.px * (1 + px), py=self.py * (1 + py),
                                    u0=self.u0 * (1 + u0), v0=self.v0 * (1 + v0))
 
-    @property
+    @functools.cached_property              # the instance is frozen: computed once per camera
     def theta_max(self):
         """Largest incidence angle that is imaged, rad (monotonic part of ``theta_d``)."""
         if self.max_angle is not None:

@@ -10,6 +10,13 @@ a quadrature in depth; pixels up to ``LIMB_PX`` px inside the silhouette, where 
 fast, are averaged over the pixel; mark borders (and beads) are supersampled on an ``n x n`` rotated
 grid of exactly lifted rays.
 
+Speed: the balls (target, marks, beads, distractors) are drawn by compiled kernels
+(:mod:`spherevs.imaging._render_kernels`, numba, the optional extra ``spherevs[fast]``) when numba is
+installed, and by NumPy otherwise; both evaluate the same formulas (the kernels in float64 pixel by
+pixel, the NumPy path on a float32 box of rays), so their images agree to a grey level on a few
+pixels next to a rounding boundary. About 1 ms (plain ball) to 2 ms (CC target, noise, texture) per
+640 x 480 frame with the kernels, 2 to 3.5 ms without (``spherevs.imaging.bench``).
+
 Scene model (all positions in the target frame, which is also the world frame: the target is static
 and the camera moves):
 
@@ -36,8 +43,9 @@ and the camera moves):
   plane ``z = background_distance`` of the target frame, so fixed to the world; rays that miss the
   plane see the uniform colour. Textures are drawn at a quarter of the resolution and upsampled;
 * optical blur (Gaussian, ``blur_sigma`` px), then Gaussian sensor noise (``noise_sigma`` grey
-  levels, seeded), then 8-bit quantisation. Pixels that see nothing (the unified camera's dead zone,
-  beyond the fisheye's field) are black.
+  levels, seeded; independent normal samples, a window of a fixed bank: :func:`sensor_noise`), then
+  8-bit quantisation. Pixels that see nothing (the unified camera's dead zone, beyond the fisheye's
+  field) are black.
 
 Output: ``uint8``, ``(H, W)`` grey (luma 0.299 R + 0.587 G + 0.114 B of the colours) or ``(H, W, 3)``
 in **RGB** order (convert with ``cv2.cvtColor(img, cv2.COLOR_RGB2BGR)`` before ``cv2.imwrite``).
@@ -45,18 +53,20 @@ in **RGB** order (convert with ``cv2.cvtColor(img, cv2.COLOR_RGB2BGR)`` before `
 from __future__ import annotations
 
 import math
+import operator
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from ..cameras import FisheyeCamera
-from ..projection import contour_on_sphere, min_msz_on_contour, pixel_moments
 from ..targets import Ellipsoid, Sphere
-from .rays import check_camera, covered_depths, lift_uv, tables
+from . import _render_kernels as _rk
+from .rays import _fisheye_inverse_table, camera_key, check_camera, covered_depths, lift_points, lift_uv, tables
 
 __all__ = ["RenderOptions", "Distractor", "Scene", "render", "truth", "default_mark_radii",
-           "BACKGROUNDS", "supersampling_offsets"]
+           "BACKGROUNDS", "supersampling_offsets", "sensor_noise", "NOISE_BANK_SIZE"]
 
 BACKGROUNDS = ("uniform", "textured", "cluttered")
 #: pixels up to this depth (px) inside the silhouette are shaded as pixel averages (box filter)
@@ -124,7 +134,8 @@ class RenderOptions:
     noise_sigma : float
         Standard deviation of the additive Gaussian noise, grey levels (of 255).
     noise_seed : int
-        Seed of the noise; frame ``k`` of a sequence uses the seed ``(noise_seed, k)``.
+        Seed of the noise; frame ``k`` of a sequence uses the seed ``(noise_seed, k)``
+        (:func:`sensor_noise`).
     blur_sigma : float
         Standard deviation of the Gaussian optical blur, px (0: none).
     """
@@ -198,6 +209,100 @@ def supersampling_offsets(n):
     ox = (i + (j + 0.5) / n) / n - 0.5
     oy = (j + (i + 0.5) / n) / n - 0.5
     return np.stack([ox.ravel(), oy.ravel()], -1)
+
+
+_OFFSETS = {}
+
+
+def _offsets(n):
+    """Cached :func:`supersampling_offsets` (read-only)."""
+    o = _OFFSETS.get(n)
+    if o is None:
+        o = supersampling_offsets(n)
+        o.setflags(write=False)
+        _OFFSETS[n] = o
+    return o
+
+
+# --------------------------------------------------------------------------------------------------
+# per-camera data of the renderer (next to rays.tables)
+@dataclass(frozen=True)
+class _CameraExtras:
+    theta_max: float               # the fisheye's largest imaged angle (FisheyeCamera recomputes it each time)
+    cam: np.ndarray                # camera vector of the compiled lift (_render_kernels._lift1)
+    tu: np.ndarray                 # fisheye: theta on a uniform grid of theta_d (initial guesses), or empty
+    invalid: np.ndarray            # flat indices of the pixels that see nothing
+    rays64: list                   # [padded float64 ray table (3, H + 2, W + 2)], filled on first use (_rays64)
+
+
+_EXTRAS: "OrderedDict[tuple, _CameraExtras]" = OrderedDict()
+_EXTRAS_SIZE = 4
+_FISHEYE_GRID = 4096
+_LAST_EXTRAS = [(None, None)]                                      # (camera, extras) of the last call
+
+
+def _extras(camera, tab=None):
+    """The renderer's per-camera data (cached, like :func:`spherevs.imaging.rays.tables`; ``tab`` is
+    ``tables(camera)``, looked up when not given)."""
+    last = _LAST_EXTRAS[0]
+    if last[0] is camera:                                          # the same (frozen) camera as last time
+        return last[1]
+    key = camera_key(camera)
+    ex = _EXTRAS.get(key)
+    if ex is not None:
+        _EXTRAS.move_to_end(key)
+        _LAST_EXTRAS[0] = (camera, ex)
+        return ex
+    if tab is None:
+        tab = tables(camera)
+    if isinstance(camera, FisheyeCamera):
+        tmax = float(camera.theta_max)
+        td, th = _fisheye_inverse_table(camera)
+        rmax = float(td[-1])
+        r = np.linspace(0.0, rmax, _FISHEYE_GRID + 1)
+        tu = np.interp(r, td, th)
+        for _ in range(4):                                         # Newton, as rays.lift_uv
+            tu = np.clip(tu - (camera._theta_d(tu) - r) / camera._dtheta_d(tu), 0.0, tmax)
+        cam = np.array([1.0, camera.u0, camera.v0, camera.px, camera.py, 0.0, camera.k1, camera.k2, camera.k3,
+                        camera.k4, tmax, _FISHEYE_GRID / rmax, rmax], float)
+    else:
+        tmax, tu = math.pi, np.zeros(2)
+        cam = np.array([2.0 if camera.distorted else 0.0, camera.u0, camera.v0, camera.ax, camera.ay, camera.xi,
+                        0, 0, 0, 0, 0, 0, 0], float)
+    invalid = np.flatnonzero(~tab.valid)
+    ex = _CameraExtras(tmax, cam, np.ascontiguousarray(tu, float), invalid, [])
+    _EXTRAS[key] = ex
+    if len(_EXTRAS) > _EXTRAS_SIZE:
+        _EXTRAS.popitem(last=False)
+    _LAST_EXTRAS[0] = (camera, ex)
+    return ex
+
+
+#: cameras with more pixels than this lift the rays of each ball's box on demand instead of keeping a
+#: float64 table of the whole image (24 bytes a pixel)
+RAYS64_MAX_PIXELS = 1 << 21
+
+
+def _rays64(camera, tab, u0=-1, v0=-1, u1=None, v1=None):
+    """Exact float64 rays of the pixel centres of ``[u0, u1) x [v0, v1)`` (default: the image padded by
+    one pixel on each side): ``(rays, ou, ov)`` with ``rays[:, v - ov, u - ou]`` the lift of ``(u, v)``.
+
+    The silhouette's Taylor models read these instead of lifting each pixel's neighbours again: the
+    padded table of the whole image, cached per camera, or for cameras of more than
+    :data:`RAYS64_MAX_PIXELS` pixels the lift of the requested region.
+    """
+    W, H = int(camera.width), int(camera.height)
+    if W * H > RAYS64_MAX_PIXELS:
+        u1, v1 = W + 1 if u1 is None else u1, H + 1 if v1 is None else v1
+        v, u = np.mgrid[v0:v1, u0:u1].astype(float)
+        return np.ascontiguousarray(np.moveaxis(lift_points(camera, np.stack([u, v], -1)), -1, 0)), u0, v0
+    ex = _extras(camera, tab)
+    if not ex.rays64:
+        v, u = np.mgrid[-1:H + 1, -1:W + 1].astype(float)
+        r = np.ascontiguousarray(np.moveaxis(lift_points(camera, np.stack([u, v], -1)), -1, 0))
+        r.setflags(write=False)
+        ex.rays64.append(r)
+    return ex.rays64[0], -1, -1
 
 
 # --------------------------------------------------------------------------------------------------
@@ -312,21 +417,70 @@ def _sphere_bbox(camera, C, r, pad=2):
         return "full"
     if isinstance(camera, FisheyeCamera):
         beta = math.acos(max(-1.0, min(1.0, C[2] / dist)))
-        if beta + math.asin(r / dist) >= camera.theta_max - 1e-6:
+        if beta + math.asin(r / dist) >= _extras(camera).theta_max - 1e-6:
             return "full"
-    elif float(min_msz_on_contour(C, r)) + camera.xi <= 1e-6:
+    elif _min_msz(C, r, dist) + camera.xi <= 1e-6:
         return "full"
     elif not camera.distorted:                                    # the image is the conic of eq (12)
-        g = pixel_moments(C, r, camera)
-        hu, hv = 2 * math.sqrt(max(g[2], 0.0)), 2 * math.sqrt(max(g[4], 0.0))
+        g = _conic_box_moments(C, r, camera)
+        if g is None:
+            return "full"
+        hu, hv = 2 * math.sqrt(max(g[2], 0.0)), 2 * math.sqrt(max(g[3], 0.0))
         if not (math.isfinite(hu) and math.isfinite(hv) and math.isfinite(g[0]) and math.isfinite(g[1])):
             return "full"
         return _clip_box(g[0] - hu, g[1] - hv, g[0] + hu, g[1] + hv, pad, W, H)
     return _contour_box(camera, C, r, pad, W, H)
 
 
+def _min_msz(C, r, dist):
+    """:func:`spherevs.projection.min_msz_on_contour` of one sphere, in scalar arithmetic."""
+    beta = math.acos(max(-1.0, min(1.0, float(C[2]) / dist)))
+    alpha = math.asin(max(0.0, min(1.0, r / dist)))
+    return math.cos(min(beta + alpha, math.pi))
+
+
+def _conic_box_moments(C, r, camera):
+    """``(gu, gv, n20, n02)``: centre and second moments (px) of the image ellipse of the sphere (C, r)
+    for an undistorted unified camera, as :func:`spherevs.projection.pixel_moments` (eq 12) in
+    scalar arithmetic; None when the conic is degenerate."""
+    Ox, Oy, Oz = float(C[0]), float(C[1]), float(C[2])
+    xi = float(camera.xi)
+    KO = math.sqrt(max(Ox * Ox + Oy * Oy + Oz * Oz - r * r, 0.0))
+    D = KO + xi * Oz
+    c = xi * xi - 1.0
+    D2 = D * D
+    k0, k1, k2 = D2 + c * Ox * Ox, D2 + c * Oy * Oy, c * Ox * Oy
+    k3, k4 = Ox * (c * Oz - xi * D), Oy * (c * Oz - xi * D)
+    k5 = D2 + c * Oz * Oz - 2 * xi * Oz * D
+    det = k0 * k1 - k2 * k2
+    if det == 0.0:
+        return None
+    gx = -(k1 * k3 - k2 * k4) / det
+    gy = -(k0 * k4 - k2 * k3) / det
+    f = (k0 * gx * gx + 2 * k2 * gx * gy + k1 * gy * gy - k5) / (4 * det)
+    ax, ay = float(camera.ax), float(camera.ay)
+    return float(camera.u0) + ax * gx, float(camera.v0) + ay * gy, ax * ax * f * k1, ay * ay * f * k0
+
+
+_CIRCLE64 = np.stack([np.cos(2 * np.pi * np.arange(64) / 64), np.sin(2 * np.pi * np.arange(64) / 64)], 1)
+
+
+def _contour64(C, r):
+    """The 64 points of :func:`spherevs.projection.contour_on_sphere` ``(C, r, 64)``, with the same basis,
+    for one sphere (scalar set-up)."""
+    C = np.asarray(C, float)
+    d = math.sqrt(float(C @ C))
+    os_ = C / d
+    a = np.array([1.0, 0.0, 0.0]) if abs(os_[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(os_, a)
+    e1 /= math.sqrt(float(e1 @ e1))
+    e2 = np.cross(os_, e1)
+    rr = r / d
+    return math.sqrt(1 - rr * rr) * os_ + (rr * _CIRCLE64) @ np.stack([e1, e2])
+
+
 def _contour_box(camera, C, r, pad, W, H):
-    pts = camera.project(contour_on_sphere(C, r, 64))
+    pts = camera.project(_contour64(C, r))
     if not np.all(np.isfinite(pts)):
         return "full"
     lo, hi = pts.min(0), pts.max(0)
@@ -366,6 +520,8 @@ def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
     box = _pixel_box(camera, box)
     if box is None:
         return
+    if _rk.available():
+        return _draw_ball_compiled(img, camera, tab, ball, light, ambient, offsets, box)
     x0, y0, x1, y1 = box
     h, w = y1 - y0, x1 - x0
     D = tab.rays_t[:, y0:y1, x0:x1].reshape(3, -1)
@@ -428,6 +584,54 @@ def _draw_ball(img, camera, tab, ball, light, ambient, offsets):
     sub[ey, ex] = cover[:, None] * colour + (1 - cover[:, None]) * behind
 
 
+def _ball_vectors(ball, light, ambient):
+    """The ball as the compiled kernels take it: ``geo`` (see ``_render_kernels.GEO``), ``discs`` and
+    ``beads`` (rows of ``DISC_COLS`` and ``BEAD_COLS`` numbers)."""
+    O, R = ball.O, ball.R
+    lt = np.zeros(3) if light is None else np.asarray(light, float)
+    dist = math.sqrt(float(O @ O))
+    sa = R / dist
+    geo = np.array([O[0], O[1], O[2], float(O @ O) - R * R, 1.0 / R, 1.0 if light is None else 0.0,
+                    lt[0], lt[1], lt[2], float(O @ lt), ambient, 1.0 / dist, math.sqrt(max(0.0, 1 - sa * sa)),
+                    sa, LIMB_PX * 1.42], float)
+    discs = np.array([[M[0], M[1], M[2], float(O @ M), R * R * cosr] for M, cosr, _ in ball.discs],
+                     float).reshape(-1, _rk.DISC_COLS)
+    rows = []
+    for P, rb, _ in ball.beads:
+        dP = math.sqrt(float(P @ P))
+        sb = rb / dP
+        rows.append([P[0], P[1], P[2], float(P @ P) - rb * rb, 1.0 / rb, float(P @ lt), P[0] / dP, P[1] / dP,
+                     P[2] / dP, math.sqrt(max(0.0, 1 - sb * sb)), sb])
+    beads = np.array(rows, float).reshape(-1, _rk.BEAD_COLS)
+    return geo, discs, beads
+
+
+_NO_RAYS = np.zeros((3, 0))
+
+
+def _draw_ball_compiled(img, camera, tab, ball, light, ambient, offsets, box):
+    """:func:`_draw_ball` by the compiled kernels (:mod:`spherevs.imaging._render_kernels`)."""
+    x0, y0, x1, y1 = box
+    geo, discs, beads = _ball_vectors(ball, light, ambient)
+    lut = _lut(ball).astype(np.float32).astype(np.float64)
+    ball_pass, ball_edges = _rk.kernels()
+    n, ey, ex, flags, eshade = ball_pass(img, tab.rays_t, tab.valid, tab.reach, x0, y0, x1, y1, geo, discs,
+                                         beads, lut)
+    if n == 0:
+        return
+    ext = _extras(camera, tab)
+    gen_rays = _NO_RAYS
+    if ext.cam[0] == 2.0:                                          # the kernels do not lift through distortion
+        gen = (flags & 1) == 0
+        if gen.any():
+            u = (ex[gen] + float(x0))[:, None] + offsets[:, 0]
+            v = (ey[gen] + float(y0))[:, None] + offsets[:, 1]
+            gen_rays = lift_uv(camera, u.ravel(), v.ravel())
+    rays64, ou, ov = _rays64(camera, tab, x0 - 1, y0 - 1, x1 + 1, y1 + 1)
+    ball_edges(img, x0, y0, ey, ex, flags, eshade, rays64, ou, ov, geo, discs, beads, lut, ext.cam, ext.tu,
+               offsets, gen_rays, 8)
+
+
 def _mean_colour(ball, light, ambient, lut, ou, ov, w, taylor_rays, fallback):
     """Weighted mean colour ``(n, C)`` of the rays at offsets ``(ou, ov)`` ``(n, K)`` (weights ``w``) from
     the pixel centres, interpolated with the second-order ray model ``taylor_rays``."""
@@ -451,8 +655,8 @@ def _silhouette_pixels(camera, ball, u, v, light, ambient, lut, centre_shade, ex
     """Covered fraction and mean colour of the covered part of pixels (centres ``u``, ``v`` ``(n,)``,
     integer) on the silhouette of ``ball``.
 
-    Rays at the pixel and its 8 neighbours (exact float64 lifts where ``exact``, the pixels the edge
-    may cross; the float32 table elsewhere) give second-order Taylor models of the
+    The exact float64 rays at the pixel and its 8 neighbours (the padded table of :func:`_rays64`)
+    give second-order Taylor models of the
     ray field and of the cone function ``g = d . O/|O| - cos(alpha)`` (> 0 inside; SPEC 2:
     ``sin(alpha) = R/|O|``) over the pixel. The coverage integrates the model of ``g`` with ``slices``
     slices across the steeper axis, each solved for its crossing (about 1e-4 px); the colour is the
@@ -464,13 +668,8 @@ def _silhouette_pixels(camera, ball, u, v, light, ambient, lut, centre_shade, ex
     dv = np.array([-1, -1, -1, 0, 0, 0, 1, 1, 1], float)
     uu = (u[:, None] + du).astype(np.intp)
     vv = (v[:, None] + dv).astype(np.intp)
-    Hh, Ww = tab.valid.shape
-    flat = tab.rays_t.reshape(3, -1)                               # table rays for the inner limb pixels,
-    D = np.take(flat, (np.clip(vv, 0, Hh - 1) * Ww + np.clip(uu, 0, Ww - 1)).ravel(), axis=1)
-    D = D.astype(np.float64).reshape(3, n, 9)
-    if exact.any():                                                # exact float64 ones where the edge is
-        D[:, exact] = lift_uv(camera, uu[exact].ravel().astype(float),
-                              vv[exact].ravel().astype(float)).reshape(3, -1, 9)
+    rays64, ou, ov = _rays64(camera, tab, int(uu.min()), int(vv.min()), int(uu.max()) + 1, int(vv.max()) + 1)
+    D = rays64[:, vv - ov, uu - ou]                                # exact float64 rays (3, n, 9)
     dist = math.sqrt(float(ball.O @ ball.O))
     sa = ball.R / dist
     g = np.einsum("i,inj->nj", ball.O / dist, D) - math.sqrt(max(0.0, 1 - sa * sa))
@@ -492,21 +691,18 @@ def _silhouette_pixels(camera, ball, u, v, light, ambient, lut, centre_shade, ex
         ga, gb = np.where(swap, gv[e], gu[e]), np.where(swap, gu[e], gv[e])
         gaa, gbb = np.where(swap, gvv[e], guu[e]), np.where(swap, guu[e], gvv[e])
         ge0, gxy = g0[e], guv[e]
-        total = np.zeros(e.size)
-        gb_safe = np.where(gb == 0, 1e-300, gb)
-        for k in range(slices):
-            x = (k + 0.5) / slices - 0.5
-            a2 = 0.5 * gbb
-            b1 = gb + gxy * x
-            c0 = ge0 + ga * x + 0.5 * gaa * x * x
-            r = -c0 / gb_safe                                      # linear root, then 2 Newton steps
-            for _ in range(2):
-                f = (a2 * r + b1) * r + c0
-                fp = 2 * a2 * r + b1
-                r = r - f / np.where(fp == 0, 1e-300, fp)
-            length = np.where(b1 > 0, np.clip(0.5 - r, 0.0, 1.0), np.clip(r + 0.5, 0.0, 1.0))
-            total += np.where(np.isfinite(length), length, (c0 > 0).astype(float))
-        cover[e] = total / slices
+        gb_safe = np.where(gb == 0, 1e-300, gb)[:, None]
+        x = (np.arange(slices) + 0.5) / slices - 0.5               # the slices' centres (slices,)
+        a2 = 0.5 * gbb[:, None]
+        b1 = gb[:, None] + gxy[:, None] * x                        # (n, slices)
+        c0 = ge0[:, None] + ga[:, None] * x + 0.5 * gaa[:, None] * x * x
+        r = -c0 / gb_safe                                          # linear root, then 2 Newton steps
+        for _ in range(2):
+            f = (a2 * r + b1) * r + c0
+            fp = 2 * a2 * r + b1
+            r = r - f / np.where(fp == 0, 1e-300, fp)
+        length = np.where(b1 > 0, np.clip(0.5 - r, 0.0, 1.0), np.clip(r + 0.5, 0.0, 1.0))
+        cover[e] = np.where(np.isfinite(length), length, (c0 > 0).astype(float)).sum(1) / slices
         gmm = guu[e] * mx[e] ** 2 + 2 * guv[e] * mx[e] * my[e] + gvv[e] * my[e] ** 2
         se = -ge0 / gn[e]                                          # the edge on the normal line: g = 0
         for _ in range(3):
@@ -635,6 +831,110 @@ def _draw_ellipsoid(img, camera, tab, ell, light, ambient, n_ss):
 
 # --------------------------------------------------------------------------------------------------
 # background
+def _sin_turns(c):
+    """``sin(2 pi c)`` of a float32 array ``c`` (turns), reduced to one turn first (NumPy's float32
+    sine is vectorised, some 30 times faster than its float64 one)."""
+    f = c - np.floor(c)
+    f *= np.float32(2 * np.pi)
+    return np.sin(f, out=f)
+
+
+_TEXTURES: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def _texture(seed, rgb):
+    """``(per, turns, shapes, boxes)`` of the background drawn from ``seed`` (cached): the texture's
+    periods (m) and phases (turns), the clutter's 24 shapes ``(kind, params, level)`` in drawing order
+    and their bounding boxes (:func:`_shape_box`, ``(24, 4)``)."""
+    key = (seed, bool(rgb))
+    try:
+        t = _TEXTURES.get(key)
+    except TypeError:                                                # an unhashable seed: no cache
+        key, t = None, None
+    if t is not None:
+        return t
+    rng = np.random.default_rng(seed)
+    per = rng.uniform(0.03, 0.09, 3)
+    turns = rng.uniform(0, 2 * np.pi, 3) / (2 * np.pi)
+    shapes = []
+    for _ in range(24):
+        cx, cy = rng.uniform(-0.35, 0.35, 2)
+        level = _colour(rng.uniform(0.05, 0.75, 3) if rgb else [rng.uniform(0.05, 0.75)] * 3, rgb)
+        if rng.random() < 0.6:                                       # a rectangle
+            a, b = rng.uniform(0.005, 0.05, 2)
+            th = rng.uniform(0, np.pi)
+            shapes.append(("rect", (cx, cy, a, b, math.cos(th), math.sin(th)), level))
+        else:                                                        # a small disc
+            shapes.append(("disc", (cx, cy, rng.uniform(0.002, 0.008)), level))
+    t = (per, turns, shapes, np.array([_shape_box(kind, prm) for kind, prm, _ in shapes]))
+    if key is None:
+        return t
+    _TEXTURES[key] = t
+    if len(_TEXTURES) > 32:
+        _TEXTURES.popitem(last=False)
+    return t
+
+
+_TILE = 8
+_TILE_PIXELS = {}
+
+
+def _tile_pixels(h4, w4):
+    """Flat indices ``(ht, wt, 64)`` of the coarse pixels of each 8 x 8 tile (clipped to the grid at its
+    far edges, so some tiles repeat pixels), cached per grid size."""
+    t = _TILE_PIXELS.get((h4, w4))
+    if t is None:
+        T = _TILE
+        ht, wt = -(-h4 // T), -(-w4 // T)
+        rows = np.minimum(np.arange(ht * T), h4 - 1).reshape(ht, 1, T, 1)
+        cols = np.minimum(np.arange(wt * T), w4 - 1).reshape(1, wt, 1, T)
+        t = (rows * w4 + cols).reshape(ht, wt, T * T)
+        t.setflags(write=False)
+        _TILE_PIXELS[(h4, w4)] = t
+    return t
+
+
+def _tile_bounds(q, tiles):
+    """Smallest and largest value of ``q`` (flat coarse grid) on each tile: ``(ht, wt)`` each."""
+    v = q[tiles]                                                     # (ht, wt, 64)
+    return v.min(-1), v.max(-1)
+
+
+def _shape_box(kind, prm):
+    """Centre and half extents ``(cx, cy, ex, ey)`` of a clutter shape's bounding box on the plane (m),
+    widened by 1e-6 m against rounding (it only culls)."""
+    if kind == "rect":
+        a, b, co, si = prm[2:]
+        ex, ey = a * abs(co) + b * abs(si), a * abs(si) + b * abs(co)
+    else:
+        ex = ey = prm[2]
+    return prm[0], prm[1], ex + 1e-6, ey + 1e-6
+
+
+def _clutter(grey, x, y, on, shapes, box, h4, w4):
+    """Paint the clutter ``shapes`` (bounding boxes ``box``, see :func:`_texture`) into ``grey``
+    ``(h4 w4, C)``, given the plane coordinates ``x``, ``y`` of the coarse pixels (``on``: the rays that
+    meet the plane). Each shape is tested only on the 8 x 8 tiles of coarse pixels whose plane
+    bounding box meets its own."""
+    tiles = _tile_pixels(h4, w4)
+    xlo, xhi = _tile_bounds(x, tiles)
+    ylo, yhi = _tile_bounds(y, tiles)
+    cx, cy, ex, ey = (box[:, i, None, None] for i in range(4))
+    hits = (xlo <= cx + ex) & (xhi >= cx - ex) & (ylo <= cy + ey) & (yhi >= cy - ey)   # (n, ht, wt)
+    for k in np.flatnonzero(hits.any(axis=(1, 2))):                  # in drawing order
+        kind, prm, level = shapes[k]
+        hit = hits[k]
+        cx, cy = prm[0], prm[1]
+        idx = tiles[hit].ravel()
+        xs, ys = x[idx] - cx, y[idx] - cy
+        if kind == "rect":
+            a, b, co, si = prm[2:]
+            inside = (np.abs(xs * co + ys * si) <= a) & (np.abs(-xs * si + ys * co) <= b)
+        else:
+            inside = xs ** 2 + ys ** 2 <= prm[2] * prm[2]
+        grey[idx[inside & on[idx]]] = level
+
+
 def _background(camera, tab, cMo, opt, C):
     W, H = int(camera.width), int(camera.height)
     base = _colour(opt.background_colour, opt.rgb).astype(np.float32)
@@ -645,40 +945,84 @@ def _background(camera, tab, cMo, opt, C):
     Rc, O = cMo[:3, :3], cMo[:3, 3]
     wdir = tab.coarse_rays.reshape(-1, 3) @ Rc.astype(np.float32)   # ray directions, target frame
     cam = -Rc.T @ O                                                  # camera centre, target frame
-    wz = wdir[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = (opt.background_distance - cam[2]) / wz
+    f32 = np.float32
+    with np.errstate(divide="ignore", invalid="ignore"):           # float32 throughout (1e-7 m on the plane)
+        lam = f32(opt.background_distance - cam[2]) / wdir[:, 2]
     on = np.isfinite(lam) & (lam > 0)
-    lam = np.where(on, lam, 0)
-    x = cam[0] + lam * wdir[:, 0]
-    y = cam[1] + lam * wdir[:, 1]
-    rng = np.random.default_rng(opt.background_seed)
-    per = rng.uniform(0.03, 0.09, 3)
-    ph = rng.uniform(0, 2 * np.pi, 3)
-    tex = (0.5 * np.sin(2 * np.pi * x / per[0] + ph[0]) * np.cos(2 * np.pi * y / per[1] + ph[1])
-           + 0.3 * np.sin(2 * np.pi * (x + 0.6 * y) / per[2] + ph[2]))
-    val = 1.0 + 0.8 * tex                                            # in [0.36, 1.64] times the mean
-    grey = np.where(on, val, 1.0)[:, None] * base[None, :]
-    if opt.background == "cluttered":
-        for _ in range(24):
-            cx, cy = rng.uniform(-0.35, 0.35, 2)
-            level = _colour(rng.uniform(0.05, 0.75, 3) if opt.rgb else [rng.uniform(0.05, 0.75)] * 3, opt.rgb)
-            if rng.random() < 0.6:                                   # a rectangle
-                a, b = rng.uniform(0.005, 0.05, 2)
-                th = rng.uniform(0, np.pi)
-                c, s = math.cos(th), math.sin(th)
-                px_, py_ = (x - cx) * c + (y - cy) * s, -(x - cx) * s + (y - cy) * c
-                inside = on & (np.abs(px_) <= a) & (np.abs(py_) <= b)
-            else:                                                    # a small disc
-                rr = rng.uniform(0.002, 0.008)
-                inside = on & ((x - cx) ** 2 + (y - cy) ** 2 <= rr * rr)
-            grey[inside] = level
+    lam[~on] = 0
+    x = wdir[:, 0] * lam
+    x += f32(cam[0])
+    y = wdir[:, 1] * lam
+    y += f32(cam[1])
+    per, turns, shapes, boxes = _texture(opt.background_seed, opt.rgb)
+    tex = _sin_turns(x * f32(1 / per[0]) + f32(turns[0]))
+    tex *= _sin_turns(y * f32(1 / per[1]) + f32(turns[1] + 0.25))   # the cosine
+    tex *= f32(0.5 * 0.8)
+    tex += f32(0.3 * 0.8) * _sin_turns((x + f32(0.6) * y) * f32(1 / per[2]) + f32(turns[2]))
+    tex += f32(1.0)                                                # in [0.36, 1.64] times the mean
+    tex[~on] = 1.0
+    grey = tex[:, None] * base[None, :]
     h4, w4 = tab.coarse_rays.shape[:2]
-    small = grey.reshape(h4, w4, C).astype(np.float32)
+    if opt.background == "cluttered":
+        _clutter(grey, x, y, on, shapes, boxes, h4, w4)
+    small = grey.reshape(h4, w4, C)
     big = cv2.resize(small, (w4 * 4, h4 * 4), interpolation=cv2.INTER_LINEAR)
     if big.ndim == 2:
         big = big[..., None]
     return np.ascontiguousarray(big[:H, :W])
+
+
+# --------------------------------------------------------------------------------------------------
+# sensor noise
+#: size of the bank of standard normal samples that the sensor noise is drawn from
+NOISE_BANK_SIZE = 1 << 21
+_NOISE_BANK = []
+
+
+def _noise_bank():
+    if not _NOISE_BANK:
+        bank = np.random.default_rng(0x5EED_0F_5A11).standard_normal(NOISE_BANK_SIZE, dtype=np.float32)
+        bank.setflags(write=False)
+        _NOISE_BANK.append(bank)
+    return _NOISE_BANK[0]
+
+
+def _noise_window(shape, seed, frame):
+    """``(array, sign)``: the frame's noise is ``sign * array`` (see :func:`sensor_noise`)."""
+    n = int(np.prod(shape))
+    rng = np.random.default_rng([int(seed) % 2 ** 64, int(frame) % 2 ** 64])
+    if n > NOISE_BANK_SIZE // 2:
+        return rng.standard_normal(n, dtype=np.float32).reshape(shape), 1.0
+    k = int(rng.integers(0, 2 * (NOISE_BANK_SIZE - n + 1)))
+    return _noise_bank()[(k >> 1):(k >> 1) + n].reshape(shape), (-1.0 if k & 1 else 1.0)
+
+
+def sensor_noise(shape, seed, frame=0):
+    """Standard normal noise of one frame, float32, reproducible from ``(seed, frame)``.
+
+    Drawing 3e5 normal numbers costs about 1 ms, a third of the frame budget, so the noise of a
+    frame is a window of a fixed bank of :data:`NOISE_BANK_SIZE` independent standard normal
+    samples (drawn once, from a fixed seed), at an offset and with a sign drawn from
+    ``(seed, frame)``. Within a frame the values are independent standard normal samples. Two frames
+    share samples only when their windows overlap, and then at a shift of position (the same pixels
+    see the same noise only when the two offsets coincide, probability about ``1 / NOISE_BANK_SIZE``);
+    nothing computed on one frame depends on it. Frames of more than half the bank's size draw
+    fresh samples instead.
+
+    Parameters
+    ----------
+    shape : tuple of int
+        Shape of the noise array.
+    seed, frame : int
+        Any integers (``RenderOptions.noise_seed`` and the frame index).
+
+    Returns
+    -------
+    ndarray of float32
+        Of the given ``shape``.
+    """
+    a, sign = _noise_window(tuple(shape), seed, frame)
+    return a * np.float32(sign)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -695,9 +1039,32 @@ def _check_pose(cMo):
     M = np.asarray(cMo, float)
     if M.shape != (4, 4) or not np.all(np.isfinite(M)):
         raise ValueError(f"render: cMo must be a finite 4x4 matrix, got shape {M.shape}")
-    if not np.allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-6):
+    E = M[:3, :3] @ M[:3, :3].T
+    E -= _EYE3
+    if not (np.abs(E) <= _ORTHO_TOL).all():                      # np.allclose(E, I, atol=1e-6)
         raise ValueError("render: the rotation block of cMo is not orthonormal")
     return M
+
+
+_EYE3 = np.eye(3)
+_ORTHO_TOL = 1e-6 + 1e-5 * np.eye(3)
+_CHECKED: "OrderedDict[int, object]" = OrderedDict()
+
+
+def _checked(obj, check):
+    """``check(obj)`` once per object (cameras and options are frozen dataclasses): later calls with
+    the same object skip it."""
+    if _CHECKED.get(id(obj)) is obj:
+        return obj
+    check(obj)
+    _CHECKED[id(obj)] = obj                                       # the reference keeps the id unique
+    if len(_CHECKED) > 32:
+        _CHECKED.popitem(last=False)
+    return obj
+
+
+_DEFAULT_OPTIONS = RenderOptions()
+_validate = operator.methodcaller("validate")
 
 
 def render(camera, cMo, target, options=None, frame=0):
@@ -725,8 +1092,8 @@ def render(camera, cMo, target, options=None, frame=0):
     ValueError
         Bad camera, pose, target or option (the message names the field).
     """
-    opt = (options or RenderOptions()).validate()
-    check_camera(camera)
+    opt = _checked(options or _DEFAULT_OPTIONS, _validate)
+    _checked(camera, check_camera)
     target = _as_target(target)
     M = _check_pose(cMo)
     tab = tables(camera)
@@ -737,7 +1104,7 @@ def render(camera, cMo, target, options=None, frame=0):
     else:
         light = M[:3, :3] @ np.asarray(opt.light, float)
         light /= np.linalg.norm(light)
-    offsets = supersampling_offsets(opt.supersampling)
+    offsets = _offsets(opt.supersampling)
     if isinstance(target, Ellipsoid):                              # a non-spherical target, and the distractors
         objs = [_scene_ellipsoid(M, target, opt)] + [
             _Ball(_to_camera(M, d.centre), float(d.radius), _colour(d.colour, opt.rgb), [], [])
@@ -754,14 +1121,13 @@ def render(camera, cMo, target, options=None, frame=0):
     if opt.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), float(opt.blur_sigma), borderType=cv2.BORDER_REPLICATE)
         img = img.reshape(int(camera.height), int(camera.width), C)
+    flat = img.reshape(img.shape[0], -1)
     if opt.noise_sigma > 0:
-        cv2.setRNGSeed((int(opt.noise_seed) * 1000003 + int(frame)) % (2 ** 31 - 1))
-        noise = np.empty((img.shape[0], img.shape[1] * C), np.float32)
-        cv2.randn(noise, 0.0, float(opt.noise_sigma))
-        img += noise.reshape(img.shape)
-    if not tab.all_valid:
-        img[~tab.valid] = 0.0                                     # the dead zone / outside the lens field
-    out = cv2.add(img.reshape(img.shape[0], -1), 0.0, dtype=cv2.CV_8U)   # round and saturate
+        noise, sign = _noise_window(flat.shape, opt.noise_seed, frame)
+        flat = cv2.scaleAdd(noise, sign * float(opt.noise_sigma), flat, dst=flat)
+    out = cv2.add(flat, 0.0, dtype=cv2.CV_8U)                    # round and saturate
+    if not tab.all_valid:                                         # the dead zone / outside the lens field
+        out.reshape(-1, C)[_extras(camera, tab).invalid] = 0
     return out.reshape(img.shape) if opt.rgb else out.reshape(img.shape[:2])
 
 
