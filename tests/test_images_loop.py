@@ -43,7 +43,9 @@ def test_image_loop_six_dof_special_sphere():
     d["images"] = {}
     b = Simulation(scenario_from_dict(d)).run()
     assert b.status == a.status
-    assert np.max(np.abs(b.f[-1] - a.f[-1])) < 5e-3 * np.abs(a.f[-1]).max()
+    # measured here: 6.4e-5 (s_z) and 1.7e-5 (theta u) of max|f|
+    assert np.max(np.abs(b.f[-1] - a.f[-1])) <= 1e-3 * np.abs(a.f[-1]).max()
+    assert np.max(np.abs(b.f[0] - a.f[0])) <= 1e-3 * np.abs(a.f[0]).max()
 
 
 def test_images_table_is_validated():

@@ -3,25 +3,35 @@
 Pipeline (:func:`measure`):
 
 1. **Detection** on the image subsampled by 4 (2 or 1 for small images): Otsu threshold and 8-connected
-   components; the candidates are the blobs of at least ``min_area`` px (full resolution), largest first.
+   components; the candidates are the blobs of at least ``min_area`` px (full resolution), largest first
+   (up to six, and not those too small to matter).
 2. **Region** at full resolution in a window around a candidate: threshold just above the background
    of the window's border, outer contour (holes, i.e. the marks, filled), and a shape test (an ellipse
    fitted to the contour points away from invalid pixels must fit them to ``shape_tolerance``). The
-   first candidate that passes is the ball; if another one of at least ``ambiguity`` times its area
+   largest region that passes is the ball; if another one of at least ``ambiguity`` times its area
    also passes, the result is ``lost`` / ``ambiguous`` (two balls: never a blend).
-3. **Sub-pixel coverage** of the pixels of a band of half-width ``1.5 + 2.5 psf_sigma`` px around the
-   region's edge: ``alpha = (I - B) / (F - B)``, the fraction of the pixel covered by the ball, with the
-   background ``B`` and the ball's level ``F`` over the covered part. A first pass uses the mean
-   levels; each geometric pass (up to ``refine``, until ``s`` settles) then takes the edge geometry of the current
-   ``s`` (exact, from the camera's ray table: every pixel's angular depth inside the silhouette cone,
-   SPEC 2) and fits the ball's brightness next to the limb with
-   ``F = a + b(phi) mu + c(phi) sqrt(1 - mu^2)`` (``mu``: cosine between the surface normal at a
-   pixel's ray and the ray; b, c: order-2 Fourier series of the azimuth), with Lambert's
-   ``max(0, .)`` when the fit finds a shadow, and the background with a linear model in depth. This
-   is exact for a matte (Lambertian) ball under ambient and distant or camera-mounted light, and the
-   generic first terms of any shading that depends on the normal, which turns like ``sqrt(depth)``
-   at an occluding contour; the covered part of each edge pixel is integrated in depth
-   (:func:`spherevs.imaging.rays.covered_depths`). Inside the band alpha = 1, outside 0.
+3. **Sub-pixel coverage** of the pixels of the band around the region's edge (the region dilated by
+   a disc of ``ceil(w)`` px minus the region eroded by the same disc, ``w = 1.5 + 2.5 psf_sigma``):
+   ``alpha = (I - B) / (F - B)``, the fraction of the pixel covered by
+   the ball, with the background ``B`` and the ball's level ``F`` over the covered part. A first pass
+   uses the mean levels; each geometric pass (up to ``refine``, until the moments settle) then takes
+   the edge geometry and fits the ball's brightness next to the limb (pixels 1.5 to 7.5 px deep) with
+   ``F = a + b(phi) mu + c(phi) q`` (b, c: order-2 Fourier series of the azimuth; ``q`` the sine and
+   ``mu`` the cosine of the angle between the surface normal and the ray, ``mu ~ sqrt(depth)`` at the
+   occluding contour), with Lambert's ``max(0, .)`` when the fit finds a shadow, and the background
+   (1.5 to 4.5 px outside) with ``B = d(phi) + e(phi) depth``; the covered part of each edge pixel
+   is integrated in depth (closed form; a quadrature with a shadow). This is exact for a matte
+   (Lambertian) ball under ambient and distant or camera-mounted light, and the generic first terms
+   of any shading that depends on the normal. The edge geometry is **model-free** for a ball that is
+   not clipped: its edge is the ellipse of the region's own pixel moments (for a camera without
+   distortion the image of a sphere is a conic, eq 12; SPEC 4: ``(x - g)^T N^-1 (x - g) = 4``), each
+   pixel's depth is its distance to that ellipse and ``q = 1 - depth / r`` with ``r`` the local
+   radius, i.e. the orthographic view of a sphere (the difference from the true ``mu(depth)`` is
+   smooth and is absorbed by b, c). So the pixel moments are a property of the image alone: the same
+   numbers whatever the camera given, and only eq (20) and eqs (13)-(16) use the calibration. For a
+   clipped ball, a distorted camera or the fisheye (not a conic), the final passes take the exact
+   silhouette cone of the current ``s`` from the camera's ray table (SPEC 2: angular depth inside the
+   cone, ``q = |s| sin(theta)``) after a first image-mode pass. Outside the band alpha = 0, inside 1.
 4. **Moment route** (unified and perspective cameras without distortion, the default): moments of
    alpha (sampling the box-filtered indicator of the region at pixel centres keeps the area and the
    centroid and adds ``1/12 px^2`` to ``n20`` and ``n02``, plus ``psf_sigma^2`` for a Gaussian blur,
@@ -45,9 +55,11 @@ Pipeline (:func:`measure`):
    Marks are told apart by size (target order = decreasing area: mark 0 is the largest, as the
    renderer's default sizes) or by colour (``mark_colours``, RGB images).
 
-Accuracy (see ``tests/test_imaging_measure.py``): better than 5e-4 relative on ``s`` for balls 40-200 px
+Accuracy (see ``tests/test_imaging_measure.py``): better than 3e-4 relative on ``s`` for balls 40-200 px
 across on noise-free renders (camera-mounted light) for every camera model; about 1e-3 at worst with
-sigma = 2 grey-level noise. Limits: a ball that is not a sphere, a shading that does not depend on the
+sigma = 2 grey-level noise (rms 3e-4). Speed: the compiled kernels of
+:mod:`spherevs.imaging._measure_kernels` (numba) where installed, else NumPy/OpenCV (the same
+numbers, about 4 to 8 times slower). Limits: a ball that is not a sphere, a shading that does not depend on the
 normal alone (specular highlights at the limb, strong inter-reflections), marks that touch the limb
 and clutter touching the ball bias the edge.
 """
@@ -59,10 +71,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..cameras import FisheyeCamera
+from ..cameras import UnifiedCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
-from .rays import check_camera, covered_depths, lift_points, tables
+from . import _measure_kernels as _K
+from .rays import check_camera, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
            "as_gray"]
@@ -112,10 +125,11 @@ class MeasureOptions:
     min_mark_area : float
         Smallest mark, px^2.
     refine : int
-        Largest number of geometric passes of the edge coverage (0: mean levels only, about twice
-        as fast and about 5e-3 accurate; see the module doc).
+        Largest number of geometric passes of the edge coverage (0: mean levels only, about 2e-2
+        accurate; 1: about 4e-4; see the module doc).
     refine_tol : float
-        The passes stop once ``s`` changes by less than this (relative).
+        The passes stop once the pixel moments (image mode) or ``s`` (camera mode) change by less
+        than this (relative).
     mark_on_surface : tuple of bool or None
         Per mark (target order): a disc painted on the surface (True, the default for all) or a bead
         off the surface (False: the CC target's P3 as the renderer draws it, ``(True, False)``).
@@ -308,15 +322,17 @@ _SMALL_VALID = {}
 
 
 def _small_valid(camera, tab, f):
+    """The valid pixels of the subsampled image and the flat indices of the others (cached)."""
     key = (id(tab), f)
     v = _SMALL_VALID.get(key)
     if v is None or v[0] is not tab:
         o = f // 2
-        v = (tab, np.ascontiguousarray(tab.valid[o::f, o::f]))
+        sv = np.ascontiguousarray(tab.valid[o::f, o::f])
+        v = (tab, sv, np.flatnonzero(~sv))
         _SMALL_VALID[key] = v
         if len(_SMALL_VALID) > 16:
             _SMALL_VALID.pop(next(iter(_SMALL_VALID)))
-    return v[1]
+    return v[1], v[2]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -376,21 +392,26 @@ def _region(img, box, thr_hint, opt):
     """
     x0, y0, x1, y1 = box
     roi = img.gray(x0, y0, x1, y1)
-    above = (roi > thr_hint).view(np.uint8)
-    na = int(np.count_nonzero(above))
-    if na == 0 or na == above.size:
-        return None
-    F0 = cv2.mean(roi, above)[0]
-    edge = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])   # the window's border
-    edge = edge[edge <= thr_hint]
-    if edge.size < 8:
-        return None
-    B0 = float(np.median(edge))
-    sB = 1.4826 * float(np.median(np.abs(edge - B0)))             # robust spread (noise, texture)
-    if F0 - B0 < opt.min_contrast:
-        return None
-    mid = B0 + max(opt.min_contrast, 3.0 * sB, 0.1 * (F0 - B0))    # just above the background
-    raw = (roi > mid).view(np.uint8)
+    if _K.available():
+        na, F0, B0, sB, mid, raw = _K.region_levels(roi, thr_hint, opt.min_contrast)
+        if not math.isfinite(mid):
+            return None
+    else:
+        above = (roi > thr_hint).view(np.uint8)
+        na = int(np.count_nonzero(above))
+        if na == 0 or na == above.size:
+            return None
+        F0 = float(np.mean(roi[above.view(bool)], dtype=np.float64))
+        edge = np.concatenate([roi[0], roi[-1], roi[1:-1, 0], roi[1:-1, -1]])   # the window's border
+        edge = edge[edge <= thr_hint].astype(np.float64)
+        if edge.size < 8:
+            return None
+        B0 = _median(edge)
+        sB = 1.4826 * _median(np.abs(edge - B0))                 # robust spread (noise, texture)
+        if F0 - B0 < opt.min_contrast:
+            return None
+        mid = B0 + max(opt.min_contrast, 3.0 * sB, 0.1 * (F0 - B0))    # just above the background
+        raw = (roi > mid).view(np.uint8)
     contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None
@@ -403,26 +424,44 @@ def _region(img, box, thr_hint, opt):
     return _Region(x0, y0, roi, raw, filled, c[:, 0, :], area, mid, B0)
 
 
+def _median(x):
+    """Median of a 1-d array (as ``np.median``, by partition)."""
+    n = len(x)
+    k = n // 2
+    if n % 2:
+        return float(np.partition(x, k)[k])
+    p = np.partition(x, (k - 1, k))
+    return 0.5 * (float(p[k - 1]) + float(p[k]))
+
+
 def _shape_ok(pts, opt):
     """Does an ellipse fit the contour points ``(n, 2)`` to ``shape_tolerance`` (relative radius)?"""
     if len(pts) < 6:
         return False
-    (cx, cy), (d1, d2), ang = cv2.fitEllipse(pts.astype(np.float32))
+    (cx, cy), (d1, d2), ang = cv2.fitEllipseAMS(pts.astype(np.float32))
     a, b = 0.5 * d1, 0.5 * d2
     if not (a > 0.5 and b > 0.5 and math.isfinite(a + b + cx + cy)):
         return False
     t = math.radians(ang)
     c, s = math.cos(t), math.sin(t)
-    dx, dy = pts[:, 0] - cx, pts[:, 1] - cy
-    p = (dx * c + dy * s) / a
-    q = (-dx * s + dy * c) / b
-    r = np.sqrt(p * p + q * q)
+    if _K.available():
+        emean, emax = _K.shape_deviation(pts, cx, cy, c, s, a, b)
+    else:
+        A = np.array([[c / a, -s / b], [s / a, c / b]])        # to the ellipse's unit circle
+        e = np.abs(np.sqrt(np.square((pts - (cx, cy)) @ A).sum(1)) - 1.0)   # relative radial deviation
+        emean, emax = float(e.mean()), float(e.max())
     tol = opt.shape_tolerance + 1.5 / min(a, b)                # integer contour points: about 1 px
-    return bool(np.mean(np.abs(r - 1)) <= 0.5 * tol and np.max(np.abs(r - 1)) <= 2 * tol)
+    return bool(emean <= 0.5 * tol and emax <= 2 * tol)
 
 
 def _valid_contour_points(reg, tab, margin):
     """Integer contour points (window coords) away from invalid pixels."""
+    H, W = tab.valid.shape
+    h, w = reg.roi.shape
+    if tab.all_valid and min(reg.x0, reg.y0, W - reg.x0 - w, H - reg.y0 - h) >= margin:
+        return reg.contour                                           # the window is away from the border
+    if cv2.minMaxLoc(tab.edge_distance[reg.y0:reg.y0 + h, reg.x0:reg.x0 + w])[0] > margin:
+        return reg.contour                                           # no invalid pixel near the window
     ed = tab.edge_distance[reg.y0 + reg.contour[:, 1], reg.x0 + reg.contour[:, 0]]
     return reg.contour[ed > margin]
 
@@ -431,49 +470,65 @@ def _valid_contour_points(reg, tab, margin):
 # sub-pixel coverage (SPEC 4 moments of a box-filtered region) and the two routes
 @dataclass
 class _Zone:
-    """Pixels near the region's edge as flat arrays (window coordinates), and the interior mask."""
+    """The pixel sets of a region's window (see :mod:`spherevs.imaging._measure_kernels`)."""
 
-    iy: np.ndarray
-    ix: np.ndarray
-    I: np.ndarray            # grey levels (float64)
-    band: np.ndarray         # edge pixels: coverage in [0, 1] to be estimated
-    filled: np.ndarray       # inside the region (marks filled)
-    core: np.ndarray         # bright ball pixels away from the marks
-    hole: np.ndarray         # dark pixels inside the region (marks)
-    E: np.ndarray            # window mask (uint8) of the interior pixels, coverage 1
+    I: np.ndarray            # grey window (float32)
+    flags: np.ndarray        # uint8: BAND, HOLE (band pixels of marks), INTERIOR (coverage 1)
+    lists: tuple             # the brightness candidates, the background candidates and the band
+    level: float             # mean level of the core next to the edge, inside the interior
+    ME: np.ndarray           # moment sums (m00, m10, m01, m20, m11, m02) of the interior
+    dmin: float              # distance from the band's outer side to the nearest invalid pixel
     w: float                 # half-width of the band, px
+    holes: np.ndarray = None  # compiled: row runs of the marks' candidates
+    alpha: np.ndarray = None  # coverage map (contour route)
+
+    @property
+    def n_band(self):
+        return int(self.lists[3]) if _K.available() else len(self.lists[2][0])
 
 
-def _zone(reg, opt):
+def _zone(reg, tab, opt, interior=True):
+    """The pixel sets: the band of half-width ``w = 1.5 + 2.5 psf_sigma`` around the region's edge
+    (``D - E``: the region dilated and eroded by a disc; coverage estimated), the interior ``E``
+    (coverage 1), the zone (the band and some 7 px on either side) and in it the candidates of the
+    brightness fit (bright ball pixels away from the marks) and of the background fit (outside the
+    region)."""
     w = 1.5 + 2.5 * opt.psf_sigma
-    kb = int(math.ceil(w))
-    filled, raw = reg.filled, reg.raw
+    kb = kd = int(math.ceil(w))                                        # (a dim, shadowed limb may lie
+    filled, raw = reg.filled, reg.raw                                  # outside the region: 2 px out)
+    h, wd = filled.shape
+    ed = tab.edge_distance[reg.y0:reg.y0 + h, reg.x0:reg.x0 + wd]
+    if _K.available():
+        known = None
+        if not tab.all_valid:                                        # far from invalid pixels: not clipped
+            known = float(cv2.minMaxLoc(ed)[0])
+            known = known if known > opt.clip_margin else None
+        flags, lists, level, ME, dmin, holes = _K.zone(reg.roi, filled, raw, ed, kb, kd, tab.all_valid, interior,
+                                                       known)
+        return _Zone(reg.roi, flags, lists, level, ME, dmin, w, holes)
     E = cv2.erode(filled, _disk(kb))
-    D = cv2.dilate(filled, _disk(kb))
-    zone = cv2.dilate(D, _rect(4)) & (1 - cv2.erode(E, _rect(7)))
-    iy, ix = np.nonzero(zone)
-    f1 = filled[iy, ix].astype(bool)
-    r1 = raw[iy, ix].astype(bool)
-    band = D[iy, ix].astype(bool) & ~E[iy, ix].astype(bool)
-    hole = f1 & ~r1
-    core = cv2.erode(raw, _rect(1))[iy, ix].astype(bool)
-    if hole.any():
-        holes = filled & (1 - raw)
-        core &= ~cv2.dilate(holes, _rect(3))[iy, ix].astype(bool)
-    return _Zone(iy, ix, reg.roi[iy, ix].astype(np.float64), band, f1, core, hole, E, w), D
+    D = cv2.dilate(filled, _disk(kd))
+    zone = cv2.dilate(D, _rect(4 + kb - kd)) & (1 - cv2.erode(E, _rect(7)))
+    core = cv2.erode(raw, _rect(1))
+    holes = filled & (1 - raw)
+    if cv2.countNonZero(holes):
+        core &= 1 - cv2.dilate(holes, _rect(3))
+    band = D & (1 - E)
+    flags = (band << 1) | ((band & holes) << 4) | (E << 5)
+    fit = zone & core
+    lv = fit & E
+    level = float(cv2.mean(reg.roi, lv)[0]) if cv2.countNonZero(lv) else math.nan
+    m = cv2.moments(E, binaryImage=True)
+    ME = np.array([m["m00"], m["m10"], m["m01"], m["m20"], m["m11"], m["m02"]])
+    dmin = float(cv2.minMaxLoc(ed, mask=D)[0])
+    lists = (np.nonzero(fit), np.nonzero(zone & (1 - filled)), np.nonzero(band))
+    return _Zone(reg.roi, flags, lists, level, ME, dmin, w)
 
 
-def _alpha_pass1(z, reg):
-    """Coverage of the band pixels with the region's mean levels (first estimate)."""
-    B = reg.background
-    sel = z.core & z.E[z.iy, z.ix].astype(bool)
-    if not sel.any():
-        return None
-    F = float(z.I[sel].mean())
-    if not F - B > 0:
-        return None
-    a = (z.I[z.band] - B) / (F - B)
-    return a, (B, F)
+def _levels(z, reg):
+    """Mean levels ``(background, ball)``: the window border's and the core's next to the edge."""
+    B, F = reg.background, z.level
+    return (B, F) if F - B > 0 else None
 
 
 def _basis(c1, s1):
@@ -500,132 +555,224 @@ def _frame(os_):
     return e1, e2
 
 
-def _alpha_geometric(z, reg, s, camera, tab, opt):
-    """Coverage of the band pixels given the edge geometry of an estimate ``s`` (SPEC 2).
+def _ellipse_par(mom):
+    """Image-mode geometry ``(gu, gv, q11, q12, q22)``: the region's edge is the ellipse
+    ``(x - g)^T Q (x - g) = 1``, ``Q = N^-1 / 4``, of its pixel moments ``mom`` (window coordinates,
+    SPEC 4: semi-axes ``2 sqrt(eig(N))``); None if N is not positive definite."""
+    gu, gv, n20, n11, n02 = (float(v) for v in mom)
+    det = n20 * n02 - n11 * n11
+    if not (det > 0 and n20 > 0):
+        return None
+    return np.array([gu, gv, n02 / (4 * det), -n11 / (4 * det), n20 / (4 * det)])
 
-    Each zone pixel gets its depth inside the silhouette cone of ``s`` (exact angular depth from the
-    ray table, divided by the angular size of a pixel across the edge, from the neighbouring rays),
-    in px, and, inside, the cosine ``mu = sqrt(1 - |s|^2 sin^2(theta))`` between the surface normal at
-    its ray's hit point and the ray. The ball's brightness next to the limb (pixels 1.5 to 7.5 px
-    deep, as pixel averages) is fitted by ``F = a + L``, ``L = b(phi) mu + c(phi) sqrt(1 - mu^2)`` (b,
-    c: order-2 Fourier series of the azimuth phi around the centre direction), or by
-    ``F = a + max(0, L)`` when that fits markedly better (a shadow: Lambert's terminator). This is
-    exact for a Lambertian ball under ambient light and a distant or camera-mounted light, and the
-    generic first terms of any shading that depends on the normal, which turns like ``sqrt(depth)`` at
-    an occluding contour. The background is fitted by ``B = d(phi) + e(phi) depth``. Each band pixel's
-    coverage is ``(I - B) / (F averaged over its covered part - B)``. None if it cannot fit.
-    """
+
+#: image mode also for a camera whose edge is not a conic (fisheye, distortion) when the edge is
+#: within this distance of the ellipse of the region's moments, px (the coverage is then as accurate)
+ELLIPSE_PX = 0.15
+
+
+def _ellipse_deviation(pts, par):
+    """Largest distance (px) of points ``(n, 2)`` from the ellipse of :func:`_ellipse_par` (first order)."""
+    gu, gv, q11, q12, q22 = par
+    px_, py_ = pts[:, 0] - gu, pts[:, 1] - gv
+    qx, qy = q11 * px_ + q12 * py_, q12 * px_ + q22 * py_
+    h = np.sqrt(np.maximum(px_ * qx + py_ * qy, 0.0))
+    return float(np.max(np.abs((1.0 - h) * h / np.maximum(np.hypot(qx, qy), 1e-30))))
+
+
+def _cone_par(s):
+    """Camera-mode geometry ``(os, e1, e2, |s|, alpha, sin alpha, cos alpha)`` of the silhouette cone
+    of ``s``, half-angle ``alpha = asin(1/|s|)`` (SPEC 2)."""
     n = math.sqrt(float(s @ s))
     os_ = s / n
     e1, e2 = _frame(os_)
-    Hh, W = tab.valid.shape
-    gy, gx = z.iy + reg.y0, z.ix + reg.x0
+    return np.concatenate([os_, e1, e2, [n, math.asin(1.0 / n), 1.0 / n, math.sqrt(1.0 - 1.0 / (n * n))]])
+
+
+def _radial_np(mode, d, k, qs):
+    """NumPy :func:`_measure_kernels._radial`: ``(q, mu)`` at depths ``d`` with scales ``k``."""
+    q = 1.0 - d * k if mode == _K.MODE_IMAGE else np.abs(np.cos(d * k) - qs * np.sin(d * k))
+    q = np.clip(q, 0.0, 1.0)
+    return q, np.sqrt(1.0 - q * q)
+
+
+def _geometry_np(mode, par, tab, reg, iy, ix):
+    """NumPy :func:`_measure_kernels._geom` at window pixels ``(iy, ix)``: depth inside the edge (px),
+    the scale of :func:`_radial_np`, the unit normal towards the inside, the azimuth's cosine and sine."""
+    if mode == _K.MODE_IMAGE:                                        # edge = ellipse of the moments (SPEC 4)
+        gu, gv, q11, q12, q22 = par
+        px_, py_ = ix - gu, iy - gv
+        qx, qy = q11 * px_ + q12 * py_, q12 * px_ + q22 * py_
+        h = np.sqrt(np.maximum(px_ * qx + py_ * qy, 1e-30))          # 1 on the edge
+        qn = np.maximum(np.sqrt(qx * qx + qy * qy), 1e-30)
+        ux, uy = qx / qn, qy / qn                                    # outward normal; its angle is the azimuth
+        return (1.0 - h) * h / qn, qn / h, -ux, -uy, ux, uy        # depth = (1 - h) / |grad h|
+    os_, e1, e2 = par[0:3], par[3:6], par[6:9]                       # silhouette cone of s (SPEC 2)
+    Ht, Wt = tab.valid.shape
+    gy, gx = iy + reg.y0, ix + reg.x0
     flat = tab.rays_t.reshape(3, -1)
-    R3 = np.stack([os_, e1, e2]).astype(np.float32)
-    c, x, y = R3 @ np.take(flat, gy * W + gx, axis=1)               # cos(theta), and the azimuth frame
-    cu = os_.astype(np.float32) @ (np.take(flat, gy * W + np.minimum(gx + 1, W - 1), axis=1)
-                                    - np.take(flat, gy * W + np.maximum(gx - 1, 0), axis=1))
-    cv = os_.astype(np.float32) @ (np.take(flat, np.minimum(gy + 1, Hh - 1) * W + gx, axis=1)
-                                    - np.take(flat, np.maximum(gy - 1, 0) * W + gx, axis=1))
-    st = np.maximum(np.hypot(x, y), 1e-12)
-    gnorm = np.maximum(0.5 * np.hypot(cu, cv), 1e-20)                # |grad cos(theta)| per px
-    theta = np.arctan2(st, c)
-    depth = ((math.asin(1.0 / n) - theta) * st / gnorm).astype(np.float64)   # px inside the cone (SPEC 2)
-    w = z.w
-    fr = np.flatnonzero(z.core & (depth > w) & (depth < w + 6.0))
-    br = np.flatnonzero(~z.filled & (depth < -w) & (depth > -w - 3.0))
-    if fr.size < 60 or br.size < 30:
-        return None
-    fr = fr[::max(1, fr.size // 300)]                                # a few hundred samples suffice
-    br = br[::max(1, br.size // 200)]
-    cph, sph = (x / st).astype(np.float64), (y / st).astype(np.float64)
-    P = _basis(cph, sph)
 
-    def radial(sin_t):
-        """mu = cos of the angle between the surface normal at the ray's hit point and the ray (its
-        sine is |s| sin(theta), SPEC 2), and sqrt(1 - mu^2)."""
-        mu2 = np.clip(1.0 - (n * sin_t) ** 2, 0.0, 1.0)
-        return np.sqrt(mu2), np.sqrt(1.0 - mu2)
-    Pf = P[fr]
-    alpha_c = math.asin(1.0 / n)
-    ang = (gnorm / st).astype(np.float64)                             # rad per px across the edge
-    # pixel averages of the basis (a pixel's depths have variance 1/12: 2-point Gauss rule)
-    dkf = depth[fr, None] + np.array([-1.0, 1.0]) / math.sqrt(12.0)
-    muf, qf = radial(np.sin(alpha_c - dkf * ang[fr, None]))
-    mu, q = muf.mean(1), qf.mean(1)
-    Af = np.concatenate([np.ones((len(fr), 1)), Pf * mu[:, None], Pf * q[:, None]], 1)
-    If = z.I[fr]
-
-    def fit(lit):
-        c = _solve(np.concatenate([Af[:, :1], Af[:, 1:] * lit[:, None]], 1), If)
-        Lc = Af[:, 1:] @ c[1:]
-        return c, Lc, float(np.sqrt(np.mean((If - c[0] - np.where(lit, Lc, 0.0)) ** 2)))
-    cf, _, rms = fit(np.ones(len(fr), bool))                     # no shadow: F = a + L (a shadow, and
-    # only then, leaves residuals above the 8-bit quantisation's 0.3 grey level)
-    clamp = False
-    a0 = float(np.partition(If, len(If) // 50)[len(If) // 50])    # a shadow would sit at the ambient level
-    lit = If > a0 + max(2.0, 0.05 * (float(If.max()) - a0))
-    if rms > 1.0 and 0.05 < (~lit).mean() < 0.7:                  # F = a + max(0, L): Lambert + ambient
-        for _ in range(4):
-            c2, L2, rms2 = fit(lit)
-            new = L2 > 0
-            if new.mean() < 0.3 or np.array_equal(new, lit):
-                break
-            lit = new
-        if rms2 < 0.7 * rms:                                      # a real shadow, not an over-fit
-            cf, clamp = c2, True
-    Pb, db = P[br], depth[br]
-    cb = _solve((Pb[:, None, :] * np.stack([np.ones_like(db), db], 1)[:, :, None]).reshape(len(br), 10),
-                z.I[br])
-    bi = z.band
-    Pk = P[bi]
-    dd = depth[bi]
-    fa, fb, fc = cf[0], Pk @ cf[1:6], Pk @ cf[6:]
-    F = np.empty_like(dd)
-    part = np.abs(dd) < 0.75                                          # the pixels the edge crosses
-    if part.any():
-        gn = 2 * gnorm[bi][part]
-        mu_, mv_ = (cu[bi][part] / gn).astype(np.float64), (cv[bi][part] / gn).astype(np.float64)
-        dk, wk = covered_depths(dd[part], mu_, mv_)                   # the covered part, in depth
-        mu_k, q_k = radial(np.sin(alpha_c - dk * ang[bi][part, None]))
-        Lk = fb[part, None] * mu_k + fc[part, None] * q_k
-        Fk = fa + (np.maximum(Lk, 0.0) if clamp else Lk)
-        sw = wk.sum(1)
-        F[part] = np.where(sw > 1e-9, (Fk * wk).sum(1) / np.maximum(sw, 1e-12), Fk[:, 0])
-    full = ~part
-    if full.any():                                                    # inside or outside: pixel averages
-        dk = np.maximum(dd[full], 0.0)[:, None] + np.array([-1.0, 1.0]) / math.sqrt(12.0)
-        mu_k, q_k = radial(np.sin(alpha_c - np.maximum(dk, 0.0) * ang[bi][full, None]))
-        Lk = fb[full, None] * mu_k + fc[full, None] * q_k
-        F[full] = fa + (np.maximum(Lk, 0.0) if clamp else Lk).mean(1)
-    B = Pk @ cb[:5] + dd * (Pk @ cb[5:])
-    with np.errstate(invalid="ignore", divide="ignore"):
-        a = (z.I[bi] - B) / (F - B)
-    return a if np.all(np.isfinite(a)) else None
+    def ray(i):
+        return np.take(flat, i, axis=1).astype(np.float64)
+    r = ray(gy * Wt + gx)
+    c, ex, ey = os_ @ r, e1 @ r, e2 @ r
+    cu = os_ @ (ray(gy * Wt + np.minimum(gx + 1, Wt - 1)) - ray(gy * Wt + np.maximum(gx - 1, 0)))
+    cv = os_ @ (ray(np.minimum(gy + 1, Ht - 1) * Wt + gx) - ray(np.maximum(gy - 1, 0) * Wt + gx))
+    st = np.maximum(np.hypot(ex, ey), 1e-12)
+    gn = np.maximum(0.5 * np.hypot(cu, cv), 1e-20)                   # |grad cos(theta)| per px
+    sa, ca = par[11], par[12]                                        # sin, cos of the cone's half-angle
+    depth = np.arctan2(sa * c - ca * st, ca * c + sa * st) * st / gn   # px inside the cone
+    return depth, gn / st, cu / (2 * gn), cv / (2 * gn), ex / st, ey / st
 
 
-def _band_moments(z, a, ME, opt):
-    """Pixel moments ``(gu, gv, n20, n11, n02)`` (window coordinates) and area of the coverage:
-    interior pixels (binary moments ``ME`` of ``z.E``) plus the band's coverage ``a``.
+def _pass_np(z, mode, par, tab, reg, caps, shadow):
+    """NumPy path of :func:`_measure_kernels.coverage_pass` (same samples, same model): the band's
+    coverage and moment sums, or an int code."""
+    fl = z.flags
+    (fy, fx), (gy, gx), (by, bx) = z.lists
+    I = z.I
+    Ib = I[by, bx].astype(np.float64)
+    hole = (fl[by, bx] & _K.HOLE) != 0
+    if mode == _K.MODE_LEVELS:                                       # mean levels
+        B, F = par
+        a = (Ib - B) / (F - B)
+    else:
+        qs = math.sqrt(par[9] * par[9] - 1.0) if mode == _K.MODE_CAMERA else 0.0
+        w = z.w
+        sf = max(1, fy.size // caps[0]) if caps[0] > 0 else 1
+        sb = max(1, gy.size // caps[1]) if caps[1] > 0 else 1
+        fy, fx, gy, gx = fy[::sf], fx[::sf], gy[::sb], gx[::sb]
+        df, kf, _, _, cf_, sf_ = _geometry_np(mode, par, tab, reg, fy, fx)
+        keep = (df > w) & (df < w + 6.0)                             # next to the limb
+        db, _, _, _, cb_, sb_ = _geometry_np(mode, par, tab, reg, gy, gx)
+        keepb = (db < -w) & (db > -w - 3.0)
+        if keep.sum() < 60 or keepb.sum() < 30:
+            return 1
+        # pixel averages of the basis (a pixel's depths have variance 1/12: 2-point Gauss rule)
+        q2, mu2 = _radial_np(mode, df[keep, None] + np.array([-1.0, 1.0]) * _K._SQ12, kf[keep, None], qs)
+        mu, q = mu2.mean(1), q2.mean(1)
+        Pf = _basis(cf_[keep], sf_[keep])
+        Af = np.concatenate([np.ones((len(mu), 1)), Pf * mu[:, None], Pf * q[:, None]], 1)
+        If = I[fy[keep], fx[keep]].astype(np.float64)
+
+        def fit(lit):
+            c = _solve(np.concatenate([Af[:, :1], Af[:, 1:] * lit[:, None]], 1), If)
+            Lc = Af[:, 1:] @ c[1:]
+            return c, Lc, float(np.sqrt(np.mean((If - c[0] - np.where(lit, Lc, 0.0)) ** 2)))
+        cf, _, rms = fit(np.ones(len(If), bool))                    # no shadow: F = a + L (a shadow, and
+        # only then, leaves residuals above the 8-bit quantisation's 0.3 grey level)
+        clamp = False
+        if shadow and rms > 1.0:
+            srt = np.sort(If)
+            a0 = float(srt[len(If) // 50])                          # a shadow would sit at the ambient level
+            lit = If > a0 + max(2.0, 0.05 * (float(srt[-1]) - a0))
+            if 0.05 < (~lit).mean() < 0.7:                           # F = a + max(0, L): Lambert + ambient
+                rms2, c2 = np.inf, cf
+                for _ in range(4):
+                    c2, L2, rms2 = fit(lit)
+                    new = L2 > 0
+                    if new.mean() < 0.3 or np.array_equal(new, lit):
+                        break
+                    lit = new
+                if rms2 < 0.7 * rms:                                 # a real shadow, not an over-fit
+                    cf, clamp = c2, True
+        Pb, dbk = _basis(cb_[keepb], sb_[keepb]), db[keepb]
+        cb = _solve(np.concatenate([Pb, Pb * dbk[:, None]], 1), I[gy[keepb], gx[keepb]].astype(np.float64))
+        dd, kb, nx, ny, c1, s1 = _geometry_np(mode, par, tab, reg, by, bx)
+        Pk = _basis(c1, s1)
+        fb, fc = Pk @ cf[1:6], Pk @ cf[6:]
+
+        def shade(q_, mu_, sel):
+            L = fb[sel, None] * mu_ + fc[sel, None] * q_
+            return cf[0] + (np.maximum(L, 0.0) if clamp else L)
+        F = np.empty_like(dd)
+        part = np.abs(dd) < 0.5 * (np.abs(nx) + np.abs(ny))           # the pixels the edge crosses
+        if part.any() and not clamp:                                 # closed form of the covered part (camera
+            G = kb[part] if mode == _K.MODE_IMAGE else qs * kb[part]  # mode: q to first order in depth)
+            cW, cD, cM = _K.covered_moments_np(dd[part], nx[part], ny[part], G)
+            ok = cW > 1e-12
+            cWs = np.where(ok, cW, 1.0)
+            F[part] = cf[0] + np.where(ok, (fb[part] * cM + fc[part] * (cW - G * cD)) / cWs, fc[part])
+        elif part.any():
+            dk, wk = _K.covered_np(dd[part], nx[part], ny[part])      # the covered part, in depth
+            Fk = shade(*_radial_np(mode, dk, kb[part, None], qs), part)
+            sw = wk.sum(1)
+            lim = cf[0] + (np.maximum(fc[part], 0.0) if clamp else fc[part])   # at the limb: mu = 0, q = 1
+            F[part] = np.where(sw > 1e-12, (Fk * wk).sum(1) / np.where(sw > 1e-12, sw, 1.0), lim)
+        full = ~part
+        if full.any():                                               # inside or outside: pixel averages
+            d0 = np.maximum(dd[full], 0.0)[:, None] + np.array([-1.0, 1.0]) * _K._SQ12
+            F[full] = shade(*_radial_np(mode, np.maximum(d0, 0.0), kb[full, None], qs), full).mean(1)
+        B = Pk @ cb[:5] + dd * (Pk @ cb[5:])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            a = (Ib - B) / (F - B)
+    if not np.all(np.isfinite(a)):
+        return 2
+    a = np.where(hole, 1.0, np.clip(a, -0.5, 1.5))                  # marks at the edge count as ball
+    y, x = by.astype(np.float64), bx.astype(np.float64)
+    return a, np.array([a.sum(), a @ x, a @ y, a @ (x * x), a @ (x * y), a @ (y * y)]), \
+        mode != _K.MODE_LEVELS and clamp
+
+
+#: about the largest numbers of brightness and background candidates of a coverage pass (every k-th,
+#: row-major; those at the right depth are the samples): a first geometric pass needs fewer
+CAPS_FIRST, CAPS = (400, 300), (1000, 600)
+_NO_RAYS = np.zeros((3, 1, 1), np.float32)
+
+
+def _pass(z, mode, par, tab, reg, caps=CAPS, shadow=True):
+    """One coverage pass (compiled kernel or NumPy): ``(band coverage, band moment sums (m00, m10,
+    m01, m20, m11, m02) in window coordinates, a shadow was modelled)``, or None. ``shadow``: test
+    for a shadow next to the limb."""
+    par = np.asarray(par, np.float64)
+    if _K.available():
+        ab = np.empty(z.n_band)
+        sums = np.empty(6)
+        rays = tab.rays_t if mode == _K.MODE_CAMERA else _NO_RAYS
+        code = _K.coverage_pass(z.I, z.flags, z.lists, mode, par, rays, reg.x0, reg.y0, float(z.w), caps, shadow,
+                                ab, sums)
+        return (ab, sums, code == 3) if code in (0, 3) else None
+    out = _pass_np(z, mode, par, tab, reg, caps, shadow)
+    return None if isinstance(out, int) else out
+
+
+def _alpha_map(z, ab):
+    """Coverage map of the window (float64): 1 on the interior, ``ab`` on the band, 0 elsewhere (one
+    array per zone, updated in place)."""
+    if z.alpha is None:
+        z.alpha = ((z.flags & _K.INTERIOR) != 0).astype(np.float64)
+    if _K.available():
+        _K.set_band(z.alpha, z.lists, ab)
+    else:
+        z.alpha[z.lists[2]] = ab
+    return z.alpha
+
+
+def _moments(ME, sums, reg, opt):
+    """Pixel moments ``(gu, gv, n20, n11, n02)`` (image coordinates) and area of the coverage:
+    interior pixels (moment sums ``ME``) plus the band's sums.
 
     Sampling the box-filtered indicator of the region at pixel centres keeps the area and the
     centroid and adds ``1/12`` px^2 (plus ``psf_sigma^2``) to n20 and n02, which is removed.
     """
-    a = np.where(z.hole[z.band], 1.0, np.clip(a, -0.5, 1.5))       # marks at the edge count as ball
-    x = z.ix[z.band].astype(np.float64)
-    y = z.iy[z.band].astype(np.float64)
-    m00 = ME["m00"] + a.sum()
+    m = ME + sums
+    m00 = m[0]
     if not m00 > 0:
         return None
-    m10 = ME["m10"] + (a * x).sum()
-    m01 = ME["m01"] + (a * y).sum()
-    m20 = ME["m20"] + (a * x * x).sum()
-    m11 = ME["m11"] + (a * x * y).sum()
-    m02 = ME["m02"] + (a * y * y).sum()
-    gu, gv = m10 / m00, m01 / m00
+    gu, gv = m[1] / m00, m[2] / m00
     corr = 1.0 / 12.0 + opt.psf_sigma ** 2                         # pixel box + Gaussian blur variance
-    return np.array([gu, gv, m20 / m00 - gu * gu - corr, m11 / m00 - gu * gv,
-                     m02 / m00 - gv * gv - corr]), m00
+    mom = np.array([gu + reg.x0, gv + reg.y0, m[3] / m00 - gu * gu - corr, m[4] / m00 - gu * gv,
+                    m[5] / m00 - gv * gv - corr])
+    return mom, float(m00)
+
+
+def _moment_change(m1, m0):
+    """Relative change of pixel moments: centroid over the size, second moments over their trace."""
+    a = [float(v) for v in m1]
+    b = [float(v) for v in m0]
+    tr = abs(a[2] + a[4]) + 1e-30
+    return max(max(abs(a[0] - b[0]), abs(a[1] - b[1])) / math.sqrt(tr),
+               max(abs(a[2] - b[2]), abs(a[3] - b[3]), abs(a[4] - b[4])) / tr)
 
 
 def _runs_edge(alpha, band, g_along, g_across):
@@ -660,7 +807,7 @@ def _runs_edge(alpha, band, g_along, g_across):
     sa = csa[i1] - csa[i0]
     sb = np.abs(csb[i1] - csb[i0])
     start, end = xs.astype(float), xe.astype(float) - 1.0
-    ok = (np.abs(sa) >= sb) & (end > start)
+    ok = (np.abs(sa) >= sb * (1.0 - 1e-9)) & (end > start)          # (a tie, 45 degrees: both directions)
     # the run must go from outside (alpha ~ 0) to inside (alpha ~ 1)
     a_first, a_last = a[ys, xs], a[ye, np.maximum(xe - 1, 0)]
     left = sa > 0                                                    # alpha increases: ball to the right
@@ -669,10 +816,13 @@ def _runs_edge(alpha, band, g_along, g_across):
     return x[ok], ys[ok].astype(float)
 
 
-def _contour_points(alpha, band):
-    """Sub-pixel edge points ``(n, 2)`` (window coordinates) from the coverage map: one per row where
-    the edge is closer to vertical and one per column elsewhere (see :func:`_runs_edge`)."""
-    alpha = alpha.astype(np.float64)
+def _contour_points(alpha, z):
+    """Sub-pixel edge points ``(n, 2)`` (window coordinates) from the coverage map ``alpha`` (float64)
+    over the band pixels: one per row where the edge is closer to vertical and one per column
+    elsewhere (see :func:`_runs_edge`)."""
+    if _K.available():
+        return _K.contour_points(alpha, z.lists)
+    band = (z.flags & _K.BAND) != 0
     gx = cv2.Sobel(alpha, cv2.CV_64F, 1, 0, ksize=3)
     gy = cv2.Sobel(alpha, cv2.CV_64F, 0, 1, ksize=3)
     xr, yr = _runs_edge(alpha, band, gx, gy)
@@ -715,7 +865,9 @@ def _mark_direction(rays, wgt, s, surface=True):
     return dsum / nd if nd > 0 else None
 
 
-def _find_marks(reg, camera, tab, img, s, opt):
+def _mark_candidates_np(reg, tab, img, s, opt):
+    """The dark blobs inside the region that pass as marks: ``(area, colour, surface direction, bead
+    direction)`` each (module doc, item 6), in the order of their labels."""
     filled = reg.filled
     inner = cv2.erode(filled, _disk(1), borderType=cv2.BORDER_CONSTANT, borderValue=1)
     holes = inner & (1 - reg.raw)
@@ -731,14 +883,14 @@ def _find_marks(reg, camera, tab, img, s, opt):
         blob = (lab[ya:yb, xa:xb] == i).view(np.uint8)
         near = cv2.dilate(blob, _disk(2))
         ring = (cv2.dilate(blob, _disk(3)) & (1 - near) & reg.raw[ya:yb, xa:xb]).astype(bool)
-        win = roi[ya:yb, xa:xb]
+        win = roi[ya:yb, xa:xb].astype(np.float64)
         if not ring.any():
             continue
-        Fl = float(np.median(win[ring]))
+        Fl = float(np.median(win[ring]))                              # the ball's level around the blob
         dark = float(win[blob.astype(bool)].min())
         if Fl - dark < opt.min_contrast:
             continue
-        wgt = np.where(near.astype(bool), np.maximum(Fl - win, 0), 0).astype(np.float64)
+        wgt = np.where(near.astype(bool), np.maximum(Fl - win, 0.0), 0.0)
         mass = float(wgt.sum())
         if not mass > 0:
             continue
@@ -762,13 +914,21 @@ def _find_marks(reg, camera, tab, img, s, opt):
         bead_dir = _mark_direction(rays[sel], (wgt * domega)[sel], s, surface=False)
         if direction is None:
             continue
-        with np.errstate(all="ignore"):
-            pu, pv = (float(v) for v in camera.project(direction))
         colour = None
         if opt.mark_identify == "colour" and img.image.ndim == 3 and img.image.shape[2] >= 3:
             core = blob.astype(bool)
             colour = img.image[reg.y0 + ya:reg.y0 + yb, reg.x0 + xa:reg.x0 + xb, :3][core].astype(float).mean(0)
-        found.append((area, pu, pv, colour, direction, bead_dir))
+        found.append((area, colour, direction, bead_dir))
+    return found
+
+
+def _find_marks(reg, z, camera, tab, img, s, opt):
+    if z.holes is not None and opt.mark_identify == "size":
+        rows = _K.marks(reg.roi, z.holes, reg.raw, tab.rays_t, reg.x0, reg.y0, s, max(1.0, 0.5 * opt.min_mark_area),
+                        opt.min_contrast, opt.min_mark_area)
+        found = [(r[0], None, r[1:4], r[4:7] if math.isfinite(r[4]) else None) for r in rows.tolist()]
+    else:
+        found = _mark_candidates_np(reg, tab, img, s, opt)
     if len(found) < opt.marks:
         return None, f"found {len(found)} of {opt.marks} marks"
     found.sort(key=lambda m: -m[0])
@@ -782,9 +942,9 @@ def _find_marks(reg, camera, tab, img, s, opt):
             w = w / w.sum()
             best, bd = None, np.inf
             for m in pool:
-                if m[3] is None:
+                if m[1] is None:
                     continue
-                c = m[3] + 1e-3
+                c = m[1] + 1e-3
                 d = float(np.linalg.norm(c / c.sum() - w))
                 if d < bd:
                     best, bd = m, d
@@ -792,15 +952,19 @@ def _find_marks(reg, camera, tab, img, s, opt):
                 return None, "marks: colour identification needs an RGB image"
             pool.remove(best)
             chosen.append(best)
-    out = []
+    dirs = []
     for i, m in enumerate(chosen):
         on = True if opt.mark_on_surface is None or i >= len(opt.mark_on_surface) else bool(opt.mark_on_surface[i])
-        d = m[4] if on else m[5]
-        with np.errstate(all="ignore"):
-            pix = np.array([float(v) for v in camera.project(d)])   # lifting it gives the direction back
-        if not np.all(np.isfinite(pix)):
-            pix = np.array([m[1], m[2]])
-        out.append(MarkMeasurement(pix, d, float(m[0])))
+        dirs.append(m[2] if on or m[3] is None else m[3])
+    dirs = np.array(dirs, float)
+    with np.errstate(all="ignore"):
+        pix = np.atleast_2d(camera.project(dirs))                      # lifting it gives the direction back
+        out = []
+        for i, m in enumerate(chosen):
+            p = pix[i]
+            if not (math.isfinite(p[0]) and math.isfinite(p[1])):      # the surface direction's image
+                p = np.asarray(camera.project(np.asarray(m[2], float)), float)
+            out.append(MarkMeasurement(p.copy(), dirs[i], float(m[0])))
     return out, ""
 
 
@@ -831,56 +995,83 @@ def measure(image, camera, radius=None, options=None):
         camera's, or bad options.
     """
     opt = (options or MeasureOptions()).validate()
-    check_camera(camera)
+    tab = _camera_tables(camera)
     _check_image(image, camera)
     if radius is not None and not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
         raise ValueError(f"measure: radius must be a number > 0, got {radius!r}")
     try:
         with np.errstate(all="ignore"):                           # degenerate cases end as lost, not warnings
-            return _measure(image, camera, radius, opt)
+            return _measure(image, camera, tab, radius, opt)
     except cv2.error as exc:                                      # never let OpenCV's errors escape
         return _lost("no_ball", f"OpenCV could not process the image: {str(exc).splitlines()[-1][:200]}")
 
 
-def _measure(image, camera, radius, opt):
+_CHECKED = {}
+
+
+def _camera_tables(camera):
+    """:func:`~spherevs.imaging.rays.check_camera` and the ray tables of ``camera``, remembered for the
+    last few camera objects (frozen dataclasses; the object is kept so its id is not reused)."""
+    hit = _CHECKED.get(id(camera))
+    if hit is not None and hit[0] is camera:
+        return hit[1]
+    check_camera(camera)
     tab = tables(camera)
+    _CHECKED[id(camera)] = (camera, tab)
+    if len(_CHECKED) > 8:
+        _CHECKED.pop(next(iter(_CHECKED)))
+    return tab
+
+
+def _measure(image, camera, tab, radius, opt):
     H, W = image.shape[:2]
     img = _Image(image, opt)
     f = 4 if min(H, W) >= 240 else (2 if min(H, W) >= 60 else 1)
-    small = img.small(f)
+    plain = image.dtype == np.uint8 and image.ndim == 2 and opt.polarity == "bright"
+    o = f // 2
+    small = np.ascontiguousarray(image[o::f, o::f]) if plain else img.small(f)
     if not tab.all_valid:
-        sv = _small_valid(camera, tab, f)
-        if sv.shape == small.shape and sv.any():
-            small = np.where(sv, small, np.float32(small[sv].min()))
-    lo, hi = float(small.min()), float(small.max())
+        sv, bad = _small_valid(camera, tab, f)
+        if sv.shape == small.shape and len(bad) < sv.size:          # pixels that see nothing: the darkest level
+            small = small.copy() if small.base is not None or not small.flags.writeable else small
+            small.ravel()[bad] = cv2.minMaxLoc(small, sv.view(np.uint8))[0]
+    lo, hi = (float(v) for v in cv2.minMaxLoc(small)[:2])
     if not hi - lo >= opt.min_contrast:
         return _lost("no_ball", "the image has no contrast")
-    s8 = cv2.convertScaleAbs(small, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
-    t8, binary = cv2.threshold(s8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    if plain:                                                        # 8-bit grey: Otsu on the grey levels
+        s8, lo, hi = small, 0.0, 255.0
+    else:
+        s8 = cv2.convertScaleAbs(small, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
+    if _K.available():
+        t8, stats = _K.blobs(s8)                                     # Otsu and 8-connected blobs
+    else:
+        t8, binary = cv2.threshold(s8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        stats = cv2.connectedComponentsWithStats(binary, connectivity=8)[2]
     thr = lo + (t8 + 0.5) * (hi - lo) / 255.0
-    n, _, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=8)
-    order = [i for i in np.argsort(-stats[1:, 4]) + 1 if stats[i, 4] * f * f >= opt.min_area][:6]
+    st = stats[1:]                                                   # largest first (then by position)
+    order = [i for i in np.lexsort((st[:, 3], st[:, 2], st[:, 0], st[:, 1], -st[:, 4])) + 1
+             if stats[i, 4] * f * f >= opt.min_area][:6]
     if not order:
         return _lost("no_ball", "no bright blob large enough")
     pad = 4 + int(math.ceil(3 * opt.psf_sigma))
     margin = opt.clip_margin
-    best = None
-    for rank, i in enumerate(order):
+    found = []                                                       # the plausible balls
+    for i in order:
+        if found and stats[i, 4] * f * f < 0.5 * opt.ambiguity * found[0].area:
+            break                                                    # too small to be the ball or a rival
         reg = _region(img, _window(stats[i], f, pad + 3, W, H), thr, opt)
         if reg is None or reg.area < opt.min_area:
             continue
         pts = _valid_contour_points(reg, tab, margin + 1)
         if len(pts) < 0.25 * len(reg.contour) or not _shape_ok(pts, opt):
             continue
-        if best is None:
-            best = reg
-            continue
-        if reg.area >= opt.ambiguity * best.area:
-            return _lost("ambiguous", "two plausible balls of similar size", bbox=_bbox(best))
-        break
-    if best is None:
+        found.append(reg)
+        found.sort(key=lambda r: (-r.area, r.y0, r.x0))              # the largest first, whatever the order
+    if not found:
         return _lost("no_ball", "no elliptical blob")
-    return _finish(best, img, camera, tab, radius, opt)
+    if len(found) > 1 and found[1].area >= opt.ambiguity * found[0].area:
+        return _lost("ambiguous", "two plausible balls of similar size", bbox=_bbox(found[0]))
+    return _finish(found[0], img, camera, tab, radius, opt)
 
 
 def _bbox(reg):
@@ -888,82 +1079,111 @@ def _bbox(reg):
 
 
 def _finish(reg, img, camera, tab, radius, opt):
-    z, D = _zone(reg, opt)
-    p1 = _alpha_pass1(z, reg)
-    if p1 is None:
+    exact_camera = isinstance(camera, UnifiedCamera) and not camera.distorted
+    route = "contour" if (not exact_camera or opt.route == "contour") else "moments"
+    z = _zone(reg, tab, opt, interior=route == "contour")            # (the interior: for the coverage map)
+    levels = _levels(z, reg)
+    if levels is None:
         return _lost("no_ball", "no background or ball pixels around the edge", bbox=_bbox(reg))
-    a, levels = p1
     if levels[1] - levels[0] < opt.min_contrast:
         return _lost("no_ball", "too little contrast", bbox=_bbox(reg), levels=levels)
-    h, w = reg.filled.shape
-    ed = tab.edge_distance[reg.y0:reg.y0 + h, reg.x0:reg.x0 + w]
-    clipped = bool(cv2.minMaxLoc(ed, mask=D)[0] <= opt.clip_margin)   # the ball may touch invalid pixels
-    route = "contour" if (isinstance(camera, FisheyeCamera) or camera.distorted or opt.route == "contour") \
-        else "moments"
+    clipped = z.dmin <= opt.clip_margin                            # the ball may touch invalid pixels
     common = dict(bbox=_bbox(reg), levels=levels, route=route, clipped=clipped, area=0.0)
     if route == "moments" and clipped:
         return _lost("ball_clipped", "the ball touches the image border or the dead zone "
                      "(the contour route can use the visible arc)", **common)
-    ME = cv2.moments(z.E, binaryImage=True)
-    res = _estimate(z, a, ME, reg, camera, tab, route, clipped, opt)
-    if isinstance(res[0], str):
-        return _lost(res[0], res[1], **common)
-    for _ in range(opt.refine):                                      # geometric passes, until s settles
-        a2 = _alpha_geometric(z, reg, res[0], camera, tab, opt)
-        if a2 is None:
+    out = _pass(z, _K.MODE_LEVELS, levels, tab, reg)                 # first pass: the mean levels
+    if out is None:
+        return _lost("no_ball", "no coverage", **common)
+    ab, sums, _ = out
+    mom = area = s = contour = None
+    if not clipped:
+        mm = _moments(z.ME, sums, reg, opt)
+        if mm is None:
+            return _lost("no_ball", "empty region", **common)
+        mom, area = mm
+    # image mode: the edge of an unclipped ball is close to the ellipse of the region's own pixel
+    # moments, exactly so (a conic, eq 12) for a camera without distortion: the coverage then uses the
+    # image alone. Otherwise (distortion, fisheye) a first image-mode pass tells how far the edge is
+    # from that ellipse: closer than ELLIPSE_PX, image mode still; else, and for a clipped ball, the
+    # edge is the silhouette cone of the current s, from the camera (SPEC 2).
+    exact_image = exact_camera and not clipped
+    for i in range(opt.refine):                                      # geometric passes, until they settle
+        image_mode = exact_image or (i == 0 and not clipped and opt.refine > 1)
+        if image_mode:
+            par = _ellipse_par(mom - (reg.x0, reg.y0, 0.0, 0.0, 0.0))
+        else:
+            if s is None:
+                est = _contour_estimate(_alpha_map(z, ab), z, reg, camera, tab, clipped, opt)
+                if isinstance(est[0], str):
+                    return _lost(est[0], est[1], moments=mom, **common)
+                s, contour = est
+            par = _cone_par(s)
+        if par is None:
             break
-        res2 = _estimate(z, a2, ME, reg, camera, tab, route, clipped, opt)
-        if isinstance(res2[0], str):
+        out = _pass(z, _K.MODE_IMAGE if image_mode else _K.MODE_CAMERA, par, tab, reg,
+                    CAPS_FIRST if i + 1 < opt.refine else CAPS)
+        if out is None:
             break
-        change = float(np.linalg.norm(res2[0] - res[0]) / np.linalg.norm(res2[0]))
-        res = res2
+        mm = None if clipped else _moments(z.ME, out[1], reg, opt)
+        if not clipped and mm is None:
+            break
+        if not exact_image and image_mode:                           # is the edge an ellipse, nearly?
+            pts = _contour_points(_alpha_map(z, out[0]), z)
+            par = _ellipse_par(mm[0] - (reg.x0, reg.y0, 0.0, 0.0, 0.0))
+            exact_image = par is not None and len(pts) >= 8 and _ellipse_deviation(pts, par) < ELLIPSE_PX
+        if exact_image:
+            change = _moment_change(mm[0], mom)
+        else:
+            est = _contour_estimate(_alpha_map(z, out[0]), z, reg, camera, tab, clipped, opt)
+            if isinstance(est[0], str):
+                break
+            change = np.inf if s is None else float(np.linalg.norm(est[0] - s) / np.linalg.norm(est[0]))
+            s, contour = est
+        ab, sums, _ = out
+        if mm is not None:
+            mom, area = mm
         if change < opt.refine_tol:
             break
-    s, mom, contour, area = res
+    if route == "moments":
+        mn = moments_to_normalised(mom, camera.ax, camera.ay, camera.u0, camera.v0)   # eq (20)
+        s = s_from_moments(mn, camera.xi, opt.h2)                                       # eqs (13)-(16)
+    elif s is None or exact_image:
+        est = _contour_estimate(_alpha_map(z, ab), z, reg, camera, tab, clipped, opt)
+        if isinstance(est[0], str):
+            return _lost(est[0], est[1], moments=mom, **common)
+        s, contour = est
+    if clipped:
+        area = float(z.ME[0] + ab.sum())
+    if not (np.all(np.isfinite(s)) and float(s @ s) > 1.0):
+        return _lost("no_ball", "degenerate moments (s is not finite or |s| <= 1)", **common)
     common["area"] = area
     O = None if radius is None else radius * s
     marks = []
     if opt.marks:
-        marks, why = _find_marks(reg, camera, tab, img, s, opt)
+        marks, why = _find_marks(reg, z, camera, tab, img, s, opt)
         if marks is None:
             return _lost("mark_missing", why, s=s, O=O, moments=mom, contour=contour, **common)
     return BallMeasurement("ok", None, s=s, O=O, moments=mom, contour=contour, marks=marks, **common)
 
 
-def _estimate(z, a, ME, reg, camera, tab, route, clipped, opt):
-    """``(s, pixel moments, contour, area)`` from the band coverage ``a``, or ``(reason, message)``."""
-    mom, area, contour = None, 0.0, None
-    if not clipped:
-        mm = _band_moments(z, a, ME, opt)
-        if mm is None:
-            return "no_ball", "empty region"
-        mom, area = mm
-        mom = mom + (reg.x0, reg.y0, 0.0, 0.0, 0.0)
-    if route == "moments":
-        mn = moments_to_normalised(mom, camera.ax, camera.ay, camera.u0, camera.v0)   # eq (20)
-        s = s_from_moments(mn, camera.xi, opt.h2)                                       # eqs (13)-(16)
-    else:
-        alpha = z.E.astype(np.float32)
-        aa = np.where(z.hole[z.band], 1.0, np.clip(a, -0.5, 1.5))
-        alpha[z.iy[z.band], z.ix[z.band]] = aa
-        band = np.zeros(alpha.shape, bool)
-        band[z.iy[z.band], z.ix[z.band]] = True
-        if clipped:
-            area = float(alpha.sum())
-        pts = _contour_points(alpha, band) + (reg.x0, reg.y0)
-        if clipped and len(pts):
-            iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, tab.edge_distance.shape[1] - 1)
-            iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, tab.edge_distance.shape[0] - 1)
-            pts = pts[tab.edge_distance[iv, iu] > opt.clip_margin + z.w + 1.5]
-        if len(pts) < 8:
-            return ("ball_clipped" if clipped else "no_ball"), "too few contour points"
+def _contour_estimate(alpha, z, reg, camera, tab, clipped, opt):
+    """Contour route (SPEC 12.2): ``(s, contour px)`` from the coverage map, or ``(reason, message)``."""
+    pts = _contour_points(alpha, z) + (reg.x0, reg.y0)
+    if clipped and len(pts):                                         # only the points away from invalid pixels
+        iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, tab.edge_distance.shape[1] - 1)
+        iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, tab.edge_distance.shape[0] - 1)
+        pts = pts[tab.edge_distance[iv, iu] > opt.clip_margin + z.w + 1.5]
+    if len(pts) < 8:
+        return ("ball_clipped" if clipped else "no_ball"), "too few contour points"
+    ms = _K.lift(camera, pts) if _K.available() else None
+    if ms is None:
         ms = lift_points(camera, pts)
-        s = s_from_directions(ms)                                                       # SPEC 12.2
-        if not np.all(np.isfinite(s)):
-            return "no_ball", "degenerate contour"
-        if clipped and _arc_span(ms, s) < opt.min_arc:
-            return "ball_clipped", "the visible arc of the contour is too short"
-        contour = pts
-    if not (np.all(np.isfinite(s)) and float(s @ s) > 1.0):
-        return "no_ball", "degenerate moments (s is not finite or |s| <= 1)"
-    return s, mom, contour, area
+    s = _K.plane_s(ms) if _K.available() else s_from_directions(ms)                    # SPEC 12.2
+    if not np.all(np.isfinite(s)):
+        return "no_ball", "degenerate contour"
+    if clipped and _arc_span(ms, s) < opt.min_arc:
+        return "ball_clipped", "the visible arc of the contour is too short"
+    if not float(s @ s) > 1.0:
+        return "no_ball", "degenerate contour (|s| <= 1)"
+    return s, pts
