@@ -13,7 +13,8 @@ def test_reproduce_writes_report_and_all_claims_hold(tmp_path):
     assert {c["id"] for c in claims} >= {"fig7_exponential", "fig7_straight", "fig8_faster", "fig9_slower",
                                          "fig10_calibration", "fig10_px_negative", "fig12_para_ideal",
                                          "fig13_para_R5", "fig14_s_dead_angle", "fig14_sp_around",
-                                         "IVA_eigenvalues", "IVB_perspective"}
+                                         "IVA_eigenvalues", "IVB_perspective", "fig10_images",
+                                         "fig19_balloon_images", "fig20_fisheye_images", "measurement_accuracy"}
     for c in claims:
         assert set(c) == {"id", "claim", "measured", "holds"}
         assert c["holds"] is True, c

@@ -7,10 +7,11 @@ import copy
 import numpy as np
 
 from ..geometry import thetau
+from ..imaging.accuracy import ACCURACY_CAMERAS, ACCURACY_DIAMETERS, accuracy_sweep
 from . import setups
 from .claims import Claim, run
 
-__all__ = ["claims_images", "IMAGE_STEPS"]
+__all__ = ["claims_images", "accuracy_claim", "IMAGE_STEPS"]
 
 #: iterations of each image-based run (the analytic run is cut to the same length)
 IMAGE_STEPS = 300
@@ -44,8 +45,8 @@ def fig19():
 
     The controller's ``h2`` is ``lambda_min`` (SPEC 5): the paper's eq (13) takes the moment across the
     centroid's direction, which for an elongated blob jumps at the image centre (where the goal image
-    is); the measurement uses the mean levels only (``refine = 0``: the refined edge model assumes a
-    sphere's silhouette). Also ``examples/fig19_balloon.toml``."""
+    is). The measurement's edge model takes its geometry from the blob's own moment ellipse, which
+    an ellipsoid's silhouette (a conic too) also fits. Also ``examples/fig19_balloon.toml``."""
     start = [[0.968639698531532, -0.039649054564399, 0.245285725024699, 0.05],   # 0.102 m, 15 deg away
              [0.057741536180823, 0.996079962316441, -0.067012115853442, -0.04],
              [-0.241667228701414, 0.079073770264392, 0.967131991730163, 0.68],
@@ -56,7 +57,7 @@ def fig19():
                        "marks": [[0.0, 0.0, -0.069], [0.0, 0.043233723178413, -0.051523944919097]]},
             "control": {"features": "sn", "gain": 0.5, "radius_estimate": 0.065, "interaction": "current",
                         "period": 0.04, "iterations": 300, "h2": "lambda_min"},
-            "images": {"refine": 0},
+            "images": {},
             "start": {"cMo": start},
             "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.6], [0, 0, 0, 1]]}}
 
@@ -79,14 +80,13 @@ def claims_images(out):
         measured = (f"{IMAGE_STEPS} iterations from pixels ({b.status}): largest gap between the |e| traces "
                     f"{dev:.1e} of |e_0|; |e| {eb[0]:.3g} -> {eb[-1]:.3g} (analytic {ea[0]:.3g} -> {ea[-1]:.3g})")
         if sc.calibration_error:
-            # the sub-pixel edge model of the measurement uses the (wrong) calibration: the features
-            # differ from the analytic ones, but the loop must still reach the true goal
+            # the pixel moments do not depend on the calibration; the wrong intrinsics enter at eq 20
             pos = float(np.linalg.norm(b.o[-1] - sc.goal_cMo[:3, 3]))
             rows.append(Claim(f"{key}_images", f"{title} closed through rendered images (measured with the "
-                              "wrong intrinsics): converges to the true goal",
+                              "wrong intrinsics): the same behaviour as the analytic loop, towards the true goal",
                               measured + f"; true position error at the end {pos:.1e} m (analytic "
                               f"{np.linalg.norm(a.o[-1] - sc.goal_cMo[:3, 3]):.1e} m)",
-                              b.status == a.status and pos < 5e-3 and eb[-1] < 0.05 * eb[0]))
+                              b.status == a.status and dev < 1e-2 and pos < 5e-3 and eb[-1] < 0.05 * eb[0]))
             continue
         rows.append(Claim(f"{key}_images", f"{title} closed through rendered images: the same behaviour as "
                           "the analytic loop", measured, b.status == a.status and dev < 1e-2))
@@ -108,4 +108,20 @@ def claims_images(out):
                       f"iterations; true position error at the end {pos * 1e3:.2f} mm (start "
                       f"{np.linalg.norm(r.o[0] - sc.goal_cMo[:3, 3]) * 1e3:.0f} mm), rotation {rot:.3f} deg",
                       r.status not in ("target_lost", "diverged") and en[-1] * 100 <= en[0] and pos < 3e-3))
+    rows.append(accuracy_claim())
     return rows
+
+
+def accuracy_claim(noise_sigma=2.0):
+    """Issue 4's accuracy row: s from rendered 640 x 480 images against the true O/R, noise-free
+    (bound 1e-3) and with sensor noise (reported), for each camera of the sweep."""
+    parts, ok = [], True
+    for name, cam in ACCURACY_CAMERAS.items():
+        r = accuracy_sweep(cam, noise_sigma=noise_sigma)
+        c, n = r["clean"], r["noisy"]
+        ok &= bool(len(c) >= 20 and c.max() <= 1e-3)
+        parts.append(f"{name} ({len(c)} poses): max {c.max():.1e}, median {np.median(c):.1e}; sigma = "
+                     f"{noise_sigma:g}: max {n.max():.1e}, rms {np.sqrt(np.mean(n ** 2)):.1e}")
+    return Claim("measurement_accuracy", "Measurement from pixels: on rendered 640 x 480 images of a ball "
+                 f"{ACCURACY_DIAMETERS[0]}-{ACCURACY_DIAMETERS[-1]} px across, |s - O/R| / |O/R| <= 1e-3 "
+                 f"without noise (with sigma = {noise_sigma:g} grey levels: reported)", "; ".join(parts), ok)

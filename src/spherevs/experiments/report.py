@@ -19,7 +19,7 @@ CLAIM_GROUPS = [("Section VI-A: perspective camera (Figs 7-10)", claims_perspect
                 ("Section IV: stability analysis", claims_stability),
                 ("Sections V and VI-D: six DOF, CC target and special sphere (Table I, Figs 16-18)",
                  claims_sixdof),
-                ("Images in the loop: rendered images, measurement from pixels (Figs 7-14, Fig 20)",
+                ("Images in the loop: rendered images, measurement from pixels (Figs 7-14, 19, 20; accuracy)",
                  claims_images),
                 ("Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
 

@@ -24,16 +24,18 @@ BENCH_CAMERAS = {
 }
 
 
-def bench_pose(camera, pixel=(400.0, 200.0), diameter=100.0):
-    """A pose ``cMo`` whose ball image is centred near ``pixel``, about ``diameter`` px across, with the
-    target's ``-z`` axis (where the default marks are) facing the camera."""
+def bench_pose(camera, pixel=(400.0, 200.0), diameter=100.0, radius=R, facing=True):
+    """A pose ``cMo`` whose ball (of ``radius``, m) is imaged centred near ``pixel``, about ``diameter`` px
+    across; with the target's ``-z`` axis (where the default marks are) facing the camera, or
+    (``facing=False``) the identity rotation, as in the scenario files."""
     d = camera.lift(np.asarray(pixel, float))
     da = float(np.linalg.norm(camera.lift(np.asarray(pixel, float) + (1.0, 0.0)) - d))
-    x = np.cross([0.0, 1.0, 0.0], d)
-    x /= np.linalg.norm(x)
     M = np.eye(4)
-    M[:3, :3] = np.column_stack([x, np.cross(d, x), d])
-    M[:3, 3] = d * R / np.sin(0.5 * diameter * da)
+    if facing:
+        x = np.cross([0.0, 1.0, 0.0], d)
+        x /= np.linalg.norm(x)
+        M[:3, :3] = np.column_stack([x, np.cross(d, x), d])
+    M[:3, 3] = d * radius / np.sin(0.5 * diameter * da)
     return M
 
 
