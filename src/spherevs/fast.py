@@ -21,7 +21,7 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
     prange = range
 
-__all__ = ["available", "applies", "run_s_summary", "step_s"]
+__all__ = ["applies", "available", "run_s_summary", "step_s"]
 
 
 def available():
@@ -30,18 +30,28 @@ def available():
 
 def applies(scenario, params, record):
     """Whether the compiled kernel can run this batch exactly like the NumPy path."""
+    c = scenario.control
+    return common_case(scenario, params, record) and c.features == "s" and c.interaction == "current"
+
+
+def common_case(scenario, params, record):
+    """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary recording,
+    the classical law on the moment route with the paper's h2, undistorted unified (or perspective)
+    true and estimated cameras without dead zone, a free camera, no images, no noise, a constant gain."""
     from .cameras import UnifiedCamera
     from .control import AdaptiveGain
-    c, cam = scenario.control, scenario.camera
-    return (numba is not None and record == "summary" and c.features == "s" and c.interaction == "current"
+    c, cam, hat = scenario.control, scenario.camera, params.camera_hat
+    return (numba is not None and record == "summary"
             and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
-            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0
+            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
+            and isinstance(hat, UnifiedCamera) and not hat.distorted
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None
             and (params.noise_px is None or not np.any(params.noise_px > 0))
             and not isinstance(params.gain, AdaptiveGain))
 
 
 def _coeffs(theta):
+    """sin(t)/t, (1 - cos t)/t^2, (t - sin t)/t^3 with the series near 0 (geometry._so3_coeffs)."""
     t2 = theta * theta
     if theta < 1e-4:
         return (1 - t2 / 6 + t2 * t2 / 120, 0.5 - t2 / 24 + t2 * t2 / 720, 1 / 6 - t2 / 120 + t2 * t2 / 5040)
@@ -84,6 +94,54 @@ def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, R_, lam
     return math.sqrt(ex * ex + ey * ey + ez * ez)
 
 
+def _verdict(en, v, e0, k, K, stop_tol, stop_rel, div_factor):
+    """After step ``k`` with error norm ``en`` and twist ``v`` (6,): 0 go on, 1 converged, 4 diverged (or
+    not finite), 2 out of iterations (``k == K``); the order of the NumPy path's checks."""
+    if en <= stop_tol or en <= stop_rel * e0:
+        return 1
+    finite = math.isfinite(en)
+    for j in range(6):
+        finite = finite and math.isfinite(v[j])
+    if (not finite) or en > div_factor * max(e0, 1e-300):
+        return 4
+    return 2 if k == K else 0
+
+
+def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
+    """Visibility and pixel moments of the sphere image (shared by the 3-DOF and six-DOF kernels).
+
+    ``dd`` is ``|O|^2`` and ``dc`` ``|O|`` as the caller's NumPy path sums them; ``c = xi^2 - 1``.
+    Returns ``(code, gu, gv, m20, m11, m02)``: code 0 (in view) or the ``measurement.visibility``
+    code (1 inside the sphere, 2 behind, msz + xi <= 0, 3 outside the image)."""
+    if math.sqrt(dd) <= R:
+        return 1, 0.0, 0.0, 0.0, 0.0, 0.0
+    beta = math.acos(min(1.0, max(-1.0, Oz / dc)))
+    alpha = math.asin(min(1.0, max(0.0, R / dc)))
+    if math.cos(min(beta + alpha, math.pi)) + xi <= 0:
+        return 2, 0.0, 0.0, 0.0, 0.0, 0.0
+    KO = math.sqrt(dd - R * R)                                      # eq 12
+    D = KO + xi * Oz
+    D2 = D * D
+    k0 = D2 + c * Ox * Ox
+    k1 = D2 + c * Oy * Oy
+    k2 = c * Ox * Oy
+    k3 = Ox * (c * Oz - xi * D)
+    k4 = Oy * (c * Oz - xi * D)
+    k5 = D2 + c * Oz * Oz - 2 * xi * Oz * D
+    det = k0 * k1 - k2 * k2                                         # SPEC 4
+    gx = -(k1 * k3 - k2 * k4) / det
+    gy = -(k0 * k4 - k2 * k3) / det
+    kappa = k0 * gx * gx + 2 * k2 * gx * gy + k1 * gy * gy - k5
+    f = kappa / (4 * det)
+    n20, n11, n02 = f * k1, -f * k2, f * k0
+    gu, gv = u0 + ax * gx, v0 + ay * gy                             # pixel moments (eq 20)
+    m20, m11, m02 = ax * ax * n20, ax * ay * n11, ay * ay * n02
+    hu, hv = 2 * math.sqrt(m20), 2 * math.sqrt(m02)
+    if not (gu - hu >= 0 and gu + hu <= W and gv - hv >= 0 and gv + hv <= H):
+        return 3, gu, gv, m20, m11, m02
+    return 0, gu, gv, m20, m11, m02
+
+
 def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, div_factor,
             status, why, iterations, final, e0, path):
     """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch."""
@@ -98,39 +156,10 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, 
         for k in range(K + 1):
             Ox, Oy, Oz = cMo[i, 0, 3], cMo[i, 1, 3], cMo[i, 2, 3]
             dd = Ox * Ox + Oy * Oy + Oz * Oz
-            d = math.sqrt(dd)
-            # visibility (measurement.visibility): inside, behind (msz + xi <= 0), outside the image
-            if d <= R:
+            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, math.sqrt(dd), R, xi, c, ax, ay, u0, v0, W, H)
+            if code != 0:                   # visibility (measurement.visibility)
                 status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, 1, k
-                break
-            beta = math.acos(min(1.0, max(-1.0, Oz / d)))
-            alpha = math.asin(min(1.0, max(0.0, R / d)))
-            if math.cos(min(beta + alpha, math.pi)) + xi <= 0:
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, 2, k
-                break
-            KO = math.sqrt(dd - R * R)                                      # eq 12
-            D = KO + xi * Oz
-            D2 = D * D
-            k0 = D2 + c * Ox * Ox
-            k1 = D2 + c * Oy * Oy
-            k2 = c * Ox * Oy
-            k3 = Ox * (c * Oz - xi * D)
-            k4 = Oy * (c * Oz - xi * D)
-            k5 = D2 + c * Oz * Oz - 2 * xi * Oz * D
-            det = k0 * k1 - k2 * k2                                         # SPEC 4
-            gx = -(k1 * k3 - k2 * k4) / det
-            gy = -(k0 * k4 - k2 * k3) / det
-            kappa = k0 * gx * gx + 2 * k2 * gx * gy + k1 * gy * gy - k5
-            f = kappa / (4 * det)
-            n20, n11, n02 = f * k1, -f * k2, f * k0
-            gu, gv = u0 + ax * gx, v0 + ay * gy                             # pixel moments
-            m20, m11, m02 = ax * ax * n20, ax * ay * n11, ay * ay * n02
-            hu, hv = 2 * math.sqrt(m20), 2 * math.sqrt(m02)
-            if not (gu - hu >= 0 and gu + hu <= W and gv - hv >= 0 and gv + hv <= H):
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, 3, k
+                why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
             v = np.empty(6)
             en = _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s_star[i, 0], s_star[i, 1],
@@ -138,18 +167,11 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, 
             if k == 0:
                 e0[i] = en
             final[i] = en
-            if en <= stop_tol or en <= stop_rel * e0[i]:
-                status[i] = 1
-                break
-            finite = math.isfinite(en)
-            for j in range(6):
-                finite = finite and math.isfinite(v[j])
-            if (not finite) or en > div_factor * max(e0[i], 1e-300):
-                status[i] = 4
-                why[i, 0], why[i, 2] = 4, k
-                break
-            if k == K:
-                status[i] = 2
+            verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
+            if verdict != 0:
+                status[i] = verdict
+                if verdict == 4:
+                    why[i, 0], why[i, 2] = 4, k
                 break
             iterations[i] += 1
             # SE(3) update: cMo <- [Rd^T R, Rd^T (t - td)] (geometry.exp_parts, apply_inverse_twist)
@@ -185,9 +207,11 @@ _compiled = {}
 
 def _get():
     if "k" not in _compiled:
-        global _coeffs, _control
+        global _coeffs, _control, _sphere_image, _verdict
         _coeffs = numba.njit(cache=True, nogil=True)(_coeffs)
         _control = numba.njit(cache=True, nogil=True)(_control)
+        _sphere_image = numba.njit(cache=True, nogil=True)(_sphere_image)
+        _verdict = numba.njit(cache=True, nogil=True)(_verdict)
         _compiled["k"] = numba.njit(cache=True, nogil=True, parallel=True)(_kernel)
     return _compiled["k"]
 

@@ -39,6 +39,9 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
     prange = range
 
+from .fast import _coeffs as _so3_coeffs  # helpers jitted below
+from .fast import _sphere_image, _verdict, common_case
+
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
@@ -68,30 +71,12 @@ def applies(scenario, params, record):
     -------
     bool
     """
-    from .cameras import UnifiedCamera
-    from .control import AdaptiveGain
-    c, cam, hat = scenario.control, scenario.camera, params.camera_hat
-    return (numba is not None and record == "summary" and c.features in FEATURES
-            and getattr(scenario.target, "kind", None) in KINDS and c.interaction in MODES
-            and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
-            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
-            and isinstance(hat, UnifiedCamera) and not hat.distorted
-            and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None
-            and (params.noise_px is None or not np.any(params.noise_px > 0))
-            and not isinstance(params.gain, AdaptiveGain))
+    c = scenario.control
+    return (common_case(scenario, params, record) and c.features in FEATURES
+            and getattr(scenario.target, "kind", None) in KINDS and c.interaction in MODES)
 
 
 # -- small pieces (compiled by _get; plain Python otherwise) ---------------------------------------------
-def _so3_coeffs(theta):
-    """sin(t)/t, (1 - cos t)/t^2, (t - sin t)/t^3 with the series near 0 (geometry._so3_coeffs)."""
-    t2 = theta * theta
-    if theta < 1e-4:
-        return (1 - t2 / 6 + t2 * t2 / 120, 0.5 - t2 / 24 + t2 * t2 / 720, 1 / 6 - t2 / 120 + t2 * t2 / 5040)
-    s = math.sin(theta)
-    h = math.sin(theta / 2) / theta
-    return s / theta, 2 * h * h, (theta - s) / theta ** 3
-
-
 def _fma(a, b, c):
     """``a b + c`` (rounded once where compiled: ``llvm.fma``, as OpenBLAS's kernels behind NumPy's ``@``)."""
     return a * b + c
@@ -533,40 +518,11 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
             Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
             # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
             dd = (Ox * Ox + Oy * Oy) + Oz * Oz
-            d = math.sqrt(dd)
-            # visibility of the sphere (measurement.visibility): inside, behind (msz + xi <= 0), outside
-            if d <= R:
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, 1, k
-                break
             dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
-            beta = math.acos(min(1.0, max(-1.0, Oz / dc)))
-            alpha = math.asin(min(1.0, max(0.0, R / dc)))
-            if math.cos(min(beta + alpha, math.pi)) + xi <= 0:
+            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H)
+            if code != 0:               # visibility of the sphere (measurement.visibility)
                 status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, 2, k
-                break
-            KO = math.sqrt(dd - R * R)                                      # eq 12
-            D = KO + xi * Oz
-            D2 = D * D
-            k0 = D2 + c * Ox * Ox
-            k1 = D2 + c * Oy * Oy
-            k2 = c * Ox * Oy
-            k3 = Ox * (c * Oz - xi * D)
-            k4 = Oy * (c * Oz - xi * D)
-            k5 = D2 + c * Oz * Oz - 2 * xi * Oz * D
-            det = k0 * k1 - k2 * k2                                         # SPEC 4
-            gx = -(k1 * k3 - k2 * k4) / det
-            gy = -(k0 * k4 - k2 * k3) / det
-            kappa = k0 * gx * gx + 2 * k2 * gx * gy + k1 * gy * gy - k5
-            fk = kappa / (4 * det)
-            n20, n11, n02 = fk * k1, -fk * k2, fk * k0
-            gu, gv = u0 + ax * gx, v0 + ay * gy                             # pixel moments (eq 20)
-            m20, m11, m02 = ax * ax * n20, ax * ay * n11, ay * ay * n02
-            hu, hv = 2 * math.sqrt(m20), 2 * math.sqrt(m02)
-            if not (gu - hu >= 0 and gu + hu <= W and gv - hv >= 0 and gv + hv <= H):
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, 3, k
+                why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
             # the marks (measurement.image_marks): P = cRo P_o + t, pixel and visibility
             for j in range(2):
@@ -587,18 +543,11 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
             if k == 0:
                 e0[i] = en
             final[i] = en
-            if en <= stop_tol or en <= stop_rel * e0[i]:
-                status[i] = 1
-                break
-            finite = math.isfinite(en)
-            for j in range(6):
-                finite = finite and math.isfinite(v[j])
-            if (not finite) or en > div_factor * max(e0[i], 1e-300):
-                status[i] = 4
-                why[i, 0], why[i, 2] = 4, k
-                break
-            if k == K:
-                status[i] = 2
+            verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
+            if verdict != 0:
+                status[i] = verdict
+                if verdict == 4:
+                    why[i, 0], why[i, 2] = 4, k
                 break
             iterations[i] += 1
             path[i] += _move(M, v, T)  # vpSimulatorCamera: wMc <- wMc exp(v T)
@@ -614,7 +563,8 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
     return v
 
 
-_HELPERS = ("_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
+_HELPERS = ("_sphere_image", "_verdict", "_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into",
+            "_exp_so3_into", "_solve",
             "_lift", "_depth", "_omega_translation", "_interaction", "_s_of", "_control6", "_mark_code",
             "_move", "_scratch")
 _compiled = {}
@@ -641,8 +591,8 @@ def _get():
         g = globals()
         g["_fma"] = _fma_llvm
         opts = {"cache": True, "nogil": True, "error_model": "numpy"}   # NumPy's inf/nan, no Python exceptions
-        for name in _HELPERS:
-            g[name] = numba.njit(**opts)(g[name])
+        for name in _HELPERS:           # (a helper shared with fast.py may be jitted there already)
+            g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
         _compiled["kernel"] = numba.njit(parallel=True, **opts)(_kernel)
         _compiled["step"] = numba.njit(**opts)(_step)
     return _compiled
