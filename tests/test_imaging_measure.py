@@ -9,25 +9,20 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from spherevs.cameras import FisheyeCamera, PerspectiveCamera, UnifiedCamera
+from spherevs.cameras import FisheyeCamera, PerspectiveCamera
 from spherevs.imaging import commands
+from spherevs.imaging.accuracy import ACCURACY_CAMERAS, ACCURACY_DIAMETERS, ACCURACY_PIXELS, accuracy_sweep
 from spherevs.imaging.bench import bench_imaging
 from spherevs.imaging.measure import LOST_REASONS, MeasureOptions, measure
 from spherevs.imaging.render import Distractor, RenderOptions, render, truth
-from spherevs.measurement import visibility
 from spherevs.targets import CCTarget, SpecialSphere, default_marks
 
 R = 0.02
-CAMS = {
-    "perspective": PerspectiveCamera(800.0, 800.0, 320.0, 240.0),
-    "unified_xi0.8": UnifiedCamera(480.0, 480.0, 320.0, 240.0, xi=0.8, phi=1.8),
-    "paracatadioptric": UnifiedCamera(300.0, 300.0, 320.0, 240.0, xi=1.0, phi=2.0, dead_zone_radius=30.0),
-    "fisheye": FisheyeCamera(300.0, 300.0, 320.0, 240.0, k1=-0.03, k2=0.002),
-}
+CAMS = ACCURACY_CAMERAS
 CC = CCTarget(R, marks=np.array(default_marks("cc", R))).validate()
 SPECIAL = SpecialSphere(R, marks=np.array(default_marks("special", R))).validate()
-PIXELS = [(170, 130), (470, 130), (170, 350), (470, 350), (250, 300), (420, 200)]
-DIAMETERS = [40, 70, 120, 200]
+PIXELS = list(ACCURACY_PIXELS)
+DIAMETERS = list(ACCURACY_DIAMETERS)
 
 
 def pose(cam, pixel, diameter, facing=False):
@@ -56,21 +51,12 @@ ACCURACY = {}
 def test_accuracy_noise_free_and_with_noise(name, record_property):
     """|s_image - O/R| / |O/R| <= 1e-3 on noise-free renders (balls 40-200 px across); the figure
     with sigma = 2 grey levels is recorded (printed, and as a junit property)."""
-    cam = CAMS[name]
-    clean, noisy = [], []
-    for k, (px, diam) in enumerate((p, d) for p in PIXELS for d in DIAMETERS):
-        M = pose(cam, px, diam)
-        if visibility(cam, M[:3, 3], R) != 0:                      # e.g. on the dead zone: see the lost tests
-            continue
-        res = measure(render(cam, M, R), cam, R)
-        assert res.ok, (name, px, diam, res.reason, res.message)
-        assert res.route == ("contour" if name == "fisheye" else "moments")
-        clean.append(rel_err(res, M))
-        np.testing.assert_allclose(res.O, res.s * R)
-        rn = measure(render(cam, M, R, RenderOptions(noise_sigma=2.0, noise_seed=k)), cam, R)
-        assert rn.ok
-        noisy.append(rel_err(rn, M))
-    clean, noisy = np.array(clean), np.array(noisy)
+    r = accuracy_sweep(CAMS[name], R, noise_sigma=2.0)
+    for M, rc, rn in r["results"]:
+        assert rc.ok and rn.ok, (name, rc.reason, rc.message, rn.reason)
+        assert rc.route == ("contour" if name == "fisheye" else "moments")
+        np.testing.assert_allclose(rc.O, rc.s * R)
+    clean, noisy = r["clean"], r["noisy"]
     assert len(clean) >= 20
     ACCURACY[name] = {"noise_free_max": clean.max(), "noise_free_median": float(np.median(clean)),
                       "sigma2_max": noisy.max(), "sigma2_median": float(np.median(noisy)),

@@ -13,7 +13,12 @@ numba is installed and :data:`ENABLED` is true; compiled on first use and cached
   item 3): per-pixel edge geometry, the fits of the ball's brightness next to the limb and of the
   background, the coverage of each band pixel and the band's moment sums.
 * :func:`contour_points`, :func:`lift`, :func:`plane_s` — the contour route: sub-pixel edge points,
-  their rays, the plane fit (SPEC 12.2).
+  their rays, the plane fit (SPEC 12.2). :func:`contour_fit` does the three (and the coverage map and the
+  contour's deviation from an ellipse) in one call for a ball that is not clipped.
+
+Compile time: every helper has one specialisation (int64 counters and indices, no literal
+arguments), only a few small helpers are inlined at the Numba IR level, and the mean-levels pass is
+its own small kernel.
 * :func:`marks` — the marks' candidates and directions.
 
 Pixel lists (``lists``): ``(L, n_fit, n_background, n_band)`` with ``L`` an int32 ``(6, n)`` array of
@@ -39,7 +44,7 @@ except ImportError:               # the NumPy/OpenCV path of measure serves ever
     numba = None
 
 __all__ = ["available", "region_levels", "shape_deviation", "blobs", "zone", "coverage_pass", "contour_points",
-           "set_band", "lift", "plane_s", "marks", "covered_np", "covered_moments_np", "BAND", "HOLE", "INTERIOR",
+           "set_band", "lift", "lift_params", "contour_fit", "plane_s", "marks", "covered_np", "covered_moments_np", "BAND", "HOLE", "INTERIOR",
            "MODE_IMAGE", "MODE_CAMERA", "MODE_LEVELS", "ENABLED"]
 
 BAND, HOLE, INTERIOR = 2, 16, 32
@@ -127,13 +132,13 @@ def _erode(N, S, E, i, o, hw, w, T):
     k = (len(hw) - 1) // 2
     for y in range(h):
         T[0, 0], T[1, 0] = 0, w - 1
-        m = 1
+        m = np.int64(1)                                        # (np.int64: no literal specialisations)
         for dy in range(-k, k + 1):
             r = hw[dy + k]
             yy = y + dy
             if r < 0 or yy < 0 or yy >= h:
                 continue
-            u = 0
+            u = np.int64(0)
             for j in range(N[i, yy]):
                 a, b = S[i, yy, j], E[i, yy, j]
                 a2 = a + r if a > 0 else 0
@@ -200,41 +205,47 @@ def _zone(I, filled, raw, ed, all_valid, scan, interior, hw_disk, hw_out, hw_dis
     """Compiled ``measure._zone`` (see :func:`zone`)."""
     h, w = filled.shape
     C = w // 2 + 2
-    N = np.zeros((17, h), np.int32)
+    N = np.zeros((17, h), np.int64)
     S = np.empty((17, h, C), np.int32)
     E = np.empty((17, h, C), np.int32)
     T = np.empty((6, C), np.int32)
     kmax = max(len(hw_disk), len(hw_out), len(hw4), 15)
     bs, be = np.empty(kmax * C, np.int32), np.empty(kmax * C, np.int32)
-    FI, RW, ER, DR, T1, T2, ZN, CO, HO, BA, FT, BG, LV, HB = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13
+    # set indices and operations as int64 variables (literal constants would compile one specialisation
+    # of each helper per value)
+    FI, RW, ER, DR, T1, T2, ZN, CO, HO, BA, FT, BG, LV, HB, MK, AND, SUB = np.arange(17)
+    AND, SUB = AND - AND, SUB - SUB + 1
     _mask_runs(filled, N, S, E, FI)
     _mask_runs(raw, N, S, E, RW)
     _erode(N, S, E, FI, ER, hw_disk, w, T)                     # interior
     _dilate(N, S, E, FI, DR, hw_out, w, bs, be)                # band's outer side
     _dilate(N, S, E, DR, T1, hw4, w, bs, be)
     _erode(N, S, E, ER, T2, hw7, w, T)
-    _binop(N, S, E, T1, T2, ZN, 1)                             # zone
+    _binop(N, S, E, T1, T2, ZN, SUB)                             # zone
     _erode(N, S, E, RW, CO, hw1, w, T)                         # core
-    _binop(N, S, E, FI, RW, HO, 1)                             # holes (marks)
-    if np.any(N[HO] > 0):
+    _binop(N, S, E, FI, RW, HO, SUB)                             # holes (marks)
+    nho = 0
+    for y in range(h):
+        nho += N[HO, y]
+    if nho > 0:
         _dilate(N, S, E, HO, T1, hw3, w, bs, be)
-        _binop(N, S, E, CO, T1, T2, 1)
+        _binop(N, S, E, CO, T1, T2, SUB)
         CO = T2
-    _binop(N, S, E, DR, ER, BA, 1)                             # band
-    _binop(N, S, E, ZN, CO, FT, 0)                             # brightness candidates
-    _binop(N, S, E, ZN, FI, BG, 1)                             # background candidates
-    _binop(N, S, E, FT, ER, LV, 0)
-    _binop(N, S, E, BA, HO, HB, 0)
+    _binop(N, S, E, DR, ER, BA, SUB)                             # band
+    _binop(N, S, E, ZN, CO, FT, AND)                             # brightness candidates
+    _binop(N, S, E, ZN, FI, BG, SUB)                             # background candidates
+    _binop(N, S, E, FT, ER, LV, AND)
+    _binop(N, S, E, BA, HO, HB, AND)
     _erode(N, S, E, FI, T1, hw_disk1, w, T)                    # the marks' candidates: holes of the
-    _binop(N, S, E, T1, RW, 16, 1)                             # region eroded by a 3 x 3 disc
+    _binop(N, S, E, T1, RW, MK, SUB)                             # region eroded by a 3 x 3 disc
     nh = 0
     for y in range(h):
-        nh += N[16, y]
+        nh += N[MK, y]
     holes = np.empty((nh, 3), np.int32)
     nh = 0
     for y in range(h):
-        for j in range(N[16, y]):
-            holes[nh, 0], holes[nh, 1], holes[nh, 2] = y, S[16, y, j], E[16, y, j]
+        for j in range(N[MK, y]):
+            holes[nh, 0], holes[nh, 1], holes[nh, 2] = y, S[MK, y, j], E[MK, y, j]
             nh += 1
     nf, nb, nn = 0, 0, 0
     for y in range(h):
@@ -360,7 +371,7 @@ def _blobs(s8):
     ra = np.empty(cap, np.int32)
     rb = np.empty(cap, np.int32)
     par = np.empty(cap, np.int64)
-    n = 0
+    n = np.int64(0)
     prev0, prev1 = 0, 0                                        # runs of the previous row
     for y in range(h):
         cur0 = n
@@ -391,7 +402,9 @@ def _blobs(s8):
             else:
                 x += 1
         prev0, prev1 = cur0, n
-    lab = np.full(n, -1, np.int64)
+    lab = np.empty(n, np.int64)                                # (loops: np.full compiles slowly)
+    for i in range(n):
+        lab[i] = -1
     m = 0
     for i in range(n):                                         # roots in the order of their first run
         r = _find(par, i)
@@ -425,7 +438,7 @@ def _sorted(a):
         _sift(v, start, n)
     for end in range(n - 1, 0, -1):
         v[0], v[end] = v[end], v[0]
-        _sift(v, 0, end)
+        _sift(v, np.int64(0), end)
     return v
 
 
@@ -483,7 +496,7 @@ def _region_levels(roi, thr, min_contrast):
     raw = np.zeros((h, w), np.uint8)
     nb = 2 * w + 2 * max(h - 2, 0) if h > 1 else w
     edge = np.empty(nb)
-    k = 0
+    k = np.int64(0)
     for x in range(w):                                         # the window's border, as measure._region
         if roi[0, x] <= thr:
             edge[k] = roi[0, x]
@@ -585,7 +598,10 @@ def _chol_solve(A, b):
         for p in range(j):
             s -= A[j, p] * A[j, p]
         if not s > 0.0:
-            return np.full(m, np.nan)
+            x = np.empty(m)
+            for i in range(m):
+                x[i] = np.nan
+            return x
         A[j, j] = math.sqrt(s)
         for i in range(j + 1, m):
             s = A[i, j]
@@ -838,26 +854,28 @@ def _geom(mode, par, rays, tx0, ty0, y, x):
     return dth * st * ign, gn * ist, 0.5 * cu * ign, 0.5 * cv * ign, ex * ist, ey * ist
 
 
+def _levels_pass(I, flags, L, nn, B, F, ab, sums):
+    """The coverage pass of the mean levels (``par = (B, F)``, see :func:`coverage_pass`)."""
+    for j in range(nn):
+        y, x = L[4, j], L[5, j]
+        a = (I[y, x] - B) / (F - B)
+        if not math.isfinite(a):
+            return 2
+        ab[j] = 1.0 if flags[y, x] & 16 else min(max(a, -0.5), 1.5)
+    _band_sums(L, nn, ab, sums)
+    return 0
+
+
 def _coverage_pass(I, flags, L, nf, nb, nn, mode, par, rays, tx0, ty0, w, fcap, bcap, shadow, ab, sums):
-    """One coverage pass (see :func:`coverage_pass`). Returns 0 (done), 3 (done, with a shadow), 1 (too
-    few fit samples) or 2 (a coverage is not finite)."""
-    if mode == 2:                                              # mean levels
-        B, F = par[0], par[1]
-        for j in range(nn):
-            y, x = L[4, j], L[5, j]
-            a = (I[y, x] - B) / (F - B)
-            if not math.isfinite(a):
-                return 2
-            ab[j] = 1.0 if flags[y, x] & 16 else min(max(a, -0.5), 1.5)
-        _band_sums(L, nn, ab, sums)
-        return 0
+    """One geometric coverage pass (see :func:`coverage_pass`). Returns 0 (done), 3 (done, with a
+    shadow), 1 (too few fit samples) or 2 (a coverage is not finite)."""
     qs = math.sqrt(par[9] * par[9] - 1.0) if mode == 1 else 0.0
     stf = max(1, nf // fcap) if fcap > 0 else 1
     stb = max(1, nb // bcap) if bcap > 0 else 1
     # samples of the ball's brightness next to the limb (pixel averages: 2-point rule in depth)
     At = np.empty((11, (nf + stf - 1) // stf))
     If = np.empty(At.shape[1])
-    mf = 0
+    mf = np.int64(0)
     for j in range(0, nf, stf):
         y, x = L[0, j], L[1, j]
         d, k, _, _, c1, s1 = _geom(mode, par, rays, tx0, ty0, y, x)
@@ -875,7 +893,7 @@ def _coverage_pass(I, flags, L, nf, nb, nn, mode, par, rays, tx0, ty0, w, fcap, 
     # and of the background: B = d(phi) + e(phi) depth
     Bt = np.empty((10, (nb + stb - 1) // stb))
     Ib = np.empty(Bt.shape[1])
-    mb = 0
+    mb = np.int64(0)
     for j in range(0, nb, stb):
         y, x = L[2, j], L[3, j]
         d, k, _, _, c1, s1 = _geom(mode, par, rays, tx0, ty0, y, x)
@@ -892,7 +910,7 @@ def _coverage_pass(I, flags, L, nf, nb, nn, mode, par, rays, tx0, ty0, w, fcap, 
     lit = np.ones(mf, np.bool_)
     G0 = np.empty((11, 11))
     b0 = np.empty(11)
-    _gram(At, 11, mf, If, G0, b0)
+    _gram(At, np.int64(11), mf, If, G0, b0)
     cf, _, rms = _lit_fit(At, If, mf, lit, G0, b0)
     clamp = False
     if shadow and rms > 1.0:
@@ -923,7 +941,7 @@ def _coverage_pass(I, flags, L, nf, nb, nn, mode, par, rays, tx0, ty0, w, fcap, 
                 cf, clamp = c2, True
     Ab = np.empty((10, 10))
     bb_ = np.empty(10)
-    _gram(Bt, 10, mb, Ib, Ab, bb_)
+    _gram(Bt, np.int64(10), mb, Ib, Ab, bb_)
     cb = _chol_solve(Ab, bb_)
     dk = np.empty(9)
     wk = np.empty(9)
@@ -1032,11 +1050,12 @@ def _contour_list(alpha, L, nn):
     gx = np.empty(nn)
     gy = np.empty(nn)
     for j in range(nn):
-        gx[j], gy[j] = _sobel(alpha, L[4, j], L[5, j])
-    n = 0
+        gx[j], gy[j] = _sobel(alpha, np.int64(L[4, j]), np.int64(L[5, j]))
+    n = np.int64(0)
+    rows, cols = np.arange(2) == 1                             # (non-literal flags: one specialisation)
     j = 0
     while j < nn:                                              # rows: consecutive x in the list
-        y, x = L[4, j], L[5, j]
+        y, x = np.int64(L[4, j]), np.int64(L[5, j])
         start = x
         total, sa, sb = 0.0, 0.0, 0.0
         while True:
@@ -1048,7 +1067,7 @@ def _contour_list(alpha, L, nn):
                 x += 1
             else:
                 break
-        n = _run_point(alpha, total, sa, sb, y, start, y, x, start, x, y, False, out, n)
+        n = _run_point(alpha, total, sa, sb, y, start, y, x, start, x, y, rows, out, n)
         j += 1
     cnt = np.zeros(w + 1, np.int64)                            # columns: counting sort by x (stable)
     for j in range(nn):
@@ -1063,7 +1082,7 @@ def _contour_list(alpha, L, nn):
     j = 0
     while j < nn:
         i = order[j]
-        y, x = L[4, i], L[5, i]
+        y, x = np.int64(L[4, i]), np.int64(L[5, i])
         start = y
         total, sa, sb = 0.0, 0.0, 0.0
         while True:
@@ -1076,7 +1095,7 @@ def _contour_list(alpha, L, nn):
                 y += 1
             else:
                 break
-        n = _run_point(alpha, total, sa, sb, start, x, y, x, start, y, x, True, out, n)
+        n = _run_point(alpha, total, sa, sb, start, x, y, x, start, y, x, cols, out, n)
         j += 1
     return out[:n]
 
@@ -1135,7 +1154,8 @@ def _plane_s(ms):
         A[1, 2] += b * c
         A[2, 2] += c * c
     A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
-    V = np.eye(3)
+    V = np.zeros((3, 3))
+    V[0, 0], V[1, 1], V[2, 2] = 1.0, 1.0, 1.0
     for _ in range(50):                                        # cyclic Jacobi
         off = A[0, 1] ** 2 + A[0, 2] ** 2 + A[1, 2] ** 2
         if off <= 1e-36 * (A[0, 0] ** 2 + A[1, 1] ** 2 + A[2, 2] ** 2) or off == 0.0:
@@ -1177,6 +1197,45 @@ def _plane_s(ms):
 def _set_band(alpha, L, nn, ab):
     for j in range(nn):
         alpha[L[4, j], L[5, j]] = ab[j]
+
+
+def _ellipse_dev(pts, epar):
+    """``measure._ellipse_deviation``: largest distance (px, first order) of the points from the
+    ellipse ``epar = (gu, gv, q11, q12, q22)``."""
+    gu, gv, q11, q12, q22 = epar[0], epar[1], epar[2], epar[3], epar[4]
+    dmax = 0.0
+    for i in range(pts.shape[0]):
+        px_, py_ = pts[i, 0] - gu, pts[i, 1] - gv
+        qx, qy = q11 * px_ + q12 * py_, q12 * px_ + q22 * py_
+        h = math.sqrt(max(px_ * qx + py_ * qy, 0.0))
+        dmax = max(dmax, abs((1.0 - h) * h / max(math.hypot(qx, qy), 1e-30)))
+    return dmax
+
+
+def _contour_fit(flags, L, nn, ab, x0, y0, kind, p, epar):
+    """The contour route in one call (``measure._contour_estimate`` of a ball that is not clipped): the
+    coverage map ``alpha`` (1 on the interior flagged in ``flags``, ``ab`` on the band, 0 elsewhere),
+    the sub-pixel edge points (image coordinates), their deviation from the ellipse ``epar`` (window
+    coordinates; nan if ``epar[0]`` is nan), and, from 8 points, their rays (:func:`_lift`) and the
+    plane fit's ``s`` (:func:`_plane_s`; nan otherwise)."""
+    h, w = flags.shape
+    alpha = np.empty((h, w))
+    for y in range(h):
+        for x in range(w):
+            alpha[y, x] = 1.0 if flags[y, x] & 32 else 0.0
+    _set_band(alpha, L, nn, ab)
+    pts = _contour_list(alpha, L, nn)
+    n = pts.shape[0]
+    dev = np.nan if np.isnan(epar[0]) else _ellipse_dev(pts, epar)
+    for i in range(n):
+        pts[i, 0] += x0
+        pts[i, 1] += y0
+    s = np.empty(3)
+    s[0], s[1], s[2] = np.nan, np.nan, np.nan
+    if n < 8:
+        return pts, s, dev, alpha
+    ms = _lift(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), kind, p)
+    return pts, _plane_s(ms), dev, alpha
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1239,7 +1298,10 @@ def _marks(I, holes, raw, rays, x0, y0, s, amin, min_contrast, min_mark_area, hw
     for i in range(n):
         par[i] = _find(par, i)
     s2 = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
-    out = np.full((n, 7), np.nan)                              # area, surface direction, bead direction
+    out = np.empty((n, 7))                                     # area, surface direction, bead direction
+    for i in range(n):
+        for j in range(7):
+            out[i, j] = np.nan
     m = 0
     for i in range(n):
         if par[i] != i:
@@ -1344,10 +1406,13 @@ def _marks(I, holes, raw, rays, x0, y0, s, amin, min_contrast, min_mark_area, hw
 
 # --------------------------------------------------------------------------------------------------
 _compiled = {}
-_INLINE = ("_radial", "_sin_cos", "_atan2", "_shade", "_geom", "_sobel", "_ray", "_find")
+#: helpers inlined at the Numba IR level (none: LLVM inlines the small ones anyway, and IR inlining
+#: multiplies the compile time)
+_INLINE = ("_geom", "_radial", "_sobel", "_shade")
 _HELPERS = ("_kth_smallest", "_sift", "_sorted", "_median_sorted", "_otsu", "_find", "_band_sums", "_mask_runs", "_intersect", "_subtract", "_erode",
             "_dilate", "_binop", "_radial", "_chol_solve", "_lit_fit", "_sin_cos", "_atan2", "_run_point", "_ray",
-            "_stamp", "_covered", "_covered_moments", "_shade", "_geom", "_px", "_sobel")
+            "_stamp", "_covered", "_covered_moments", "_shade", "_geom", "_px", "_sobel", "_ellipse_dev", "_lift",
+            "_plane_s", "_contour_list", "_set_band")
 
 
 def _get():
@@ -1361,8 +1426,9 @@ def _get():
             g[name] = (inl if name in _INLINE else jit)(g[name])
         for key, name in (("levels", "_region_levels"), ("shape", "_shape_dev"), ("clist", "_contour_list"), ("lift", "_lift"), ("plane", "_plane_s"),
                           ("setband", "_set_band"), ("marks", "_marks"), ("blobs", "_blobs"), ("zone", "_zone"),
-                          ("pass", "_coverage_pass")):
-            _compiled[key] = jit(g[name])
+                          ("pass", "_coverage_pass"), ("levpass", "_levels_pass"),
+                          ("cfit", "_contour_fit")):
+            _compiled[key] = g[name] if name in _HELPERS else jit(g[name])   # (one dispatcher each)
     return _compiled
 
 
@@ -1375,8 +1441,6 @@ def _half_widths(k):
 
 
 _HW = {}
-
-
 def region_levels(roi, thr, min_contrast):
     """Compiled levels and mask of ``measure._region``: ``(n_above, F0, B0, sB, mid, raw)`` (nan where
     the window cannot hold a ball)."""
@@ -1514,6 +1578,8 @@ def coverage_pass(I, flags, lists, mode, par, rays, tx0, ty0, w, caps, shadow, a
         is not finite).
     """
     L, nf, nb, nn = lists
+    if mode == MODE_LEVELS:
+        return _get()["levpass"](I, flags, L, nn, float(par[0]), float(par[1]), ab, sums)
     return _get()["pass"](I, flags, L, nf, nb, nn, mode, par, rays, tx0, ty0, w, int(caps[0]), int(caps[1]),
                           bool(shadow), ab, sums)
 
@@ -1529,6 +1595,30 @@ def set_band(alpha, lists, ab):
     """``alpha[band] = ab`` (compiled)."""
     L, _, _, nn = lists
     _get()["setband"](alpha, L, nn, ab)
+
+
+_NAN5 = np.full(5, np.nan)
+
+
+def contour_fit(flags, lists, ab, x0, y0, lp, epar=None):
+    """Compiled contour route of a ball that is not clipped (:func:`_contour_fit`): ``(pts (n, 2) image
+    coordinates, s (3,) or nan, deviation from the ellipse epar or nan, coverage map)``;
+    ``lp = lift_params(camera)``."""
+    L, _, _, nn = lists
+    pts, s, dev, alpha = _get()["cfit"](flags, L, nn, ab, float(x0), float(y0), lp[0], lp[1],
+                                        _NAN5 if epar is None else np.asarray(epar, np.float64))
+    return pts, s, float(dev), alpha
+
+
+def lift_params(camera):
+    """``(kind, p)`` of :func:`_lift` for a unified camera without distortion or a fisheye, else None."""
+    from ..cameras import FisheyeCamera, UnifiedCamera
+    if isinstance(camera, FisheyeCamera):
+        return 1, np.array([camera.px, camera.py, camera.u0, camera.v0, camera.k1, camera.k2, camera.k3, camera.k4,
+                            camera.theta_max], float)
+    if isinstance(camera, UnifiedCamera) and not camera.distorted:
+        return 0, np.array([camera.ax, camera.ay, camera.u0, camera.v0, camera.xi], float)
+    return None
 
 
 def lift(camera, pts):

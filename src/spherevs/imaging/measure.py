@@ -31,7 +31,9 @@ Pipeline (:func:`measure`):
    numbers whatever the camera given, and only eq (20) and eqs (13)-(16) use the calibration. For a
    clipped ball, a distorted camera or the fisheye (not a conic), the final passes take the exact
    silhouette cone of the current ``s`` from the camera's ray table (SPEC 2: angular depth inside the
-   cone, ``q = |s| sin(theta)``) after a first image-mode pass. Outside the band alpha = 0, inside 1.
+   cone, ``q = |s| sin(theta)``); for an unclipped ball, only when the contour after the image-mode
+   passes is farther than ``ELLIPSE_PX`` from their ellipse (then ``refine - 1`` more passes, at least
+   one). Outside the band alpha = 0, inside 1.
 4. **Moment route** (unified and perspective cameras without distortion, the default): moments of
    alpha (sampling the box-filtered indicator of the region at pixel centres keeps the area and the
    centroid and adds ``1/12 px^2`` to ``n20`` and ``n02``, plus ``psf_sigma^2`` for a Gaussian blur,
@@ -440,7 +442,9 @@ def _shape_ok(pts, opt):
         return False
     (cx, cy), (d1, d2), ang = cv2.fitEllipseAMS(pts.astype(np.float32))
     a, b = 0.5 * d1, 0.5 * d2
-    if not (a > 0.5 and b > 0.5 and math.isfinite(a + b + cx + cy)):
+    # OpenCV jitters nearly collinear points with its global RNG (a fit about 1 px wide): such a
+    # blob is no ball, and rejecting it keeps the decision independent of that RNG's state
+    if not (a > 1.0 and b > 1.0 and math.isfinite(a + b + cx + cy)):
         return False
     t = math.radians(ang)
     c, s = math.cos(t), math.sin(t)
@@ -555,11 +559,13 @@ def _frame(os_):
     return e1, e2
 
 
-def _ellipse_par(mom):
+def _ellipse_par(mom, reg):
     """Image-mode geometry ``(gu, gv, q11, q12, q22)``: the region's edge is the ellipse
-    ``(x - g)^T Q (x - g) = 1``, ``Q = N^-1 / 4``, of its pixel moments ``mom`` (window coordinates,
-    SPEC 4: semi-axes ``2 sqrt(eig(N))``); None if N is not positive definite."""
-    gu, gv, n20, n11, n02 = (float(v) for v in mom)
+    ``(x - g)^T Q (x - g) = 1``, ``Q = N^-1 / 4``, of its pixel moments ``mom`` (image coordinates;
+    the result in the window's of ``reg``, SPEC 4: semi-axes ``2 sqrt(eig(N))``); None if N is not
+    positive definite."""
+    gu, gv, n20, n11, n02 = mom.tolist()
+    gu, gv = gu - reg.x0, gv - reg.y0
     det = n20 * n02 - n11 * n11
     if not (det > 0 and n20 > 0):
         return None
@@ -737,15 +743,62 @@ def _pass(z, mode, par, tab, reg, caps=CAPS, shadow=True):
 
 
 def _alpha_map(z, ab):
-    """Coverage map of the window (float64): 1 on the interior, ``ab`` on the band, 0 elsewhere (one
-    array per zone, updated in place)."""
+    """Coverage map of the window (float64): 1 on the interior, ``ab`` on the band (None: left as it
+    is), 0 elsewhere (one array per zone, updated in place)."""
     if z.alpha is None:
         z.alpha = ((z.flags & _K.INTERIOR) != 0).astype(np.float64)
+    if ab is None:
+        return z.alpha
     if _K.available():
         _K.set_band(z.alpha, z.lists, ab)
     else:
         z.alpha[z.lists[2]] = ab
     return z.alpha
+
+
+_LIFT = {}
+
+
+def _lift_params(camera):
+    """:func:`_measure_kernels.lift_params` of ``camera``, remembered for the last few camera objects."""
+    hit = _LIFT.get(id(camera))
+    if hit is not None and hit[0] is camera:
+        return hit[1]
+    lp = _K.lift_params(camera)
+    _LIFT[id(camera)] = (camera, lp)
+    if len(_LIFT) > 8:
+        _LIFT.pop(next(iter(_LIFT)))
+    return lp
+
+
+def _s_from_pixel_moments(mom, camera, h2):
+    """``s_from_moments(moments_to_normalised(mom, ax, ay, u0, v0), xi, h2)`` (eqs 20, 13-16) on
+    Python floats: the same operations, the same numbers, without the small-array overhead."""
+    gu, gv, m20, m11, m02 = mom.tolist()
+    ax, ay, xi = float(camera.ax), float(camera.ay), float(camera.xi)
+    gx, gy = (gu - float(camera.u0)) / ax, (gv - float(camera.v0)) / ay
+    n20, n11, n02 = m20 / (ax * ax), m11 / (ax * ay), m02 / (ay * ay)
+    if h2 == "paper":
+        num = gx * gx + gy * gy
+        den = 4 * n20 * gy * gy + 4 * n02 * gx * gx - 8 * n11 * gx * gy
+        c = float(num == 0)
+        with np.errstate(all="ignore"):
+            H2 = float(np.float64(num + c / (2 * (n20 + n02)) if c else num) / np.float64(den + c))   # (13)
+    else:
+        lmin = 0.5 * (n20 + n02) - math.sqrt(0.25 * (n20 - n02) ** 2 + n11 * n11)
+        H2 = float(np.float64(1.0) / np.float64(4 * lmin))
+    t = H2 + 1 - xi * xi
+    if not t > 0 or not math.isfinite(H2):
+        return s_from_moments(moments_to_normalised(mom, camera.ax, camera.ay, camera.u0, camera.v0), camera.xi, h2)
+    h1 = math.sqrt(t)
+    sx = gx * H2 / h1
+    sy = gy * H2 / h1
+    rho2 = sx * sx + sy * sy
+    u = H2 + (1 - xi * xi) * rho2
+    if not u >= 0:
+        return s_from_moments(moments_to_normalised(mom, camera.ax, camera.ay, camera.u0, camera.v0), camera.xi, h2)
+    sz = (H2 + 1 - xi * xi * rho2) / (h1 + xi * math.sqrt(u))
+    return np.array([sx, sy, sz])
 
 
 def _moments(ME, sums, reg, opt):
@@ -755,7 +808,7 @@ def _moments(ME, sums, reg, opt):
     Sampling the box-filtered indicator of the region at pixel centres keeps the area and the
     centroid and adds ``1/12`` px^2 (plus ``psf_sigma^2``) to n20 and n02, which is removed.
     """
-    m = ME + sums
+    m = (ME + sums).tolist()
     m00 = m[0]
     if not m00 > 0:
         return None
@@ -763,13 +816,13 @@ def _moments(ME, sums, reg, opt):
     corr = 1.0 / 12.0 + opt.psf_sigma ** 2                         # pixel box + Gaussian blur variance
     mom = np.array([gu + reg.x0, gv + reg.y0, m[3] / m00 - gu * gu - corr, m[4] / m00 - gu * gv,
                     m[5] / m00 - gv * gv - corr])
-    return mom, float(m00)
+    return mom, m00
 
 
 def _moment_change(m1, m0):
     """Relative change of pixel moments: centroid over the size, second moments over their trace."""
-    a = [float(v) for v in m1]
-    b = [float(v) for v in m0]
+    a = m1.tolist()
+    b = m0.tolist()
     tr = abs(a[2] + a[4]) + 1e-30
     return max(max(abs(a[0] - b[0]), abs(a[1] - b[1])) / math.sqrt(tr),
                max(abs(a[2] - b[2]), abs(a[3] - b[3]), abs(a[4] - b[4])) / tr)
@@ -994,7 +1047,12 @@ def measure(image, camera, radius=None, options=None):
         Not an image (wrong type, dtype or shape, empty, NaN), an image whose size differs from the
         camera's, or bad options.
     """
-    opt = (options or MeasureOptions()).validate()
+    opt = options or _DEFAULT_OPTIONS
+    if opt is not _VALIDATED.get(id(opt)):                        # (frozen: validated once per object)
+        opt.validate()
+        _VALIDATED[id(opt)] = opt
+        if len(_VALIDATED) > 32:
+            _VALIDATED.pop(next(iter(_VALIDATED)))
     tab = _camera_tables(camera)
     _check_image(image, camera)
     if radius is not None and not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
@@ -1007,6 +1065,8 @@ def measure(image, camera, radius=None, options=None):
 
 
 _CHECKED = {}
+_VALIDATED = {}
+_DEFAULT_OPTIONS = MeasureOptions()
 
 
 def _camera_tables(camera):
@@ -1048,9 +1108,9 @@ def _measure(image, camera, tab, radius, opt):
         t8, binary = cv2.threshold(s8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         stats = cv2.connectedComponentsWithStats(binary, connectivity=8)[2]
     thr = lo + (t8 + 0.5) * (hi - lo) / 255.0
-    st = stats[1:]                                                   # largest first (then by position)
-    order = [i for i in np.lexsort((st[:, 3], st[:, 2], st[:, 0], st[:, 1], -st[:, 4])) + 1
-             if stats[i, 4] * f * f >= opt.min_area][:6]
+    amin = opt.min_area / (f * f)                                    # largest first (then by position)
+    big = [(-r[4], r[1], r[0], r[2], r[3], i + 1) for i, r in enumerate(stats[1:].tolist()) if r[4] >= amin]
+    order = [b[5] for b in sorted(big)][:6]
     if not order:
         return _lost("no_ball", "no bright blob large enough")
     pad = 4 + int(math.ceil(3 * opt.psf_sigma))
@@ -1104,55 +1164,69 @@ def _finish(reg, img, camera, tab, radius, opt):
         mom, area = mm
     # image mode: the edge of an unclipped ball is close to the ellipse of the region's own pixel
     # moments, exactly so (a conic, eq 12) for a camera without distortion: the coverage then uses the
-    # image alone. Otherwise (distortion, fisheye) a first image-mode pass tells how far the edge is
-    # from that ellipse: closer than ELLIPSE_PX, image mode still; else, and for a clipped ball, the
-    # edge is the silhouette cone of the current s, from the camera (SPEC 2).
+    # image alone. Otherwise (distortion, fisheye) the image-mode passes are tentative: the final
+    # contour tells how far the edge is from the ellipse of the moments: closer than ELLIPSE_PX, they
+    # stand; else (and for a clipped ball) the edge is the silhouette cone of the current s, from the
+    # camera (SPEC 2), for refine - 1 more passes (at least one).
     exact_image = exact_camera and not clipped
-    for i in range(opt.refine):                                      # geometric passes, until they settle
-        image_mode = exact_image or (i == 0 and not clipped and opt.refine > 1)
+    tentative = not exact_image and not clipped and opt.refine > 1
+    image_mode = exact_image or tentative
+    fresh = False                                                    # s and contour are from ab
+    k, budget = 0, opt.refine
+    while k < budget:                                                # geometric passes, until they settle
+        k += 1
         if image_mode:
-            par = _ellipse_par(mom - (reg.x0, reg.y0, 0.0, 0.0, 0.0))
+            par = _ellipse_par(mom, reg)
         else:
-            if s is None:
-                est = _contour_estimate(_alpha_map(z, ab), z, reg, camera, tab, clipped, opt)
+            if not fresh:
+                est = _contour_estimate(ab, z, reg, camera, tab, clipped, opt)
                 if isinstance(est[0], str):
                     return _lost(est[0], est[1], moments=mom, **common)
-                s, contour = est
+                s, contour = est[:2]
             par = _cone_par(s)
         if par is None:
             break
         out = _pass(z, _K.MODE_IMAGE if image_mode else _K.MODE_CAMERA, par, tab, reg,
-                    CAPS_FIRST if i + 1 < opt.refine else CAPS)
+                    CAPS_FIRST if k < budget else CAPS)
         if out is None:
             break
         mm = None if clipped else _moments(z.ME, out[1], reg, opt)
         if not clipped and mm is None:
             break
-        if not exact_image and image_mode:                           # is the edge an ellipse, nearly?
-            pts = _contour_points(_alpha_map(z, out[0]), z)
-            par = _ellipse_par(mm[0] - (reg.x0, reg.y0, 0.0, 0.0, 0.0))
-            exact_image = par is not None and len(pts) >= 8 and _ellipse_deviation(pts, par) < ELLIPSE_PX
-        if exact_image:
+        if image_mode:
             change = _moment_change(mm[0], mom)
+            fresh = False
         else:
-            est = _contour_estimate(_alpha_map(z, out[0]), z, reg, camera, tab, clipped, opt)
+            est = _contour_estimate(out[0], z, reg, camera, tab, clipped, opt)
             if isinstance(est[0], str):
                 break
-            change = np.inf if s is None else float(np.linalg.norm(est[0] - s) / np.linalg.norm(est[0]))
-            s, contour = est
-        ab, sums, _ = out
+            change = float(np.linalg.norm(est[0] - s) / np.linalg.norm(est[0]))
+            s, contour = est[:2]
+            fresh = True
+        ab, sums = out[0], out[1]
         if mm is not None:
             mom, area = mm
+        if tentative and (k == budget or change < opt.refine_tol):   # is the edge an ellipse, nearly?
+            est = _contour_estimate(ab, z, reg, camera, tab, clipped, opt, _ellipse_par(mom, reg))
+            if isinstance(est[0], str):
+                return _lost(est[0], est[1], moments=mom, **common)
+            s, contour, dev = est
+            fresh, tentative = True, False
+            if dev < ELLIPSE_PX:
+                exact_image = True
+                break
+            image_mode = False                                       # no: the cone of s
+            budget = k + max(1, opt.refine - 1)
+            continue
         if change < opt.refine_tol:
             break
     if route == "moments":
-        mn = moments_to_normalised(mom, camera.ax, camera.ay, camera.u0, camera.v0)   # eq (20)
-        s = s_from_moments(mn, camera.xi, opt.h2)                                       # eqs (13)-(16)
-    elif s is None or exact_image:
-        est = _contour_estimate(_alpha_map(z, ab), z, reg, camera, tab, clipped, opt)
+        s = _s_from_pixel_moments(mom, camera, opt.h2)                   # eqs (20), (13)-(16)
+    elif not fresh:
+        est = _contour_estimate(ab, z, reg, camera, tab, clipped, opt)
         if isinstance(est[0], str):
             return _lost(est[0], est[1], moments=mom, **common)
-        s, contour = est
+        s, contour = est[:2]
     if clipped:
         area = float(z.ME[0] + ab.sum())
     if not (np.all(np.isfinite(s)) and float(s @ s) > 1.0):
@@ -1167,9 +1241,24 @@ def _finish(reg, img, camera, tab, radius, opt):
     return BallMeasurement("ok", None, s=s, O=O, moments=mom, contour=contour, marks=marks, **common)
 
 
-def _contour_estimate(alpha, z, reg, camera, tab, clipped, opt):
-    """Contour route (SPEC 12.2): ``(s, contour px)`` from the coverage map, or ``(reason, message)``."""
-    pts = _contour_points(alpha, z) + (reg.x0, reg.y0)
+def _contour_estimate(ab, z, reg, camera, tab, clipped, opt, epar=None):
+    """Contour route (SPEC 12.2): ``(s, contour px, deviation)`` from the band's coverage ``ab``, or
+    ``(reason, message)``; the deviation is that of the contour from the ellipse ``epar`` (window
+    coordinates, see :func:`_ellipse_deviation`), nan without it."""
+    lp = _lift_params(camera) if _K.available() else None
+    if lp is not None and not clipped:                               # compiled, in one call
+        pts, s, dev, z.alpha = _K.contour_fit(z.flags, z.lists, ab, reg.x0, reg.y0, lp, epar)
+        if len(pts) < 8:
+            return "no_ball", "too few contour points"
+        sx, sy, sz = s.tolist()
+        if not math.isfinite(sx + sy + sz):
+            return "no_ball", "degenerate contour"
+        if not sx * sx + sy * sy + sz * sz > 1.0:
+            return "no_ball", "degenerate contour (|s| <= 1)"
+        return s, pts, dev
+    pts = _contour_points(_alpha_map(z, ab), z)
+    dev = math.nan if epar is None or len(pts) == 0 else _ellipse_deviation(pts, epar)
+    pts = pts + (reg.x0, reg.y0)
     if clipped and len(pts):                                         # only the points away from invalid pixels
         iu = np.clip(np.rint(pts[:, 0]).astype(int), 0, tab.edge_distance.shape[1] - 1)
         iv = np.clip(np.rint(pts[:, 1]).astype(int), 0, tab.edge_distance.shape[0] - 1)
@@ -1186,4 +1275,4 @@ def _contour_estimate(alpha, z, reg, camera, tab, clipped, opt):
         return "ball_clipped", "the visible arc of the contour is too short"
     if not float(s @ s) > 1.0:
         return "no_ball", "degenerate contour (|s| <= 1)"
-    return s, pts
+    return s, pts, dev
