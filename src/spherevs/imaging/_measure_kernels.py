@@ -360,6 +360,23 @@ def _find(par, i):
     return i
 
 
+
+def _link_runs(par, ra, rb, j, prev1, a, b, n):
+    """Union the run ``n`` = ``[a, b]`` of a row with the runs ``j..prev1-1`` of the row above that
+    touch it (8-connected: overlap with one px of slack); returns where the next run's scan starts."""
+    while j < prev1 and rb[j] < a - 1:                        # runs of the row above that end too early
+        j += 1
+    k = j
+    while k < prev1 and ra[k] <= b + 1:
+        r1, r2 = _find(par, k), _find(par, n)
+        if r1 != r2:
+            if r1 < r2:
+                par[r2] = r1
+            else:
+                par[r1] = r2
+        k += 1
+    return k - 1 if k > j else j
+
 def _blobs(s8):
     """Otsu's threshold ``t`` of ``s8`` and the 8-connected components of ``s8 > t``, as
     ``cv2.connectedComponentsWithStats``: stats rows ``(x, y, w, h, area)``, row 0 for the
@@ -385,19 +402,7 @@ def _blobs(s8):
                 b = x - 1
                 ry[n], ra[n], rb[n] = y, a, b
                 par[n] = n
-                while j < prev1 and rb[j] < a - 1:            # runs of the row above that end too early
-                    j += 1
-                k = j
-                while k < prev1 and ra[k] <= b + 1:           # 8-connected: overlap with one px of slack
-                    r1, r2 = _find(par, k), _find(par, n)
-                    if r1 != r2:
-                        if r1 < r2:
-                            par[r2] = r1
-                        else:
-                            par[r1] = r2
-                    k += 1
-                if k > j:
-                    j = k - 1
+                j = _link_runs(par, ra, rb, j, prev1, a, b, n)
                 n += 1
             else:
                 x += 1
@@ -1281,20 +1286,7 @@ def _marks(I, holes, raw, rays, x0, y0, s, amin, min_contrast, min_mark_area, hw
             cur0 = i
             j = prev0
         par[i] = i
-        a, b = ra[i], rb[i]
-        while j < prev1 and rb[j] < a - 1:
-            j += 1
-        k = j
-        while k < prev1 and ra[k] <= b + 1:
-            r1, r2 = _find(par, k), _find(par, i)
-            if r1 != r2:
-                if r1 < r2:
-                    par[r2] = r1
-                else:
-                    par[r1] = r2
-            k += 1
-        if k > j:
-            j = k - 1
+        j = _link_runs(par, ra, rb, j, prev1, ra[i], rb[i], i)
     for i in range(n):
         par[i] = _find(par, i)
     s2 = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
@@ -1409,7 +1401,7 @@ _compiled = {}
 #: helpers inlined at the Numba IR level (none: LLVM inlines the small ones anyway, and IR inlining
 #: multiplies the compile time)
 _INLINE = ("_geom", "_radial", "_sobel", "_shade")
-_HELPERS = ("_kth_smallest", "_sift", "_sorted", "_median_sorted", "_otsu", "_find", "_band_sums", "_mask_runs", "_intersect", "_subtract", "_erode",
+_HELPERS = ("_kth_smallest", "_sift", "_sorted", "_median_sorted", "_otsu", "_find", "_link_runs", "_band_sums", "_mask_runs", "_intersect", "_subtract", "_erode",
             "_dilate", "_binop", "_radial", "_chol_solve", "_lit_fit", "_sin_cos", "_atan2", "_run_point", "_ray",
             "_stamp", "_covered", "_covered_moments", "_shade", "_geom", "_px", "_sobel", "_ellipse_dev", "_lift",
             "_plane_s", "_contour_list", "_set_band")
