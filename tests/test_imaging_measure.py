@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from spherevs.cameras import FisheyeCamera, PerspectiveCamera
 from spherevs.imaging import commands
 from spherevs.imaging.accuracy import ACCURACY_CAMERAS, ACCURACY_DIAMETERS, ACCURACY_PIXELS, accuracy_sweep
-from spherevs.imaging.bench import bench_imaging
+from spherevs.imaging.bench import bench_imaging, bench_pose
 from spherevs.imaging.measure import LOST_REASONS, MeasureOptions, measure
 from spherevs.imaging.render import Distractor, RenderOptions, render, truth
 from spherevs.targets import CCTarget, SpecialSphere, default_marks
@@ -28,15 +28,7 @@ DIAMETERS = list(ACCURACY_DIAMETERS)
 def pose(cam, pixel, diameter, facing=False):
     """Ball centred near ``pixel``, about ``diameter`` px across; identity rotation (as the scenario
     files), or with the target's -z side (the marks) facing the camera."""
-    d = cam.lift(np.asarray(pixel, float))
-    da = np.linalg.norm(cam.lift(np.asarray(pixel, float) + (1.0, 0)) - d)
-    M = np.eye(4)
-    if facing:
-        x = np.cross([0.0, 1.0, 0.0], d)
-        x /= np.linalg.norm(x)
-        M[:3, :3] = np.column_stack([x, np.cross(d, x), d])
-    M[:3, 3] = d * R / np.sin(0.5 * diameter * da)
-    return M
+    return bench_pose(cam, pixel, diameter, radius=R, facing=facing)
 
 
 def rel_err(res, M):

@@ -67,6 +67,7 @@ and clutter touching the ball bias the edge.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -339,26 +340,18 @@ def _small_valid(camera, tab, f):
 
 # --------------------------------------------------------------------------------------------------
 # region
-_DISKS = {}
+@functools.lru_cache(maxsize=32)
+def _element(shape, r):
+    """OpenCV's ``(2r+1)^2`` structuring element of ``shape`` (cv2.MORPH_ELLIPSE or MORPH_RECT), cached."""
+    return cv2.getStructuringElement(shape, (2 * r + 1, 2 * r + 1))
 
 
 def _disk(r):
-    k = _DISKS.get(r)
-    if k is None:
-        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        _DISKS[r] = k
-    return k
-
-
-_RECTS = {}
+    return _element(cv2.MORPH_ELLIPSE, r)
 
 
 def _rect(r):
-    k = _RECTS.get(r)
-    if k is None:
-        k = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
-        _RECTS[r] = k
-    return k
+    return _element(cv2.MORPH_RECT, r)
 
 
 @dataclass
