@@ -121,7 +121,8 @@ def _best_us(fn, repeat=7, number=2000):
 
 def _six_dof_case():
     from .scenario import scenario_from_dict
-    from .simulation import feature_set_of, goal_view
+    from .scenario import feature_set_of
+    from .simulation import goal_view
     from .measurement import image_marks
     R = 0.02
     d = {"camera": {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0},

@@ -40,9 +40,10 @@ import warnings
 
 import numpy as np
 
-from .geometry import exp_so3, inv_pose, make_pose
+from .geometry import inv_pose
 from .scenario import ScenarioError, read_toml, scenario_from_dict
 from .simulation import CONVERGED, STATUSES, RunParams, run_batch
+from .starts import draw_starts
 
 __all__ = ["CampaignConfig", "load_campaign", "campaign_from_dict", "run_campaign", "run_chunk",
            "chunk_draws", "read_rows", "AXES", "COLUMNS"]
@@ -184,38 +185,6 @@ def _draw_axes(cfg, rng, runs_idx):
     return out
 
 
-def _draw_starts(cfg, scenario, rng, n):
-    """``n`` start poses from the campaign's start distribution, visible at start (rejection)."""
-    from .experiments.table1 import Table1Config, visible_starts, _draw
-    kind = cfg.start["kind"]
-    if kind == "scenario":
-        return np.broadcast_to(scenario.start_cMo, (n, 4, 4)).copy()
-    if kind == "table1":
-        keys = {f.name for f in dataclasses.fields(Table1Config)} - {"runs", "seed"}
-        tc = Table1Config(**{k: v for k, v in cfg.start.items() if k in keys})
-        draw = lambda m: _draw(tc, rng, m, scenario.camera)  # noqa: E731
-    else:
-        t = np.asarray(cfg.start.get("translation", [0.05, 0.05, 0.1]), float)
-        rot = math.radians(float(cfg.start.get("rotation_deg", 0.0)))
-
-        def draw(m):
-            M = np.broadcast_to(scenario.start_cMo, (m, 4, 4)).copy()
-            M[:, :3, 3] += rng.uniform(-1, 1, (m, 3)) * t
-            ax = rng.standard_normal((m, 3))
-            ax /= np.linalg.norm(ax, axis=1, keepdims=True)
-            Rd = exp_so3(ax * rng.uniform(0, rot, m)[:, None])
-            return make_pose(np.swapaxes(Rd, -1, -2)) @ M      # the camera turned by Rd
-    out, got = [], 0
-    for _ in range(1000):
-        cand = draw(4 * n)
-        cand = cand[visible_starts(scenario, cand)]
-        out.append(cand)
-        got += len(cand)
-        if got >= n:
-            return np.concatenate(out)[:n]
-    raise ScenarioError("start: fewer than 1 in 1000 draws is visible; widen the image or narrow the distribution")
-
-
 # -- running --------------------------------------------------------------------------------------------
 def _params(scenario, axes, n, seed):
     R = scenario.target.radius
@@ -246,7 +215,7 @@ def chunk_draws(cfg, chunk):
     """Run indices, start poses, axis values and noise seed of chunk ``chunk`` (reproducible alone)."""
     rng = np.random.default_rng([cfg.seed, chunk])
     runs = np.arange(chunk * cfg.chunk, min(cfg.runs, (chunk + 1) * cfg.chunk))
-    starts = _draw_starts(cfg, cfg.scenario(cfg.features[0]), rng, len(runs))
+    starts = draw_starts(cfg.start, cfg.scenario(cfg.features[0]), rng, len(runs))
     return runs, starts, _draw_axes(cfg, rng, runs), int(rng.integers(2**63))
 
 

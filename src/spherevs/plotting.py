@@ -121,7 +121,7 @@ def save_video(result, scenario, path, max_frames=150, fps=12):
     import pathlib
     import cv2
     from .imaging import measure, render
-    from .simulation import feature_set_of
+    from .scenario import feature_set_of
     path = pathlib.Path(path)
     ro, mo = scenario.image_options()
     fs = feature_set_of(scenario)

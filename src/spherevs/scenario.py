@@ -127,6 +127,11 @@ class Scenario:
         return dataclasses.replace(self, **kw)
 
 
+def feature_set_of(scenario):
+    """The scenario's feature set (for its target kind)."""
+    return get_feature_set(scenario.control.features, scenario.target.kind)
+
+
 def _number(d, key, section, positive=False, allow_none=False, integer=False):
     v = d[key]
     if v is None and allow_none:

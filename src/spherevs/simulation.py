@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .control import AdaptiveGain, control_law
-from .features import get_feature_set
+from .scenario import feature_set_of
 from .geometry import apply_inverse_twist, exp_parts, inv_pose, norm
 from .measurement import LOST_REASONS, MARK_REASONS, controller_measurement, image_marks, image_sphere
 from .projection import polygon_moments
@@ -24,11 +24,6 @@ __all__ = ["STATUSES", "desired_features", "observe", "move_camera", "run_batch"
 
 STATUSES = ("running", "converged", "max_iterations", "target_lost", "diverged", "joint_limit", "singular")
 RUNNING, CONVERGED, MAX_ITERATIONS, TARGET_LOST, DIVERGED, JOINT_LIMIT, SINGULAR = range(7)
-
-
-def feature_set_of(scenario):
-    """The scenario's feature set (for its target kind)."""
-    return get_feature_set(scenario.control.features, scenario.target.kind)
 
 
 def observe(scenario, cMo, with_marks=None, noise_px=None, rng=None):

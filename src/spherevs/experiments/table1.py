@@ -15,10 +15,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import exp_so3, inv_pose, make_pose
-from ..measurement import image_marks, visibility
+from ..geometry import inv_pose
 from ..scenario import scenario_from_dict
 from ..simulation import run_batch
+from ..starts import TABLE1_START, visible_starts
 from .setups import PERSPECTIVE
 
 __all__ = ["Table1Config", "table1_scenario", "table1_scenario_dict", "table1_campaign", "draw_starts",
@@ -33,10 +33,10 @@ class Table1Config:
     seed: int = 0
     radius: float = 0.03
     goal_distance: float = 0.5
-    distance_min: float = 0.4
-    distance_max: float = 0.9
-    cap_half_angle_deg: float = 60.0
-    roll_deg: float = 180.0
+    distance_min: float = TABLE1_START["distance_min"]
+    distance_max: float = TABLE1_START["distance_max"]
+    cap_half_angle_deg: float = TABLE1_START["cap_half_angle_deg"]
+    roll_deg: float = TABLE1_START["roll_deg"]
     gain: float = 0.1
     period: float = 0.04
     iterations: int = 2500
@@ -75,51 +75,6 @@ def table1_campaign(cfg, chunk=None):
     return CampaignConfig(table1_scenario_dict(cfg, "sn"), runs=cfg.runs, seed=cfg.seed,
                           chunk=chunk or min(cfg.runs, 2000), features=("scc", "sn"),
                           success_ratio=cfg.success_ratio, start=start)
-
-
-def _min_rotation(a, b):
-    """Smallest rotations taking unit vectors ``a`` to ``b`` ``(..., 3)``."""
-    axis = np.cross(a, b)
-    s = np.linalg.norm(axis, axis=-1)
-    c = np.einsum("...i,...i->...", a, b)
-    ang = np.arctan2(s, c)
-    return exp_so3(np.where(s[..., None] > 1e-15, axis / np.maximum(s, 1e-300)[..., None], 0.0) * ang[..., None])
-
-
-def _draw(cfg, rng, n, cam):
-    d = rng.uniform(cfg.distance_min, cfg.distance_max, n)
-    cos_a = rng.uniform(np.cos(np.radians(cfg.cap_half_angle_deg)), 1.0, n)
-    b = rng.uniform(0, 2 * np.pi, n)
-    sin_a = np.sqrt(1 - cos_a ** 2)
-    C = d[:, None] * np.stack([sin_a * np.cos(b), sin_a * np.sin(b), -cos_a], -1)   # camera centre, target frame
-    ez = np.array([0.0, 0.0, 1.0])
-    oRc = _min_rotation(ez, -C / d[:, None])                                          # look at the ball
-    psi = np.radians(rng.uniform(-cfg.roll_deg, cfg.roll_deg, n))
-    oRc = oRc @ exp_so3(psi[:, None] * ez)                                            # roll about the axis
-    u = rng.uniform(0, cam.width - 1, n)
-    v = rng.uniform(0, cam.height - 1, n)
-    m = np.stack([(u - cam.u0) / cam.px, (v - cam.v0) / cam.py, np.ones(n)], -1)
-    Q = _min_rotation(ez, m / np.linalg.norm(m, axis=-1, keepdims=True))              # ball at pixel (u, v)
-    oRc = oRc @ np.swapaxes(Q, -1, -2)
-    return inv_pose(make_pose(oRc, C))
-
-
-def visible_starts(scenario, cMo):
-    """Mask ``(N,)`` of start poses whose sphere (and, for a six-DOF set, every mark) is visible
-    with a valid eq-32 root."""
-    from ..measurement import controller_measurement, image_sphere
-    from ..simulation import feature_set_of
-    cam, tg = scenario.camera, scenario.target
-    ok = visibility(cam, cMo[:, :3, 3], tg.radius) == 0
-    fs = feature_set_of(scenario)
-    if fs.needs_marks:
-        px, code = image_marks(cam, cMo, tg.radius, tg.marks, tg.on_surface)
-        ok &= np.all(code == 0, axis=-1)
-        with np.errstate(all="ignore"):
-            hat = scenario.camera_hat
-            s, _ = controller_measurement(image_sphere(cam, cMo[:, :3, 3], tg.radius), hat)
-            ok &= fs.marks_valid(s, hat.lift(px)) < 0
-    return ok
 
 
 def draw_starts(cfg, scenario=None):

@@ -1,0 +1,100 @@
+"""Files at the boundary: bounded reads and atomic writes.
+
+Every file spherevs reads from a user goes through :func:`read_bytes` (a regular file, at most a
+budget of bytes, checked before reading), and every file it writes goes through
+:func:`write_atomic` / :func:`atomic_path` (a temporary name in the same folder, fsync, rename), so
+an interrupted or failed write leaves the previous file or none, never a truncated one.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import pathlib
+import stat
+import tempfile
+
+__all__ = ["FileError", "MAX_INPUT_BYTES", "read_bytes", "read_text", "write_atomic", "atomic_path",
+           "savefig_atomic"]
+
+#: Largest text input (scenario, campaign, goal, calibration, URDF file) read, bytes.
+MAX_INPUT_BYTES = 8 * 1024 * 1024
+
+
+class FileError(ValueError):
+    """A file that cannot be read or written; the message names the file and the cause."""
+
+
+def read_bytes(path, max_bytes=MAX_INPUT_BYTES, what="file"):
+    """The bytes of a regular file of at most ``max_bytes``; :class:`FileError` naming it otherwise
+    (missing, a folder, a device or pipe, too large, unreadable)."""
+    p = pathlib.Path(path)
+    try:
+        st = os.stat(p)
+    except OSError as exc:
+        raise FileError(f"{p}: cannot read {what} ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise FileError(f"{p}: not a regular file (a {what} must be a file)")
+    if st.st_size > max_bytes:
+        raise FileError(f"{p}: {what} of {st.st_size} bytes is larger than the limit of {max_bytes} bytes")
+    try:
+        with open(p, "rb") as fh:
+            data = fh.read(max_bytes + 1)
+    except OSError as exc:
+        raise FileError(f"{p}: cannot read {what} ({exc.strerror})") from None
+    if len(data) > max_bytes:
+        raise FileError(f"{p}: {what} is larger than the limit of {max_bytes} bytes")
+    return data
+
+
+def read_text(path, max_bytes=MAX_INPUT_BYTES, what="file"):
+    """The UTF-8 text of a regular file (see :func:`read_bytes`); :class:`FileError` if not UTF-8."""
+    data = read_bytes(path, max_bytes, what)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FileError(f"{path}: {what} is not UTF-8 text (byte {exc.start})") from None
+
+
+@contextlib.contextmanager
+def atomic_path(path, suffix=None):
+    """Context giving a temporary path beside ``path``; on success it is fsynced and renamed to
+    ``path``, on any error it is removed and :class:`FileError` names ``path`` (OSError only)."""
+    path = pathlib.Path(path)
+    if path.exists() and not path.is_file():          # never rename over a folder or a device
+        raise FileError(f"{path}: cannot write (exists and is not a regular file)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or (path.suffix + ".tmp"),
+                                   dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise FileError(f"{path}: cannot write ({exc.strerror})") from None
+    tmp = pathlib.Path(tmp)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise FileError(f"{path}: cannot write ({exc.strerror})") from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_atomic(path, data):
+    """Write ``data`` (str as UTF-8, or bytes) to ``path`` atomically."""
+    if isinstance(data, str):
+        data = data.encode("utf-8")
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+
+
+def savefig_atomic(fig, path, **kw):
+    """``fig.savefig(path)`` atomically (the format is taken from ``path``'s suffix)."""
+    path = pathlib.Path(path)
+    fmt = kw.pop("format", path.suffix.lstrip(".") or "png")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format=fmt, **kw)
