@@ -63,3 +63,13 @@ def test_write_atomic_names_the_file_when_it_cannot_write(tmp_path):
             write_atomic(target, "data")
     finally:
         ro.chmod(0o700)
+
+
+def test_json_safe_gives_valid_json():
+    import json
+    import numpy as np
+    from spherevs.fileio import json_safe
+    x = {"a": float("nan"), "b": [1.0, float("inf"), np.float64(-np.inf)], "c": np.array([1.5, np.nan]),
+         "d": (np.int64(3), "s", None)}
+    assert json.loads(json.dumps(json_safe(x), allow_nan=False)) == {
+        "a": None, "b": [1.0, None, None], "c": [1.5, None], "d": [3, "s", None]}

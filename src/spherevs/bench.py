@@ -99,20 +99,62 @@ def numpy_baseline_step_6dof(mp, marks_px, cam_hat, cdRo, R_hat, gain):
 
 def visp_baseline(build_dir=None):
     """Times (us) of ViSP's step for 3 and 6 DOF from ``bench/visp_step.cpp``, or None where
-    libvisp-dev (pkg-config ``visp``) or a C++ compiler is missing."""
+    libvisp-dev (pkg-config ``visp``) or a C++ compiler is missing (see :func:`visp_status`)."""
+    res, _ = _visp(build_dir)
+    return res
+
+
+def visp_status(build_dir=None):
+    """``(times, why)``: ViSP's step times (or None) and, when None, why it was skipped and how to
+    enable it."""
+    return _visp(build_dir)
+
+
+def _visp(build_dir=None):
+    hint = "install Debian's libvisp-dev (apt-get install libvisp-dev) and a C++ compiler"
     src = pathlib.Path(__file__).resolve().parents[2] / "bench" / "visp_step.cpp"
-    if not src.exists() or shutil.which("pkg-config") is None or shutil.which("g++") is None:
-        return None
+    if not src.exists():
+        return None, f"bench/visp_step.cpp is not in this installation (run from a source checkout)"
+    if shutil.which("g++") is None:
+        return None, f"no g++ on PATH; {hint}"
+    if shutil.which("pkg-config") is None:
+        return None, f"no pkg-config on PATH; {hint}"
     if subprocess.run(["pkg-config", "--exists", "visp"]).returncode != 0:
-        return None
+        return None, f"pkg-config finds no 'visp'; {hint}"
     build = pathlib.Path(build_dir or tempfile.mkdtemp(prefix="spherevs-visp-"))
     exe = build / "visp_step"
     flags = subprocess.run(["pkg-config", "--cflags", "--libs", "visp"], capture_output=True, text=True).stdout.split()
     r = subprocess.run(["g++", "-O2", "-std=c++17", "-o", str(exe), str(src)] + flags, capture_output=True, text=True)
     if r.returncode != 0:
-        return None
+        return None, "bench/visp_step.cpp did not compile against this ViSP: " + (r.stderr.strip().splitlines() or [""])[-1]
     out = subprocess.run([str(exe)], capture_output=True, text=True, timeout=300)
-    return json.loads(out.stdout.strip().splitlines()[-1]) if out.returncode == 0 else None
+    if out.returncode != 0:
+        return None, f"the ViSP baseline exited with {out.returncode}"
+    return json.loads(out.stdout.strip().splitlines()[-1]), None
+
+
+def machine():
+    """The machine the figures were measured on: cores, load averages, Python, numpy, numba."""
+    import os
+    import platform
+    try:
+        load = list(os.getloadavg())
+    except OSError:
+        load = None
+    try:
+        import numba
+        nb = numba.__version__
+    except ImportError:
+        nb = None
+    return {"cores": os.cpu_count(), "load_average_1_5_15": load, "platform": platform.platform(),
+            "python": platform.python_version(), "numpy": np.__version__, "numba": nb,
+            "date": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+
+
+def ratio_text(ours, theirs, name):
+    """``"0.59x ViSP (faster)"``: our time over the baseline's, and which is faster."""
+    r = ours / theirs
+    return f"{r:.2f}x {name} ({'faster' if r < 1 else 'slower' if r > 1 else 'same'})"
 
 
 def _best_us(fn, repeat=7, number=2000):
@@ -268,12 +310,15 @@ def bench(quick=False, out_dir=None):
             "compiled and NumPy 6-DOF steps disagree"
         compiled_6dof = _best_us(lambda: fast6.step_6dof(mp6, px6, cam, fs6, ref, f_star, R, 0.5),
                                  number=10 * number)
-    res = {"step_us": {"3dof": compiled_3dof if compiled_3dof is not None else numpy_3dof,
+    visp, visp_why = (None, "skipped with --quick") if quick else visp_status()
+    res = {"machine": machine(),
+           "step_us": {"3dof": compiled_3dof if compiled_3dof is not None else numpy_3dof,
                        "6dof": compiled_6dof if compiled_6dof is not None else numpy_6dof},
            "baseline_us": {"numpy": {
                "3dof": _best_us(lambda: numpy_baseline_step_3dof(mp, cam, s_star, R, 0.5), number=number),
                "6dof": _best_us(lambda: numpy_baseline_step_6dof(mp6, px6, cam, ref, R, 0.5), number=number)},
-               "visp": None if quick else visp_baseline()},
+               "visp": visp},
+           "visp_skipped_because": visp_why,
            "qp_step_us": qp_step_us(50 if quick else 300),
            "step_us_by_path": {"3dof": {"numpy": numpy_3dof, "compiled": compiled_3dof},
                                "6dof": {"numpy": numpy_6dof, "compiled": compiled_6dof}}}

@@ -189,37 +189,56 @@ def stability(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML f
 def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
           quick: bool = typer.Option(False, "--quick", help="Step times only, fewer repetitions."),
           out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
-                                           help="Folder for bench.json and bench_scaling.png.")):
+                                           help="Folder for bench.json (and bench_scaling.png).")):
     """Time the control step against plain numpy (and ViSP where installed), the batched throughput,
     a 1e5-run campaign and Table I, in one invocation."""
-    from .bench import bench as run
+    from .bench import bench as run, ratio_text
+    from .fileio import FileError, json_safe, write_atomic
     res = run(quick=quick, out_dir=None if quick else out)
-    if not quick:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "bench.json").write_text(json.dumps(res, indent=2) + "\n")
+    try:
+        write_atomic(out / "bench.json", json.dumps(json_safe(res), indent=2) + "\n")
+    except FileError as exc:
+        _fail(f"--out: {exc}")
     if as_json:
-        typer.echo(json.dumps(res))
+        typer.echo(json.dumps(json_safe(res)))
         return
+    m = res["machine"]
+    typer.echo(f"machine: {m['cores']} cores, load {m['load_average_1_5_15']}, {m['platform']}, "
+               f"numpy {m['numpy']}, numba {m['numba']}, {m['date']}")
     st, nb, vi = res["step_us"], res["baseline_us"]["numpy"], res["baseline_us"]["visp"]
-    bp = res["step_us_by_path"]["3dof"]
-    if bp["compiled"] is not None:
-        typer.echo(f"3dof step: compiled (spherevs.fast) {bp['compiled']:.2f} us, NumPy path {bp['numpy']:.2f} us")
+    bp = res["step_us_by_path"]
     for k in ("3dof", "6dof"):
-        line = f"{k} step (moments -> v): {st[k]:.2f} us; numpy baseline {nb[k]:.2f} us (x{st[k] / nb[k]:.2f})"
+        path = "compiled" if bp[k]["compiled"] is not None else "NumPy"
+        line = (f"{k} step (moments -> v): {st[k]:.2f} us ({path}; NumPy path {bp[k]['numpy']:.2f} us); "
+                f"{ratio_text(st[k], nb[k], 'plain numpy')}")
         if vi:
-            line += f"; ViSP {vi[k]:.2f} us (x{st[k] / vi[k]:.2f})"
+            line += f"; {ratio_text(st[k], vi[k], 'ViSP')} (ViSP vpServo {vi[k]:.2f} us)"
         typer.echo(line)
+    if not vi:
+        typer.echo(f"ViSP baseline skipped: {res['visp_skipped_because']}")
+    else:
+        typer.echo("ViSP baseline: the generic vpServo API (an SVD pseudo-inverse per step), "
+                   "bench/visp_step.cpp")
     if res.get("qp_step_us"):
         q = res["qp_step_us"]
         typer.echo(f"6dof QP law step: {q['qp_unconstrained']:.1f} us (no constraint active), "
                    f"{q['qp_constrained']:.1f} us (QP solved); classical law step {q['classical']:.1f} us")
-    if res.get("imaging"):
-        typer.echo(f"imaging (640x480): {json.dumps(res['imaging'])}")
+    im = res.get("imaging")
+    if im:
+        typer.echo("imaging, 640x480 frame, ms (a full-frame cv2.moments on the same images: "
+                   f"{im['baseline_ms']['cv2_moments_full']:.3f} ms):")
+        typer.echo(f"  {'camera':<18}{'render ball':>12}{'render CC+noise':>16}{'measure ball':>14}"
+                   f"{'measure marks':>15}")
+        for name, r in im["render_ms"].items():
+            ms = im["measure_ms"][name]
+            typer.echo(f"  {name:<18}{r['ball']:>12.3f}{r['cc_noise']:>16.3f}"
+                       f"{ms['ball']:>14.3f}{ms['marks']:>15.3f}")
     if res["throughput_steps_per_s"]["1"] is not None:
         for n, v in res["throughput_steps_per_s"].items():
             typer.echo(f"batched N = {n}: {v:.3g} run-steps/s, peak {res['peak_memory_mb'][n]:.1f} MB")
         typer.echo(f"1e5-run campaign: {res['campaign_1e5_s']:.1f} s; Table I (100 runs x 2 sets): "
                    f"{res['table1_s']:.2f} s")
+    typer.echo(f"wrote {out}/bench.json")
 
 
 def main():

@@ -14,7 +14,7 @@ import stat
 import tempfile
 
 __all__ = ["FileError", "MAX_INPUT_BYTES", "read_bytes", "read_text", "write_atomic", "atomic_path",
-           "savefig_atomic"]
+           "savefig_atomic", "json_safe"]
 
 #: Largest text input (scenario, campaign, goal, calibration, URDF file) read, bytes.
 MAX_INPUT_BYTES = 8 * 1024 * 1024
@@ -98,3 +98,19 @@ def savefig_atomic(fig, path, **kw):
     fmt = kw.pop("format", path.suffix.lstrip(".") or "png")
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=fmt, **kw)
+
+
+def json_safe(x):
+    """``x`` (dicts, lists, tuples, numbers) with every non-finite float replaced by None, numpy
+    scalars and arrays made plain, so that ``json.dumps(..., allow_nan=False)`` accepts it (JSON has
+    no NaN or Infinity)."""
+    import math
+    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):      # numpy scalar or array
+        x = x.tolist()
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x
