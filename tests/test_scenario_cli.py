@@ -119,7 +119,8 @@ def test_stability_command(tmp_path):
     r = runner.invoke(app, ["stability", str(p), "--json"])
     assert r.exit_code == 0, r.output
     rep = json.loads(r.stdout)
-    np.testing.assert_allclose(rep["E_star_eigenvalues"], [0.8949, 1.0024, 1.0531], atol=1e-4)
+    np.testing.assert_allclose([z["re"] for z in rep["E_star_model"]["eigenvalues"]], [0.8949, 1.0024, 1.0531],
+                               atol=1e-4)
     assert rep["locally_stable"] is True
 
 

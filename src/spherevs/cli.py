@@ -170,19 +170,17 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
 
 @app.command()
 def stability(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML file."),
-              as_json: bool = typer.Option(False, "--json", help="Print JSON.")):
-    """Section IV at the scenario's goal: eigenvalues under modelling and calibration errors."""
+              as_json: bool = typer.Option(False, "--json", help="Print JSON (complex values as {re, im}).")):
+    """The closed loop linearised at the scenario's goal, for every feature set and camera model:
+    eigenvalues with the calibration errors (exact, by finite differences through the pipeline), with
+    modelling error only (closed form), and the paper's E* model where it applies."""
     from .analysis import stability_report
     from .scenario import ScenarioError
     try:
-        rep = stability_report(_load(scenario)).as_dict()
+        rep = stability_report(_load(scenario))
     except ScenarioError as exc:
         _fail(str(exc))
-    if as_json:
-        typer.echo(json.dumps(rep, indent=2))
-        return
-    for k, v in rep.items():
-        typer.echo(f"{k}: {v}")
+    typer.echo(rep.json() if as_json else rep.text())
 
 
 @app.command()
