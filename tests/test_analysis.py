@@ -18,7 +18,7 @@ CAM = PerspectiveCamera(800.0, 800.0, 320.0, 240.0)
 def test_modeling_eigenvalues_spec_example():
     s = np.array([0, 0, 0.4 / R])
     np.testing.assert_allclose(analysis.modeling_eigenvalues(s, R, 10 * R), [1.5294117647, 1.5294117647, 10], rtol=1e-9)
-    np.testing.assert_allclose(analysis.modeling_eigenvalues(s, R, 0.1 * R), [0.1, 0.1014377, 0.1014377], rtol=1e-6)   # SPEC 7.2: {0.1, 0.1014 (x2)}
+    np.testing.assert_allclose(analysis.modeling_eigenvalues(s, R, 0.1 * R), [0.1, 0.1014377, 0.1014377], rtol=1e-6)   # derivations §7.2: {0.1, 0.1014 (x2)}
 
 
 def test_e_star_paper_errors_match_spec():
@@ -36,7 +36,7 @@ def test_eq23_closed_form():
     rh2 = 1 / (Es @ Es)
     c = rh2 / (rh2 + R * R)
     M = c * (R * R * np.outer(Es, Es) + np.eye(3)) @ E \
-        - R * R * c * (np.outer(Es, s) - (s @ Es) * np.eye(3)) @ E          # eq (23), SPEC 11.1
+        - R * R * c * (np.outer(Es, s) - (s @ Es) * np.eye(3)) @ E          # eq (23), derivations §11.1
     ref = interaction_s(s, R) @ np.linalg.pinv(interaction_s(Es, R)) @ E
     np.testing.assert_allclose(M, ref, atol=1e-12)
 
@@ -58,7 +58,7 @@ def test_true_linearisation_detects_negative_focal():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         rep = analysis.stability_report(scenario_from_dict(d))
-    assert rep.e_star_eigenvalues.min() > 0        # E* cannot show it (SPEC 11.1)
+    assert rep.e_star_eigenvalues.min() > 0        # E* cannot show it (derivations §11.1)
     assert rep.true_eigenvalues.real.min() < -1.0
     assert not rep.locally_stable
 
@@ -141,7 +141,7 @@ def test_fisheye_cc_with_calibration_errors_is_not_the_error_free_spectrum():
 @pytest.mark.parametrize("h2, modes", [("paper", [0.807 - 0.309j, 0.807 + 0.309j, 2.894]),
                                        ("lambda_min", [0.917, 1.284, 2.471])])
 def test_fig10_errors_linearisation_depends_on_h2(h2, modes):
-    """SPEC 11.1: under the Fig 10 errors the two h2 forms give different closed loops."""
+    """derivations §11.1: under the Fig 10 errors the two h2 forms give different closed loops."""
     d = scenario_dict(start=(0.12, -0.08, 0.8), goal=(0, 0, 0.4), gain=5.0, iterations=6, h2=h2)
     d["calibration_error"] = {"px": 0.35, "py": -0.47, "u0": -0.25, "v0": 0.57}
     sc = scenario_from_dict(d)

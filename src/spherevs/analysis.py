@@ -1,11 +1,11 @@
 """Stability analysis of Section IV (3-DOF sets) and Section V-D (six-DOF sets) at a scenario's goal.
 
 * ``modeling_eigenvalues``: eigenvalues of ``Ls Ls^+`` (R^ != R), numerically and in closed form
-  (SPEC 7.2): ``R^/R`` once and ``R^ (r^2 + R R^) / (R (r^2 + R^^2))`` twice; for the six-DOF sets
-  ``R^/R`` (x3, translation) and 1 (x3, rotation) (eq 41, SPEC 8.4).
+  (derivations §7.2): ``R^/R`` once and ``R^ (r^2 + R R^) / (R (r^2 + R^^2))`` twice; for the six-DOF sets
+  ``R^/R`` (x3, translation) and 1 (x3, rotation) (eq 41, derivations §8.4).
 * ``e_star_perspective`` / ``e_star_paracatadioptric``: the paper's first-order models E* of the
-  calibration errors (SPEC 11.1, 11.2) and the eigenvalues of ``Ls* Ls^*^+ E*`` (eqs 23-24). They are
-  models, not the loop: E* omits the lateral ``p/p^`` scaling (SPEC 11.1).
+  calibration errors (derivations §11.1, 11.2) and the eigenvalues of ``Ls* Ls^*^+ E*`` (eqs 23-24). They are
+  models, not the loop: E* omits the lateral ``p/p^`` scaling (derivations §11.1).
 * ``closed_loop_jacobian`` / ``true_linearisation``: the exact linearisation of the closed loop at the
   goal for every feature set, camera model and calibration error. The camera pose is perturbed by
   small twists; the true camera images the target analytically, the controller converts that image
@@ -46,13 +46,13 @@ def modeling_eigenvalues(s, R, R_hat):
 
 
 def modeling_eigenvalues_closed_form(s, R, R_hat):
-    """``(R^/R, R^ (r^2 + R R^) / (R (r^2 + R^^2)))`` with ``r = 1/|s|`` (SPEC 7.2, T8)."""
+    """``(R^/R, R^ (r^2 + R R^) / (R (r^2 + R^^2)))`` with ``r = 1/|s|`` (derivations §7.2, T8)."""
     r2 = 1.0 / np.einsum("...i,...i->...", np.asarray(s, float), np.asarray(s, float))
     return R_hat / R, R_hat * (r2 + R * R_hat) / (R * (r2 + R_hat * R_hat))
 
 
 def e_star_perspective(camera, camera_hat, R, O_star, R_hat=None, full=False):
-    """E* of Section IV-B1 (SPEC 11.1) at the desired sphere centre ``O_star`` (the paper's is centred).
+    """E* of Section IV-B1 (derivations §11.1) at the desired sphere centre ``O_star`` (the paper's is centred).
 
     Returns
     -------
@@ -76,7 +76,7 @@ def e_star_perspective(camera, camera_hat, R, O_star, R_hat=None, full=False):
 
 
 def e_star_paracatadioptric(camera, camera_hat, R, sz_star, R_hat=None, full=False):
-    """E* of Section IV-B2 for sp at ``sp* = (1, 0, sz*)``, with ``f = px (phi - xi) / 2`` (SPEC 11.2, T16).
+    """E* of Section IV-B2 for sp at ``sp* = (1, 0, sz*)``, with ``f = px (phi - xi) / 2`` (derivations §11.2, T16).
 
     Returns ``(E, eig)``, eig the eigenvalues of ``Lsp* Lsp(E* sp*, R^)^+ E*`` (eq 24; the paper has
     R^ = R, the default): sorted real parts, or with ``full`` the complex values sorted by real part.
@@ -95,7 +95,7 @@ def e_star_paracatadioptric(camera, camera_hat, R, sz_star, R_hat=None, full=Fal
 
 def para_focal_eigenvalues_closed_form(R, sz_star, a_f):
     """Paracatadioptric, focal error only, R^ = R: ``1 + a_f`` once and
-    ``(R^2 sz^2 (1 + a_f) + R^2 + 1) / (R^2 sz^2 (1 + a_f)^2 + R^2 + 1)`` twice (SPEC 11.2, T17)."""
+    ``(R^2 sz^2 (1 + a_f) + R^2 + 1) / (R^2 sz^2 (1 + a_f)^2 + R^2 + 1)`` twice (derivations §11.2, T17)."""
     R2, z2 = R * R, sz_star * sz_star
     return 1 + a_f, (R2 * z2 * (1 + a_f) + R2 + 1) / (R2 * z2 * (1 + a_f) ** 2 + R2 + 1)
 
@@ -122,7 +122,7 @@ def _check_views(img, view, fs, what):
 
 
 def closed_loop_jacobian(scenario, step=1e-6):
-    """The two factors of the linearised closed loop at the goal, ``A = J B``.
+    """The two factors of the linearised closed loop at the goal, ``A = J B`` (derivations §18).
 
     The camera pose is moved from the goal by the body twists ``+-h e_i`` (``i = 1..6``, ``h = step``
     m or rad); the true camera images the target analytically and the controller computes its
@@ -201,7 +201,7 @@ class StabilityReport:
     modeling_numeric : ndarray (n,) complex
         Eigenvalues of ``L(f*, R) L(f*, R^)^+`` with exact intrinsics (modelling error only).
     modeling_closed_form : tuple (2,)
-        3-DOF sets: ``R^/R`` (along s) and the double eigenvalue orthogonal to s (SPEC 7.2); six-DOF
+        3-DOF sets: ``R^/R`` (along s) and the double eigenvalue orthogonal to s (derivations §7.2); six-DOF
         sets: ``R^/R`` (x3, translation) and 1 (x3, rotation) (eq 41).
     e_star, e_star_model_eigenvalues : ndarray or None
         The paper's first-order calibration model E* and the eigenvalues of eq (23) (perspective, s)
