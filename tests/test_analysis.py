@@ -229,3 +229,29 @@ def test_stability_command_text_and_json(tmp_path):
     d = _strict_json(r.stdout)
     ev = np.array([complex(z["re"], z["im"]) for z in d["true_linearisation"]["eigenvalues"]])
     assert np.max(np.abs(ev - np.array([1, 1, 1, 2, 2, 2]))) > 0.3 and np.abs(ev.imag).max() > 0.1
+
+
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from spherevs.scenario import ScenarioError
+
+_err = st.floats(-0.95, 1.5, allow_nan=False)
+
+
+@settings(max_examples=25, deadline=None)
+@given(px=_err, py=_err, u0=st.floats(-0.6, 0.6), v0=st.floats(-0.6, 0.6), ratio=st.floats(0.05, 20.0),
+       features=st.sampled_from(["s", "sp", "ellipse", "sr"]))
+def test_report_is_strict_json_or_a_named_error(px, py, u0, v0, ratio, features):
+    d = scenario_dict(goal=(0.03, -0.02, 0.4), start=(0.05, -0.03, 0.45), features=features,
+                      radius_estimate=ratio * R)
+    d["calibration_error"] = {"px": px, "py": py, "u0": u0, "v0": v0}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            rep = analysis.stability_report(scenario_from_dict(d))
+        except ScenarioError as exc:
+            assert str(exc).split(":")[0] in ("goal.cMo", "start.cMo")
+            return
+    d = _strict_json(rep.json())
+    assert isinstance(d["locally_stable"], bool) and len(d["true_linearisation"]["eigenvalues"]) == 3
