@@ -255,3 +255,16 @@ def test_report_is_strict_json_or_a_named_error(px, py, u0, v0, ratio, features)
             return
     d = _strict_json(rep.json())
     assert isinstance(d["locally_stable"], bool) and len(d["true_linearisation"]["eigenvalues"]) == 3
+
+
+@pytest.mark.parametrize("h2, slopes", [("lambda_min", (19.95, 0.0)), ("paper", (9.975, 9.975))])
+def test_e_star_33_is_the_isotropic_model_at_a_centred_goal(h2, slopes):
+    """derivations §11.1: with a px error alone at g = 0, s^z has one-sided slopes 19.95 and 0 with
+    lambda_min; the paper form (isotropic limit at g = 0) has 9.975 on both sides, which is E*33."""
+    O = np.array([0, 0, 0.4])
+    img = image_sphere(CAM, O, R)
+    got = [(controller_measurement(img, CAM.with_errors(px=e), "moments", h2)[0][2] - O[2] / R) / e
+           for e in (1e-6, -1e-6)]
+    np.testing.assert_allclose(got, slopes, atol=1e-4)
+    E, _ = analysis.e_star_perspective(CAM, CAM.with_errors(px=1e-6), R, O)
+    assert (E[2, 2] - 1) / 1e-6 * O[2] / R == pytest.approx(9.975, abs=1e-5)
