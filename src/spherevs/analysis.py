@@ -229,6 +229,7 @@ class StabilityReport:
     radius_ratio: float = 1.0
     e_star_equation: str | None = None
     goal_features: np.ndarray | None = None
+    e_star_note: str | None = None
 
     @property
     def e_star_eigenvalues(self):
@@ -287,7 +288,7 @@ class StabilityReport:
             "E_star_model": None if self.e_star is None else {
                 "what": f"the paper's first-order calibration model, eigenvalues of eq ({self.e_star_equation})",
                 "equation": self.e_star_equation, "E_star": (np.asarray(self.e_star) + 0.0).tolist(),
-                "eigenvalues": _cplx(self.e_star_model_eigenvalues)},
+                "eigenvalues": _cplx(self.e_star_model_eigenvalues), "note": self.e_star_note},
             "locally_stable": self.locally_stable})
 
     def text(self):
@@ -317,6 +318,8 @@ class StabilityReport:
             lines += [f"paper's first-order calibration model E* (eq {self.e_star_equation}, a model, not the loop):",
                       "  E* = " + str((np.round(np.asarray(self.e_star), 6) + 0.0).tolist()),
                       "  eigenvalues: " + _cplx_text(self.e_star_model_eigenvalues)]
+            if self.e_star_note:
+                lines.append("  note: " + self.e_star_note)
         return "\n".join(lines)
 
     def json(self):
@@ -395,14 +398,20 @@ def stability_report(scenario, step=1e-6):
     s_star = O / R
     r = _rank(fs)
     closed = (Rh / R, 1.0) if r == 6 else modeling_eigenvalues_closed_form(s_star, R, Rh)
-    E = Ee = eq = None
+    E = Ee = eq = note = None
     model = getattr(cam, "model", "")
     if model == "perspective" and fs.name == "s":
         E, Ee = e_star_perspective(cam, hat, R, O, Rh, full=True)
         eq = "23"
+        if np.hypot(s_star[0], s_star[1]) > 1e-9 * np.linalg.norm(s_star):
+            note = "the paper derives E* at a centred goal s* = (0, 0, sz*); this goal is off-centre"
     elif model == "unified" and cam.xi == 1.0 and fs.name == "sp":
-        E, Ee = e_star_paracatadioptric(cam, hat, R, sp_from_s(s_star)[2], Rh, full=True)
+        sp_star = sp_from_s(s_star)
+        E, Ee = e_star_paracatadioptric(cam, hat, R, sp_star[2], Rh, full=True)
         eq = "24, at sp* = (1, 0, sz*)"
+        if abs(sp_star[0] - 1) > 1e-9 or abs(sp_star[1]) > 1e-9:
+            note = (f"the paper's model holds at rho* = 1, theta* = 0 only; this goal has rho* = "
+                    f"{sp_star[0]:.6g}, theta* = {sp_star[1]:.6g} (the exact linearisation above applies)")
     J, B, f_star = closed_loop_jacobian(scenario, step)
     g = scenario.control.gain_law
     gain = float(g(0.0)) if isinstance(g, AdaptiveGain) else float(g)
@@ -410,4 +419,4 @@ def stability_report(scenario, step=1e-6):
                            _by_real(np.linalg.eigvals(J @ B)), features=fs.name, labels=tuple(fs.labels),
                            target=scenario.target.kind, camera=_camera_name(cam), rank=r, gain=gain,
                            period=float(scenario.control.period), radius_ratio=Rh / R, e_star_equation=eq,
-                           goal_features=f_star)
+                           goal_features=f_star, e_star_note=note)
