@@ -144,7 +144,7 @@ def closed_loop_jacobian(scenario, step=1e-6):
     hat = scenario.camera_hat
     n = fs.size
     ref, star = goal_view(scenario, hat, 12)
-    _check_views(observe(scenario, np.broadcast_to(scenario.goal_cMo, (1, 4, 4)).copy()), star, fs, "at the goal")
+    _check_views(observe(scenario, np.broadcast_to(scenario.goal_cMo, (12, 4, 4)).copy()), star, fs, "at the goal")
     d = np.concatenate([np.eye(6), -np.eye(6)]) * step
     cMo = move_camera(np.broadcast_to(scenario.goal_cMo, (12, 4, 4)), d, 1.0)
     with np.errstate(all="ignore"):
