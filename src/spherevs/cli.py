@@ -111,6 +111,86 @@ def track(video: pathlib.Path = typer.Argument(..., help="Video file or folder o
 
 
 @app.command()
+def servo(source: str = typer.Argument(..., help="Camera device index, video, folder of images, or ROS 2 bag "
+                                       "(.mcap / .db3 file or rosbag2 folder)."),
+          camera: pathlib.Path = typer.Option(None, "--camera", help="Camera file (as for measure); optional "
+                                              "for a bag with camera_info."),
+          radius: float = typer.Option(..., "--radius", help="Ball radius, m."),
+          goal: pathlib.Path = typer.Option(..., "--goal", help="Goal TOML: s = [...], image = ..., or cMo."),
+          out: pathlib.Path = typer.Option(None, "--out", help="FILE.csv, FILE.jsonl, FILE.mcap or a rosbag2 "
+                                           "folder (default: CSV on stdout)."),
+          fmt: str = typer.Option(None, "--format", help="csv | jsonl on stdout (default csv)."),
+          image_topic: str = typer.Option(None, "--image-topic", help="Bag: the sensor_msgs/msg/Image topic."),
+          camera_info_topic: str = typer.Option(None, "--camera-info-topic",
+                                                help="Bag: the sensor_msgs/msg/CameraInfo topic."),
+          marks: int = typer.Option(0, "--marks", min=0, help="Number of marks to expect (0, or 2: sn)."),
+          polarity: str = typer.Option("bright", "--polarity", help="bright | dark ball."),
+          smoothing: float = typer.Option(0.0, "--smoothing", help="Start smoothing mu, 1/s (0: none)."),
+          period: float = typer.Option(0.04, "--period", help="Frame period of sources without stamps, and "
+                                       "of the first frame, s."),
+          max_frames: int = typer.Option(None, "--max-frames", min=1, help="Stop after N frames.")):
+    """One velocity command per frame (s, e, twist, latency) from a camera, video, images or ROS 2 bag."""
+    import math
+    import numpy as np
+    from .fileio import FileError
+    from .imaging import commands as cmds
+    from .imaging.calibration_io import CalibrationError, load_camera
+    from .servo import CommandWriter, Goal, Servo, ServoError, open_source
+    from .targets import CCTarget, SpecialSphere, default_marks
+    user_errors = (ServoError, FileError, CalibrationError, getattr(cmds, "_Fail", ServoError))
+    try:
+        from .rosbag_io import BagError
+        user_errors += (BagError,)
+    except ImportError:                      # without the extra 'ros': bags are refused by open_source
+        pass
+    writer = src = None
+    n = lost = 0
+    try:
+        if not (math.isfinite(radius) and radius > 0):
+            raise ServoError(f"--radius must be a number > 0 (m), got {radius!r}")
+        if polarity not in ("bright", "dark"):
+            raise ServoError(f"--polarity must be 'bright' or 'dark', got {polarity!r}")
+        if marks not in (0, 2):
+            raise ServoError(f"--marks: expected 0 (features s) or 2 (features sn), got {marks}")
+        cam = None
+        if camera is not None:
+            try:
+                cam = load_camera(camera)
+            except CalibrationError as exc:
+                raise ServoError(f"bad calibration: {exc}") from None
+        src = open_source(source, period=period if math.isfinite(period) and period > 0 else 0.04,
+                          image_topic=image_topic, camera_info_topic=camera_info_topic, max_frames=max_frames)
+        cam = cam or src.camera
+        if cam is None:
+            raise ServoError(f"--camera: needed ({source} has no camera_info)")
+        g = cmds.load_goal(str(goal), cam, radius, marks, polarity)
+        target = radius
+        if marks:
+            target = (CCTarget if g["kind"] == "cc" else SpecialSphere)(
+                radius, marks=np.array(default_marks(g["kind"], radius)))
+        from .imaging.measure import MeasureOptions
+        sv = Servo(cam, target, Goal.precomputed(g["f_star"], g["ref"]), features=g["feature_set"].name,
+                   gain=g["gain"], radius_estimate=g["radius_estimate"], smoothing=smoothing, period=period,
+                   options=MeasureOptions(polarity=polarity)).warm_up()
+        writer = CommandWriter(sv, None if out is None else str(out), fmt)
+        try:
+            for frame in src:
+                cmd = sv.step(frame.image, frame.stamp)
+                writer.write(frame, cmd)
+        except KeyboardInterrupt:            # a live camera: Ctrl-C ends the stream, the output is kept
+            pass
+        writer.close()
+        n, lost = writer.n, writer.lost
+    except user_errors as exc:
+        if writer is not None:
+            writer.abort()
+        if src is not None and hasattr(src, "close"):
+            src.close()
+        _fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+    typer.echo(f"wrote {n} commands to {out if out is not None else 'stdout'} ({lost} lost)", err=True)
+
+
+@app.command()
 def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'table1' (the paper's Table I)."),
              out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out", help="Output folder."),
              resume: bool = typer.Option(False, "--resume", help="Keep the chunks already written in --out."),
