@@ -59,8 +59,9 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def _types():
-    return typestore().types
+def _types(types=None):
+    """Message classes by type name: ``types`` (e.g. rclpy's, see :mod:`spherevs.ros2`) or rosbags'."""
+    return types if types is not None else typestore().types
 
 
 def stamp_to_ns(stamp):
@@ -68,14 +69,14 @@ def stamp_to_ns(stamp):
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def ns_to_stamp(ns):
+def ns_to_stamp(ns, types=None):
     """Integer nanoseconds -> ``builtin_interfaces/msg/Time``."""
     ns = int(ns)
-    return _types()["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return _types(types)["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _header(ns, frame_id):
-    return _types()["std_msgs/msg/Header"](stamp=ns_to_stamp(ns), frame_id=str(frame_id))
+def _header(ns, frame_id, types=None):
+    return _types(types)["std_msgs/msg/Header"](stamp=ns_to_stamp(ns, types), frame_id=str(frame_id))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -99,7 +100,13 @@ def image_from_msg(msg, what="image"):
         raise BagError(f"{what}: bad image size {W}x{H}")
     if step < W * ch * bpc:
         raise BagError(f"{what}: step {step} is smaller than width x pixel size = {W * ch * bpc}")
-    data = np.asarray(msg.data, np.uint8).ravel()
+    d = msg.data
+    if isinstance(d, np.ndarray):
+        data = d.ravel().view(np.uint8) if d.dtype.itemsize == 1 else d.astype(np.uint8).ravel()
+    elif isinstance(d, (bytes, bytearray, memoryview)) or hasattr(d, "typecode"):   # rclpy: array.array('B')
+        data = np.frombuffer(d, np.uint8)
+    else:
+        data = np.asarray(d, np.uint8).ravel()
     if data.size < step * (H - 1) + W * ch * bpc:
         raise BagError(f"{what}: {data.size} bytes of data for a {W}x{H} {enc} image of step {step}")
     rows = np.lib.stride_tricks.as_strided(data, (H, W * ch * bpc), (step, 1))
@@ -208,15 +215,17 @@ def camera_info_to_msg(camera, stamp_ns=0, frame_id="camera"):
                                r=np.eye(3).ravel(), p=P, binning_x=0, binning_y=0, roi=roi)
 
 
-def twist_to_msg(twist, stamp_ns, frame_id="camera"):
-    """Camera twist ``(v, w)`` ``(6,)`` (m/s, rad/s) -> ``geometry_msgs/msg/TwistStamped``."""
-    T = _types()
+def twist_to_msg(twist, stamp_ns, frame_id="camera", types=None):
+    """Camera twist ``(v, w)`` ``(6,)`` (m/s, rad/s) -> ``geometry_msgs/msg/TwistStamped``.
+
+    ``types``: the message classes by name (default: rosbags'; the node passes rclpy's)."""
+    T = _types(types)
     v = [float(x) for x in np.asarray(twist, float).ravel()]
     if len(v) != 6:
         raise BagError(f"twist_to_msg: expected 6 numbers, got {len(v)}")
     V3 = T["geometry_msgs/msg/Vector3"]
     tw = T["geometry_msgs/msg/Twist"](linear=V3(x=v[0], y=v[1], z=v[2]), angular=V3(x=v[3], y=v[4], z=v[5]))
-    return T[TWIST_TYPE](header=_header(stamp_ns, frame_id), twist=tw)
+    return T[TWIST_TYPE](header=_header(stamp_ns, frame_id, types), twist=tw)
 
 
 def twist_from_msg(msg):
@@ -225,9 +234,9 @@ def twist_from_msg(msg):
     return stamp_to_ns(msg.header.stamp), np.array([a.x, a.y, a.z, b.x, b.y, b.z], float)
 
 
-def status_to_msg(status):
+def status_to_msg(status, types=None):
     """A JSON-ready dict (status, reason, latency, ...) -> ``std_msgs/msg/String`` of its JSON."""
-    return _types()[STATUS_TYPE](data=json.dumps(status))
+    return _types(types)[STATUS_TYPE](data=json.dumps(status))
 
 
 # --------------------------------------------------------------------------------------------------

@@ -673,7 +673,7 @@ class CommandWriter:
         else:
             self._bag.write(getattr(frame, "stamp_ns", None) or int(round(cmd.stamp * 1e9)), cmd.twist,
                             {"status": cmd.status, "reason": cmd.reason, "latency": cmd.latency,
-                             "frame": frame.index})
+                             "frame": frame.index}, getattr(frame, "frame_id", None) or "camera")
         if self.out is None:
             self._fh.flush()
 
