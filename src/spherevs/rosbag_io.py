@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import json
 import pathlib
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from .cameras import CameraError, FisheyeCamera, PerspectiveCamera, UnifiedCamer
 
 __all__ = ["BagError", "typestore", "image_from_msg", "image_to_msg", "camera_from_info", "camera_info_to_msg",
            "twist_to_msg", "twist_from_msg", "status_to_msg", "stamp_to_ns", "ns_to_stamp", "BagSource",
-           "CommandBagWriter", "read_commands", "IMAGE_TYPE", "CAMERA_INFO_TYPE", "TWIST_TYPE", "STATUS_TYPE",
+           "CommandBagWriter", "read_commands", "BagFrame", "IMAGE_TYPE", "CAMERA_INFO_TYPE", "TWIST_TYPE", "STATUS_TYPE",
            "CMD_TOPIC", "STATUS_TOPIC", "IMAGE_ENCODINGS"]
 
 IMAGE_TYPE = "sensor_msgs/msg/Image"
@@ -262,8 +263,21 @@ def _pick(conns, msgtype, topic, option, path):
     return topics
 
 
+@dataclass
+class BagFrame:
+    """One image of a bag: index, name (the stamp in ns), stamp (s), image, stamp_ns, frame_id
+    (the fields of :class:`spherevs.servo.Frame`, and the exact stamp and the header's frame)."""
+
+    index: int
+    name: str
+    stamp: float
+    image: np.ndarray
+    stamp_ns: int
+    frame_id: str
+
+
 class BagSource:
-    """The images of a ROS 2 bag, in time order, as :class:`spherevs.servo.Frame` objects.
+    """The images of a ROS 2 bag, in time order, as :class:`BagFrame` objects.
 
     Parameters
     ----------
@@ -325,7 +339,6 @@ class BagSource:
             raise BagError(f"{self.path} {topic}: cannot decode a {msgtype} message: {exc}") from None
 
     def __iter__(self):
-        from .servo import Frame
         i = 0
         try:
             for _, t_ns, raw in self.reader.messages(connections=self._image_conns):
@@ -334,9 +347,7 @@ class BagSource:
                 msg = self._decode(raw, IMAGE_TYPE, self.image_topic)
                 ns = stamp_to_ns(msg.header.stamp) or int(t_ns)
                 img = image_from_msg(msg, f"{self.path} {self.image_topic} message {i}")
-                fr = Frame(i, str(ns), ns * 1e-9, img)
-                fr.stamp_ns, fr.frame_id = ns, str(msg.header.frame_id)
-                yield fr
+                yield BagFrame(i, str(ns), ns * 1e-9, img, ns, str(msg.header.frame_id))
                 i += 1
         finally:
             self.close()
