@@ -16,6 +16,7 @@ from spherevs.cli import app
 from spherevs.imaging import commands
 from spherevs.imaging.render import render
 from spherevs.scenario import scenario_from_dict
+import spherevs
 from spherevs.servo import Command, Goal, Servo, ServoError, servo_latency_us
 from spherevs.simulation import Simulation, move_camera
 from spherevs.targets import SpecialSphere, default_marks
@@ -269,6 +270,7 @@ def test_servo_command_jsonl_stdout_and_video(folder):
     ("missing_source", "no such"), ("no_camera", "--camera"), ("bad_radius", "--radius"),
     ("bad_out", "--out"), ("bad_goal", "exactly one"), ("wrong_size", "640x480"), ("topic_on_folder", "--image-topic"),
     ("bad_marks", "--marks"), ("bad_format", "--format"), ("device", "camera device"),
+    ("bad_period", "--period"), ("bad_smoothing", "--smoothing"),
 ])
 def test_servo_command_bad_input_exits_2_with_one_line(folder, case, match):
     t = folder
@@ -294,6 +296,10 @@ def test_servo_command_bad_input_exits_2_with_one_line(folder, case, match):
     elif case == "bad_format":
         del args["--out"]
         extra = ["--format", "xml"]
+    elif case == "bad_period":
+        extra = ["--period", "0"]
+    elif case == "bad_smoothing":
+        extra = ["--smoothing", "-2"]
     else:
         args["src"] = "97"                      # no such video device here
     cmd = ["servo", args.pop("src")] + [x for kv in args.items() for x in kv] + extra
@@ -302,3 +308,7 @@ def test_servo_command_bad_input_exits_2_with_one_line(folder, case, match):
     err = r.stderr.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and match in err[0], err
     assert not (t / "o.csv").exists() and not list(t.glob(".o.csv*"))     # nothing half-written
+
+
+def test_servo_is_spherevs_servo():
+    assert spherevs.Servo is Servo

@@ -152,14 +152,17 @@ def servo(source: str = typer.Argument(..., help="Camera device index, video, fo
             raise ServoError(f"--polarity must be 'bright' or 'dark', got {polarity!r}")
         if marks not in (0, 2):
             raise ServoError(f"--marks: expected 0 (features s) or 2 (features sn), got {marks}")
+        if not (math.isfinite(period) and period > 0):
+            raise ServoError(f"--period must be a number > 0 (s), got {period!r}")
+        if not (math.isfinite(smoothing) and smoothing >= 0):
+            raise ServoError(f"--smoothing must be a number >= 0 (1/s), got {smoothing!r}")
         cam = None
         if camera is not None:
             try:
                 cam = load_camera(camera)
             except CalibrationError as exc:
                 raise ServoError(f"bad calibration: {exc}") from None
-        src = open_source(source, period=period if math.isfinite(period) and period > 0 else 0.04,
-                          image_topic=image_topic, camera_info_topic=camera_info_topic, max_frames=max_frames)
+        src = open_source(source, period=period, image_topic=image_topic, camera_info_topic=camera_info_topic, max_frames=max_frames)
         cam = cam or src.camera
         if cam is None:
             raise ServoError(f"--camera: needed ({source} has no camera_info)")

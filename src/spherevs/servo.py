@@ -492,7 +492,6 @@ class _VideoSource(_Source):
 
     def __iter__(self):
         import cv2
-        from .imaging.commands import _to_rgb
         i, last, t0 = 0, None, time.monotonic()
         try:
             while self.max_frames is None or i < self.max_frames:
@@ -509,10 +508,7 @@ class _VideoSource(_Source):
                 if last is not None and not stamp > last:
                     stamp = last + self.period if not self.live else math.nextafter(last, math.inf)
                 last = stamp
-                try:
-                    img = _to_rgb(frame, self.label)
-                except Exception as exc:            # commands._Fail: a user error
-                    raise ServoError(str(exc)) from None
+                img = _bgr_to_rgb(frame, self.label)
                 yield Frame(i, str(i), stamp, img)
                 i += 1
         finally:
@@ -520,6 +516,17 @@ class _VideoSource(_Source):
 
     def close(self):
         self.cap.release()
+
+
+def _bgr_to_rgb(frame, label):
+    import cv2
+    if frame.ndim == 3 and frame.shape[2] == 3:
+        return cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+    if frame.ndim == 3 and frame.shape[2] == 4:
+        return cv2.cvtColor(frame, cv2.COLOR_BGRA2RGB)
+    if frame.ndim == 2 or (frame.ndim == 3 and frame.shape[2] == 1):
+        return frame.reshape(frame.shape[:2])
+    raise ServoError(f"{label}: unsupported frame shape {frame.shape}")
 
 
 def is_bag(path):
