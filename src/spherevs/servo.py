@@ -747,7 +747,8 @@ def servo_latency_us(number=200, repeat=5, marks=False):
     -------
     dict
         ``step_us`` (the whole step), ``measure_us`` (:func:`spherevs.imaging.measure` alone) and
-        ``control_us`` (their difference).
+        ``control_us`` (their difference), wall-clock; ``step_cpu_us`` and ``measure_cpu_us`` the same
+        in process CPU time (less sensitive to a loaded machine).
     """
     from .cameras import PerspectiveCamera
     from .imaging.bench import bench_pose
@@ -762,18 +763,22 @@ def servo_latency_us(number=200, repeat=5, marks=False):
     goal[:3, 3] *= 0.8
     sv = Servo(cam, target, goal)
     opt = sv.options
-    best_step = best_meas = math.inf
+    best = {"step": math.inf, "measure": math.inf, "step_cpu": math.inf, "measure_cpu": math.inf}
     t = 0.0
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            t += 0.04
-            sv.step(img, t)
-        best_step = min(best_step, (time.perf_counter() - t0) / number)
-        t0 = time.perf_counter()
-        for _ in range(number):
-            measure(img, cam, None, opt)
-        best_meas = min(best_meas, (time.perf_counter() - t0) / number)
-    return {"step_us": best_step * 1e6, "measure_us": best_meas * 1e6,
-            "control_us": max(0.0, best_step - best_meas) * 1e6}
+        for key in ("step", "measure"):
+            w0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(number):
+                if key == "step":
+                    t += 0.04
+                    sv.step(img, t)
+                else:
+                    measure(img, cam, None, opt)
+            w1, c1 = time.perf_counter(), time.process_time()
+            best[key] = min(best[key], (w1 - w0) / number)
+            best[key + "_cpu"] = min(best[key + "_cpu"], (c1 - c0) / number)
+    return {"step_us": best["step"] * 1e6, "measure_us": best["measure"] * 1e6,
+            "control_us": max(0.0, best["step"] - best["measure"]) * 1e6,
+            "step_cpu_us": best["step_cpu"] * 1e6, "measure_cpu_us": best["measure_cpu"] * 1e6}
+
 
