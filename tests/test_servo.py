@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from helpers import pose, scenario_dict
-from spherevs.cameras import FisheyeCamera, PerspectiveCamera
+from spherevs.cameras import PerspectiveCamera
 from spherevs.cli import app
 from spherevs.imaging import commands
 from spherevs.imaging.render import render

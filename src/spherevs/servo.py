@@ -38,7 +38,7 @@ import shutil
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -193,6 +193,8 @@ class Command:
         Time since the previous frame (the default period for the first), s.
     latency : float
         Wall time of the step (measure + control), s.
+    size : int
+        Number of features of the set (the empty cells of a lost frame's row).
     """
 
     twist: np.ndarray
@@ -204,6 +206,7 @@ class Command:
     stamp: float
     period: float
     latency: float
+    size: int = 3
 
     @property
     def ok(self):
@@ -212,7 +215,7 @@ class Command:
     def row(self, frame, name):
         """The row of ``spherevs track``'s CSV (see :meth:`Servo.columns`): features, errors as
         ``repr`` floats (empty when lost) and the twist."""
-        n = self._n
+        n = self.size
         out = [frame, name, self.status, self.reason or ""]
         if self.features is None:
             out += [""] * (2 * n) + [0.0] * 6
@@ -228,8 +231,6 @@ class Command:
         return {"status": self.status, "reason": self.reason, "stamp": self.stamp, "period": self.period,
                 "latency": self.latency, "s": lst(self.s), "features": lst(self.features),
                 "error": lst(self.error), "twist": lst(self.twist)}
-
-    _n: int = field(default=0, repr=False)
 
 
 class Servo:
