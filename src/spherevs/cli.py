@@ -178,7 +178,10 @@ def servo(source: str = typer.Argument(..., help="Camera device index, video, fo
         writer = CommandWriter(sv, None if out is None else str(out), fmt)
         try:
             for frame in src:
-                cmd = sv.step(frame.image, frame.stamp)
+                try:
+                    cmd = sv.step(frame.image, frame.stamp)
+                except ServoError as exc:
+                    raise ServoError(f"{source} frame {frame.name}: {exc}") from None
                 writer.write(frame, cmd)
         except KeyboardInterrupt:            # a live camera: Ctrl-C ends the stream, the output is kept
             pass

@@ -29,7 +29,6 @@ The output rows (:meth:`Servo.columns`, :meth:`Command.row`) are exactly those o
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 import os
@@ -640,13 +639,13 @@ class CommandWriter:
             if self.out is None:
                 self._fh = stream or sys.stdout
             else:
+                from .fileio import FileError, atomic_path
+                self._ctx = atomic_path(self.out)
                 try:
-                    self.out.parent.mkdir(parents=True, exist_ok=True)
-                    fd, tmp = tempfile.mkstemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=self.out.parent)
-                except OSError as exc:
-                    raise ServoError(f"--out: {self.out}: cannot write ({exc.strerror})") from None
-                self._tmp = pathlib.Path(tmp)
-                self._fh = io.open(fd, "w", newline="")
+                    self._tmp = self._ctx.__enter__()
+                    self._fh = open(self._tmp, "w", newline="")
+                except (FileError, OSError) as exc:
+                    raise ServoError(f"--out: {getattr(exc, 'strerror', None) or exc}") from None
             if self.format == "csv":
                 self._csv = csv.writer(self._fh)
                 self._csv.writerow(servo.columns() + ["stamp", "latency"])
@@ -691,14 +690,13 @@ class CommandWriter:
             if self._tmp is None:
                 self._fh.flush()
                 return
+            from .fileio import FileError
             try:
-                self._fh.flush()
-                os.fsync(self._fh.fileno())
                 self._fh.close()
-                os.replace(self._tmp, self.out)
-            except OSError as exc:
-                self.abort()
-                raise ServoError(f"--out: {self.out}: cannot write ({exc.strerror})") from None
+                self._ctx.__exit__(None, None, None)          # fsync and rename (spherevs.fileio)
+            except (FileError, OSError) as exc:
+                self._tmp.unlink(missing_ok=True)
+                raise ServoError(f"--out: {exc}") from None
             return
         try:
             self._bag.close()
@@ -724,7 +722,8 @@ class CommandWriter:
                     self._fh.close()
                 except OSError:
                     pass
-                self._tmp.unlink(missing_ok=True)
+                err = ServoError("aborted")
+                self._ctx.__exit__(ServoError, err, None)      # removes the temporary file
             return
         if self._bag is not None:
             self._bag.abort()
