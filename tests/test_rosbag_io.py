@@ -381,3 +381,14 @@ def test_node_core_on_messages_equals_servo(tmp_path):
     m = rb.twist_to_msg(np.arange(6.0), T0 + 7, "cam_optical", types)
     assert type(m).__name__ == "TwistStamped" and m.twist.angular.z == 5.0 and m.header.stamp.nanosec == T0 % 10**9 + 7
     assert json.loads(rb.status_to_msg({"status": "ok"}, types).data) == {"status": "ok"}
+
+
+def test_node_without_ros2_exits_2_with_one_line():
+    import importlib.util
+    if importlib.util.find_spec("rclpy") is not None:
+        pytest.skip("ROS 2 is installed here")
+    src = pathlib.Path(rb.__file__).parents[1]
+    r = subprocess.run([sys.executable, "-m", "spherevs.ros2"], capture_output=True, text=True, timeout=120,
+                       env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"})
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and err[0].startswith("error:") and "rclpy" in err[0], r.stderr

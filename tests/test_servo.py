@@ -313,3 +313,13 @@ def test_servo_command_bad_input_exits_2_with_one_line(folder, case, match):
 
 def test_servo_is_spherevs_servo():
     assert spherevs.Servo is Servo
+
+
+def test_failed_run_keeps_the_previous_output(folder):
+    t = folder
+    (t / "o.csv").write_text("previous\n")
+    cv2.imwrite(str(t / "frames" / "f003.png"), np.zeros((100, 120), np.uint8))      # fails at frame 3
+    r = runner.invoke(app, ["servo", str(t / "frames"), "--camera", str(t / "cam.toml"), "--radius", str(R),
+                            "--goal", str(t / "goal.toml"), "--out", str(t / "o.csv")])
+    assert r.exit_code == 2 and "f003.png" in r.stderr
+    assert (t / "o.csv").read_text() == "previous\n" and not list(t.glob(".o.csv*"))

@@ -13,6 +13,7 @@ no ROS 2 install.
 from __future__ import annotations
 
 import pathlib
+import sys
 
 import numpy as np
 
@@ -46,7 +47,7 @@ class ServoNodeCore:
     """
 
     def __init__(self, radius, goal, camera=None, marks=0, polarity="bright", smoothing=0.0):
-        if not (isinstance(radius, (int, float)) and radius > 0):
+        if isinstance(radius, bool) or not (isinstance(radius, (int, float)) and radius > 0):
             raise ServoError(f"radius: expected a ball radius > 0 (m), got {radius!r}")
         if marks not in (0, 2):
             raise ServoError(f"marks: expected 0 or 2, got {marks!r}")
@@ -113,11 +114,16 @@ def _rclpy_types():
 
 def main(argv=None):
     """Run the node: ``python -m spherevs.ros2 --ros-args -p radius:=0.02 -p goal:=goal.toml``."""
-    import rclpy                                          # the only import of rclpy in spherevs
-    from rclpy.node import Node
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import CameraInfo, Image
-    types = _rclpy_types()
+    try:
+        import rclpy                                      # the only import of rclpy in spherevs
+        from rclpy.node import Node
+        from rclpy.qos import qos_profile_sensor_data
+        from sensor_msgs.msg import CameraInfo, Image
+        types = _rclpy_types()
+    except ImportError as exc:
+        print(f"error: spherevs.ros2 needs ROS 2 (rclpy and the standard messages; source "
+              f"/opt/ros/<distro>/setup.bash): {exc}", file=sys.stderr)
+        return 2
 
     class SpherevsServo(Node):
         def __init__(self):
@@ -140,8 +146,10 @@ def main(argv=None):
                 self.get_logger().error(str(exc), throttle_duration_sec=5.0)
 
         def stop(self):
-            zero = rb.twist_to_msg(np.zeros(6), self.get_clock().now().nanoseconds, "", types)
-            self.cmd.publish(zero)                       # the robot stops with the node
+            try:                                         # the robot stops with the node
+                self.cmd.publish(rb.twist_to_msg(np.zeros(6), self.get_clock().now().nanoseconds, "", types))
+            except Exception:                            # the context may already be shut down (SIGINT)
+                pass
 
         def on_image(self, msg):
             try:
@@ -150,14 +158,20 @@ def main(argv=None):
                 self.get_logger().error(str(exc), throttle_duration_sec=5.0)
                 return
             if out is None:
-                self.get_logger().warn("no camera_info yet: image skipped", throttle_duration_sec=2.0)
+                self.get_logger().warning("no camera_info yet: image skipped", throttle_duration_sec=2.0)
                 return
             ns, twist, status, frame_id = out
             self.cmd.publish(rb.twist_to_msg(twist, ns, frame_id, types))
             self.status.publish(rb.status_to_msg(status, types))
 
+    from .imaging.calibration_io import CalibrationError
     rclpy.init(args=argv)
-    node = SpherevsServo()
+    try:
+        node = SpherevsServo()
+    except (ServoError, CalibrationError, ValueError) as exc:   # bad parameters: one line, no traceback
+        print(f"error: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     try:
         rclpy.spin(node)
     except KeyboardInterrupt:
@@ -166,7 +180,8 @@ def main(argv=None):
         node.stop()
         node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
