@@ -392,3 +392,33 @@ def test_node_without_ros2_exits_2_with_one_line():
                        env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"})
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and err[0].startswith("error:") and "rclpy" in err[0], r.stderr
+
+
+@pytest.mark.parametrize("fmt", ["png", "jpeg"])
+def test_compressed_image_bag(tmp_path, fmt):
+    frames = frames_along(3, lost_at=None)
+    w = Writer(tmp_path / "in", version=9, storage_plugin=StoragePlugin.MCAP)
+    w.open()
+    ci = w.add_connection("/cam/camera_info", "sensor_msgs/msg/CameraInfo", typestore=TS)
+    im = w.add_connection("/cam/image_raw/compressed", "sensor_msgs/msg/CompressedImage", typestore=TS)
+    for ns, img in frames:
+        ok, buf = cv2.imencode("." + ("jpg" if fmt == "jpeg" else fmt), img)
+        m = T["sensor_msgs/msg/CompressedImage"](header=header(ns), format=f"mono8; {fmt} compressed mono8",
+                                                 data=buf.ravel())
+        w.write(ci, ns, TS.serialize_cdr(info_msg(ns=ns), "sensor_msgs/msg/CameraInfo"))
+        w.write(im, ns, TS.serialize_cdr(m, "sensor_msgs/msg/CompressedImage"))
+    w.close()
+    goal = tmp_path / "goal.toml"
+    goal.write_text("s = [0.0, 0.0, 15.0]\n")
+    r = runner.invoke(app, ["servo", str(tmp_path / "in"), "--radius", str(R), "--goal", str(goal), "--out",
+                            str(tmp_path / "o.mcap")])
+    assert r.exit_code == 0, r.output
+    cmds, status = read_out(tmp_path / "o.mcap")
+    assert [c[0] for c in cmds] == [f[0] for f in frames] and all(s["status"] == "ok" for _, s in status)
+    if fmt == "png":                                # lossless: the same commands as from the raw images
+        sv = Servo(CAM, R, np.array([0.0, 0.0, 15.0]))
+        for (ns, img), c in zip(frames, cmds):
+            np.testing.assert_allclose(c[2], sv.step(img, ns * 1e-9).twist, rtol=1e-12, atol=1e-15)
+    m = T["sensor_msgs/msg/CompressedImage"](header=header(0), format="16UC1; compressedDepth", data=buf.ravel())
+    with pytest.raises(rb.BagError, match="compressedDepth"):
+        rb.compressed_image_from_msg(m)

@@ -6,6 +6,7 @@ objects of a ``rosbags`` type store (``rclpy`` messages have the same fields):
 * ``sensor_msgs/msg/Image`` -> array (:func:`image_from_msg`): ``mono8`` / ``8UC1`` grey, ``rgb8``,
   ``bgr8``, ``rgba8``, ``bgra8`` (-> RGB uint8), ``mono16`` / ``16UC1`` scaled to grey levels 0-255
   (float32, ``value / 257``); other encodings are refused with their name;
+* ``sensor_msgs/msg/CompressedImage`` (``jpeg``, ``png``) -> array (:func:`compressed_image_from_msg`);
 * ``sensor_msgs/msg/CameraInfo`` -> camera (:func:`camera_from_info`): ``plumb_bob`` and
   ``rational_polynomial`` (when ``k4 = k5 = k6 = 0``: the perspective model has OpenCV's five
   coefficients) as :class:`spherevs.cameras.PerspectiveCamera`, ``equidistant`` as
@@ -32,10 +33,11 @@ from .cameras import CameraError, FisheyeCamera, PerspectiveCamera, UnifiedCamer
 
 __all__ = ["BagError", "typestore", "image_from_msg", "image_to_msg", "camera_from_info", "camera_info_to_msg",
            "twist_to_msg", "twist_from_msg", "status_to_msg", "stamp_to_ns", "ns_to_stamp", "BagSource",
-           "CommandBagWriter", "read_commands", "BagFrame", "IMAGE_TYPE", "CAMERA_INFO_TYPE", "TWIST_TYPE", "STATUS_TYPE",
+           "CommandBagWriter", "read_commands", "BagFrame", "compressed_image_from_msg", "IMAGE_TYPE", "COMPRESSED_TYPE", "CAMERA_INFO_TYPE", "TWIST_TYPE", "STATUS_TYPE",
            "CMD_TOPIC", "STATUS_TOPIC", "IMAGE_ENCODINGS"]
 
 IMAGE_TYPE = "sensor_msgs/msg/Image"
+COMPRESSED_TYPE = "sensor_msgs/msg/CompressedImage"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 TWIST_TYPE = "geometry_msgs/msg/TwistStamped"
 STATUS_TYPE = "std_msgs/msg/String"
@@ -139,6 +141,30 @@ def image_to_msg(image, stamp_ns, frame_id="camera"):
     return _types()[IMAGE_TYPE](header=_header(stamp_ns, frame_id), height=H, width=W, encoding=enc,
                                 is_bigendian=0, step=W * ch,
                                 data=np.frombuffer(np.ascontiguousarray(a).tobytes(), np.uint8))
+
+
+def compressed_image_from_msg(msg, what="image"):
+    """``sensor_msgs/msg/CompressedImage`` (``jpeg`` or ``png``, as ``image_transport``'s compressed
+    plugin writes them) -> ``(H, W)`` grey or ``(H, W, 3)`` RGB array (uint8; 16-bit PNG as float32
+    grey levels ``value / 257``). ``compressedDepth`` and other formats are refused."""
+    import cv2
+    fmt = str(msg.format).lower()
+    if "compresseddepth" in fmt.replace(" ", "") or not ("jpeg" in fmt or "jpg" in fmt or "png" in fmt or fmt == ""):
+        raise BagError(f"{what}: unsupported compressed format {msg.format!r} (expected jpeg or png)")
+    d = msg.data
+    buf = np.frombuffer(d, np.uint8) if not isinstance(d, np.ndarray) else d.ravel().view(np.uint8)
+    if buf.size == 0 or buf.size > MAX_PIXELS * 4:
+        raise BagError(f"{what}: {buf.size} bytes of compressed data")
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise BagError(f"{what}: the {msg.format!r} data cannot be decoded")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB if img.shape[2] == 4 else cv2.COLOR_BGR2RGB)
+    if img.dtype == np.uint16:
+        img = img.astype(np.float32) / np.float32(257.0)
+    elif img.dtype != np.uint8:
+        raise BagError(f"{what}: unsupported decoded pixel type {img.dtype}")
+    return img
 
 
 def camera_from_info(msg, what="camera_info"):
@@ -251,15 +277,17 @@ def _reader(path):
         raise BagError(f"{path}: cannot open the bag: {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}") from None
 
 
-def _pick(conns, msgtype, topic, option, path):
-    topics = sorted({c.topic for c in conns if c.msgtype == msgtype})
+def _pick(conns, msgtypes, topic, option, path):
+    """The topics of ``msgtypes`` (no ``topic``), or check that ``topic`` is one of them."""
+    topics = sorted({c.topic for c in conns if c.msgtype in msgtypes})
     if topic is not None:
         sel = [c for c in conns if c.topic == topic]
         if not sel:
-            raise BagError(f"{option} {topic}: no such topic in {path} (its {msgtype} topics: {topics or 'none'})")
-        if any(c.msgtype != msgtype for c in sel):
-            raise BagError(f"{option} {topic}: the topic has type {sel[0].msgtype}, expected {msgtype}")
-        return sel
+            raise BagError(f"{option} {topic}: no such topic in {path} (its {' or '.join(msgtypes)} topics: "
+                           f"{topics or 'none'})")
+        if not any(c.msgtype in msgtypes for c in sel):
+            raise BagError(f"{option} {topic}: the topic has type {sel[0].msgtype}, expected {' or '.join(msgtypes)}")
+        return [topic]
     return topics
 
 
@@ -284,7 +312,8 @@ class BagSource:
     path : path-like
         A ``.mcap`` or ``.db3`` file, or a rosbag2 folder.
     image_topic : str, optional
-        The ``sensor_msgs/msg/Image`` topic (default: the only one in the bag).
+        The ``sensor_msgs/msg/Image`` or ``CompressedImage`` topic (default: the only Image topic in
+        the bag, else the only CompressedImage one).
     camera_info_topic : str, optional
         The ``sensor_msgs/msg/CameraInfo`` topic (default: ``<image topic's namespace>/camera_info``,
         else the only one); its first message gives :attr:`camera` (None when the bag has none).
@@ -304,17 +333,24 @@ class BagSource:
         self.reader = _reader(self.path)
         try:
             conns = self.reader.connections
-            im = _pick(conns, IMAGE_TYPE, image_topic, "--image-topic", self.path)
+            im = _pick(conns, (IMAGE_TYPE,), image_topic, "--image-topic", self.path)
+            if image_topic is None and not im:                 # no raw images: compressed ones
+                im = _pick(conns, (COMPRESSED_TYPE,), None, "--image-topic", self.path)
+            else:
+                im = _pick(conns, (IMAGE_TYPE, COMPRESSED_TYPE), image_topic, "--image-topic", self.path) \
+                    if image_topic is not None else im
             if image_topic is None:
                 if len(im) != 1:
                     raise BagError(f"{self.path}: {'no' if not im else 'several'} {IMAGE_TYPE} topics "
                                    f"({im or 'none'}); choose one with --image-topic")
                 image_topic = im[0]
             self.image_topic = image_topic
-            self._image_conns = [c for c in conns if c.topic == image_topic and c.msgtype == IMAGE_TYPE]
-            ci = _pick(conns, CAMERA_INFO_TYPE, camera_info_topic, "--camera-info-topic", self.path)
+            self._image_conns = [c for c in conns if c.topic == image_topic
+                                 and c.msgtype in (IMAGE_TYPE, COMPRESSED_TYPE)]
+            ci = _pick(conns, (CAMERA_INFO_TYPE,), camera_info_topic, "--camera-info-topic", self.path)
             if camera_info_topic is None:
-                beside = image_topic.rsplit("/", 1)[0] + "/camera_info"
+                base = image_topic[:-len("/compressed")] if image_topic.endswith("/compressed") else image_topic
+                beside = base.rsplit("/", 1)[0] + "/camera_info"
                 camera_info_topic = beside if beside in ci else (ci[0] if len(ci) == 1 else None)
                 if camera_info_topic is None and len(ci) > 1:
                     raise BagError(f"{self.path}: several {CAMERA_INFO_TYPE} topics ({ci}); choose one with "
@@ -341,12 +377,13 @@ class BagSource:
     def __iter__(self):
         i = 0
         try:
-            for _, t_ns, raw in self.reader.messages(connections=self._image_conns):
+            for c, t_ns, raw in self.reader.messages(connections=self._image_conns):
                 if self.max_frames is not None and i >= self.max_frames:
                     return
-                msg = self._decode(raw, IMAGE_TYPE, self.image_topic)
+                msg = self._decode(raw, c.msgtype, self.image_topic)
                 ns = stamp_to_ns(msg.header.stamp) or int(t_ns)
-                img = image_from_msg(msg, f"{self.path} {self.image_topic} message {i}")
+                what = f"{self.path} {self.image_topic} message {i}"
+                img = (image_from_msg if c.msgtype == IMAGE_TYPE else compressed_image_from_msg)(msg, what)
                 yield BagFrame(i, str(ns), ns * 1e-9, img, ns, str(msg.header.frame_id))
                 i += 1
         finally:
