@@ -323,3 +323,18 @@ def test_failed_run_keeps_the_previous_output(folder):
                             "--goal", str(t / "goal.toml"), "--out", str(t / "o.csv")])
     assert r.exit_code == 2 and "f003.png" in r.stderr
     assert (t / "o.csv").read_text() == "previous\n" and not list(t.glob(".o.csv*"))
+
+
+@pytest.mark.parametrize("features", ["sp", "sr", "st", "scc"])
+def test_other_feature_sets_converge_in_the_image_loop(features):
+    marked = features in ("st", "scc")
+    tg = SpecialSphere(R, marks=np.array(default_marks("special", R))) if marked else R
+    sv = Servo(CAM, tg, M_(0.0, 0.0, 0.3), features=features, gain=1.0)
+    assert sv.feature_set.name == features
+    start = M_(0.02, -0.015, 0.36)
+    cmds, M = _loop(sv, CAM, tg, start, 60, 0.04)
+    assert all(c.ok for c in cmds)
+    e = [np.linalg.norm(c.error) for c in cmds]
+    assert e[-1] < 0.25 * e[0]
+    # the pose it reaches is nearer the goal's (0, 0, 0.3) than the start's
+    assert np.linalg.norm(M[:3, 3] - [0, 0, 0.3]) < 0.4 * np.linalg.norm(start[:3, 3] - [0, 0, 0.3])
