@@ -199,6 +199,9 @@ def test_marked_goal_needs_its_marks():
 
 def test_latency_function_reports_measure_and_control():
     r = servo_latency_us(number=2, repeat=1)
+    assert set(servo_latency_us(number=1, repeat=1, marks=True, camera="fisheye")) == set(r)
+    with pytest.raises(ServoError, match="camera"):
+        servo_latency_us(camera="pinhole")
     assert set(r) == {"step_us", "measure_us", "control_us", "step_cpu_us", "measure_cpu_us"}
     assert all(v >= 0 for v in r.values())
 

@@ -736,10 +736,11 @@ def _fsync(path):
 
 
 # --------------------------------------------------------------------------------------------------
-def servo_latency_us(number=200, repeat=5, marks=False):
+def servo_latency_us(number=200, repeat=5, marks=False, camera="perspective"):
     """Per-frame latency of :meth:`Servo.step` (measure + control) on a 640 x 480 frame, us.
 
-    A perspective camera (800 px focal length) and a ball about 100 px across
+    One of :data:`spherevs.imaging.bench.BENCH_CAMERAS` (``perspective``: 800 px focal length;
+    ``paracatadioptric``, ``fisheye``) and a ball about 100 px across
     (:func:`spherevs.imaging.bench.bench_pose`); ``marks=True``: the special sphere and ``sn``.
     Best of ``repeat`` means over ``number`` steps.
 
@@ -750,18 +751,22 @@ def servo_latency_us(number=200, repeat=5, marks=False):
         ``control_us`` (their difference), wall-clock; ``step_cpu_us`` and ``measure_cpu_us`` the same
         in process CPU time (less sensitive to a loaded machine).
     """
-    from .cameras import PerspectiveCamera
-    from .imaging.bench import bench_pose
+    from .imaging.bench import BENCH_CAMERAS, bench_pose
     from .imaging.render import render
     from .targets import default_marks
-    cam = PerspectiveCamera(800.0, 800.0, 320.0, 240.0)
+    if camera not in BENCH_CAMERAS:
+        raise ServoError(f"camera: expected one of {sorted(BENCH_CAMERAS)}, got {camera!r}")
+    cam = BENCH_CAMERAS[camera]
     R = 0.02
     target = SpecialSphere(R, marks=np.array(default_marks("special", R))) if marks else Sphere(R)
     M = bench_pose(cam)
     img = render(cam, M, target)
     goal = M.copy()
     goal[:3, 3] *= 0.8
-    sv = Servo(cam, target, goal)
+    sv = Servo(cam, target, goal).warm_up()
+    first = sv.step(img, 0.0)
+    if not first.ok:                                  # time the real work, not a lost frame's shortcut
+        raise ServoError(f"servo_latency_us: the bench frame is {first.reason}")
     opt = sv.options
     best = {"step": math.inf, "measure": math.inf, "step_cpu": math.inf, "measure_cpu": math.inf}
     t = 0.0
