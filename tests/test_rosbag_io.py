@@ -187,7 +187,7 @@ def test_six_dof_bag(tmp_path):
     ("two_image_topics", "--image-topic"), ("no_such_topic", "--image-topic /nope"),
     ("topic_of_wrong_type", "expected sensor_msgs/msg/Image"), ("no_camera_info", "--camera"),
     ("garbage_mcap", "cannot open the bag"), ("out_exists", "exists"), ("skewed_camera", "skew"),
-    ("bad_info_topic", "--camera-info-topic"),
+    ("bad_info_topic", "--camera-info-topic"), ("no_frames", "no frames"),
 ])
 def test_bad_bags_exit_2_with_one_line(tmp_path, case, match):
     frames = frames_along(2, lost_at=None)
@@ -218,6 +218,13 @@ def test_bad_bags_exit_2_with_one_line(tmp_path, case, match):
         K[1] = 0.5
         w.write(c, T0, TS.serialize_cdr(info_msg(K=K), "sensor_msgs/msg/CameraInfo"))
         w.write(i, T0, TS.serialize_cdr(image_msg(frames[0][1], T0, "mono8"), "sensor_msgs/msg/Image"))
+        w.close()
+    elif case == "no_frames":                      # camera_info, and an image topic without messages
+        w = Writer(src, version=9, storage_plugin=StoragePlugin.MCAP)
+        w.open()
+        c = w.add_connection("/cam/camera_info", "sensor_msgs/msg/CameraInfo", typestore=TS)
+        w.add_connection("/cam/image_raw", "sensor_msgs/msg/Image", typestore=TS)
+        w.write(c, T0, TS.serialize_cdr(info_msg(), "sensor_msgs/msg/CameraInfo"))
         w.close()
     else:
         write_bag(src, frames)

@@ -185,6 +185,8 @@ def servo(source: str = typer.Argument(..., help="Camera device index, video, fo
                 writer.write(frame, cmd)
         except KeyboardInterrupt:            # a live camera: Ctrl-C ends the stream, the output is kept
             pass
+        if writer.n == 0:
+            raise ServoError(f"{source}: no frames (no image messages on the topic, or none read)")
         writer.close()
         n, lost = writer.n, writer.lost
     except user_errors as exc:
