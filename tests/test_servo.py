@@ -128,17 +128,20 @@ def test_start_smoothing_starts_at_zero_and_joins_the_classical_law():
     plain = Servo(CAM, R, M_(0.0, 0.0, 0.3), gain=lam)
     smooth = Servo(CAM, R, M_(0.0, 0.0, 0.3), gain=lam, smoothing=mu)
     u = None
-    for k in range(60):
-        a, b = plain.step(img, 1.0 + k * T), smooth.step(img, 1.0 + k * T)
+    stamps = 1.0 + np.cumsum(np.random.default_rng(3).uniform(0.01, 0.07, 60)) - 0.04   # uneven frame times
+    for k, t in enumerate(stamps):
+        a, b = plain.step(img, t), smooth.step(img, t)
         if k == 0:
             assert np.array_equal(b.twist, np.zeros(6)) and b.ok          # no jump at start
             u = -a.twist / lam                                            # L^+ e of this image
-        # a fixed image: v(t) = -lambda L^+e (1 - exp(-mu t)) (ViSP's computeControlLaw(t))
-        np.testing.assert_allclose(b.twist, -lam * u * (1 - math.exp(-mu * k * T)), rtol=1e-9, atol=1e-15)
+        # a fixed image: v(t) = -lambda L^+e (1 - exp(-mu (t - t0))) (ViSP's computeControlLaw(t))
+        np.testing.assert_allclose(b.twist, -lam * u * (1 - math.exp(-mu * (t - stamps[0]))), rtol=1e-9,
+                                   atol=1e-15)
     assert np.linalg.norm(b.twist - a.twist) < 1e-3 * np.linalg.norm(a.twist)
     # the smoothing restarts after a loss (the target comes back without a jump)
     smooth.step(np.zeros((480, 640), np.uint8), 4.0)
     assert not smooth.step(img, 4.04).twist.any()
+    np.testing.assert_allclose(smooth.step(img, 4.09).twist, -lam * u * (1 - math.exp(-mu * 0.05)), rtol=1e-9)
     # in the loop: the smoothed twist grows from zero, then converges like the classical one
     sv = Servo(CAM, R, M_(0.0, 0.0, 0.3), smoothing=mu)
     cmds, M = _loop(sv, CAM, R, M_(0.05, -0.03, 0.45), 120, T)
