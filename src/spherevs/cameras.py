@@ -1,4 +1,5 @@
-"""Central camera models, batch-first: perspective, unified (xi, phi) and Kannala-Brandt fisheye.
+"""Central camera models, batch-first: perspective, unified (xi, phi), Kannala-Brandt fisheye, double
+sphere and extended unified.
 
 Each camera maps a 3-D direction (any non-zero point, camera frame, metres) to pixels, and lifts
 pixels back to the unit sphere. Pixel coordinates are OpenCV's: u the column, v the row, pixel
@@ -15,6 +16,13 @@ contour (plane-fit) route applies, and ``lift`` undistorts iteratively.
 
 Fisheye (SPEC section 12.1): OpenCV's ``cv2.fisheye`` (Kannala-Brandt)
 ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, ``u = u0 + px theta_d cos(ph)``.
+
+Double sphere (Usenko, Demmel, Cremers 2018, parameters ``xi, alpha``) and extended unified (Khomutenko,
+Garcia, Martinet 2016, parameters ``alpha, beta``): closed-form projection and lift, each with the
+papers' validity region (a cone of half-angle ``theta_max`` about the optical axis). The image of a
+sphere through the fisheye, the double sphere and the extended unified cameras is not a conic: they
+are :class:`ContourCamera` s, measured by lifting the image contour and fitting its plane
+(derivations §12.2).
 """
 from __future__ import annotations
 
@@ -25,13 +33,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["UnifiedCamera", "PerspectiveCamera", "FisheyeCamera", "camera_from_config",
-           "CameraError"]
+__all__ = ["UnifiedCamera", "PerspectiveCamera", "FisheyeCamera", "DoubleSphereCamera", "EUCMCamera",
+           "ContourCamera", "camera_from_config", "CameraError"]
 
 
 class CameraError(ValueError):
     """Invalid camera parameters (the message names the field)."""
 
+
+#: largest magnitude (px) accepted for a focal length or a principal point coordinate
+MAX_PIXEL_VALUE = 1e8
 
 #: radial-tangential distortion fields of the unified and perspective cameras (OpenCV's order)
 _DISTORTION = ("k1", "k2", "p1", "p2", "k3")
@@ -45,6 +56,8 @@ def _check_common(cam, strict):
     for f in ("px", "py", "u0", "v0"):
         if not math.isfinite(getattr(cam, f)):
             raise CameraError(f"camera.{f} must be finite, got {getattr(cam, f)}")
+        if abs(getattr(cam, f)) > MAX_PIXEL_VALUE:
+            raise CameraError(f"camera.{f} = {getattr(cam, f):g} is beyond +-{MAX_PIXEL_VALUE:g} px")
     if strict:
         for f in ("px", "py"):
             if not getattr(cam, f) > 0:
@@ -262,8 +275,61 @@ class PerspectiveCamera(UnifiedCamera):
         return d
 
 
+class ContourCamera:
+    """Base of the central cameras whose image of a sphere is not a conic (fisheye, double sphere,
+    extended unified): the simulator and the image pipeline measure them by lifting the image contour
+    to the unit sphere and fitting its plane (derivations §12.2).
+
+    Subclasses are frozen dataclasses with the fields ``px, py, u0, v0, width, height`` and define
+    ``project``, ``lift``, ``validate``, :attr:`theta_max` and :meth:`valid_pixels`.
+    """
+
+    model = ""
+
+    def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
+        """The same camera with each listed intrinsic multiplied by ``1 + error``."""
+        if xi:
+            raise CameraError(f"calibration_error.xi: a {self.model} camera has no xi error axis")
+        return dataclasses.replace(self, px=self.px * (1 + px), py=self.py * (1 + py),
+                                   u0=self.u0 * (1 + u0), v0=self.v0 * (1 + v0))
+
+    def _normalised(self, uv):
+        uv = np.asarray(uv, float)
+        return (uv[..., 0] - self.u0) / self.px, (uv[..., 1] - self.v0) / self.py
+
+    def visible_directions(self, ms):
+        """Directions within the lens's field: incidence angle below ``theta_max``. ``(..., 3) -> (...)``."""
+        ms = np.asarray(ms, float)
+        theta = np.arctan2(np.hypot(ms[..., 0], ms[..., 1]), ms[..., 2])
+        return theta < self.theta_max
+
+    def in_image(self, uv):
+        """Pixels inside ``[0, width] x [0, height]``. ``(..., 2) -> (...)``."""
+        uv = np.asarray(uv, float)
+        return (uv[..., 0] >= 0) & (uv[..., 0] <= self.width) & (uv[..., 1] >= 0) & (uv[..., 1] <= self.height)
+
+    def sees(self, X):
+        """Points that project inside the image. ``(..., 3) -> (...)`` bool."""
+        with np.errstate(all="ignore"):
+            return self.visible_directions(X) & self.in_image(self.project(X))
+
+    def valid_pixels(self, uv):
+        """Pixels that image the scene: in the lift's domain (``r^2 < r2_max``) with a ray in the valid
+        region (beyond the image of the region's edge, a double sphere's lift leaves it). ``(..., 2) -> (...)``."""
+        mx, my = self._normalised(uv)
+        with np.errstate(all="ignore"):
+            return (mx * mx + my * my < self.r2_max) & self.visible_directions(self.lift(uv))
+
+    def to_config(self):
+        """The ``[camera]`` table of a scenario file for this camera."""
+        d = {"model": self.model}
+        d.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                  if getattr(self, f.name) is not None})
+        return d
+
+
 @dataclass(frozen=True)
-class FisheyeCamera:
+class FisheyeCamera(ContourCamera):
     """Kannala-Brandt fisheye as OpenCV's ``cv2.fisheye`` (SPEC section 12.1).
 
     Parameters
@@ -295,31 +361,33 @@ class FisheyeCamera:
     model = "fisheye"
 
     def validate(self, strict=True):
+        """Raise :class:`CameraError` naming the bad field: also when ``theta_d`` overflows or stops
+        increasing before 0.1 rad (a lens that images no field)."""
         _check_common(self, strict)
         for f in ("k1", "k2", "k3", "k4"):
             if not math.isfinite(getattr(self, f)):
                 raise CameraError(f"camera.{f} must be finite, got {getattr(self, f)}")
         if self.max_angle is not None and not (0 < self.max_angle <= math.pi):
             raise CameraError(f"camera.max_angle must be in (0, pi], got {self.max_angle}")
+        with np.errstate(all="ignore"):
+            t = np.linspace(0.0, self.max_angle or math.pi, 4001)
+            rd = self._theta_d(t) * max(abs(self.px), abs(self.py))
+        if not np.all(np.isfinite(rd[t <= self.theta_max])):
+            raise CameraError("camera.k1..k4: theta_d(theta) overflows within the field of view")
         if self.theta_max < 0.1:
             raise CameraError("camera.k1..k4: theta_d(theta) is not increasing near the axis")
         return self
 
-    def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
-        """The same camera with each listed intrinsic multiplied by ``1 + error``."""
-        if xi:
-            raise CameraError("calibration_error.xi: a fisheye camera has no xi")
-        return dataclasses.replace(self, px=self.px * (1 + px), py=self.py * (1 + py),
-                                   u0=self.u0 * (1 + u0), v0=self.v0 * (1 + v0))
-
     @functools.cached_property              # the instance is frozen: computed once per camera
     def theta_max(self):
-        """Largest incidence angle that is imaged, rad (monotonic part of ``theta_d``)."""
+        """Largest incidence angle that is imaged, rad (monotonic, finite part of ``theta_d``)."""
         if self.max_angle is not None:
             return float(self.max_angle)
         t = np.linspace(0.0, math.pi, 4001)
-        d = np.diff(self._theta_d(t))
-        bad = np.nonzero(d <= 0)[0]
+        with np.errstate(all="ignore"):
+            td = self._theta_d(t)
+            d = np.diff(td)
+        bad = np.nonzero(~(d > 0) | ~np.isfinite(td[1:]))[0]          # NaN / overflow count as the end
         return float(t[bad[0]]) if bad.size else math.pi
 
     def _theta_d(self, t):
@@ -357,35 +425,239 @@ class FisheyeCamera:
         st = np.sin(theta)
         return np.stack([st * np.cos(ph), st * np.sin(ph), np.cos(theta)], -1)
 
+    def valid_pixels(self, uv):
+        """Pixels whose ray is within the field (``r < theta_d(theta_max)``). ``(..., 2) -> (...)``."""
+        x, y = self._normalised(uv)
+        return np.hypot(x, y) < self._theta_d(self.theta_max)
+
+
+def _w_alpha(alpha):
+    """``w`` of the EUCM / DS validity regions: ``alpha/(1-alpha)`` for alpha <= 1/2, else
+    ``(1-alpha)/alpha`` (Usenko et al. 2018)."""
+    return alpha / (1.0 - alpha) if alpha <= 0.5 else (1.0 - alpha) / alpha
+
+
+def _check_params(cam, names):
+    for f in names:
+        v = getattr(cam, f)
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+            raise CameraError(f"camera.{f} must be a finite number, got {v!r}")
+
+
+@dataclass(frozen=True)
+class DoubleSphereCamera(ContourCamera):
+    """Double sphere camera (Usenko, Demmel and Cremers, 3DV 2018).
+
+    A point is projected on a unit sphere, then on a second unit sphere shifted by ``xi`` along the
+    axis, then by a pinhole shifted by ``alpha / (1 - alpha)``::
+
+        d1 = |X|,  d2 = sqrt(x^2 + y^2 + (xi d1 + z)^2),
+        u = u0 + px x / (alpha d2 + (1 - alpha)(xi d1 + z))   (v likewise with py, y).
+
+    Valid directions: ``z > -w2 d1``, ``w2 = (w1 + xi) / sqrt(2 w1 xi + xi^2 + 1)``, ``w1`` as
+    :func:`_w_alpha`; valid pixels: ``r^2 <= 1 / (2 alpha - 1)`` when ``alpha > 1/2``
+    (``r^2 = mx^2 + my^2``, ``m = ((u - u0)/px, (v - v0)/py)``). The lift is the paper's closed form.
+    With ``xi = 0`` it is the unified model with ``xi' = alpha / (1 - alpha)`` and focal lengths
+    ``px / (1 - alpha)``.
+
+    Parameters
+    ----------
+    px, py : float
+        Focal lengths ``fx, fy``, px.
+    u0, v0 : float
+        Principal point ``cx, cy``, px.
+    width, height : int
+        Image size, px.
+    xi : float
+        Shift of the second sphere, in (-1, 1].
+    alpha : float
+        In [0, 1].
+    """
+
+    px: float
+    py: float
+    u0: float
+    v0: float
+    width: int = 640
+    height: int = 480
+    xi: float = 0.0
+    alpha: float = 0.5
+    model = "double_sphere"
+
+    def validate(self, strict=True):
+        """Raise :class:`CameraError` naming the bad field."""
+        _check_common(self, strict)
+        _check_params(self, ("xi", "alpha"))
+        if not (-1.0 < self.xi <= 1.0):
+            raise CameraError(f"camera.xi must be in (-1, 1], got {self.xi}")
+        if not (0.0 <= self.alpha <= 1.0):
+            raise CameraError(f"camera.alpha must be in [0, 1], got {self.alpha}")
+        if self.theta_max < 0.1:
+            raise CameraError(f"camera.xi, alpha: the valid field is only {self.theta_max:.3g} rad")
+        return self
+
+    def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
+        """The same camera with each listed intrinsic (here also ``xi``) multiplied by ``1 + error``."""
+        cam = ContourCamera.with_errors(self, px, py, u0, v0)
+        return dataclasses.replace(cam, xi=min(1.0, self.xi * (1 + xi)))
+
+    @property
+    def w2(self):
+        """``w2`` of the validity region ``z > -w2 |X|``."""
+        w1, xi = _w_alpha(self.alpha), self.xi
+        return (w1 + xi) / math.sqrt(2 * w1 * xi + xi * xi + 1)
+
+    @property
+    def theta_max(self):
+        """Largest valid incidence angle, ``arccos(-w2)``, rad."""
+        return math.acos(max(-1.0, min(1.0, -self.w2)))
+
+    @property
+    def r2_max(self):
+        """Largest valid ``r^2`` of the normalised pixel, ``1 / (2 alpha - 1)`` (inf for alpha <= 1/2)."""
+        return 1.0 / (2 * self.alpha - 1) if self.alpha > 0.5 else math.inf
+
+    def project(self, X):
+        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+        X = np.asarray(X, float)
+        x, y, z = X[..., 0], X[..., 1], X[..., 2]
+        d1 = np.sqrt(x * x + y * y + z * z)
+        zeta = self.xi * d1 + z
+        d2 = np.sqrt(x * x + y * y + zeta * zeta)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = 1.0 / (self.alpha * d2 + (1.0 - self.alpha) * zeta)
+        return np.stack([self.u0 + self.px * k * x, self.v0 + self.py * k * y], -1)
+
+    def lift(self, uv):
+        """Unit rays through pixels, the paper's closed form; a pixel beyond the valid disc gets the
+        ray of the disc's edge in its direction. ``(..., 2) -> (..., 3)``."""
+        mx, my = self._normalised(uv)
+        r2 = mx * mx + my * my
+        a, xi = self.alpha, self.xi
+        if self.alpha > 0.5:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                shrink = np.where(r2 > self.r2_max, np.sqrt(self.r2_max / r2), 1.0)
+            mx, my = mx * shrink, my * shrink
+            r2 = np.minimum(r2, self.r2_max)
+        mz = (1.0 - a * a * r2) / (a * np.sqrt(np.maximum(1.0 - (2 * a - 1) * r2, 0.0)) + 1.0 - a)
+        k = (mz * xi + np.sqrt(mz * mz + (1.0 - xi * xi) * r2)) / (mz * mz + r2)
+        ray = np.stack([k * mx, k * my, k * mz - xi], -1)
+        return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+
     def visible_directions(self, ms):
-        """Directions within the lens's field: incidence angle below ``theta_max``."""
+        """The paper's valid directions ``z > -w2 |X|``. ``(..., 3) -> (...)``."""
         ms = np.asarray(ms, float)
-        theta = np.arctan2(np.hypot(ms[..., 0], ms[..., 1]), ms[..., 2])
-        return theta < self.theta_max
-
-    def in_image(self, uv):
-        uv = np.asarray(uv, float)
-        return (uv[..., 0] >= 0) & (uv[..., 0] <= self.width) & (uv[..., 1] >= 0) & (uv[..., 1] <= self.height)
-
-    def sees(self, X):
-        """Points that project inside the image. ``(..., 3) -> (...)`` bool."""
-        return self.visible_directions(X) & self.in_image(self.project(X))
-
-    def to_config(self):
-        d = {"model": self.model}
-        d.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                  if getattr(self, f.name) is not None})
-        return d
+        return ms[..., 2] > -self.w2 * np.linalg.norm(ms, axis=-1)
 
 
-_MODELS = {"perspective": PerspectiveCamera, "unified": UnifiedCamera, "fisheye": FisheyeCamera}
+
+@dataclass(frozen=True)
+class EUCMCamera(ContourCamera):
+    """Extended unified camera model (Khomutenko, Garcia and Martinet, RA-L 2016), as written by
+    Usenko et al. 2018::
+
+        d = sqrt(beta (x^2 + y^2) + z^2),  u = u0 + px x / (alpha d + (1 - alpha) z)   (v likewise).
+
+    Valid directions: ``z > -w d`` (``w`` as :func:`_w_alpha`); valid pixels:
+    ``r^2 <= 1 / (beta (2 alpha - 1))`` when ``alpha > 1/2``. The lift is the closed form
+    ``(mx, my, mz)`` normalised, ``mz = (1 - beta alpha^2 r^2) / (alpha sqrt(1 - (2 alpha - 1) beta r^2)
+    + 1 - alpha)``. With ``beta = 1`` it is the unified model with ``xi = alpha / (1 - alpha)`` and focal
+    lengths ``px / (1 - alpha)``.
+
+    Parameters
+    ----------
+    px, py : float
+        Focal lengths ``fx, fy``, px.
+    u0, v0 : float
+        Principal point ``cx, cy``, px.
+    width, height : int
+        Image size, px.
+    alpha : float
+        In [0, 1].
+    beta : float
+        > 0.
+    """
+
+    px: float
+    py: float
+    u0: float
+    v0: float
+    width: int = 640
+    height: int = 480
+    alpha: float = 0.5
+    beta: float = 1.0
+    model = "eucm"
+
+    def validate(self, strict=True):
+        """Raise :class:`CameraError` naming the bad field."""
+        _check_common(self, strict)
+        _check_params(self, ("alpha", "beta"))
+        if not (0.0 <= self.alpha <= 1.0):
+            raise CameraError(f"camera.alpha must be in [0, 1], got {self.alpha}")
+        if not (0.0 < self.beta <= 1e6):
+            raise CameraError(f"camera.beta must be in (0, 1e6], got {self.beta}")
+        return self
+
+    @property
+    def w(self):
+        """``w`` of the validity region ``z > -w sqrt(beta (x^2 + y^2) + z^2)``."""
+        return _w_alpha(self.alpha)
+
+    @property
+    def theta_max(self):
+        """Largest valid incidence angle, rad: ``pi - atan2(sqrt(1 - w^2), w sqrt(beta))`` (the cone
+        ``z = -w d`` in polar form)."""
+        w = self.w
+        return math.pi - math.atan2(math.sqrt(max(0.0, 1 - w * w)), w * math.sqrt(self.beta))
+
+    @property
+    def r2_max(self):
+        """Largest valid ``r^2``, ``1 / (beta (2 alpha - 1))`` (inf for alpha <= 1/2)."""
+        return 1.0 / (self.beta * (2 * self.alpha - 1)) if self.alpha > 0.5 else math.inf
+
+    def project(self, X):
+        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+        X = np.asarray(X, float)
+        x, y, z = X[..., 0], X[..., 1], X[..., 2]
+        d = np.sqrt(self.beta * (x * x + y * y) + z * z)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = 1.0 / (self.alpha * d + (1.0 - self.alpha) * z)
+        return np.stack([self.u0 + self.px * k * x, self.v0 + self.py * k * y], -1)
+
+    def lift(self, uv):
+        """Unit rays through pixels (closed form); a pixel beyond the valid disc gets the ray of the
+        disc's edge in its direction. ``(..., 2) -> (..., 3)``."""
+        mx, my = self._normalised(uv)
+        r2 = mx * mx + my * my
+        a, b = self.alpha, self.beta
+        if a > 0.5:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                shrink = np.where(r2 > self.r2_max, np.sqrt(self.r2_max / r2), 1.0)
+            mx, my = mx * shrink, my * shrink
+            r2 = np.minimum(r2, self.r2_max)
+        mz = (1.0 - b * a * a * r2) / (a * np.sqrt(np.maximum(1.0 - (2 * a - 1) * b * r2, 0.0)) + 1.0 - a)
+        ray = np.stack([mx, my, mz], -1)
+        return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
+
+    def visible_directions(self, ms):
+        """The paper's valid directions ``z > -w d``. ``(..., 3) -> (...)``."""
+        ms = np.asarray(ms, float)
+        d = np.sqrt(self.beta * (ms[..., 0] ** 2 + ms[..., 1] ** 2) + ms[..., 2] ** 2)
+        return ms[..., 2] > -self.w * d
+
+
+
+_MODELS = {"perspective": PerspectiveCamera, "unified": UnifiedCamera, "fisheye": FisheyeCamera,
+           "double_sphere": DoubleSphereCamera, "eucm": EUCMCamera}
+#: fields each model needs besides px, py, u0, v0
+_REQUIRED = {"double_sphere": ("xi", "alpha"), "eucm": ("alpha", "beta")}
 
 
 def camera_from_config(cfg):
     """Camera from a ``[camera]`` table (a dict); raises :class:`CameraError` naming the bad field."""
     cfg = dict(cfg)
     model = cfg.pop("model", "perspective")
-    if model not in _MODELS:
+    if not isinstance(model, str) or model not in _MODELS:
         raise CameraError(f"camera.model: unknown model {model!r} (expected one of {sorted(_MODELS)})")
     cls = _MODELS[model]
     names = {f.name for f in dataclasses.fields(cls)}
@@ -394,7 +666,7 @@ def camera_from_config(cfg):
     unknown = sorted(set(cfg) - names)
     if unknown:
         raise CameraError(f"camera.{unknown[0]}: unknown key for model {model!r}")
-    for req in ("px", "py", "u0", "v0"):
+    for req in ("px", "py", "u0", "v0") + _REQUIRED.get(model, ()):
         if req not in cfg:
             raise CameraError(f"camera.{req}: missing")
     vals = {}
