@@ -363,3 +363,19 @@ def test_cameras_are_frozen():
     cam = PerspectiveCamera(800.0, 780.0, 320.0, 240.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         cam.px = 1.0
+
+
+@pytest.mark.parametrize("ks,match", [({"k1": 1e308}, "overflows"), ({"k1": -1e308}, "overflows|not increasing"),
+                                      ({"k2": 1e300, "k4": -1e300}, "overflows|not increasing"),
+                                      ({"k1": -5.0}, "not increasing")])
+def test_fisheye_overflowing_or_folding_lens_is_refused(ks, match):
+    cfg = {"model": "fisheye", "px": 300.0, "py": 300.0, "u0": 320.0, "v0": 240.0, **ks}
+    with pytest.raises(CameraError, match=match):
+        camera_from_config(cfg)
+
+
+def test_huge_focal_or_principal_point_is_refused():
+    for f in ("px", "u0"):
+        cfg = {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0, f: 1e300}
+        with pytest.raises(CameraError, match=f"camera.{f}"):
+            camera_from_config(cfg)

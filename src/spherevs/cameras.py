@@ -454,9 +454,16 @@ class DoubleSphereCamera(ContourCamera):
         d1 = |X|,  d2 = sqrt(x^2 + y^2 + (xi d1 + z)^2),
         u = u0 + px x / (alpha d2 + (1 - alpha)(xi d1 + z))   (v likewise with py, y).
 
-    Valid directions: ``z > -w2 d1``, ``w2 = (w1 + xi) / sqrt(2 w1 xi + xi^2 + 1)``, ``w1`` as
-    :func:`_w_alpha`; valid pixels: ``r^2 <= 1 / (2 alpha - 1)`` when ``alpha > 1/2``
-    (``r^2 = mx^2 + my^2``, ``m = ((u - u0)/px, (v - v0)/py)``). The lift is the paper's closed form.
+    Valid directions: the paper's ``z > -w2 d1``, ``w2 = (w1 + xi) / sqrt(2 w1 xi + xi^2 + 1)``, ``w1``
+    as :func:`_w_alpha`, intersected with the exact condition of the second projection,
+    ``(xi d1 + z) / d2 > -w1`` (i.e. ``z > c* d1``, ``c* = -xi (1 - w1^2) - w1 sqrt(1 - xi^2 (1 - w1^2))``,
+    the root of the quadratic this condition gives on the unit sphere). The paper's ``w2`` is the
+    direction, seen from the first centre, of the edge point on the *second* sphere; it is
+    conservative for ``xi >= 0`` but admits, for ``xi < 0`` and alpha near 0 or 1, directions whose
+    denominator is negative (``xi = -0.5, alpha = 0``: up to 63.4 deg where the model ends at 60 deg).
+    Valid pixels: ``r^2 <= 1 / (2 alpha - 1)`` when ``alpha > 1/2`` (``r^2 = mx^2 + my^2``,
+    ``m = ((u - u0)/px, (v - v0)/py)``) whose lift is a valid direction. The lift is the paper's
+    closed form.
     With ``xi = 0`` it is the unified model with ``xi' = alpha / (1 - alpha)`` and focal lengths
     ``px / (1 - alpha)``.
 
@@ -508,9 +515,17 @@ class DoubleSphereCamera(ContourCamera):
         return (w1 + xi) / math.sqrt(2 * w1 * xi + xi * xi + 1)
 
     @property
+    def c_min(self):
+        """Cosine bound of the valid directions, ``z > c_min |X|``: ``max(-w2, c*)`` (class docstring)."""
+        w1, xi = _w_alpha(self.alpha), self.xi
+        q = 1.0 - w1 * w1
+        cstar = -xi * q - w1 * math.sqrt(max(0.0, 1.0 - xi * xi * q))
+        return max(-self.w2, cstar)
+
+    @property
     def theta_max(self):
-        """Largest valid incidence angle, ``arccos(-w2)``, rad."""
-        return math.acos(max(-1.0, min(1.0, -self.w2)))
+        """Largest valid incidence angle, ``arccos(c_min)``, rad."""
+        return math.acos(max(-1.0, min(1.0, self.c_min)))
 
     @property
     def r2_max(self):
@@ -545,9 +560,9 @@ class DoubleSphereCamera(ContourCamera):
         return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
 
     def visible_directions(self, ms):
-        """The paper's valid directions ``z > -w2 |X|``. ``(..., 3) -> (...)``."""
+        """Valid directions ``z > c_min |X|`` (the paper's region, made exact). ``(..., 3) -> (...)``."""
         ms = np.asarray(ms, float)
-        return ms[..., 2] > -self.w2 * np.linalg.norm(ms, axis=-1)
+        return ms[..., 2] > self.c_min * np.linalg.norm(ms, axis=-1)
 
 
 

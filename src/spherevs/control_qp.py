@@ -134,7 +134,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cameras import FisheyeCamera
+from .cameras import ContourCamera
 from .geometry import skew
 from .projection import _orthonormal_basis
 
@@ -200,7 +200,7 @@ def stack_constraints(constraints):
 def _projection_jacobian(camera, X):
     """``d(u, v)/dX`` ``(..., 2, 3)`` of the camera's pixel projection at camera-frame points ``X``."""
     X = np.asarray(X, float)
-    if isinstance(camera, FisheyeCamera):
+    if isinstance(camera, ContourCamera):
         h = 1e-7 * np.linalg.norm(X, axis=-1)[..., None, None] * np.eye(3)
         Xp = X[..., None, :] + h
         Xm = X[..., None, :] - h
@@ -237,7 +237,7 @@ def point_pixel_interaction(camera, X):
         px per (m/s) and px per (rad/s).
     """
     X = np.asarray(X, float)
-    if not isinstance(camera, FisheyeCamera) and camera.xi == 0.0:                # closed form
+    if not isinstance(camera, ContourCamera) and camera.xi == 0.0:                # closed form
         iz = 1.0 / X[..., 2]
         x, y = X[..., 0] * iz, X[..., 1] * iz
         z = np.zeros_like(x)
@@ -287,7 +287,7 @@ def sphere_image_extremes(camera, O, R, n_contour=64):
     """
     O = np.asarray(O, float)
     R = float(R)
-    if not isinstance(camera, FisheyeCamera) and camera.xi == 0.0:
+    if not isinstance(camera, ContourCamera) and camera.xi == 0.0:
         x, X = _perspective_tangent_points(O, R)
         return np.array([camera.u0, camera.u0, camera.v0, camera.v0]) + np.repeat(
             [camera.ax, camera.ay], 2) * x, X

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import FisheyeCamera
+from .cameras import ContourCamera
 from .features import s_from_directions, s_from_moments
 from .geometry import norm
 from .projection import (contour_on_sphere, ellipse_points, min_msz_on_contour, moments_to_normalised,
@@ -63,7 +63,7 @@ def visibility(camera, O, R, mp=None, n=128):
 
     Parameters
     ----------
-    camera : UnifiedCamera or FisheyeCamera
+    camera : UnifiedCamera or ContourCamera
     O : ndarray (..., 3)
         Sphere centres, camera frame, m.
     R : float
@@ -75,7 +75,7 @@ def visibility(camera, O, R, mp=None, n=128):
     code = np.zeros(O.shape[:-1], dtype=np.int8)
     inside = dist <= R
     safe_O = np.where(inside[..., None], [0.0, 0.0, 1.0 + 2 * R], O)
-    if isinstance(camera, FisheyeCamera):
+    if isinstance(camera, ContourCamera):                    # fisheye, double sphere, EUCM
         ms = contour_on_sphere(safe_O, R, n)
         bad_field = ~np.all(camera.visible_directions(ms), axis=-1)
         bad_img = ~np.all(camera.in_image(camera.project(ms)), axis=-1)
@@ -140,7 +140,7 @@ def image_sphere(camera, O, R, route="moments", n_contour=64):
     """
     O = np.asarray(O, float)
     with np.errstate(all="ignore"):
-        mp = None if isinstance(camera, FisheyeCamera) else pixel_moments(O, R, camera)
+        mp = None if isinstance(camera, ContourCamera) else pixel_moments(O, R, camera)
         lost = visibility(camera, O, R, mp)
         contour = None
         if mp is None or route == "contour":
@@ -166,7 +166,7 @@ def controller_measurement(image, camera_hat, route="moments", h2="paper"):
     mn : ndarray (..., 5) or None
     """
     mn = None
-    if image.moments is not None and not isinstance(camera_hat, FisheyeCamera):
+    if image.moments is not None and not isinstance(camera_hat, ContourCamera):
         c = camera_hat
         mn = moments_to_normalised(image.moments, _flat(c.ax), _flat(c.ay), _flat(c.u0), _flat(c.v0))  # (20)
         if route == "moments":

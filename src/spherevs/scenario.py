@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cameras import CameraError, FisheyeCamera, camera_from_config
+from .cameras import CameraError, ContourCamera, camera_from_config
 from .control import AdaptiveGain
 from .features import INTERACTION_MODES, get_feature_set
 from .geometry import check_pose
@@ -332,7 +332,7 @@ def scenario_from_dict(d):
         raise ScenarioError("camera.k1..k3, p1, p2: lens distortion is handled by the image pipeline "
                             "(spherevs measure / track) only; the simulator's analytic image has none")
     control = control_from_config(d.get("control", {}), target.radius, target.kind)
-    if control.features == "ellipse" and (isinstance(camera, FisheyeCamera) or camera.xi != 0):
+    if control.features == "ellipse" and (isinstance(camera, ContourCamera) or camera.xi != 0):
         raise ScenarioError("control.features: 'ellipse' needs a perspective camera (xi = 0)")
     ce = dict(d.get("calibration_error", {}))
     allowed = {"px", "py", "u0", "v0"} | ({"xi"} if camera.model == "unified" else set())

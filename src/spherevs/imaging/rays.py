@@ -2,7 +2,8 @@
 
 The renderer and the measurement share, for each camera, the ray of every pixel centre (the exact
 ``camera.lift`` of the integer pixel grid, computed once and cached), the mask of pixels that see
-the scene at all (outside the unified camera's dead zone, inside the fisheye's field) and each
+the scene at all (outside the unified camera's dead zone, inside the fisheye's, the double
+sphere's or the extended unified camera's valid region) and each
 pixel's distance to the nearest pixel that does not (or to the image border).
 
 Pixels are OpenCV's: ``u`` the column, ``v`` the row, pixel centres at integer coordinates.
@@ -16,7 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..cameras import FisheyeCamera, UnifiedCamera
+from ..cameras import ContourCamera, FisheyeCamera, UnifiedCamera
 
 __all__ = ["CameraTables", "tables", "lift_points", "camera_key", "check_camera"]
 
@@ -26,7 +27,7 @@ _CACHE_SIZE = 6
 
 def check_camera(camera):
     """Raise ``ValueError`` unless ``camera`` is one unbatched spherevs camera with a sane image size."""
-    if not isinstance(camera, (UnifiedCamera, FisheyeCamera)):
+    if not isinstance(camera, (UnifiedCamera, ContourCamera)):
         raise ValueError(f"imaging: expected a spherevs camera, got {type(camera).__name__}")
     for f in dataclasses.fields(camera):
         v = getattr(camera, f.name)
@@ -125,10 +126,8 @@ def tables(camera):
 
 def _valid_pixels(camera, uv):
     """Pixels that see the scene (see :attr:`CameraTables.valid`)."""
-    if isinstance(camera, FisheyeCamera):
-        x = (uv[..., 0] - camera.u0) / camera.px
-        y = (uv[..., 1] - camera.v0) / camera.py
-        return np.hypot(x, y) < camera._theta_d(camera.theta_max)
+    if isinstance(camera, ContourCamera):
+        return np.asarray(camera.valid_pixels(uv), bool)
     ok = np.ones(uv.shape[:-1], bool)
     if camera.dead_zone_radius > 0:
         ok &= np.hypot(uv[..., 0] - camera.u0, uv[..., 1] - camera.v0) > camera.dead_zone_radius
@@ -154,13 +153,14 @@ def _fisheye_inverse_table(camera):
 def lift_points(camera, uv):
     """Exact unit rays of arbitrary pixel points, as ``camera.lift`` but faster for the fisheye.
 
-    Unified/perspective cameras without distortion: the closed form of SPEC 3 (lifting); with
+    Unified/perspective cameras without distortion: the closed form of derivations §3 (lifting); with
     distortion: ``camera.lift`` (iterative undistortion). Fisheye: Newton's method on
-    ``theta_d(theta) = r`` (SPEC 12.1) from a tabulated initial guess, to machine precision.
+    ``theta_d(theta) = r`` (derivations §12.1) from a tabulated initial guess, to machine precision.
+    Double sphere and extended unified: ``camera.lift`` (closed forms).
 
     Parameters
     ----------
-    camera : UnifiedCamera or FisheyeCamera
+    camera : UnifiedCamera or ContourCamera
     uv : array_like, shape (..., 2)
         Pixel points (u, v), px.
 
@@ -194,7 +194,7 @@ def lift_uv(camera, u, v):
         out[1] = k * y
         out[2] = np.cos(theta)
         return out
-    if camera.distorted:
+    if isinstance(camera, ContourCamera) or camera.distorted:     # double sphere, EUCM: closed forms
         return np.ascontiguousarray(camera.lift(np.stack([u, v], -1)).T)
     xi = float(camera.xi)
     mx = (u - float(camera.u0)) * (1.0 / float(camera.ax))        # eq (20)

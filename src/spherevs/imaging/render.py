@@ -2,7 +2,8 @@
 
 Each pixel's ray is the exact lift of its centre (``camera.lift``, cached per camera in
 :func:`spherevs.imaging.rays.tables`); it is intersected with the sphere analytically, so the image is
-exact for perspective, unified (xi, phi, dead zone) and Kannala-Brandt fisheye cameras alike. Work is
+exact for perspective, unified (xi, phi, dead zone), Kannala-Brandt fisheye, double sphere and extended
+unified cameras alike. Work is
 restricted to the bounding box of the ball's image. Anti-aliasing is a box filter (what a sensor
 pixel integrates): on the ball's silhouette the covered fraction of each pixel comes from a local
 second-order model of the exact cone function (about 1e-4 px) and the colour of the covered part from
@@ -60,7 +61,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..cameras import FisheyeCamera
+from ..cameras import ContourCamera, FisheyeCamera
 from ..targets import Ellipsoid, Sphere
 from . import _render_kernels as _rk
 from .rays import _fisheye_inverse_table, camera_key, check_camera, covered_depths, lift_points, lift_uv, tables
@@ -228,7 +229,7 @@ def _offsets(n):
 # per-camera data of the renderer (next to rays.tables)
 @dataclass(frozen=True)
 class _CameraExtras:
-    theta_max: float               # the fisheye's largest imaged angle (FisheyeCamera recomputes it each time)
+    theta_max: float               # a ContourCamera's largest imaged angle (pi for unified cameras)
     cam: np.ndarray                # camera vector of the compiled lift (_render_kernels._lift1)
     tu: np.ndarray                 # fisheye: theta on a uniform grid of theta_d (initial guesses), or empty
     invalid: np.ndarray            # flat indices of the pixels that see nothing
@@ -265,6 +266,9 @@ def _extras(camera, tab=None):
             tu = np.clip(tu - (camera._theta_d(tu) - r) / camera._dtheta_d(tu), 0.0, tmax)
         cam = np.array([1.0, camera.u0, camera.v0, camera.px, camera.py, 0.0, camera.k1, camera.k2, camera.k3,
                         camera.k4, tmax, _FISHEYE_GRID / rmax, rmax], float)
+    elif isinstance(camera, ContourCamera):                       # double sphere, EUCM: lifted in NumPy
+        tmax, tu = float(camera.theta_max), np.zeros(2)
+        cam = np.array([2.0, camera.u0, camera.v0, camera.px, camera.py, 0, 0, 0, 0, 0, 0, 0, 0], float)
     else:
         tmax, tu = math.pi, np.zeros(2)
         cam = np.array([2.0 if camera.distorted else 0.0, camera.u0, camera.v0, camera.ax, camera.ay, camera.xi,
@@ -415,7 +419,7 @@ def _sphere_bbox(camera, C, r, pad=2):
     dist = float(np.linalg.norm(C))
     if dist <= r * (1 + 1e-9):
         return "full"
-    if isinstance(camera, FisheyeCamera):
+    if isinstance(camera, ContourCamera):                       # fisheye, double sphere, EUCM
         beta = math.acos(max(-1.0, min(1.0, C[2] / dist)))
         if beta + math.asin(r / dist) >= _extras(camera).theta_max - 1e-6:
             return "full"
@@ -1072,7 +1076,7 @@ def render(camera, cMo, target, options=None, frame=0):
 
     Parameters
     ----------
-    camera : PerspectiveCamera, UnifiedCamera or FisheyeCamera
+    camera : PerspectiveCamera, UnifiedCamera or ContourCamera (fisheye, double sphere, EUCM)
         One camera (not batched). Its ray table is computed on the first call and cached.
     cMo : array_like, shape (4, 4)
         Target (world) pose in the camera frame, metres.
@@ -1163,7 +1167,7 @@ class Scene:
 
     Parameters
     ----------
-    camera : PerspectiveCamera, UnifiedCamera or FisheyeCamera
+    camera : PerspectiveCamera, UnifiedCamera or ContourCamera (fisheye, double sphere, EUCM)
     target : Sphere, CCTarget, SpecialSphere, Ellipsoid or float
     options : RenderOptions
     """
