@@ -145,7 +145,9 @@ def test_kalibr_camchain(tmp_path, cm, intr, dm, dc, cls):
 
 @pytest.mark.parametrize("cm, intr, dm, dc, match", [
     ("omni", [0.9, 350.0, 351.0, 376.0, 240.0], "equidistant", [0.0, 0, 0, 0], "omni \\+ equidistant"),
-    ("ds", [0.9, 0.5, 350.0, 351.0, 376.0, 240.0], "none", [], "ds \\+ none"),
+    ("ds", [0.9, 0.5, 350.0, 351.0, 376.0, 240.0], "radtan", [0.1, 0, 0, 0], "ds \\+ radtan"),
+    ("eucm", [0.5, 1.1, 350.0, 351.0, 376.0, 240.0], "equidistant", [0.1, 0, 0, 0], "eucm \\+ equidistant"),
+    ("ds", [0.9, 350.0, 351.0, 376.0, 240.0], "none", [], "ds intrinsics"),
     ("pinhole", [458.6, 457.3, 367.2], "none", [], "intrinsics"),
     ("pinhole", [458.6, 457.3, 367.2, 248.4], "radtan", [0.1], "distortion_coeffs"),
 ])
