@@ -154,10 +154,15 @@ def _load(p, model, width, height, camera):
 
 
 # -- numbers from parsed files -------------------------------------------------------------------------
+_FLOAT12 = re.compile(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?")
+
+
 def _num(p, field, v, lo=-_MAX_VALUE, hi=_MAX_VALUE):
     """A finite number in ``[lo, hi]`` (not a bool, not a string), else :class:`CalibrationError`."""
     if isinstance(v, np.ndarray) and v.size == 1:
         v = v.ravel()[0]
+    if isinstance(v, str) and _FLOAT12.fullmatch(v.strip()):      # "1e-5": a float in YAML 1.2, a string
+        v = float(v.strip())                                       # for PyYAML's YAML 1.1
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise CalibrationError(f"{p}: {field} must be a number, got {_short(v)}")
     try:
@@ -341,8 +346,15 @@ def _fs_value(node):
         if node.size() > 64:
             return None
         return np.array([node.at(i).real() for i in range(node.size())])
-    if node.isMap() and node.getNode("data").empty():
-        return None
+    if node.isMap():
+        if node.getNode("data").empty():
+            return None
+        dims = [node.getNode(k) for k in ("rows", "cols")]
+        if any(d.empty() or not (d.isInt() or d.isReal()) for d in dims):
+            return None
+        rows, cols = (d.real() for d in dims)
+        if not (0 < rows <= 16 and 0 < cols <= 16):            # checked before OpenCV allocates it
+            return None
     m = node.mat()
     return None if m is None else np.asarray(m, float)
 
@@ -440,7 +452,25 @@ def _from_xml(p, text, model, size):
 
 
 # -- YAML: Kalibr camchains and ROS camera_info ----------------------------------------------------
+#: deepest nesting of YAML flow collections or block indentation (columns) accepted
+_MAX_NESTING = 64
+
+
+def _too_deep(text):
+    """True when ``text`` nests flow collections deeper than :data:`_MAX_NESTING` or indents a line by
+    more than ``8 * _MAX_NESTING`` columns (the parser recurses per level: refused before parsing)."""
+    depth = top = 0
+    for ch in re.findall(r"[\[\]{}]", text):
+        depth = depth + 1 if ch in "[{" else max(depth - 1, 0)
+        top = max(top, depth)
+        if top > _MAX_NESTING:
+            return True
+    return any(len(m) > 8 * _MAX_NESTING for m in re.findall(r"(?m)^[ \t]+", text))
+
+
 def _yaml_doc(p, text):
+    if _too_deep(text):
+        raise CalibrationError(f"{p}: malformed YAML: nested deeper than {_MAX_NESTING} levels")
     try:
         import yaml
     except ImportError:
