@@ -83,8 +83,9 @@ def test_opencv_pinhole_radtan_k3(tmp_path):
     np.testing.assert_allclose(cam.lift(uv[inside, 0]),
                                (PTS / np.linalg.norm(PTS, axis=1, keepdims=True))[inside], atol=1e-9)
     q = tmp_path / "rational.yaml"
-    write_fs(q, K=K, D=np.array([[-0.28, 0.09, 0, 0, 0, 0.1, 0, 0]]), image_width=640, image_height=480)
-    with pytest.raises(CalibrationError, match="rational"):
+    write_fs(q, K=K, D=np.array([[-0.28, 0.09, 0, 0, 0, 0.1, 0, 0, 0.01, 0, 0, 0]]), image_width=640,
+             image_height=480)
+    with pytest.raises(CalibrationError, match="thin"):
         load_camera(q)
 
 
@@ -293,12 +294,16 @@ def _caminfo(tmp_path, dm, D, Kf=K, name="camera_info.yaml"):
     ("plumb_bob", [-0.28, 0.09, 1e-3, -2e-3, -0.01]),
     ("plumb_bob", [0.0, 0.0, 0.0, 0.0, 0.0]),
     ("rational_polynomial", [-0.28, 0.09, 1e-3, -2e-3, -0.01, 0.0, 0.0, 0.0]),
+    ("rational_polynomial", [2.1, 0.35, 1e-3, -2e-3, 0.01, 2.4, 0.9, 0.05]),
 ])
 def test_camera_info_pinhole_matches_cv2_project_points(tmp_path, dm, D):
     cam = load_camera(_caminfo(tmp_path, dm, D))
     assert type(cam) is PerspectiveCamera and (cam.width, cam.height) == (640, 480)
     uv, _ = cv2.projectPoints(PTS, np.zeros(3), np.zeros(3), K, np.array(D))
     np.testing.assert_allclose(cam.project(PTS), uv[:, 0], atol=1e-8)
+    inside = cam.in_image(uv[:, 0])                                 # and the lift inverts it (Newton)
+    np.testing.assert_allclose(cam.lift(uv[inside, 0]),
+                               (PTS / np.linalg.norm(PTS, axis=1, keepdims=True))[inside], atol=1e-9)
 
 
 def test_camera_info_equidistant_matches_cv2_fisheye(tmp_path):
@@ -310,7 +315,8 @@ def test_camera_info_equidistant_matches_cv2_fisheye(tmp_path):
 
 
 @pytest.mark.parametrize("dm, D, Kf, match", [
-    ("rational_polynomial", [-0.28, 0.09, 0, 0, 0, 0.1, 0.0, 0.0], K, "k4..k6"),
+    ("rational_polynomial", [0.0, 0.0, 0, 0, 0, 3.0, 0.0, 0.0], K, "folds back"),
+    ("plumb_bob", [-0.9, 0.0, 0, 0, 0], K, "folds back"),
     ("plumb_bob", [0.0] * 5, [[420.0, 1.5, 322.5], [0, 418.0, 241.5], [0, 0, 1]], "skew"),
     ("plumb_bob", [0.0] * 3, K, "plumb_bob"),
     ("equidistant", [0.0] * 5, K, "equidistant"),

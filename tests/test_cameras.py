@@ -379,3 +379,18 @@ def test_huge_focal_or_principal_point_is_refused():
         cfg = {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0, f: 1e300}
         with pytest.raises(CameraError, match=f"camera.{f}"):
             camera_from_config(cfg)
+
+
+def test_rational_distortion_matches_cv2_and_lifts():
+    D = np.array([2.1, 0.35, 1e-3, -2e-3, 0.01, 2.4, 0.9, 0.05])
+    cam = PerspectiveCamera(420.0, 418.0, 322.5, 241.5, k1=D[0], k2=D[1], p1=D[2], p2=D[3], k3=D[4], k4=D[5],
+                            k5=D[6], k6=D[7]).validate()
+    rng = np.random.default_rng(5)
+    X = _directions(rng, 60, min_z=0.6)
+    K = np.array([[420.0, 0, 322.5], [0, 418.0, 241.5], [0, 0, 1]])
+    uv, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, D)
+    np.testing.assert_allclose(cam.project(X), uv[:, 0], atol=1e-8)
+    np.testing.assert_allclose(cam.lift(uv[:, 0]), X / np.linalg.norm(X, axis=1, keepdims=True), atol=1e-10)
+    assert camera_from_config(cam.to_config()) == cam
+    with pytest.raises(CameraError, match="folds back"):
+        dataclasses.replace(cam, k1=-3.0, k4=0.0).validate()

@@ -9,7 +9,8 @@ Unified model (SPEC section 3): ``ms = X/|X|``, ``m = (msx, msy)/(msz + xi)`` (e
 ``u = u0 + px (phi - xi) mx``, ``v = v0 + py (phi - xi) my`` (inverse of eq 20). ``xi = 0, phi = 1``
 is the perspective camera, ``xi = 1`` the paracatadioptric one. It equals OpenCV's
 ``cv2.omnidir`` model with focal lengths ``px (phi - xi)``, ``py (phi - xi)``. Optional radial-tangential
-distortion (OpenCV's ``k1, k2, p1, p2, k3``; all 0 by default, which is the undistorted model above) acts
+distortion (OpenCV's ``k1, k2, p1, p2, k3`` and rational ``k4, k5, k6``; all 0 by default, which is the
+undistorted model above) acts
 on ``m`` between eq (10) and eq (20), as in ``cv2.omnidir`` (``k1, k2, p1, p2``) and OpenCV's pinhole
 model (``k1, k2, p1, p2, k3``). With distortion the image of a sphere is no longer a conic: only the
 contour (plane-fit) route applies, and ``lift`` undistorts iteratively.
@@ -45,7 +46,7 @@ class CameraError(ValueError):
 MAX_PIXEL_VALUE = 1e8
 
 #: radial-tangential distortion fields of the unified and perspective cameras (OpenCV's order)
-_DISTORTION = ("k1", "k2", "p1", "p2", "k3")
+_DISTORTION = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
 
 
 def _check_common(cam, strict):
@@ -84,10 +85,13 @@ class UnifiedCamera:
     dead_zone_radius : float
         Radius (px) of the central disc around (u0, v0) that sees nothing (the paracatadioptric
         dead angle); 0 for none.
-    k1, k2, p1, p2, k3 : float
+    k1, k2, p1, p2, k3, k4, k5, k6 : float
         Optional radial-tangential distortion of the normalised point ``m`` (OpenCV's model, with
-        ``r^2 = mx^2 + my^2``): ``md = m (1 + k1 r^2 + k2 r^4 + k3 r^6) + (2 p1 mx my + p2 (r^2 + 2 mx^2),
-        p1 (r^2 + 2 my^2) + 2 p2 mx my)``. All 0 by default (no distortion).
+        ``r^2 = mx^2 + my^2``): ``md = m R + (2 p1 mx my + p2 (r^2 + 2 mx^2), p1 (r^2 + 2 my^2) + 2 p2 mx my)``,
+        ``R = (1 + k1 r^2 + k2 r^4 + k3 r^6) / (1 + k4 r^2 + k5 r^4 + k6 r^6)`` (OpenCV's rational model;
+        ``k4..k6 = 0`` is the plain radial polynomial). All 0 by default (no distortion). ``validate``
+        refuses a distortion whose radial map ``r R(r^2)`` folds back or has a vanishing denominator
+        before it reaches the image's corners.
     """
 
     px: float
@@ -104,6 +108,9 @@ class UnifiedCamera:
     p1: float = 0.0
     p2: float = 0.0
     k3: float = 0.0
+    k4: float = 0.0
+    k5: float = 0.0
+    k6: float = 0.0
     model = "unified"
 
     # -- construction -------------------------------------------------------------------------
@@ -119,7 +126,35 @@ class UnifiedCamera:
         for f in _DISTORTION:
             if not np.all(np.isfinite(getattr(self, f))):
                 raise CameraError(f"camera.{f} must be finite, got {getattr(self, f)}")
+        if strict and self.distorted:
+            self._check_radial_map()
         return self
+
+    def _radial(self, r2):
+        """``(R, dR/dr2)`` of the radial factor at ``r2``."""
+        num = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        den = 1 + r2 * (self.k4 + r2 * (self.k5 + r2 * self.k6))
+        dnum = self.k1 + r2 * (2 * self.k2 + 3 * self.k3 * r2)
+        dden = self.k4 + r2 * (2 * self.k5 + 3 * self.k6 * r2)
+        return num / den, (dnum * den - num * dden) / (den * den)
+
+    def _check_radial_map(self):
+        """The radial map ``r -> r R(r^2)`` must increase, with a positive denominator, from the
+        centre until it reaches the image's farthest corner (otherwise pixels there have no ray, or two)."""
+        corners = np.array([[0, 0], [self.width, 0], [0, self.height], [self.width, self.height]], float)
+        rc = float(np.max(np.hypot((corners[:, 0] - self.u0) / self.ax, (corners[:, 1] - self.v0) / self.ay)))
+        r = np.linspace(0.0, 1.0, 8193)[1:] * max(8.0 * rc, 1e-9)
+        r2 = r * r
+        with np.errstate(all="ignore"):
+            den = 1 + r2 * (self.k4 + r2 * (self.k5 + r2 * self.k6))
+            rd = r * self._radial(r2)[0]
+        reach = np.nonzero(rd >= rc)[0]
+        end = reach[0] + 1 if reach.size else r.size
+        ok = np.isfinite(rd[:end]) & (den[:end] > 0) & (np.diff(rd[:end], prepend=0.0) > 0)
+        if not reach.size or not ok.all():
+            bad = r[np.argmin(ok)] if not ok.all() else r[-1]
+            raise CameraError(f"camera.k1..k6: the radial distortion folds back (or its denominator vanishes) at "
+                              f"r = {bad:.3g} before reaching the image corners (r_d = {rc:.3g})")
 
     @property
     def distorted(self):
@@ -135,7 +170,7 @@ class UnifiedCamera:
         m = np.asarray(m, float)
         x, y = m[..., 0], m[..., 1]
         r2 = x * x + y * y
-        radial = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
+        radial = self._radial(r2)[0]
         xy = x * y
         return np.stack([x * radial + 2 * self.p1 * xy + self.p2 * (r2 + 2 * x * x),
                          y * radial + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * xy], -1)
@@ -144,12 +179,11 @@ class UnifiedCamera:
         """Inverse of :meth:`distort` by Newton's method on the 2x2 Jacobian. ``(..., 2) -> (..., 2)``."""
         md = np.asarray(md, float)
         m = md.copy()
-        k1, k2, k3, p1, p2 = self.k1, self.k2, self.k3, self.p1, self.p2
+        p1, p2 = self.p1, self.p2
         for _ in range(iterations):
             x, y = m[..., 0], m[..., 1]
             r2 = x * x + y * y
-            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            drad = k1 + r2 * (2 * k2 + 3 * k3 * r2)          # d radial / d r2
+            radial, drad = self._radial(r2)                  # R and dR / d r2
             res = self.distort(m) - md
             a = radial + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x       # d xd / dx
             b = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y                # d xd / dy = d yd / dx

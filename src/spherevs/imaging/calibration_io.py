@@ -19,8 +19,8 @@ and the content:
   - ``omnidir`` (Mei's unified model, as ``cv2.omnidir``): :class:`UnifiedCamera` with ``xi``,
     ``phi = 1 + xi`` and ``px = fx`` (only ``px (phi - xi) = fx`` matters, eq 20), ``D = (k1, k2, p1, p2)``;
   - ``fisheye`` (``cv2.fisheye``): :class:`FisheyeCamera` with ``D = (k1, k2, k3, k4)``;
-  - ``pinhole``: :class:`PerspectiveCamera` with ``D = (k1, k2, p1, p2[, k3])``; rational or thin-prism
-    terms (``k4..k6``, ``s1..s4``, ``tau``) must be 0 (the perspective camera has no rational model).
+  - ``pinhole``: :class:`PerspectiveCamera` with ``D = (k1, k2, p1, p2[, k3[, k4, k5, k6]])`` (OpenCV's
+    rational model is represented exactly); thin-prism and tilt terms (``s1..s4``, ``tau``) must be 0.
 * Kalibr camchain YAML (``cam0: {camera_model, intrinsics, distortion_model, distortion_coeffs,
   resolution}``): ``pinhole`` + ``none`` / ``radtan`` -> :class:`PerspectiveCamera`; ``pinhole`` +
   ``equidistant`` (``equi``) -> :class:`FisheyeCamera` (Kalibr's equidistant model is ``cv2.fisheye``'s);
@@ -31,7 +31,7 @@ and the content:
 * ROS ``CameraInfo`` YAML (``camera_info_manager``'s format: ``image_width``, ``image_height``,
   ``camera_matrix {rows, cols, data}``, ``distortion_model``, ``distortion_coefficients``,
   ``rectification_matrix``, ``projection_matrix``): ``plumb_bob`` (``k1, k2, p1, p2, k3``) and
-  ``rational_polynomial`` (``k1, k2, p1, p2, k3, k4, k5, k6``, with ``k4 = k5 = k6 = 0``) ->
+  ``rational_polynomial`` (``k1, k2, p1, p2, k3, k4, k5, k6``, exactly) ->
   :class:`PerspectiveCamera`; ``equidistant`` (``k1..k4``) -> :class:`FisheyeCamera`. The camera is the
   model of the *raw* image (``K``, ``D``); the rectification and projection matrices, which describe the
   rectified image, are checked (3x3 / 3x4, finite) but not used.
@@ -313,11 +313,12 @@ def camera_from_opencv(K, D=None, xi=None, model=None, width=None, height=None, 
             raise CalibrationError(f"{source}: a pinhole D has 4, 5, 8, 12 or 14 coefficients, got {D.size}")
         k = np.zeros(14)
         k[:D.size] = D
-        if np.any(k[5:] != 0):
-            raise CalibrationError(f"{source}: pinhole distortion terms beyond k1, k2, p1, p2, k3 (rational "
-                                   "k4..k6, thin prism s1..s4, tilt) are not representable")
+        if np.any(k[8:] != 0):
+            raise CalibrationError(f"{source}: pinhole distortion terms beyond k1, k2, p1, p2, k3, k4, k5, k6 (thin "
+                                   "prism s1..s4, tilt tau_x, tau_y) are not representable")
         return PerspectiveCamera(float(fx), float(fy), float(cx), float(cy), w, h, k1=float(k[0]),
-                                 k2=float(k[1]), p1=float(k[2]), p2=float(k[3]), k3=float(k[4]))
+                                 k2=float(k[1]), p1=float(k[2]), p2=float(k[3]), k3=float(k[4]), k4=float(k[5]),
+                                 k5=float(k[6]), k6=float(k[7]))
     raise CalibrationError(f"{source}: unknown model {model!r} (expected omnidir, fisheye or pinhole)")
 
 
@@ -548,11 +549,7 @@ def _from_camera_info(p, doc, size):
         if D.size not in (0, 5, 8):
             raise CalibrationError(f"{p}: rational_polynomial distortion_coefficients are k1, k2, p1, p2, k3, k4, "
                                    f"k5, k6 (8 values), got {D.size}")
-        if D.size == 8 and np.any(D[5:] != 0):
-            raise CalibrationError(f"{p}: rational_polynomial k4..k6 = {D[5]:g}, {D[6]:g}, {D[7]:g}: the rational "
-                                   "terms are not representable (spherevs' perspective camera has k1, k2, p1, p2, "
-                                   "k3 only)")
-        return camera_from_opencv(K, D[:5], None, "pinhole", w, h, src, size)
+        return camera_from_opencv(K, D, None, "pinhole", w, h, src, size)
     if dm in ("equidistant", "fisheye"):
         if D.size not in (0, 4):
             raise CalibrationError(f"{p}: equidistant distortion_coefficients are k1..k4 (4 values), got {D.size}")
