@@ -416,6 +416,8 @@ def test_fisheye_overflow_in_opencv_file(tmp_path):
 
 
 def test_not_a_regular_file_or_too_large(tmp_path):
+    with pytest.raises(CalibrationError, match="file name"):
+        load_camera(5)
     with pytest.raises(CalibrationError, match="regular file"):
         load_camera("/dev/zero")
     with pytest.raises(CalibrationError, match="regular file"):

@@ -5,7 +5,6 @@ point, closed-form lifts, the papers' validity regions, the unified special case
 from __future__ import annotations
 
 import math
-import sys
 
 import cv2
 import numpy as np
@@ -271,7 +270,8 @@ def test_image_loop_follows_the_analytic_loop(cam):
     # measured after 60 steps: 1.5e-4 (double sphere), 1.4e-4 (EUCM) of max|s|
     assert np.max(np.abs(b.f[-1] - a.f[-1])) <= 1e-3 * np.abs(a.f[-1]).max()
     assert np.max(np.abs(b.f[0] - a.f[0])) <= 1e-3 * np.abs(a.f[0]).max()
-    assert np.linalg.norm(b.f[-1] - [0, 0, 15]) < 0.65 * np.linalg.norm(b.f[0] - [0, 0, 15])   # it moves to s* (0.60 here)
+    # it moves towards s* (to 0.60 of the initial error here)
+    assert np.linalg.norm(b.f[-1] - [0, 0, 15]) < 0.65 * np.linalg.norm(b.f[0] - [0, 0, 15])
 
 
 def test_qp_law_projection_jacobian_is_generic():
@@ -285,7 +285,3 @@ def test_qp_law_projection_jacobian_is_generic():
         e[k] = h
         fd = -(cam.project(X + e) - cam.project(X - e)) / (2 * h)
         np.testing.assert_allclose(L[:, k], fd, rtol=1e-5, atol=1e-5)
-
-
-if __name__ == "__main__":                                # pragma: no cover
-    sys.exit(pytest.main([__file__, "-q"]))

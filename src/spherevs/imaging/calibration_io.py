@@ -8,8 +8,8 @@ and the content:
 * ``.toml`` -- a spherevs camera: the ``[camera]`` table of a scenario file (or a file whose top level is
   that table), read by :func:`spherevs.cameras.camera_from_config` (every model, ``double_sphere`` and
   ``eucm`` included).
-* OpenCV ``cv2.FileStorage`` YAML (``%YAML:1.0`` header, or ``%YAML 1.2`` with ``!!opencv-matrix`` nodes) or XML (``<opencv_storage>`` root), parsed from
-  memory: a camera matrix ``K`` (alias ``camera_matrix``, ``cameraMatrix``), distortion ``D`` (alias
+* OpenCV ``cv2.FileStorage`` YAML (``%YAML:1.0`` header, or ``%YAML 1.2`` with ``!!opencv-matrix``
+  nodes) or XML (``<opencv_storage>`` root), parsed from memory: a camera matrix ``K`` (alias ``camera_matrix``, ``cameraMatrix``), distortion ``D`` (alias
   ``distortion_coefficients``, ``dist_coeffs``, ``distCoeffs``), for ``cv2.omnidir`` also ``xi``, and
   the image size ``image_width`` / ``image_height`` (alias ``width`` / ``height``). The model is given by
   a string ``model`` (or ``camera_model``): ``omnidir`` | ``fisheye`` | ``pinhole``; without it, ``xi``
@@ -49,6 +49,7 @@ infinite or out-of-range value, a lens whose projection overflows or folds withi
 from __future__ import annotations
 
 import math
+import os
 import pathlib
 import re
 import tomllib
@@ -103,6 +104,8 @@ def load_camera(path, model=None, width=None, height=None, camera="cam0"):
         Unreadable or malformed file, unknown format, missing or bad field, or a model / distortion
         combination that spherevs cannot represent; the message is one line naming the file.
     """
+    if not isinstance(path, (str, os.PathLike)):
+        raise CalibrationError(f"calibration: the path must be a file name, got {_short(path)}")
     p = pathlib.Path(path)
     try:
         return _load(p, model, width, height, camera)
