@@ -11,9 +11,10 @@ and the content:
 * OpenCV ``cv2.FileStorage`` YAML (``%YAML:1.0`` header, or ``%YAML 1.2`` with ``!!opencv-matrix``
   nodes) or XML (``<opencv_storage>`` root), parsed from memory: a camera matrix ``K`` (alias
   ``camera_matrix``, ``cameraMatrix``), distortion ``D`` (alias ``distortion_coefficients``,
-  ``dist_coeffs``, ``distCoeffs``), for ``cv2.omnidir`` also ``xi``, and the image size ``image_width`` / ``image_height`` (alias ``width`` / ``height``). The model is given by
-  a string ``model`` (or ``camera_model``): ``omnidir`` | ``fisheye`` | ``pinhole``; without it, ``xi``
-  means ``omnidir`` and a ``D`` of 5, 8, 12 or 14 coefficients means ``pinhole``; 4 coefficients are
+  ``dist_coeffs``, ``distCoeffs``), for ``cv2.omnidir`` also ``xi``, and the image size
+  ``image_width`` / ``image_height`` (alias ``width`` / ``height``). The model is given by a string
+  ``model`` (or ``camera_model``): ``omnidir`` | ``fisheye`` | ``pinhole``; without it, ``xi`` means
+  ``omnidir`` and a ``D`` of 5, 8, 12 or 14 coefficients means ``pinhole``; 4 coefficients are
   ambiguous (``cv2.fisheye`` or pinhole) and need ``model`` (or the ``model`` argument).
 
   - ``omnidir`` (Mei's unified model, as ``cv2.omnidir``): :class:`UnifiedCamera` with ``xi``,
