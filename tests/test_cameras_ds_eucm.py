@@ -285,3 +285,12 @@ def test_qp_law_projection_jacobian_is_generic():
         e[k] = h
         fd = -(cam.project(X + e) - cam.project(X - e)) / (2 * h)
         np.testing.assert_allclose(L[:, k], fd, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("cam", [DS, EUCM])
+def test_compiled_kernels_leave_these_cameras_to_numpy(cam):
+    from spherevs import fast, fast6
+    from spherevs.simulation import RunParams
+    sc = scenario_from_dict(scenario_dict(camera=cam, iterations=10))
+    prm = RunParams.of(sc, 1)
+    assert not fast.applies(sc, prm, "summary") and not fast6.applies(sc, prm, "summary")
