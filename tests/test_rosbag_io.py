@@ -302,8 +302,12 @@ def test_camera_info_plumb_bob_and_rational_project_like_opencv():
     np.testing.assert_allclose(cam.project(X), ref[:, 0], atol=1e-6)
     cam8 = rb.camera_from_info(info_msg(D=D + [0.0, 0.0, 0.0], model="rational_polynomial"))
     np.testing.assert_allclose(cam8.project(X), ref[:, 0], atol=1e-6)
-    with pytest.raises(rb.BagError, match="k4, k5, k6"):
-        rb.camera_from_info(info_msg(D=D + [0.1, 0.0, 0.0], model="rational_polynomial"))
+    D8 = D + [0.1, -0.02, 0.005]                     # k4..k6: OpenCV's rational model, kept exactly
+    cam8 = rb.camera_from_info(info_msg(D=D8, model="rational_polynomial"))
+    ref8, _ = cv2.projectPoints(X, np.zeros(3), np.zeros(3), np.array(KMAT).reshape(3, 3), np.array(D8))
+    np.testing.assert_allclose(cam8.project(X), ref8[:, 0], atol=1e-6)
+    back = rb.camera_from_info(rb.camera_info_to_msg(cam8))
+    assert (back.k4, back.k5, back.k6) == (0.1, -0.02, 0.005)
 
 
 def test_camera_info_equidistant_projects_like_opencv_fisheye():

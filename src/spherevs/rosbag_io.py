@@ -8,8 +8,7 @@ objects of a ``rosbags`` type store (``rclpy`` messages have the same fields):
   (float32, ``value / 257``); other encodings are refused with their name;
 * ``sensor_msgs/msg/CompressedImage`` (``jpeg``, ``png``) -> array (:func:`compressed_image_from_msg`);
 * ``sensor_msgs/msg/CameraInfo`` -> camera (:func:`camera_from_info`): ``plumb_bob`` and
-  ``rational_polynomial`` (when ``k4 = k5 = k6 = 0``: the perspective model has OpenCV's five
-  coefficients) as :class:`spherevs.cameras.PerspectiveCamera`, ``equidistant`` as
+  ``rational_polynomial`` (OpenCV's eight coefficients, as the perspective model has them) as :class:`spherevs.cameras.PerspectiveCamera`, ``equidistant`` as
   :class:`spherevs.cameras.FisheyeCamera` (OpenCV's fisheye model, the same ``k1..k4``); the image
   is the raw one (``K`` and ``D``; ``R`` and ``P`` are the rectification, not used). A skewed ``K``,
   binning and a region of interest are refused with a clear message;
@@ -173,9 +172,8 @@ def camera_from_info(msg, what="camera_info"):
     Raises
     ------
     BagError
-        An uncalibrated (zero) ``K``, a skew ``K[0, 1] != 0``, binning, a region of interest, an
-        unknown distortion model or rational-polynomial terms ``k4..k6`` that the perspective model
-        cannot represent.
+        An uncalibrated (zero) ``K``, a skew ``K[0, 1] != 0``, binning, a region of interest or an
+        unknown distortion model.
     """
     K = np.asarray(msg.k, float).ravel()
     D = np.asarray(msg.d, float).ravel()
@@ -205,10 +203,8 @@ def camera_from_info(msg, what="camera_info"):
                                f"(expected at most {n})")
             d = np.zeros(8)
             d[:min(D.size, 8)] = D[:8]
-            if model == "rational_polynomial" and np.any(d[5:8] != 0):
-                raise BagError(f"{what}: rational_polynomial with k4, k5, k6 = {d[5:8].tolist()} is not "
-                               f"representable (spherevs' perspective model has k1, k2, p1, p2, k3)")
-            cam = PerspectiveCamera(**common, k1=d[0], k2=d[1], p1=d[2], p2=d[3], k3=d[4])
+            cam = PerspectiveCamera(**common, k1=d[0], k2=d[1], p1=d[2], p2=d[3], k3=d[4],
+                                    k4=d[5], k5=d[6], k6=d[7])
         elif model == "equidistant":
             if D.size > 4 and np.any(D[4:] != 0):
                 raise BagError(f"{what}: equidistant with {D.size} coefficients (expected k1..k4)")
@@ -230,6 +226,9 @@ def camera_info_to_msg(camera, stamp_ns=0, frame_id="camera"):
         model, D = "equidistant", [camera.k1, camera.k2, camera.k3, camera.k4]
     elif isinstance(camera, UnifiedCamera) and camera.xi == 0 and camera.phi == 1:
         model, D = "plumb_bob", [camera.k1, camera.k2, camera.p1, camera.p2, camera.k3]
+        rational = [getattr(camera, k, 0.0) for k in ("k4", "k5", "k6")]
+        if any(rational):                       # OpenCV's rational model: 8 coefficients
+            model, D = "rational_polynomial", D + rational
     else:
         raise BagError(f"camera_info_to_msg: a {camera.model} camera with xi = {getattr(camera, 'xi', 0)} "
                        f"has no ROS distortion model")
