@@ -1,19 +1,24 @@
-"""Campaigns: config validation, reproducibility, resume after kill -9, Dask = local, batch = single."""
+"""Campaigns: config validation, rows = single runs, summary and plots, tables, local workers and a Dask
+scheduler = local run (no server for local workers), --scheduler errors, batch = single."""
 import csv
-import os
-import signal
+import importlib.util
+import json
+import socket
 import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
 from helpers import scenario_dict
-from spherevs.campaign import campaign_from_dict, run_campaign, run_chunk
+from spherevs.campaign import (campaign_figures, campaign_from_dict, chunk_draws, load, run_campaign, run_chunk,
+                               summarise)
+from spherevs.cli import app
 from spherevs.geometry import exp_so3, make_pose
 from spherevs.scenario import ScenarioError, scenario_from_dict
-from spherevs.simulation import RunParams, Simulation, result_of, run_batch
+from spherevs.simulation import STATUSES, RunParams, Simulation, result_of, run_batch
 
 
 def small(runs=24, chunk=8, **sweep):
@@ -47,74 +52,222 @@ def test_bad_campaign_names_the_field(bad, field):
         campaign_from_dict(d)
 
 
-def test_chunks_are_reproducible_and_sweeps_applied():
-    cfg = campaign_from_dict(small())
-    a, b = run_chunk(cfg, 1), run_chunk(cfg, 1)
-    assert a == b
-    assert [r["run"] for r in a[:8]] == list(range(8, 16))
-    g = [r["gain"] for r in a if r["features"] == "s"]
-    assert g == [0.5, 1.0] * 4                                  # grid: run i -> point i mod 2
-    rr = np.array([r["radius_ratio"] for r in a])
+def test_chunk_rows_are_the_single_runs_of_their_parameters():
+    """Rows 9 and 12 (chunk 1) equal one scenario simulated alone with that run's start, R^, gain and
+    calibration error; the grid gives run i point i mod 2; draws stay in their bounds."""
+    sweep = {"radius_ratio": {"loguniform": [0.3, 3.0]}, "calibration_error.px": {"uniform": [-0.3, 0.3]},
+             "gain": {"grid": [0.5, 1.0]}}
+    cfg = campaign_from_dict(small(**sweep))
+    rows = run_chunk(cfg, 1)
+    assert [r["run"] for r in rows[:8]] == list(range(8, 16))
+    assert [r["gain"] for r in rows if r["features"] == "s"] == [0.5, 1.0] * 4
+    rr = np.array([r["radius_ratio"] for r in rows])
     assert rr.min() >= 0.3 and rr.max() <= 3.0
-    # the row of run 9 is what one scenario run with its parameters gives
-    r9 = next(r for r in a if r["run"] == 9 and r["features"] == "s")
-    assert r9["status"] in ("converged", "max_iterations", "target_lost", "diverged")
+    _, starts, _, _ = chunk_draws(cfg, 1)
+    R = 0.02
+    for r in rows:
+        if r["run"] not in (9, 12):
+            continue
+        j = r["run"] - 8
+        one = scenario_from_dict({**scenario_dict(goal=(0.02, 0.01, 0.3), iterations=300, stop_relative=1e-3,
+                                                  features=r["features"], gain=r["gain"],
+                                                  radius_estimate=R * r["radius_ratio"]),
+                                  "calibration_error": {"px": r["calibration_error.px"]}})
+        res = Simulation(one.replace(start_cMo=starts[j])).run()
+        s = res.summary()
+        assert (s["status"], s["iterations"]) == (r["status"], r["iterations"])
+        assert s["final_error_norm"] == pytest.approx(r["final_error"], rel=1e-9, abs=1e-15)
+        C = np.linalg.inv(starts[j])[:3, 3]
+        assert (r["start_x"], r["start_y"], r["start_z"]) == pytest.approx(tuple(C), abs=1e-12)
 
 
 def test_campaign_files_summary_and_plots(tmp_path):
-    cfg = campaign_from_dict(small())
+    d = small(runs=12, chunk=6, radius_ratio={"loguniform": [0.3, 3.0]}, noise_px={"uniform": [0.0, 0.3]})
+    d["campaign"]["features"] = ["s"]
+    cfg = campaign_from_dict(d)
     s = run_campaign(cfg, tmp_path)
     rows = rows_of(tmp_path / "runs.csv")
-    assert len(rows) == 2 * 24 and {r["features"] for r in rows} == {"s", "sp"}
-    assert set(s["features"]) == {"s", "sp"}
-    ok = np.mean([int(r["success"]) for r in rows if r["features"] == "s"])
+    assert len(rows) == 12 and {r["features"] for r in rows} == {"s"}
+    ok = np.mean([int(r["success"]) for r in rows])
     assert s["features"]["s"]["success_rate"] == pytest.approx(ok)
+    assert s["runs"] == 12 and s["features"]["s"]["runs"] == 12
     assert (tmp_path / "summary.md").read_text().startswith("# Campaign")
-    assert (tmp_path / "robustness_s_radius_ratio.png").exists()
-    assert (tmp_path / "domain_s.png").exists() and (tmp_path / "robustness_map_s.png").exists()
+    assert json.loads((tmp_path / "summary.json").read_text()) == s
+    for name in ("robustness_s_radius_ratio.png", "domain_s.png", "robustness_map_s.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_killed_campaign_resumes_without_losing_runs(tmp_path):
-    d = small(runs=60, chunk=5, radius_ratio={"uniform": [0.5, 2.0]})
-    d["campaign"]["iterations"] = 600
-    import tomllib  # noqa: F401  (the config is written as TOML below)
-    from test_scenario_cli import _toml
-    cfg_text = _toml({"campaign": d["campaign"], "sweep": {}, "start": d["start"]})
-    cfg_text = cfg_text.replace("[sweep]\n", "[sweep]\nradius_ratio = {uniform = [0.5, 2.0]}\n")
-    sc = d["scenario"]
-    cfg_text += "".join(_toml({f"scenario.{k}": v}) for k, v in sc.items())
-    path = tmp_path / "c.toml"
-    path.write_text(cfg_text)
-    out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "spherevs.cli", "campaign", str(path), "--out", str(out)]
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
-    while time.time() < deadline and len(list((out / "chunks").glob("chunk_*.csv"))) < 2:
-        time.sleep(0.05)
-    os.kill(p.pid, signal.SIGKILL)
-    p.wait()
-    done = sorted((out / "chunks").glob("chunk_*.csv"))
-    assert 2 <= len(done) < 12, "the kill came too late to test resuming"
-    before = {f.name: f.read_text() for f in done}
-    assert not list((out / "chunks").glob("*.tmp*")) or True     # a torn temporary file is ignored
-    r = subprocess.run(cmd + ["--resume"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    for name, text in before.items():                             # finished chunks kept as they were
-        assert (out / "chunks" / name).read_text() == text
-    resumed = rows_of(out / "runs.csv")
-    full = tmp_path / "full"
-    r = subprocess.run(cmd[:-1] + [str(full)], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    assert resumed == rows_of(full / "runs.csv")                  # nothing lost, nothing changed
-    assert len(resumed) == 60 * 2
+def test_summary_counts_the_rows_it_reads():
+    cfg = campaign_from_dict(small(runs=24, chunk=8))
+    rows = [{"radius_ratio": 1.0, "calibration_error.px": 0.0, "gain": 0.5, "noise_px": 0.0, "run": i,
+             "features": "s", "success": int(i % 3 == 0), "iterations": 10 + i, "path_length_m": 0.1,
+             "start_x": 0.0, "start_y": 0.0, "start_z": 0.0, "status": "converged" if i % 3 == 0 else
+             "max_iterations", "reason": ""} for i in range(5)]
+    s = summarise(cfg, rows)
+    assert s["runs"] == 5 and s["runs_configured"] == 24
+    f = s["features"]["s"]
+    assert f["runs"] == 5 and f["failures"] == 3 and f["success_rate"] == pytest.approx(2 / 5)
+    assert f["mean_iterations_to_converge"] == pytest.approx((10 + 13) / 2)
+    assert f["failure_reasons"] == {"max_iterations": 3} and "sp" not in s["features"]
 
 
-def test_dask_local_cluster_matches_local_run(tmp_path):
+def test_log_uniform_sweeps_are_drawn_on_log_axes():
+    d = small(radius_ratio={"loguniform": [0.01, 10.0]}, gain={"uniform": [0.1, 1.0]})
+    d["campaign"]["features"] = ["s"]
+    cfg = campaign_from_dict(d)
+    rng = np.random.default_rng(0)
+    ratio = np.exp(rng.uniform(np.log(0.01), np.log(10.0), 200))
+    rows = [{"radius_ratio": x, "gain": g, "run": i, "features": "s", "success": int(x > 0.3),
+             "iterations": 5, "path_length_m": 0.1, "start_x": 0.0, "start_y": 0.0, "start_z": i * 1e-3,
+             "status": "converged" if x > 0.3 else "diverged", "reason": ""}
+            for i, (x, g) in enumerate(zip(ratio, rng.uniform(0.1, 1.0, 200)))]
+    figs = campaign_figures(cfg, rows)
+    ax = figs["robustness_map_s.png"].axes[0]
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "linear"
+    failed = ax.collections[1].get_offsets()[:, 0]
+    assert len(failed) == (ratio <= 0.3).sum() and failed.min() >= 0.01
+    # on the log axis the failures (ratio 0.01-0.3) spread over half the width; on a linear axis from 0
+    # to 10 all of them would sit within 3 % of the left edge
+    xpix = ax.transData.transform(np.stack([failed, np.full_like(failed, 0.5)], 1))[:, 0]
+    x0, x1 = ax.transData.transform([[0.01, 0.5], [10.0, 0.5]])[:, 0]
+    assert (xpix.max() - xpix.min()) / (x1 - x0) > 0.3
+    assert figs["robustness_s_radius_ratio.png"].axes[0].get_xscale() == "log"
+    assert figs["robustness_s_gain.png"].axes[0].get_xscale() == "linear"
+
+
+def test_load_gives_typed_columns(tmp_path):
+    pd = pytest.importorskip("pandas")
+    d = small(runs=6, chunk=3, gain={"grid": [0.5, 1.0]})
+    d["campaign"]["features"] = ["s"]
+    run_campaign(campaign_from_dict(d), tmp_path, plots=False)
+    raw = rows_of(tmp_path / "runs.csv")
+    frames = [load(tmp_path)]
+    if importlib.util.find_spec("pyarrow"):
+        assert (tmp_path / "runs.parquet").is_file()
+        frames.append(load(tmp_path, prefer="csv"))
+    for df in frames:
+        assert len(df) == len(raw) == 6
+        for c in ("run", "chunk", "success", "iterations"):
+            assert df[c].dtype == np.int64
+            assert df[c].tolist() == [int(r[c]) for r in raw]
+        for c in ("gain", "final_error", "start_z"):
+            assert df[c].dtype == np.float64
+            assert df[c].tolist() == [float(r[c]) for r in raw]
+        assert isinstance(df["status"].dtype, pd.CategoricalDtype)
+        assert list(df["status"].cat.categories) == list(STATUSES)
+        assert df["status"].astype(str).tolist() == [r["status"] for r in raw]
+    if len(frames) == 2:
+        pd.testing.assert_frame_equal(frames[0], frames[1])
+
+
+def _listening(procs):
+    """(pid, port) of every listening inet socket of the given processes."""
+    out = []
+    for p in procs:
+        try:
+            out += [(p.pid, c.laddr.port) for c in p.net_connections(kind="inet") if c.status == "LISTEN"]
+        except Exception:                    # noqa: BLE001 (a worker that already ended)
+            pass
+    return out
+
+
+def test_local_workers_match_local_run_and_bind_no_socket(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    cfg = campaign_from_dict(small(runs=8, chunk=4, noise_px={"uniform": [0.0, 0.3]}))
+    run_campaign(cfg, tmp_path / "local", plots=False)
+    seen = []
+    me = psutil.Process()
+
+    def watch(done, total):
+        kids = me.children(recursive=True)
+        seen.append((len(kids), _listening([me, *kids])))
+    run_campaign(cfg, tmp_path / "pool", workers=2, plots=False, progress=watch)
+    assert (tmp_path / "pool" / "runs.csv").read_bytes() == (tmp_path / "local" / "runs.csv").read_bytes()
+    assert any(n >= 1 for n, _ in seen)              # the workers were watched while they ran
+    assert all(not ports for _, ports in seen)       # no dashboard (8787), no scheduler: nothing listens
+
+
+def test_dask_scheduler_matches_local_run(tmp_path):
     pytest.importorskip("distributed")
-    cfg = campaign_from_dict(small(runs=16, chunk=4))
-    run_campaign(cfg, tmp_path / "local")
-    run_campaign(cfg, tmp_path / "dask", workers=2)
-    assert rows_of(tmp_path / "dask" / "runs.csv") == rows_of(tmp_path / "local" / "runs.csv")
+    from distributed import LocalCluster
+    cfg = campaign_from_dict(small(runs=8, chunk=4))
+    run_campaign(cfg, tmp_path / "local", plots=False)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
+                      dashboard_address="127.0.0.1:0") as cluster:
+        run_campaign(cfg, tmp_path / "dask", scheduler=cluster.scheduler_address, plots=False)
+    assert (tmp_path / "dask" / "runs.csv").read_bytes() == (tmp_path / "local" / "runs.csv").read_bytes()
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("args,what", [
+    (["--scheduler", "not an address"], "--scheduler"),
+    (["--scheduler", "tcp://127.0.0.1:99999"], "--scheduler"),
+    (["--scheduler", "http://127.0.0.1:8786"], "--scheduler"),
+    (["--scheduler", "tcp://127.0.0.1:8786", "--workers", "2"], "--workers"),
+    (["--workers", "two"], "--workers"),
+    (["--tls-ca-file", "ca.pem"], "--tls-cert"),
+    (["--scheduler", "tcp://127.0.0.1:8786", "--tls-ca-file", "x", "--tls-cert", "x", "--tls-key", "x"],
+     "--tls-ca-file"),
+])
+def test_bad_cluster_options_exit_2_one_line(args, what, tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text(_campaign_toml(small(runs=4, chunk=2)))
+    r = CliRunner().invoke(app, ["campaign", str(p), "--out", str(tmp_path / "o"), *args])
+    assert r.exit_code == 2, r.output
+    assert len(r.stderr.strip().splitlines()) == 1 and what in r.stderr, r.stderr
+
+
+def test_unreachable_scheduler_is_one_line(tmp_path):
+    pytest.importorskip("distributed")
+    p = tmp_path / "c.toml"
+    p.write_text(_campaign_toml(small(runs=4, chunk=2)))
+    cmd = [sys.executable, "-m", "spherevs.cli", "campaign", str(p), "--out", str(tmp_path / "o"),
+           "--scheduler", f"tcp://127.0.0.1:{_free_port()}"]
+    t0 = time.monotonic()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    elapsed = time.monotonic() - t0
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "cannot connect" in r.stderr, r.stderr
+    print(f"unreachable scheduler reported in {elapsed:.1f} s")
+
+
+def test_scheduler_over_tls(tmp_path):
+    pytest.importorskip("distributed")
+    pytest.importorskip("cryptography")
+    from distributed import LocalCluster
+    from distributed.security import Security
+    sec = Security.temporary()
+    files = {}
+    for name, pem in (("ca", sec.tls_ca_file), ("cert", sec.tls_client_cert), ("key", sec.tls_client_key)):
+        files[name] = tmp_path / f"{name}.pem"
+        files[name].write_text(pem)
+    p = tmp_path / "c.toml"
+    d = small(runs=4, chunk=2)
+    d["campaign"]["features"] = ["s"]
+    p.write_text(_campaign_toml(d))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tls", host="127.0.0.1", security=sec,
+                      dashboard_address="127.0.0.1:0") as cluster:
+        assert cluster.scheduler_address.startswith("tls://")
+        base = ["campaign", str(p), "--no-plots", "--scheduler", cluster.scheduler_address]
+        plain = CliRunner().invoke(app, base[:-1] + [cluster.scheduler_address.replace("tls://", "tcp://"),
+                                                     "--out", str(tmp_path / "plain")])
+        assert plain.exit_code == 2                        # no credentials: refused, one line
+        assert len(plain.stderr.strip().splitlines()) == 1
+        r = CliRunner().invoke(app, base + ["--out", str(tmp_path / "tls"), "--tls-ca-file", str(files["ca"]),
+                                            "--tls-cert", str(files["cert"]), "--tls-key", str(files["key"])])
+        assert r.exit_code == 0, r.output
+    run_campaign(campaign_from_dict(d), tmp_path / "local", plots=False)
+    assert (tmp_path / "tls" / "runs.csv").read_bytes() == (tmp_path / "local" / "runs.csv").read_bytes()
+
+
+def _campaign_toml(d):
+    from test_campaign_faults import to_toml
+    return to_toml(d)
 
 
 CAMERAS = {

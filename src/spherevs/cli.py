@@ -110,24 +110,61 @@ def track(video: pathlib.Path = typer.Argument(..., help="Video file or folder o
                                    polarity=polarity))
 
 
+def _int_option(value, opt, low):
+    """``value`` (str or None) of an integer option, >= ``low``; one-line exit 2 otherwise."""
+    if value is None:
+        return None
+    try:
+        v = int(str(value).strip())
+    except ValueError:
+        _fail(f"{opt}: expected an integer, got {value!r}")
+    if v < low:
+        _fail(f"{opt} must be >= {low}, got {v}")
+    return v
+
+
 @app.command()
 def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'table1' (the paper's Table I)."),
              out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out", help="Output folder."),
-             resume: bool = typer.Option(False, "--resume", help="Keep the chunks already written in --out."),
-             scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address tcp://HOST:PORT."),
-             workers: int = typer.Option(None, "--workers", min=1,
-                                         help="Local Dask cluster of N worker processes (127.0.0.1)."),
-             runs: int = typer.Option(None, "--runs", min=1, help="table1: number of random starts (100)."),
-             seed: int = typer.Option(None, "--seed", help="table1: random seed (0)."),
+             resume: bool = typer.Option(False, "--resume", help="Keep the valid chunks already written in "
+                                         "--out (damaged or foreign ones are recomputed; a changed campaign "
+                                         "is refused)."),
+             scheduler: str = typer.Option(None, "--scheduler", help="Dask scheduler address tcp://HOST:PORT "
+                                           "or tls://HOST:PORT (a scheduler runs tasks from anyone who can "
+                                           "reach it: use TLS on shared machines)."),
+             tls_ca_file: pathlib.Path = typer.Option(None, "--tls-ca-file", help="--scheduler over TLS: CA "
+                                                      "certificate file."),
+             tls_cert: pathlib.Path = typer.Option(None, "--tls-cert", help="--scheduler over TLS: client "
+                                                   "certificate file."),
+             tls_key: pathlib.Path = typer.Option(None, "--tls-key", help="--scheduler over TLS: client key file."),
+             workers: str = typer.Option(None, "--workers", help="Run the chunks on N local worker processes "
+                                         "(no server, no socket)."),
+             plots: bool = typer.Option(True, "--plots/--no-plots", help="Draw the robustness plots."),
+             runs: str = typer.Option(None, "--runs", help="table1: number of random starts (100)."),
+             seed: str = typer.Option(None, "--seed", help="table1: random seed (0, >= 0)."),
              law: str = typer.Option("classical", "--law", help="table1: control law, classical (19) or qp."),
              setting: list[str] = typer.Option([], "--set", help="table1: override a parameter, KEY=VALUE "
                                                "(e.g. cap_half_angle_deg=45).")):
-    """Run a campaign of closed loops, chunk by chunk (resumable, optionally on a Dask cluster)."""
+    """Run a campaign of closed loops, chunk by chunk (resumable, on local workers or a Dask cluster)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-    from .campaign import load_campaign, run_campaign
+    from .campaign import check_scheduler, dask_security, load_campaign, run_campaign
+    from .fileio import FileError
     from .scenario import ScenarioError
     cols = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
+    n_workers = _int_option(workers, "--workers", 1)
+    runs = _int_option(runs, "--runs", 1)
+    seed = _int_option(seed, "--seed", 0)
+    notice = lambda msg: typer.echo(f"warning: {msg}", err=True)  # noqa: E731
     try:
+        security = dask_security(tls_ca_file, tls_cert, tls_key)
+        if scheduler is not None and n_workers is not None:
+            _fail("--scheduler and --workers: give one (a remote Dask cluster, or local worker processes)")
+        if security is not None and scheduler is None:
+            _fail("--tls-ca-file, --tls-cert, --tls-key apply to --scheduler")
+        if scheduler is not None:
+            check_scheduler(scheduler, tls=security is not None)
+        par = dict(scheduler=scheduler, workers=n_workers, resume=resume, security=security, notice=notice,
+                   plots=plots)
         if name == "table1":
             import dataclasses
             from .experiments.table1 import Table1Config, run_table1
@@ -145,11 +182,15 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
                     kw[key] = int(val) if fields[key] in (int, "int") else float(val)
                 except ValueError:
                     _fail(f"--set {key}: not a number: {val!r}")
+            try:
+                t1 = Table1Config(**kw).validate()
+            except ScenarioError as exc:
+                key = str(exc).split(" ")[0]
+                _fail(f"--{key} {str(exc).split(' ', 1)[1]}" if key in ("runs", "seed") else f"--set {exc}")
             with Progress(*cols, transient=True) as prog:
                 task = prog.add_task("Table I chunks", total=None)
-                summary, _ = run_table1(Table1Config(**kw), out, scheduler=scheduler, workers=workers,
-                                        resume=resume,
-                                        progress=lambda d, n: prog.update(task, completed=d, total=n))
+                summary, _ = run_table1(t1, out, progress=lambda d, n: prog.update(task, completed=d, total=n),
+                                        **par)
             typer.echo(json.dumps(summary, indent=2))
             typer.echo(f"wrote {out}/table1.json, {out}/table1_paths.png, {out}/runs.csv")
             return
@@ -158,14 +199,13 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
         cfg = load_campaign(name)
         with Progress(*cols, transient=True) as prog:
             task = prog.add_task("chunks", total=cfg.n_chunks)
-            summary = run_campaign(cfg, out, resume=resume, scheduler=scheduler, workers=workers,
-                                   progress=lambda d, n: prog.update(task, completed=d, total=n))
-    except ScenarioError as exc:
+            summary = run_campaign(cfg, out, progress=lambda d, n: prog.update(task, completed=d, total=n),
+                                   **par)
+    except (ScenarioError, FileError) as exc:
         _fail(str(exc))
     for f, d in summary["features"].items():
-        typer.echo(f"{f}: success rate {d['success_rate']:.3f} ({d['failures']} failures of "
-                   f"{summary['runs']})")
-    typer.echo(f"wrote {out}/runs.csv, {out}/summary.json, {out}/summary.md and plots")
+        typer.echo(f"{f}: success rate {d['success_rate']:.3f} ({d['failures']} failures of {d['runs']})")
+    typer.echo(f"wrote {out}/runs.csv, {out}/summary.json, {out}/summary.md" + (" and plots" if plots else ""))
 
 
 @app.command()

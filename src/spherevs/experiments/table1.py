@@ -10,13 +10,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import pathlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..fileio import savefig_atomic, write_atomic
 from ..geometry import inv_pose
-from ..scenario import scenario_from_dict
+from ..scenario import ScenarioError, scenario_from_dict
 from ..simulation import run_batch
 from ..starts import TABLE1_START, visible_starts
 from .setups import PERSPECTIVE
@@ -46,6 +48,43 @@ class Table1Config:
 
     def replace(self, **kw):
         return dataclasses.replace(self, **kw)
+
+    def validate(self):
+        """Check every field (:class:`ScenarioError` whose message starts with the field's name);
+        returns ``self``."""
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "law":
+                if v not in ("classical", "qp"):
+                    raise ScenarioError(f"law: expected 'classical' or 'qp', got {v!r}")
+                continue
+            if f.type in (int, "int"):
+                if not isinstance(v, int) or isinstance(v, bool):
+                    raise ScenarioError(f"{f.name} must be an integer, got {v!r}")
+                low = 0 if f.name == "seed" else 1
+                if v < low:
+                    raise ScenarioError(f"{f.name} must be >= {low}, got {v!r}")
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ScenarioError(f"{f.name} must be a finite number, got {v!r}")
+            if f.name == "roll_deg":
+                if not 0 <= v <= 180:
+                    raise ScenarioError(f"roll_deg must be in [0, 180], got {v!r}")
+            elif f.name == "cap_half_angle_deg":
+                if not 0 < v <= 180:
+                    raise ScenarioError(f"cap_half_angle_deg must be in (0, 180], got {v!r}")
+            elif f.name == "success_ratio":
+                if not 0 < v < 1:
+                    raise ScenarioError(f"success_ratio must be in (0, 1), got {v!r}")
+            elif not v > 0:
+                raise ScenarioError(f"{f.name} must be > 0, got {v!r}")
+        if self.distance_max < self.distance_min:
+            raise ScenarioError(f"distance_max must be >= distance_min = {self.distance_min}, "
+                                f"got {self.distance_max!r}")
+        if not self.distance_min > self.radius:
+            raise ScenarioError(f"distance_min must be > radius = {self.radius} (the camera outside the ball), "
+                                f"got {self.distance_min!r}")
+        return self
 
 
 def table1_scenario_dict(cfg, features):
@@ -85,9 +124,12 @@ def draw_starts(cfg, scenario=None):
     return np.concatenate([chunk_draws(camp, c)[1] for c in range(camp.n_chunks)])
 
 
-def run_table1(cfg=Table1Config(), out_dir=None, progress=None, scheduler=None, workers=None, resume=False):
+def run_table1(cfg=Table1Config(), out_dir=None, progress=None, scheduler=None, workers=None, resume=False,
+               security=None, notice=None, plots=True):
     """Run the Table I campaign; with ``out_dir``, write ``table1.json`` and ``table1_paths.png`` there
-    (and the campaign's files: ``runs.csv``, ``summary.json``, robustness plots).
+    (and the campaign's files: ``runs.csv``, ``summary.json``, robustness plots), atomically.
+    ``scheduler``, ``workers``, ``resume``, ``security``, ``notice`` and ``plots`` are those of
+    :func:`spherevs.campaign.run_campaign`.
 
     Returns
     -------
@@ -97,9 +139,10 @@ def run_table1(cfg=Table1Config(), out_dir=None, progress=None, scheduler=None, 
         Start poses, and per set: success mask, path lengths, scenario.
     """
     from ..campaign import read_rows, run_campaign, run_chunk
-    camp = table1_campaign(cfg)
+    camp = table1_campaign(cfg.validate()).validate()
     if out_dir is not None:
-        run_campaign(camp, out_dir, resume=resume, scheduler=scheduler, workers=workers, progress=progress)
+        run_campaign(camp, out_dir, resume=resume, scheduler=scheduler, workers=workers, progress=progress,
+                     security=security, notice=notice, plots=plots)
         rows = read_rows(out_dir, camp)
     else:
         rows = [r for c in range(camp.n_chunks) for r in run_chunk(camp, c)]
@@ -119,16 +162,25 @@ def run_table1(cfg=Table1Config(), out_dir=None, progress=None, scheduler=None, 
                                                 if both.any() else float("nan"))
     if out_dir is not None:
         out = pathlib.Path(out_dir)
-        (out / "table1.json").write_text(json.dumps(summary, indent=2) + "\n")
+        write_atomic(out / "table1.json", json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
         plot_table1(detail, out / "table1_paths.png")
     return summary, detail
 
 
+def _json_safe(d):
+    """``d`` with NaN / inf floats as None (valid JSON)."""
+    if isinstance(d, dict):
+        return {k: _json_safe(v) for k, v in d.items()}
+    if isinstance(d, float) and not math.isfinite(d):
+        return None
+    return d
+
+
 def plot_table1(detail, path, max_paths=30):
-    """Camera paths of both sets (target frame) for the first ``max_paths`` starts, failures dashed."""
-    import matplotlib.pyplot as plt
-    from ..plotting import _ax  # noqa: F401 (sets the Agg backend)
-    fig = plt.figure(figsize=(11, 5))
+    """Camera paths of both sets (target frame) for the first ``max_paths`` starts, failures dashed;
+    written atomically (drawn without pyplot: no backend is selected)."""
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(11, 5))
     for j, name in enumerate(("scc", "sn")):
         ax = fig.add_subplot(1, 2, j + 1, projection="3d")
         b = run_batch(detail[name]["scenario"], detail["starts"][:max_paths])     # traces, same runs
@@ -144,5 +196,4 @@ def plot_table1(detail, path, max_paths=30):
         ax.set_ylabel("y (m)")
         ax.set_zlabel("z (m)")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    savefig_atomic(fig, path, dpi=90)
