@@ -54,19 +54,20 @@ import math
 import os
 import pathlib
 import re
+import tomllib
 import warnings
 
 import numpy as np
 
-from .fileio import FileError, atomic_path, read_bytes, savefig_atomic, write_atomic
+from .fileio import FileError, atomic_path, read_bytes, read_text, savefig_atomic, write_atomic
 from .geometry import inv_pose
-from .scenario import ScenarioError, read_toml, scenario_from_dict
+from .scenario import ScenarioError, scenario_from_dict
 from .simulation import CONVERGED, STATUSES, RunParams, run_batch
 from .starts import BOX_START, TABLE1_START, draw_starts
 
 __all__ = ["CampaignConfig", "load_campaign", "campaign_from_dict", "run_campaign", "run_chunk",
            "chunk_draws", "read_rows", "summarise", "load", "campaign_figures", "plot_campaign", "fingerprint", "AXES", "COLUMNS",
-           "MAX_ROWS", "MAX_CHUNKS", "MAX_CHUNK"]
+           "MAX_ROWS", "MAX_CHUNKS", "MAX_CHUNK", "json_safe"]
 
 #: sweepable axes
 AXES = ("radius_ratio", "gain", "calibration_error.px", "calibration_error.py", "calibration_error.u0",
@@ -305,7 +306,7 @@ def campaign_from_dict(d, base_dir="."):
             raise ScenarioError(f"scenario.file must be a file name (a string), got {f!r}")
         path = pathlib.Path(base_dir) / f
         try:
-            sc = {**read_toml(path), **sc}
+            sc = {**_read_toml(path, "scenario file"), **sc}
         except ScenarioError as exc:
             raise ScenarioError(f"scenario.file: {exc}") from None
     if not sc:
@@ -345,18 +346,39 @@ def campaign_from_dict(d, base_dir="."):
     return CampaignConfig(sc, **kw).validate()
 
 
-def load_campaign(path):
-    """Read and validate a campaign TOML file; :class:`ScenarioError` naming the file and the field."""
+def _read_toml(path, what):
+    """A TOML file as a dict, read within :data:`spherevs.fileio.MAX_INPUT_BYTES` (a regular, UTF-8
+    file); :class:`ScenarioError` naming the file otherwise."""
     try:
-        d = read_toml(path)
+        return tomllib.loads(read_text(path, what=what))
     except FileError as exc:
         raise ScenarioError(str(exc)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: invalid TOML ({exc})") from None
+    except RecursionError:
+        raise ScenarioError(f"{path}: invalid TOML (nested too deeply)") from None
+
+
+def load_campaign(path):
+    """Read and validate a campaign TOML file; :class:`ScenarioError` naming the file and the field."""
+    d = _read_toml(path, "campaign file")
     try:
         return campaign_from_dict(d, pathlib.Path(path).parent)
     except ScenarioError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
     except RecursionError:
         raise ScenarioError(f"{path}: nested too deeply") from None
+
+
+def json_safe(d):
+    """``d`` (nested dicts and lists) with NaN and infinite floats as None: valid JSON."""
+    if isinstance(d, dict):
+        return {k: json_safe(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [json_safe(v) for v in d]
+    if isinstance(d, float) and not math.isfinite(d):
+        return None
+    return d
 
 
 def fingerprint(cfg):
@@ -676,7 +698,7 @@ def _run_locked(cfg, out, resume, scheduler, workers, progress, notice, security
         progress(n, n)
     cols_data = _assemble(cfg, out, cols, fp)
     summary = _summarise_columns(cfg, cols_data)
-    write_atomic(out / "summary.json", json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    write_atomic(out / "summary.json", json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
     write_atomic(out / "summary.md", summary_markdown(summary))
     if plots:
         _plot_columns(cfg, cols_data, summary, out)
@@ -707,11 +729,17 @@ def _assemble(cfg, out, cols, fp):
 
 
 def _run_pool(cfg, todo, store, workers):
+    """Chunks on ``workers`` local processes (spawned; no server, no socket: nothing another user
+    could reach)."""
     import multiprocessing
-    with concurrent.futures.ProcessPoolExecutor(max_workers=workers,
-                                                mp_context=multiprocessing.get_context("spawn")) as ex:
+    ex = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
         _windowed(lambda c: ex.submit(run_chunk, cfg, c), todo, store, 2 * workers,
                   lambda fs: concurrent.futures.wait(fs, return_when=concurrent.futures.FIRST_COMPLETED)[0])
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    ex.shutdown()
 
 
 def _windowed(submit, todo, store, window, wait_first):

@@ -167,7 +167,7 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
                    plots=plots)
         if name == "table1":
             import dataclasses
-            from .experiments.table1 import Table1Config, run_table1
+            from .experiments.table1 import Table1Config, json_safe, run_table1
             if law not in ("classical", "qp"):
                 _fail(f"--law: unknown law {law!r} (expected 'classical' or 'qp')")
             fields = {f.name: f.type for f in dataclasses.fields(Table1Config) if f.name != "law"}
@@ -191,7 +191,7 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
                 task = prog.add_task("Table I chunks", total=None)
                 summary, _ = run_table1(t1, out, progress=lambda d, n: prog.update(task, completed=d, total=n),
                                         **par)
-            typer.echo(json.dumps(summary, indent=2))
+            typer.echo(json.dumps(json_safe(summary), indent=2, allow_nan=False))
             typer.echo(f"wrote {out}/table1.json, {out}/table1_paths.png, {out}/runs.csv")
             return
         if runs is not None or seed is not None or setting or law != "classical":

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..campaign import json_safe
 from ..fileio import savefig_atomic, write_atomic
 from ..geometry import inv_pose
 from ..scenario import ScenarioError, scenario_from_dict
@@ -24,7 +25,7 @@ from ..starts import TABLE1_START, visible_starts
 from .setups import PERSPECTIVE
 
 __all__ = ["Table1Config", "table1_scenario", "table1_scenario_dict", "table1_campaign", "draw_starts",
-           "run_table1", "visible_starts"]
+           "run_table1", "visible_starts", "json_safe"]
 
 
 @dataclass(frozen=True)
@@ -162,18 +163,9 @@ def run_table1(cfg=Table1Config(), out_dir=None, progress=None, scheduler=None, 
                                                 if both.any() else float("nan"))
     if out_dir is not None:
         out = pathlib.Path(out_dir)
-        write_atomic(out / "table1.json", json.dumps(_json_safe(summary), indent=2, allow_nan=False) + "\n")
+        write_atomic(out / "table1.json", json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
         plot_table1(detail, out / "table1_paths.png")
     return summary, detail
-
-
-def _json_safe(d):
-    """``d`` with NaN / inf floats as None (valid JSON)."""
-    if isinstance(d, dict):
-        return {k: _json_safe(v) for k, v in d.items()}
-    if isinstance(d, float) and not math.isfinite(d):
-        return None
-    return d
 
 
 def plot_table1(detail, path, max_paths=30):
