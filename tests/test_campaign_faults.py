@@ -379,3 +379,39 @@ def test_table1_bad_options_exit_2_one_line(args, what, tmp_path):
     r = CliRunner().invoke(app, ["campaign", "table1", "--out", str(tmp_path / "o"), *args])
     assert r.exit_code == 2, r.output
     assert len(r.stderr.strip().splitlines()) == 1 and what in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("text,what", [
+    ('campaign = 5\n[scenario]\nfile = "x.toml"\n', "[campaign]"),
+    ('sweep = "gain"\n[scenario]\nfile = "x.toml"\n', "[sweep]"),
+    ('[campaign]\nruns = 4\n', "[scenario]"),
+    ('[campaign]\nruns = 4\n[scenario]\nfile = "x.toml"\n[stuff]\na = 1\n', "[stuff]"),
+    ('a = ' + '[' * 3000 + ']' * 3000 + '\n', "nested"),
+    ('[campaign\n', "invalid TOML"),
+])
+def test_malformed_campaign_files_exit_2_one_line(text, what, tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    r = CliRunner().invoke(app, ["campaign", str(p), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2, r.output
+    msg = r.stderr.strip()
+    assert len(msg.splitlines()) == 1 and str(p) in msg and what in msg, msg
+
+
+def test_campaign_selects_no_matplotlib_backend(tmp_path):
+    """A notebook keeps its backend: running and plotting a campaign neither imports pyplot nor
+    selects a backend."""
+    code = ("import sys, matplotlib\n"
+            "sys.path.insert(0, %r)\n"
+            "from test_campaign_faults import tiny\n"
+            "from spherevs.campaign import campaign_from_dict, run_campaign\n"
+            "d = tiny(runs=2, chunk=2)\n"
+            "run_campaign(campaign_from_dict(d), %r)\n"
+            "assert 'matplotlib.pyplot' not in sys.modules\n"
+            "print(matplotlib.rcParams._get_backend_or_none())\n") % (str(pathlib.Path(__file__).parent),
+                                                                   str(tmp_path / "o"))
+    r = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": SRC, "MPLBACKEND": ""},
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "None"
+    assert (tmp_path / "o" / "domain_s.png").is_file()

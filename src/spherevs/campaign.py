@@ -261,8 +261,7 @@ def _check_axis_rule(cfg, name, spec):
     """A swept value obeys the rule of the scenario field it sets: each extreme of the axis is set in
     the scenario, which is then validated as a scenario file would be (the fields' rules are
     intervals, so the extremes decide)."""
-    R = float(cfg.scenario_dict.get("target", {}).get("radius", 1.0)) if isinstance(
-        cfg.scenario_dict.get("target"), dict) else 1.0
+    R = cfg.scenario(cfg.features[0]).target.radius
     for val in _axis_values(spec):
         if name == "noise_px":
             if val < 0:
@@ -298,6 +297,8 @@ def campaign_from_dict(d, base_dir="."):
     unknown = sorted(set(d) - {"campaign", "scenario", "sweep", "start"})
     if unknown:
         raise ScenarioError(f"[{unknown[0]}]: unknown table")
+    for key in ("campaign", "scenario", "sweep", "start"):
+        _table(d, key)
     camp = _table(d, "campaign")
     sc = _table(d, "scenario")
     if "file" in sc:
