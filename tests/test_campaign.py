@@ -210,6 +210,7 @@ def _free_port():
     (["--scheduler", "http://127.0.0.1:8786"], "--scheduler"),
     (["--scheduler", "tcp://127.0.0.1:8786", "--workers", "2"], "--workers"),
     (["--workers", "two"], "--workers"),
+    (["--workers", "100000"], "--workers"),
     (["--tls-ca-file", "ca.pem"], "--tls-cert"),
     (["--scheduler", "tcp://127.0.0.1:8786", "--tls-ca-file", "x", "--tls-cert", "x", "--tls-key", "x"],
      "--tls-ca-file"),

@@ -630,6 +630,10 @@ def run_campaign(cfg, out_dir, resume=False, scheduler=None, workers=None, progr
     cfg.validate()
     if scheduler and workers:
         raise ScenarioError("--scheduler and --workers: give one (a remote cluster, or local workers)")
+    if workers is not None:
+        cap = 4 * (os.cpu_count() or 1)
+        if not isinstance(workers, int) or isinstance(workers, bool) or not 1 <= workers <= cap:
+            raise ScenarioError(f"--workers must be an integer in [1, {cap}] (4 per core), got {workers!r}")
     out = pathlib.Path(out_dir)
     if out.exists() and not out.is_dir():
         raise ScenarioError(f"--out {out}: exists and is not a folder")
