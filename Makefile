@@ -9,7 +9,7 @@ OUT ?= results
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,cluster,robot,qp,fast,ros]'
+	$(PY) -m pip install -q -e '.[test,cluster,robot,qp,fast,ros,tables]'
 	touch $@
 
 reproduce: $(VENV)/.installed

@@ -73,3 +73,13 @@ def test_json_safe_gives_valid_json():
          "d": (np.int64(3), "s", None)}
     assert json.loads(json.dumps(json_safe(x), allow_nan=False)) == {
         "a": None, "b": [1.0, None, None], "c": [1.5, None], "d": [3, "s", None]}
+
+
+def test_written_files_get_the_usual_mode(tmp_path):
+    p = tmp_path / "x.json"
+    old = os.umask(0o022)
+    try:
+        write_atomic(p, "x")
+    finally:
+        os.umask(old)
+    assert p.stat().st_mode & 0o777 == 0o644

@@ -66,6 +66,7 @@ def atomic_path(path, suffix=None):
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or (path.suffix + ".tmp"),
                                    dir=path.parent)
+        os.fchmod(fd, 0o666 & ~_umask())         # mkstemp makes 0600: give the usual mode of a new file
         os.close(fd)
     except OSError as exc:
         raise FileError(f"{path}: cannot write ({exc.strerror})") from None
@@ -81,6 +82,12 @@ def atomic_path(path, suffix=None):
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _umask():
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def write_atomic(path, data):
