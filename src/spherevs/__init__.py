@@ -1,14 +1,64 @@
 """spherevs: visual servoing from spherical targets with a spherical projection model.
 
 Tatsambon Fomena & Chaumette, IEEE T-RO 25(4) 2009. See the README for the architecture.
+
+The public names at the top level:
+
+- targets: :class:`Sphere`, :class:`CCTarget`, :class:`SpecialSphere`, :class:`Ellipsoid` (their
+  constructors have the scenario files' defaults: ``SpecialSphere(0.02)`` carries the default marks);
+- cameras: :class:`PerspectiveCamera`, :class:`UnifiedCamera`, :class:`FisheyeCamera`;
+- scenarios and runs: :func:`load_scenario`, :func:`scenario_from_dict`, :class:`Scenario`,
+  :class:`Simulation` (``Simulation(scenario).run()`` gives a result with ``plot_*`` methods);
+- images (OpenCV needed, imported on first use): :func:`render`, :func:`measure`;
+- poses from numpy, spatialmath, scipy or ViSP: :func:`as_pose` (see :mod:`spherevs.interop`).
+
+``Servo`` (a controller object for a real camera loop) is not part of this version.
+
+Importing spherevs selects no matplotlib backend and imports neither matplotlib nor OpenCV.
 """
 from . import cameras, control, features, geometry, projection
 from .cameras import FisheyeCamera, PerspectiveCamera, UnifiedCamera
+from .interop import as_pose
 from .scenario import Scenario, ScenarioError, load_scenario, scenario_from_dict
-from .simulation import Simulation
-from .targets import Sphere
+from .simulation import RunResult, Simulation
+from .targets import CCTarget, Ellipsoid, SpecialSphere, Sphere
 
-__version__ = "0.1.0"
-__all__ = ["cameras", "control", "features", "geometry", "projection", "FisheyeCamera",
+
+def _version():
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+        try:
+            return version("spherevs")
+        except PackageNotFoundError:          # a source tree on sys.path, not installed
+            pass
+    except ImportError:                       # pragma: no cover
+        pass
+    return "0.1.0+unknown"
+
+
+__version__ = _version()
+
+# names served on first use (they import OpenCV): module attribute -> (module, name)
+_LAZY = {"render": ("spherevs.imaging.render", "render"), "measure": ("spherevs.imaging.measure", "measure"),
+         "imaging": ("spherevs.imaging", None)}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+        mod, attr = _LAZY[name]
+        m = importlib.import_module(mod)
+        value = m if attr is None else getattr(m, attr)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'spherevs' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
+
+
+__all__ = ["__version__", "cameras", "control", "features", "geometry", "projection", "FisheyeCamera",
            "PerspectiveCamera", "UnifiedCamera", "Scenario", "ScenarioError", "load_scenario",
-           "scenario_from_dict", "Simulation", "Sphere"]
+           "scenario_from_dict", "Simulation", "RunResult", "Sphere", "CCTarget", "SpecialSphere",
+           "Ellipsoid", "as_pose", "render", "measure"]

@@ -12,6 +12,31 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Visual servoing from spherical targets (Tatsambon Fomena & Chaumette, T-RO 2009).")
 
 
+def _use_agg():
+    """The command line writes figures to files: select matplotlib's Agg backend before any command
+    imports pyplot (the library itself never selects a backend, so notebooks keep theirs)."""
+    import os
+    mpl = sys.modules.get("matplotlib")
+    if mpl is None:
+        os.environ["MPLBACKEND"] = "Agg"           # read when matplotlib is first imported
+    else:
+        mpl.use("Agg")
+
+
+def _version(value: bool):
+    if value:
+        from . import __version__
+        typer.echo(f"spherevs {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")):
+    """Visual servoing from spherical targets (Tatsambon Fomena & Chaumette, T-RO 2009)."""
+    _use_agg()
+
+
 def _fail(msg):
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(2)
@@ -73,8 +98,17 @@ def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
     from rich.console import Console
     from .experiments import reproduce as run
     console = Console(stderr=True)
-    with console.status("reproducing") as status:
-        claims = run(out, progress=lambda t: status.update(t))
+    if console.is_terminal:
+        with console.status("reproducing") as status:
+            claims = run(out, progress=lambda t: status.update(t))
+    else:                   # a log file or a pipe: one plain, timestamped line per step, flushed
+        import time
+        t0 = time.monotonic()
+
+        def log(text):
+            print(f"[{time.monotonic() - t0:7.1f} s] {text}", file=sys.stderr, flush=True)
+        log("reproducing")
+        claims = run(out, progress=log)
     held = sum(c.holds for c in claims)
     for c in claims:
         console.print(f"[{'green' if c.holds else 'red'}]{'holds' if c.holds else 'FAILS'}[/] {c.id}")
@@ -227,6 +261,12 @@ def main():
         app()
     except KeyboardInterrupt:
         sys.exit(130)
+    except ModuleNotFoundError as exc:      # an optional dependency this command needs
+        if exc.name != "cv2":
+            raise
+        typer.echo("error: this command needs OpenCV (any build): pip install 'spherevs[opencv]', "
+                   "or opencv-python / a system python3-opencv", err=True)
+        sys.exit(2)
 
 
 if __name__ == "__main__":

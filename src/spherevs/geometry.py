@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .interop import as_pose
+
 __all__ = [
     "unstack", "stack", "skew", "cross", "norm", "exp_so3", "exp_se3", "thetau", "inv_pose", "make_pose", "check_pose",
     "apply_twist_to_point", "apply_inverse_twist", "exp_parts",
@@ -219,25 +221,22 @@ def inv_pose(M):
 def check_pose(M, name="pose", tol=1e-6):
     """Validate one rigid 4x4 pose at the public boundary.
 
+    ``M`` may be anything :func:`spherevs.interop.as_pose` accepts (numpy, spatialmath ``SE3``, scipy
+    ``RigidTransform``, ViSP ``HomogeneousMatrix``).
+
+    Returns
+    -------
+    ndarray, shape (4, 4), float64
+
     Raises
     ------
     ValueError
         Naming ``name`` when ``M`` is not 4x4, not finite, or not a rigid transform.
     """
-    try:
-        M = np.asarray(M, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: not a numeric 4x4 matrix") from None
+    M = as_pose(M, name, check=False)
     if M.shape != (4, 4):
         raise ValueError(f"{name}: expected a 4x4 matrix, got shape {M.shape}")
-    if not np.all(np.isfinite(M)):
-        raise ValueError(f"{name}: contains non-finite values")
-    R = M[:3, :3]
-    if np.max(np.abs(R.T @ R - np.eye(3))) > tol or np.linalg.det(R) < 0:
-        raise ValueError(f"{name}: rotation part is not a rotation (R^T R != I or det < 0)")
-    if np.max(np.abs(M[3] - [0, 0, 0, 1])) > tol:
-        raise ValueError(f"{name}: last row must be [0, 0, 0, 1], got {M[3].tolist()}")
-    return M
+    return as_pose(M, name, tol=tol)
 
 
 def apply_twist_to_point(X, twist, dt):

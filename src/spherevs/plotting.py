@@ -1,27 +1,69 @@
-"""Paper-style figures (matplotlib, Agg): feature error, velocities, 3-D camera path, image path."""
+"""Paper-style figures (matplotlib): feature error, velocities, 3-D camera path, image path.
+
+The library never selects a matplotlib backend (only the command line selects Agg): new figures are
+plain :class:`matplotlib.figure.Figure` objects, not registered with pyplot, so a notebook shows
+each one once (as the value of a cell) and a script saves it with ``fig.savefig``.
+"""
 from __future__ import annotations
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+__all__ = ["plot_error", "plot_velocity", "plot_camera_path", "plot_image_path", "run_figure",
+           "new_figure", "figure_png", "html_table", "math_label", "check_video_writer"]
 
-__all__ = ["plot_error", "plot_velocity", "plot_camera_path", "plot_image_path", "run_figure"]
+
+def new_figure(figsize=(5, 3.6)):
+    """A :class:`matplotlib.figure.Figure` outside pyplot (no backend chosen, nothing to close)."""
+    from matplotlib.figure import Figure
+    return Figure(figsize=figsize)
 
 
 def _ax(ax, projection=None):
     if ax is None:
-        fig = plt.figure(figsize=(5, 3.6))
-        ax = fig.add_subplot(111, projection=projection)
+        ax = new_figure().add_subplot(111, projection=projection)
     return ax
+
+
+def figure_png(fig, dpi=80):
+    """PNG bytes of a figure (for ``_repr_png_``)."""
+    import io
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return buf.getvalue()
+
+
+def html_table(rows, caption=None):
+    """A small HTML table of ``(name, value)`` pairs (for ``_repr_html_``); values are escaped."""
+    import html
+    cap = f"<caption>{html.escape(str(caption))}</caption>" if caption else ""
+    body = "".join(f"<tr><th style='text-align:left'>{html.escape(str(k))}</th>"
+                   f"<td style='text-align:left'>{html.escape(str(v))}</td></tr>" for k, v in rows)
+    return f"<table>{cap}{body}</table>"
+
+
+# feature-label heads (features' ``labels``) as mathtext; a head with its own subscript takes the
+# component after a comma (``os_x`` -> o_{s,x})
+_HEADS = {"thetau": (r"\theta u", ""), "theta": (r"\theta", ""), "rho": (r"\rho", ""),
+          "zeta": (r"\zeta", ""), "os": ("o", "s"), "st": ("s", "t")}
+
+
+def math_label(label):
+    """A feature label as mathtext: ``thetau_x`` -> ``$\\theta u_{x}$``, ``os_x`` -> ``$o_{s,x}$``,
+    ``rho`` -> ``$\\rho$``, ``n_20`` -> ``$n_{20}$``; a label already in ``$...$`` is kept."""
+    lab = str(label)
+    if lab.startswith("$"):
+        return lab
+    head, _, idx = lab.partition("_")
+    tex, sub = _HEADS.get(head, (head, ""))
+    sub = ",".join(x for x in (sub, idx) if x)
+    return f"${tex}_{{{sub}}}$" if sub else f"${tex}$"
 
 
 def plot_error(result, ax=None):
     """Feature error ``e = s - s*`` against the iteration (the paper's panels (a))."""
     ax = _ax(ax)
     for i, lab in enumerate(result.labels):
-        ax.plot(result.k, result.e[:, i], label=f"${lab}$ error" if "_" in lab else f"{lab} error")
+        ax.plot(result.k, result.e[:, i], label=f"{math_label(lab)} error")
     ax.set_xlabel("iteration")
     ax.set_ylabel("feature error")
     ax.grid(alpha=0.3)
@@ -72,10 +114,11 @@ def plot_image_path(results, camera, labels=None, ax=None):
         ax.plot(res.centre[:, 0], res.centre[:, 1], label=lab)
         ax.plot(*res.centre[0], "o", ms=4, c=ax.lines[-1].get_color())
         ax.plot(*res.centre[-1], "*", ms=7, c=ax.lines[-1].get_color())
-    ax.add_patch(plt.Rectangle((0, 0), camera.width, camera.height, fill=False, lw=0.8))
+    from matplotlib.patches import Circle, Rectangle
+    ax.add_patch(Rectangle((0, 0), camera.width, camera.height, fill=False, lw=0.8))
     rd = getattr(camera, "dead_zone_radius", 0.0)
     if rd:
-        ax.add_patch(plt.Circle((camera.u0, camera.v0), rd, color="k", alpha=0.25, label="dead zone"))
+        ax.add_patch(Circle((camera.u0, camera.v0), rd, color="k", alpha=0.25, label="dead zone"))
     ax.set_xlim(-10, camera.width + 10)
     ax.set_ylim(camera.height + 10, -10)
     ax.set_aspect("equal")
@@ -88,17 +131,45 @@ def plot_image_path(results, camera, labels=None, ax=None):
 
 
 def run_figure(result, camera, title, path):
-    """The four panels of one run (error, velocities, camera path, image path) saved to ``path``."""
-    fig = plt.figure(figsize=(11, 8))
+    """The four panels of one run (error, velocities, camera path, image path) saved to ``path``
+    (atomically)."""
+    from .fileio import savefig_atomic
+    fig = new_figure(figsize=(11, 8))
     plot_error(result, fig.add_subplot(221))
     plot_velocity(result, fig.add_subplot(222))
     plot_camera_path([result], ax=fig.add_subplot(223, projection="3d"))
     plot_image_path([result], camera, ax=fig.add_subplot(224))
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    savefig_atomic(fig, path, dpi=90)
     return path
+
+
+def check_video_writer(path):
+    """Check before a run that :func:`save_video` can write ``path``.
+
+    Raises
+    ------
+    ValueError
+        One line naming ``--video`` and ``path``: the suffix is neither ``.gif`` nor ``.mp4``, or an
+        ``.mp4`` is asked for without imageio and imageio-ffmpeg (``pip install 'spherevs[video]'``).
+    """
+    import importlib.util
+    import pathlib
+    suffix = pathlib.Path(path).suffix.lower()
+    if suffix not in (".gif", ".mp4"):
+        raise ValueError(f"--video: expected a .gif or .mp4 file name, got {path}")
+    if suffix == ".mp4":
+        missing = [m for m in ("imageio", "imageio_ffmpeg") if importlib.util.find_spec(m) is None]
+        if missing:
+            raise ValueError(f"--video {path}: writing .mp4 needs {' and '.join(missing).replace('_', '-')} "
+                             "(pip install 'spherevs[video]'), or use a .gif")
+        try:
+            import imageio_ffmpeg
+            imageio_ffmpeg.get_ffmpeg_exe()
+        except Exception as exc:          # the package is there but has no usable ffmpeg binary
+            raise ValueError(f"--video {path}: imageio-ffmpeg has no ffmpeg ({exc}); use a .gif") from None
+    return pathlib.Path(path)
 
 
 def _draw_ellipse(img, moments, colour, thickness=1):

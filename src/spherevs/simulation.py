@@ -16,6 +16,7 @@ import numpy as np
 from .control import AdaptiveGain, control_law
 from .scenario import feature_set_of
 from .geometry import apply_inverse_twist, exp_parts, inv_pose, norm
+from .interop import as_pose
 from .measurement import LOST_REASONS, MARK_REASONS, controller_measurement, image_marks, image_sphere
 from .projection import polygon_moments
 
@@ -251,7 +252,9 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     c = scenario.control
     fs = feature_set_of(scenario)
     names = scenario.target.mark_names
-    cMo = np.array(scenario.start_cMo if start_cMo is None else start_cMo, float).reshape(-1, 4, 4)
+    # start poses from numpy, spatialmath, scipy or ViSP (spherevs.interop.as_pose)
+    cMo = np.array(scenario.start_cMo if start_cMo is None else as_pose(start_cMo, "start_cMo", check=False),
+                   float).reshape(-1, 4, 4)
     N, K = cMo.shape[0], c.iterations
     params = RunParams.of(scenario, N) if params is None else params
     if record == "summary" and N > chunk:
@@ -473,6 +476,80 @@ class RunResult:
     iterations: int
     final_error_norm: float
     goal_cMo: np.ndarray
+    #: the true camera (for :meth:`plot_image_path`); None when built by hand
+    camera: object = dataclasses.field(default=None, repr=False, compare=False)
+
+    def __repr__(self):
+        return (f"RunResult(status={self.status!r}, iterations={self.iterations}, "
+                f"final_error_norm={self.final_error_norm:.3e}, features={tuple(self.labels)})")
+
+    # -- figures (each a matplotlib Figure outside pyplot: shown once in a notebook, saved with
+    # fig.savefig in a script) --
+    def _figure(self, draw, projection=None, figsize=(5, 3.6)):
+        from .plotting import new_figure
+        fig = new_figure(figsize)
+        draw(fig.add_subplot(111, projection=projection))
+        fig.tight_layout()
+        return fig
+
+    def plot_features(self):
+        """Feature error ``e = s - s*`` against the iteration; a :class:`matplotlib.figure.Figure`."""
+        from .plotting import plot_error
+        return self._figure(lambda ax: plot_error(self, ax))
+
+    def plot_velocities(self):
+        """Camera twist (m/s, rad/s) against the iteration; a Figure."""
+        from .plotting import plot_velocity
+        return self._figure(lambda ax: plot_velocity(self, ax))
+
+    def plot_camera_path(self):
+        """3-D path of the camera centre in the target frame (m, equal scales); a Figure."""
+        from .plotting import plot_camera_path
+        return self._figure(lambda ax: plot_camera_path([self], ax=ax), "3d", (5, 4.5))
+
+    def plot_image_path(self, camera=None):
+        """Image path of the sphere's centre (px) in ``camera`` (default: the run's camera); a Figure."""
+        from .plotting import plot_image_path
+        camera = camera if camera is not None else self.camera
+        if camera is None:
+            raise ValueError("plot_image_path: this result has no camera; pass camera=...")
+        return self._figure(lambda ax: plot_image_path([self], camera, ax=ax))
+
+    def figure(self):
+        """The four panels (error, velocities, camera path and, with a camera, image path); a Figure."""
+        from .plotting import new_figure, plot_camera_path, plot_error, plot_image_path, plot_velocity
+        fig = new_figure((10, 7.5))
+        plot_error(self, fig.add_subplot(221))
+        plot_velocity(self, fig.add_subplot(222))
+        plot_camera_path([self], ax=fig.add_subplot(223, projection="3d"))
+        if self.camera is not None:
+            plot_image_path([self], self.camera, ax=fig.add_subplot(224))
+        fig.tight_layout()
+        return fig
+
+    # -- notebook display --
+    def _summary_rows(self):
+        en = self.error_norm()
+        return [("status", self.status + (f" ({self.reason})" if self.reason else "")),
+                ("iterations", self.iterations), ("features", ", ".join(self.labels)),
+                ("initial |e|", f"{en[0]:.4g}" if en.size else "-"),
+                ("final |e|", f"{self.final_error_norm:.4g}"),
+                ("duration (s)", f"{self.t[-1]:.4g}" if len(self.t) else "-"),
+                ("camera path length (m)", f"{self.path_length:.4g}")]
+
+    def _repr_png_(self):
+        png = self.__dict__.get("_png")
+        if png is None:
+            from .plotting import figure_png
+            png = self.__dict__["_png"] = figure_png(self.figure())
+        return png
+
+    def _repr_html_(self):
+        import base64
+        from .plotting import html_table
+        img = base64.b64encode(self._repr_png_()).decode("ascii")
+        return (html_table(self._summary_rows(), caption="spherevs run")
+                + f"<img src='data:image/png;base64,{img}' alt='run panels' style='max-width:100%'/>")
 
     @property
     def o(self):
@@ -526,7 +603,7 @@ def result_of(batch, scenario, i=0):
         labels=feature_set_of(scenario).labels,
         status=STATUSES[batch.status[i]], reason=batch.reason[i] or None,
         iterations=int(batch.iterations[i]), final_error_norm=float(batch.final_error_norm[i]),
-        goal_cMo=scenario.goal_cMo)
+        goal_cMo=scenario.goal_cMo, camera=scenario.camera)
 
 
 class Simulation:

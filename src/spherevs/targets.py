@@ -47,9 +47,29 @@ def default_marks(kind, radius):
     return [P1, [radius / 2, 0.0, -radius]]
 
 
+def _as_marks(marks):
+    """Marks as a float array when they convert (else as given, for ``validate`` to name them)."""
+    try:
+        return np.array(marks, dtype=float)
+    except (TypeError, ValueError):
+        return marks
+
+
+def _valid_number(x):
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and math.isfinite(x) \
+        and x > 0
+
+
 @dataclass(frozen=True)
 class _Marked(Sphere):
     marks: np.ndarray = field(default=None)
+
+    def __post_init__(self):
+        # the scenario files' default marks when none are given (``default_marks``), as arrays
+        if self.marks is None and _valid_number(self.radius):
+            object.__setattr__(self, "marks", np.array(default_marks(self.kind, float(self.radius))))
+        elif self.marks is not None:
+            object.__setattr__(self, "marks", _as_marks(self.marks))
 
     def validate(self):
         super().validate()
@@ -68,7 +88,9 @@ class _Marked(Sphere):
 
 @dataclass(frozen=True)
 class CCTarget(_Marked):
-    """Cowan-Chang target: a sphere with P1 on its surface and a tangent vector P1P3 (OP1 perpendicular to P1P3)."""
+    """Cowan-Chang target: a sphere with P1 on its surface and a tangent vector P1P3 (OP1 perpendicular to P1P3).
+
+    ``CCTarget(radius)`` has the scenario files' default marks (:func:`default_marks`)."""
 
     kind = "cc"
     mark_names: tuple = ("P1", "P3")
@@ -86,7 +108,9 @@ class CCTarget(_Marked):
 
 @dataclass(frozen=True)
 class SpecialSphere(_Marked):
-    """Special sphere: a sphere with two points P1, P2 on its surface."""
+    """Special sphere: a sphere with two points P1, P2 on its surface.
+
+    ``SpecialSphere(radius)`` has the scenario files' default marks (:func:`default_marks`)."""
 
     kind = "special"
     mark_names: tuple = ("P1", "P2")
@@ -123,8 +147,9 @@ class Ellipsoid:
     ----------
     semi_axes : tuple of 3 float
         ``(a, b, c)``, m, along the target frame's x, y, z axes.
-    marks : ndarray, shape (2, 3)
-        P1, P2 in the target frame, m, on the surface (to 1e-6 in ``sqrt((x/a)^2 + ...)``).
+    marks : ndarray, shape (2, 3), optional
+        P1, P2 in the target frame, m, on the surface (to 1e-6 in ``sqrt((x/a)^2 + ...)``); default
+        :func:`default_ellipsoid_marks` (as in scenario files).
     """
 
     semi_axes: tuple
@@ -133,6 +158,16 @@ class Ellipsoid:
     mark_names: tuple = ("P1", "P2")
     on_surface: tuple = (True, True)
     analytic_image = False
+
+    def __post_init__(self):
+        # the scenario files' default marks when none are given (``default_ellipsoid_marks``)
+        ax = self.semi_axes
+        if self.marks is None:
+            if (isinstance(ax, (list, tuple, np.ndarray)) and len(ax) == 3
+                    and all(_valid_number(x) for x in ax)):
+                object.__setattr__(self, "marks", np.array(default_ellipsoid_marks(ax)))
+        else:
+            object.__setattr__(self, "marks", _as_marks(self.marks))
 
     @property
     def radius(self):

@@ -61,6 +61,7 @@ import cv2
 import numpy as np
 
 from ..cameras import FisheyeCamera
+from ..interop import as_pose
 from ..targets import Ellipsoid, Sphere
 from . import _render_kernels as _rk
 from .rays import _fisheye_inverse_table, camera_key, check_camera, covered_depths, lift_points, lift_uv, tables
@@ -1036,7 +1037,7 @@ def _as_target(target):
 
 
 def _check_pose(cMo):
-    M = np.asarray(cMo, float)
+    M = np.asarray(cMo if isinstance(cMo, np.ndarray) else as_pose(cMo, "render: cMo", check=False), float)
     if M.shape != (4, 4) or not np.all(np.isfinite(M)):
         raise ValueError(f"render: cMo must be a finite 4x4 matrix, got shape {M.shape}")
     E = M[:3, :3] @ M[:3, :3].T
