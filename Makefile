@@ -6,10 +6,18 @@ OUT ?= results
 
 .PHONY: reproduce test bench clean
 
+# The extra `test` brings OpenCV's contrib build (cv2.omnidir / cv2.fisheye, for the cross-checks).
+# Two OpenCV builds in one environment overwrite each other's cv2: if another build is there (an
+# older venv, the extra `opencv`), remove it and reinstall the contrib build's files.
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test,cluster,robot,qp,fast]'
+	$(PY) -c "import importlib.metadata as m, sys; sys.exit(any((d.metadata['Name'] or '').lower() in \
+	('opencv-python', 'opencv-python-headless', 'opencv-contrib-python') for d in m.distributions()))" || \
+	{ $(PY) -m pip uninstall -q -y opencv-python opencv-python-headless opencv-contrib-python; \
+	  $(PY) -m pip install -q --force-reinstall --no-deps 'opencv-contrib-python-headless>=4.8'; }
+	$(PY) -c "import cv2; cv2.omnidir, cv2.fisheye"
 	touch $@
 
 reproduce: $(VENV)/.installed

@@ -298,9 +298,7 @@ def bench(quick=False, out_dir=None):
 
 
 def _plot_scaling(tp, out):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt            # the backend is the CLI's (Agg) or the user's
     out.mkdir(parents=True, exist_ok=True)
     N = np.array(sorted(tp))
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
