@@ -12,10 +12,24 @@ __all__ = ["plot_error", "plot_velocity", "plot_camera_path", "plot_image_path",
            "new_figure", "figure_png", "html_table", "math_label", "check_video_writer"]
 
 
+_FIGURE_CLASS = None
+
+
 def new_figure(figsize=(5, 3.6)):
-    """A :class:`matplotlib.figure.Figure` outside pyplot (no backend chosen, nothing to close)."""
-    from matplotlib.figure import Figure
-    return Figure(figsize=figsize)
+    """A :class:`matplotlib.figure.Figure` outside pyplot (no backend chosen, nothing to close).
+
+    It has ``_repr_png_``: a notebook shows it (once) as the value of a cell whether or not pyplot's
+    inline backend was activated."""
+    global _FIGURE_CLASS
+    if _FIGURE_CLASS is None:
+        from matplotlib.figure import Figure
+
+        class _Figure(Figure):
+            def _repr_png_(self):
+                return figure_png(self, dpi=self.dpi)
+
+        _FIGURE_CLASS = _Figure
+    return _FIGURE_CLASS(figsize=figsize)
 
 
 def _ax(ax, projection=None):
@@ -99,6 +113,7 @@ def plot_camera_path(results, labels=None, ax=None):
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
     ax.set_zlim(mid[2] - half, mid[2] + half)
+    ax.set_box_aspect((1, 1, 1))        # equal limits in a cube: one metre is as long on x, y and z
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
