@@ -36,14 +36,15 @@ def _version():
     return "0.1.0+unknown"
 
 
-__version__ = _version()
-
 # names served on first use (they import OpenCV): module attribute -> (module, name)
 _LAZY = {"render": ("spherevs.imaging.render", "render"), "measure": ("spherevs.imaging.measure", "measure"),
          "imaging": ("spherevs.imaging", None)}
 
 
 def __getattr__(name):
+    if name == "__version__":                 # importlib.metadata costs an import: on first use
+        v = globals()["__version__"] = _version()
+        return v
     if name in _LAZY:
         import importlib
         mod, attr = _LAZY[name]
@@ -55,7 +56,7 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | {"__version__"})
 
 
 __all__ = ["__version__", "cameras", "control", "features", "geometry", "projection", "FisheyeCamera",
