@@ -158,9 +158,12 @@ def test_run_result_displays_itself():
     assert isinstance(bare._repr_png_(), bytes)              # three panels without a camera
 
 
-def test_html_table_escapes():
+def test_html_table_escapes_and_flattens():
     assert plotting.html_table([("a<b", "<script>")]) == \
         "<table><tr><th style='text-align:left'>a&lt;b</th><td style='text-align:left'>&lt;script&gt;</td></tr></table>"
+    html = plotting.html_table({"runs": 100, "features": {"s": {"success_rate": 0.971234, "failures": 3}}}, "c")
+    assert html.startswith("<table><caption>c</caption>")
+    assert "<th style='text-align:left'>features.s.success_rate</th><td style='text-align:left'>0.9712</td>" in html
 
 
 # ---------------------------------------------------------------- extras and progress

@@ -48,7 +48,13 @@ def __getattr__(name):
     if name in _LAZY:
         import importlib
         mod, attr = _LAZY[name]
-        m = importlib.import_module(mod)
+        try:
+            m = importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name != "cv2":
+                raise
+            raise ModuleNotFoundError(f"spherevs.{name} needs OpenCV (any build): pip install 'spherevs[opencv]', "
+                                      "or opencv-python / a system python3-opencv", name="cv2") from None
         value = m if attr is None else getattr(m, attr)
         globals()[name] = value
         return value

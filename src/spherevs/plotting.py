@@ -46,9 +46,21 @@ def figure_png(fig, dpi=80):
     return buf.getvalue()
 
 
+def _flat(d, prefix=""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _flat(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", (f"{v:.4g}" if isinstance(v, float) else v)
+
+
 def html_table(rows, caption=None):
-    """A small HTML table of ``(name, value)`` pairs (for ``_repr_html_``); values are escaped."""
+    """A small HTML table (for ``_repr_html_``) of ``(name, value)`` pairs, or of a mapping (nested
+    mappings flattened to dotted names, e.g. a campaign summary's ``features.s.success_rate``);
+    names and values are escaped."""
     import html
+    if isinstance(rows, dict):
+        rows = list(_flat(rows))
     cap = f"<caption>{html.escape(str(caption))}</caption>" if caption else ""
     body = "".join(f"<tr><th style='text-align:left'>{html.escape(str(k))}</th>"
                    f"<td style='text-align:left'>{html.escape(str(v))}</td></tr>" for k, v in rows)
