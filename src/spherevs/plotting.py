@@ -7,29 +7,23 @@ each one once (as the value of a cell) and a script saves it with ``fig.savefig`
 from __future__ import annotations
 
 import numpy as np
+from matplotlib.figure import Figure
 
-__all__ = ["plot_error", "plot_velocity", "plot_camera_path", "plot_image_path", "run_figure",
+__all__ = ["DisplayFigure", "plot_error", "plot_velocity", "plot_camera_path", "plot_image_path", "run_figure",
            "new_figure", "figure_png", "html_table", "math_label", "check_video_writer"]
 
 
-_FIGURE_CLASS = None
+class DisplayFigure(Figure):
+    """A matplotlib Figure with ``_repr_png_``: a notebook shows it (once) as the value of a cell,
+    whether or not pyplot's inline backend was activated."""
+
+    def _repr_png_(self):
+        return figure_png(self, dpi=self.dpi)
 
 
 def new_figure(figsize=(5, 3.6)):
-    """A :class:`matplotlib.figure.Figure` outside pyplot (no backend chosen, nothing to close).
-
-    It has ``_repr_png_``: a notebook shows it (once) as the value of a cell whether or not pyplot's
-    inline backend was activated."""
-    global _FIGURE_CLASS
-    if _FIGURE_CLASS is None:
-        from matplotlib.figure import Figure
-
-        class _Figure(Figure):
-            def _repr_png_(self):
-                return figure_png(self, dpi=self.dpi)
-
-        _FIGURE_CLASS = _Figure
-    return _FIGURE_CLASS(figsize=figsize)
+    """A :class:`DisplayFigure` outside pyplot (no backend chosen, nothing to close)."""
+    return DisplayFigure(figsize=figsize)
 
 
 def _ax(ax, projection=None):
