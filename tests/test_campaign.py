@@ -343,3 +343,11 @@ def test_summary_mode_runs_in_chunks():
     parts = run_batch(sc, starts, record="summary", chunk=3)
     for k in ("status", "iterations", "final_error_norm", "path_length", "final_cMo"):
         np.testing.assert_array_equal(getattr(whole, k), getattr(parts, k))
+
+
+def test_campaign_summary_shows_itself_in_a_notebook(tmp_path):
+    from spherevs.campaign import CampaignSummary
+    s = CampaignSummary({"runs": 3, "features": {"s": {"success_rate": 0.5, "failures": 1}}}, tmp_path)
+    html = s._repr_html_()
+    assert "<table>" in html and "features.s.success_rate" in html and "0.5" in html
+    assert s["runs"] == 3 and s.folder == tmp_path

@@ -59,7 +59,7 @@ import warnings
 
 import numpy as np
 
-from .fileio import FileError, atomic_path, read_bytes, read_text, savefig_atomic, write_atomic
+from .fileio import FileError, atomic_path, json_safe, read_bytes, read_text, savefig_atomic, write_atomic
 from .geometry import inv_pose
 from .scenario import ScenarioError, scenario_from_dict
 from .simulation import CONVERGED, STATUSES, RunParams, run_batch
@@ -67,7 +67,7 @@ from .starts import BOX_START, TABLE1_START, draw_starts
 
 __all__ = ["CampaignConfig", "load_campaign", "campaign_from_dict", "run_campaign", "run_chunk",
            "chunk_draws", "read_rows", "summarise", "load", "campaign_figures", "plot_campaign", "fingerprint", "AXES", "COLUMNS",
-           "MAX_ROWS", "MAX_CHUNKS", "MAX_CHUNK", "json_safe"]
+           "MAX_ROWS", "MAX_CHUNKS", "MAX_CHUNK", "CampaignSummary"]
 
 #: sweepable axes
 AXES = ("radius_ratio", "gain", "calibration_error.px", "calibration_error.py", "calibration_error.u0",
@@ -369,17 +369,6 @@ def load_campaign(path):
         raise ScenarioError(f"{path}: {exc}") from None
     except RecursionError:
         raise ScenarioError(f"{path}: nested too deeply") from None
-
-
-def json_safe(d):
-    """``d`` (nested dicts and lists) with NaN and infinite floats as None: valid JSON."""
-    if isinstance(d, dict):
-        return {k: json_safe(v) for k, v in d.items()}
-    if isinstance(d, (list, tuple)):
-        return [json_safe(v) for v in d]
-    if isinstance(d, float) and not math.isfinite(d):
-        return None
-    return d
 
 
 def fingerprint(cfg):
@@ -707,7 +696,21 @@ def _run_locked(cfg, out, resume, scheduler, workers, progress, notice, security
     write_atomic(out / "summary.md", summary_markdown(summary))
     if plots:
         _plot_columns(cfg, cols_data, summary, out)
-    return summary
+    return CampaignSummary(summary, out)
+
+
+class CampaignSummary(dict):
+    """A campaign's summary (the dict written to ``summary.json``) that shows itself in a notebook:
+    ``_repr_html_`` is a table of its figures; ``folder`` is where the campaign wrote its files."""
+
+    def __init__(self, summary, folder=None):
+        super().__init__(summary)
+        self.folder = folder
+
+    def _repr_html_(self):
+        from .plotting import html_table
+        return html_table(dict(self), caption=f"campaign summary ({self.folder})" if self.folder else
+                          "campaign summary")
 
 
 def _assemble(cfg, out, cols, fp):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..campaign import json_safe
+from ..fileio import json_safe
 from ..fileio import savefig_atomic, write_atomic
 from ..geometry import inv_pose
 from ..scenario import ScenarioError, scenario_from_dict
