@@ -68,17 +68,21 @@ def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML fi
 
 @app.command()
 def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
-                                               help="Output folder.")):
+                                               help="Output folder."),
+              quick: bool = typer.Option(False, "--quick", help="A cut-down subset (checks the machinery; "
+                                         "its verdicts are not the reproduction's).")):
     """Reproduce the paper's results: figures, report.md and claims.json."""
     from rich.console import Console
     from .experiments import reproduce as run
     console = Console(stderr=True)
     with console.status("reproducing") as status:
-        claims = run(out, progress=lambda t: status.update(t))
-    held = sum(c.holds for c in claims)
+        claims = run(out, progress=lambda t: status.update(t), quick=quick)
+    colour = {"reproduced": "green", "partly": "yellow", "not reproduced": "red", "beyond the paper": "cyan"}
     for c in claims:
-        console.print(f"[{'green' if c.holds else 'red'}]{'holds' if c.holds else 'FAILS'}[/] {c.id}")
-    typer.echo(f"{held} of {len(claims)} claims hold; wrote {out}/report.md, {out}/claims.json")
+        console.print(f"[{colour.get(c.verdict, 'white')}]{c.verdict}[/] {c.id}")
+    counts = {v: sum(c.verdict == v for c in claims) for v in colour}
+    typer.echo(f"{len(claims)} claims: " + ", ".join(f"{n} {v}" for v, n in counts.items())
+               + f"; wrote {out}/report.md, {out}/claims.json")
 
 
 @app.command()

@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..simulation import CONVERGED, result_of, run_batch
-from .claims import Claim
+from ..fileio import savefig_atomic
+from .claims import claim
 from .table1 import Table1Config, draw_starts, table1_scenario
 
 __all__ = ["claims_qp", "QP_RUNS", "HARDER"]
@@ -23,35 +24,44 @@ def _run(cfg, features, law, starts):
     return run_batch(table1_scenario(cfg.replace(law=law), features), starts, record="summary")
 
 
-def claims_qp(out):
+def claims_qp(out, quick=False):
     try:
         import qpsolvers  # noqa: F401
     except ImportError:
-        return [Claim("qp_available", "Beyond the paper: the QP law needs the optional extra spherevs[qp]",
-                      "qpsolvers is not installed: the QP rows were not run", False)]
+        return [claim("qp_available", "VIII", None, "the QP law needs the optional extra spherevs[qp]", None,
+                      {"qpsolvers_installed": False}, [{"of": "qpsolvers_installed", "equals": True}],
+                      verdict="beyond the paper", why="qpsolvers is not installed: the QP rows were not run")]
     rows = []
-    cfg = Table1Config(runs=QP_RUNS)
+    cfg = Table1Config(runs=10 if quick else QP_RUNS)
     starts = draw_starts(cfg)
     res = {(f, law): _run(cfg, f, law, starts) for f in ("scc", "sn") for law in ("classical", "qp")}
     fail = {k: int((b.status != CONVERGED).sum()) for k, b in res.items()}
     mean = {k: float(b.path_length[b.status == CONVERGED].mean()) for k, b in res.items()}
-    rows.append(Claim("beyond_qp_table1", "Beyond the paper: the QP law (sphere and marks kept in view) cuts "
-                      "Table I's scc failures to at most a tenth of the classical law's, without raising sn's",
-                      f"first {QP_RUNS} Table I starts: scc failures classical {fail['scc', 'classical']}, QP "
-                      f"{fail['scc', 'qp']}; sn failures classical {fail['sn', 'classical']}, QP {fail['sn', 'qp']}; "
-                      f"mean paths (m): scc {mean['scc', 'classical']:.3f} -> {mean['scc', 'qp']:.3f}, sn "
-                      f"{mean['sn', 'classical']:.3f} -> {mean['sn', 'qp']:.3f}",
-                      fail["scc", "qp"] <= fail["scc", "classical"] / 10 and fail["sn", "qp"] <= fail["sn", "classical"]
-                      and fail["scc", "classical"] > 0, "beyond_qp_mark_angle.png"))
+    _figure(out, cfg, starts, res)
+    rows.append(claim("beyond_qp_table1", "VIII", "Table I", "the QP law (sphere and marks kept in view) cuts "
+                      "Table I's scc failures to at most a tenth of the classical law's, without raising sn's", None,
+                      {"starts": cfg.runs, "scc_failures_classical": fail["scc", "classical"],
+                       "scc_failures_qp": fail["scc", "qp"], "scc_failures_classical_over_10": fail["scc", "classical"] / 10,
+                       "sn_failures_classical": fail["sn", "classical"], "sn_failures_qp": fail["sn", "qp"],
+                       "mean_path_scc_classical_m": mean["scc", "classical"], "mean_path_scc_qp_m": mean["scc", "qp"],
+                       "mean_path_sn_classical_m": mean["sn", "classical"], "mean_path_sn_qp_m": mean["sn", "qp"]},
+                      [{"of": "scc_failures_classical", "low": 1},
+                       {"of": "scc_failures_qp", "high": fail["scc", "classical"] / 10},
+                       {"of": "sn_failures_qp", "high": fail["sn", "classical"]}],
+                      figure_file="beyond_qp_mark_angle.png"))
+    if quick:
+        return rows
     hs = draw_starts(HARDER)
     hc, hq = _run(HARDER, "sn", "classical", hs), _run(HARDER, "sn", "qp", hs)
     fc, fq = int((hc.status != CONVERGED).sum()), int((hq.status != CONVERGED).sum())
     why = sorted({r.split(" at")[0] for r in hc.reason if r})
-    rows.append(Claim("beyond_qp_harder", "Beyond the paper: on a harder set (starts near the visibility "
-                      "boundary, R^ = 3R) the classical sn fails too; the QP law keeps the target in view",
-                      f"{HARDER.runs} starts (cap 80 deg, 0.3-0.6 m, R^ = 3R): sn classical {fc} failures "
-                      f"({', '.join(why) or 'none'}), QP {fq}", fc > 0 and fq < fc))
-    _figure(out, cfg, starts, res)
+    rows.append(claim("beyond_qp_harder", "VIII", None, "on a harder set (starts near the visibility boundary, "
+                      "R^ = 3R) the classical sn fails too; the QP law keeps the target in view", None,
+                      {"starts": HARDER.runs, "cap_half_angle_deg": HARDER.cap_half_angle_deg,
+                       "distance_m": [HARDER.distance_min, HARDER.distance_max], "R_hat_over_R": HARDER.radius_ratio,
+                       "sn_failures_classical": fc, "sn_failures_qp": fq,
+                       "classical_failure_reasons": ", ".join(why) or "none"},
+                      [{"of": "sn_failures_classical", "low": 1}, {"of": "sn_failures_qp", "below": "sn_failures_classical"}]))
     return rows
 
 
@@ -79,5 +89,5 @@ def _figure(out, cfg, starts, res):
     ax[1].set_title("camera path (target frame, top view)")
     ax[1].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "beyond_qp_mark_angle.png", dpi=90)
+    savefig_atomic(fig, out / "beyond_qp_mark_angle.png", dpi=90)
     plt.close(fig)

@@ -1,42 +1,138 @@
-"""``spherevs reproduce``: run every claim group, write ``report.md``, ``claims.json`` and figures."""
+"""``spherevs reproduce``: run every claim group, write ``report.md``, ``claims.json`` and figures.
+
+report.md sets the paper beside us: one table per section, *paper | measured | criterion | verdict*
+(with the reason where our number differs from the paper's); claims.json holds the same rows as data
+(see :mod:`spherevs.experiments.claims`).
+"""
 from __future__ import annotations
 
 import json
 import pathlib
 import time
 
+from ..fileio import write_atomic
 from .claims import Claim
 from .paper3dof import claims_paracatadioptric, claims_perspective, claims_stability
 from .beyond import claims_qp
 from .images import claims_images
-from .paper6dof import claims_sixdof
+from .paper6dof import claims_sixdof, claims_table1
 
-__all__ = ["Claim", "reproduce", "CLAIM_GROUPS"]
+__all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "format_measured", "format_criterion"]
 
 
-CLAIM_GROUPS = [("Section VI-A: perspective camera (Figs 7-10)", claims_perspective),
-                ("Sections VI-B and VI-C: paracatadioptric camera (Figs 12-14)", claims_paracatadioptric),
-                ("Section IV: stability analysis", claims_stability),
-                ("Sections V and VI-D: six DOF, CC target and special sphere (Table I, Figs 16-18)",
+CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", claims_perspective),
+                ("paracatadioptric", "Sections VI-B and VI-C: paracatadioptric camera (Figs 11-14)",
+                 claims_paracatadioptric),
+                ("stability", "Section IV: stability analysis (eigenvalues and closed loops)", claims_stability),
+                ("table1", "Section VI-D1: Table I, scc versus sn from random starts", claims_table1),
+                ("sixdof", "Sections V and VI-D: six DOF, CC target and special sphere (Figs 15-18, V-D)",
                  claims_sixdof),
-                ("Images in the loop: rendered images, measurement from pixels (Figs 7-14, 19, 20; accuracy)",
-                 claims_images),
-                ("Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
+                ("images", "Images in the loop: rendered images, measurement from pixels (Figs 7-14, 19, 20; "
+                 "accuracy)", claims_images),
+                ("beyond", "Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
+
+#: the groups of ``reproduce(quick=True)``: the report machinery on a cheap subset (each group is
+#: also cut down: fewer seeds and starts)
+QUICK_GROUPS = ("perspective", "stability")
 
 
 def _cell(text):
     """Text for a Markdown table cell (norms such as |e| would split the row)."""
-    return text.replace("|", "\\|")
+    return str(text).replace("|", "\\|").replace("\n", " ")
 
 
-def reproduce(out_dir="results", progress=None):
-    """Run every claim group; write ``report.md``, ``claims.json`` and figures into ``out_dir``.
+def _fmt(v):
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    if v is None:
+        return "n/a"
+    return str(v)
+
+
+def format_measured(measured):
+    """``measured`` dict as ``name = value; ...``."""
+    return "; ".join(f"{k} = {_fmt(v)}" for k, v in measured.items())
+
+
+def format_criterion(criterion):
+    """The criterion's conditions in words (``a in [lo, hi]``, ``a < b``, ``a = v``)."""
+    parts = []
+    for c in criterion:
+        k = c["of"]
+        if "low" in c and "high" in c:
+            parts.append(f"{k} in [{_fmt(c['low'])}, {_fmt(c['high'])}]")
+        elif "low" in c:
+            parts.append(f"{k} >= {_fmt(c['low'])}")
+        elif "high" in c:
+            parts.append(f"{k} <= {_fmt(c['high'])}")
+        if "below" in c:
+            parts.append(f"{k} < {c['below']}")
+        if "above" in c:
+            parts.append(f"{k} > {c['above']}")
+        if "equals" in c:
+            parts.append(f"{k} = {_fmt(c['equals'])}")
+        if "in" in c:
+            parts.append(f"{k} in {{{', '.join(_fmt(x) for x in c['in'])}}}")
+    return "; ".join(parts)
+
+
+def _row(c):
+    fig = f" ([figure]({c.figure_file}))" if c.figure_file else ""
+    where = " ".join(x for x in (c.section, c.figure) if x)
+    verdict = f"**{c.verdict}**" if c.verdict in ("partly", "not reproduced") else c.verdict
+    if c.why:
+        verdict += f": {c.why}"
+    paper = "(beyond the paper)" if c.paper is None else c.paper
+    return (f"| {_cell(where)}: {_cell(c.statement)}{fig} | {_cell(paper)} | {_cell(format_measured(c.measured))} "
+            f"| {_cell(format_criterion(c.criterion))} | {_cell(verdict)} |")
+
+
+def render_report(sections, elapsed, quick=False):
+    """The text of report.md for ``[(title, [Claim])]``."""
+    claims = [c for _, rows in sections for c in rows]
+    counts = {v: sum(c.verdict == v for c in claims) for v in ("reproduced", "partly", "not reproduced",
+                                                               "beyond the paper")}
+    lines = ["# spherevs: reproduction of Tatsambon Fomena & Chaumette, T-RO 25(4) 2009", "",
+             f"{len(claims)} claims{' (quick subset)' if quick else ''}: " + ", ".join(
+                 f"{n} {v}" for v, n in counts.items()) + f"; {sum(c.holds for c in claims)} meet their "
+             f"criterion ({elapsed:.1f} s). Simulated with the exact analytic image of the sphere, except the "
+             "'Images in the loop' rows and the camera views (rendered images measured from pixels). The "
+             "paper does not publish its start and goal poses: ours are in `spherevs/experiments/` "
+             "(`setups.py`, `paper6dof.py`, `images.py`) and the Table I start distribution is stated in its "
+             "section. The criterion of each row is in claims.json as data; a row whose number differs from "
+             "the paper's says so (verdict `partly` or `not reproduced`) and why.", ""]
+    for title, rows in sections:
+        lines += [f"## {title}", "", "| claim | paper | measured | criterion | verdict |", "|---|---|---|---|---|"]
+        lines += [_row(c) for c in rows]
+        lines.append("")
+        notes = [c for c in rows if c.id == "table1_distribution"]
+        figs = []
+        for c in rows:
+            for f in [c.figure_file] + list(c.extra_files):
+                if f and f not in figs:
+                    figs.append(f)
+        lines += [f"![{f}]({f})" for f in figs] + [""]
+        del notes
+    return "\n".join(lines)
+
+
+def reproduce(out_dir="results", progress=None, quick=False, groups=None):
+    """Run the claim groups; write ``report.md``, ``claims.json`` and figures into ``out_dir``.
 
     Parameters
     ----------
     out_dir : path
     progress : callable(str) or None
-        Called with the name of each group before it runs.
+        Called with the title of each group before it runs.
+    quick : bool
+        Run only :data:`QUICK_GROUPS`, each cut down (the tests of the report machinery); the
+        verdicts of a quick run are not the reproduction's.
+    groups : sequence of str, optional
+        Names of the groups to run (default: all, or :data:`QUICK_GROUPS` when ``quick``).
 
     Returns
     -------
@@ -44,27 +140,21 @@ def reproduce(out_dir="results", progress=None):
     """
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    names = [g[0] for g in CLAIM_GROUPS]
+    want = list(groups) if groups is not None else (list(QUICK_GROUPS) if quick else names)
+    unknown = [g for g in want if g not in names]
+    if unknown:
+        raise ValueError(f"groups: unknown group {unknown[0]!r} (one of {', '.join(names)})")
     t0 = time.perf_counter()
     sections = []
-    for title, fn in CLAIM_GROUPS:
+    for name, title, fn in CLAIM_GROUPS:
+        if name not in want:
+            continue
         if progress:
             progress(title)
-        sections.append((title, fn(out)))
+        sections.append((title, fn(out, quick=quick)))
     elapsed = time.perf_counter() - t0
     claims = [c for _, rows in sections for c in rows]
-    (out / "claims.json").write_text(json.dumps([c.public() for c in claims], indent=2) + "\n")
-    lines = ["# spherevs: reproduction of Tatsambon Fomena & Chaumette, T-RO 25(4) 2009", "",
-             f"{sum(c.holds for c in claims)} of {len(claims)} claims hold "
-             f"({elapsed:.1f} s). Simulated with the exact analytic image of the sphere, except the "
-             "'Images in the loop' rows (rendered images measured from pixels); the set-ups (poses, "
-             "cameras) are in `spherevs/experiments/`.", ""]
-    for title, rows in sections:
-        lines += [f"## {title}", "", "| paper claim | measured | holds? |", "|---|---|---|"]
-        for c in rows:
-            fig = f" ([figure]({c.figure}))" if c.figure else ""
-            lines.append(f"| {_cell(c.claim)}{fig} | {_cell(c.measured)} | {'yes' if c.holds else '**no**'} |")
-        lines.append("")
-        figs = sorted({c.figure for c in rows if c.figure})
-        lines += [f"![{f}]({f})" for f in figs] + [""]
-    (out / "report.md").write_text("\n".join(lines))
+    write_atomic(out / "claims.json", json.dumps([c.public() for c in claims], indent=2) + "\n")
+    write_atomic(out / "report.md", render_report(sections, elapsed, quick))
     return claims

@@ -1,7 +1,7 @@
 """The set-ups of the paper's 3-DOF results (Section VI-A to VI-C), as scenario dictionaries.
 
 The paper gives gains, radii and error percentages but not the start and goal poses; those below
-are ours (SPEC 7.3 uses the same perspective ones).
+are ours (derivations §7.3 uses the same perspective ones).
 """
 from __future__ import annotations
 
