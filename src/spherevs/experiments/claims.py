@@ -139,7 +139,7 @@ def binomial_interval(k, n, z=1.96):
     d = 1 + z * z / n
     c = (p + z * z / (2 * n)) / d
     h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, (c - h) * n), min(float(n), (c + h) * n))
+    return (max(0.0, min(float(k), (c - h) * n)), min(float(n), max(float(k), (c + h) * n)))   # rounding at k = 0, n
 
 
 def run(d):

@@ -33,6 +33,17 @@ def component_iterations(res, eps=0.05):
     return out
 
 
+def _count(d, eps):
+    """Iterations to ``|e| <= eps |e_0|`` of a scenario dict, from a summary run (None if not reached)."""
+    d = copy.deepcopy(d)
+    d["control"]["stop_relative"] = eps
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = scenario_from_dict(d)
+    b = run_batch(sc, record="summary")
+    return int(b.iterations[0]) if b.status[0] == CONVERGED else None
+
+
 def _peak_v(res):
     return float(np.abs(res.v[:, :3]).max())
 
@@ -60,21 +71,30 @@ def claims_perspective(out, quick=False):
     rows.append(claim("fig7_straight", VIA, "Fig 7(c)", "the camera path is almost a straight line",
                       "almost a pure straight line", {"path_over_distance": straightness(r7)},
                       [{"of": "path_over_distance", "low": 1.0, "high": 1.02}], figure_file=f7))
-    sc8, r8 = run(setups.fig8())
-    f8 = figure(out, "fig8_R10.png", r8, sc8, "Fig 8: modelling error R^ = 10 R")
-    sc9, r9 = run(setups.fig9())
-    f9 = figure(out, "fig9_R01.png", r9, sc9, "Fig 9: modelling error R^ = 0.1 R")
-    n8, n9 = r8.iterations_to(1e-3), r9.iterations_to(1e-3)
+    if quick:      # iteration counts only (compiled summary runs), no traces nor figures
+        n8, n9 = _count(setups.fig8(), 1e-3), _count(setups.fig9(), 1e-3)
+        r8 = r9 = None
+        f8 = f9 = None
+    else:
+        sc8, r8 = run(setups.fig8())
+        f8 = figure(out, "fig8_R10.png", r8, sc8, "Fig 8: modelling error R^ = 10 R")
+        sc9, r9 = run(setups.fig9())
+        f9 = figure(out, "fig9_R01.png", r9, sc9, "Fig 9: modelling error R^ = 0.1 R")
+        n8, n9 = r8.iterations_to(1e-3), r9.iterations_to(1e-3)
     rows.append(claim("fig8_9_converge", VIA, "Figs 8-9", "with R^ = 10R and R^ = 0.1R the system converges; "
                       "10R faster, 0.1R slower than the ideal case",
                       "converges in both cases (50 iterations with 10R, 500 with 0.1R)",
                       {"iterations_R10": n8, "iterations_ideal": n1, "iterations_R01": n9,
                        "threshold": "|e| <= 1e-3 |e_0|"},
                       [{"of": "iterations_R10", "below": "iterations_ideal"},
-                       {"of": "iterations_ideal", "below": "iterations_R01"}], figure_file=f8, extra_files=[f9]))
+                       {"of": "iterations_ideal", "below": "iterations_R01"}], figure_file=f8,
+                      extra_files=[f9] if f9 else []))
     ratios = {}
     for eps in (1e-1, 1e-2, 1e-3):
-        a, b = r8.iterations_to(eps), r9.iterations_to(eps)
+        if quick:
+            a, b = (n8, n9) if eps == 1e-3 else (_count(setups.fig8(), eps), _count(setups.fig9(), eps))
+        else:
+            a, b = r8.iterations_to(eps), r9.iterations_to(eps)
         ratios[f"ratio_at_{eps:g}"] = (b / a) if a and b else None
     rows.append(claim("fig8_9_ratio", VIA, "Figs 8-9", "iterations with R^ = 0.1R over R^ = 10R",
                       "about 500 / 50 iterations: a ratio of about 10",
@@ -85,6 +105,8 @@ def claims_perspective(out, quick=False):
                       "the paper gives neither the start pose, nor the period, nor its stopping rule, and the ratio "
                       "depends on all three (13 to 29 at 1e-3 over the set-ups of derivations §7.3); R^ = 0.1R is "
                       "about 10x slower than the ideal case, as the eigenvalues R^/R = 0.1 predict"))
+    if quick:
+        return rows
     rows.append(claim("fig8_9_speed", VIA, "Figs 8(b)-9(b)", "high translational speed with R^ = 10R, low with 0.1R",
                       "Fig 8(b) a high speed on the translational velocities, Fig 9(b) a low speed",
                       {"peak_v_R10_m_s": _peak_v(r8), "peak_v_ideal_m_s": _peak_v(r7), "peak_v_R01_m_s": _peak_v(r9)},
