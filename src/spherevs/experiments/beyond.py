@@ -12,11 +12,12 @@ from .table1 import Table1Config, draw_starts, table1_scenario
 
 __all__ = ["claims_qp", "QP_RUNS", "HARDER"]
 
-#: Table I starts used here (the first ones of the 100; `spherevs campaign table1 --law qp` runs all)
-QP_RUNS = 40
+#: Table I starts used here (the first ones of the 100: the QP step costs about 1 ms, so the main job runs
+#: a few; `spherevs campaign table1 --law qp` runs all)
+QP_RUNS = 10
 #: the harder set: starts nearer the visibility boundary (cap of 80 deg, 0.3-0.6 m) and a coarse
 #: radius estimate R^ = 3R, which drives the ball out of the image under the classical sn law
-HARDER = Table1Config(runs=20, seed=1, cap_half_angle_deg=80.0, distance_min=0.3, distance_max=0.6,
+HARDER = Table1Config(runs=8, seed=1, cap_half_angle_deg=80.0, distance_min=0.3, distance_max=0.6,
                       radius_ratio=3.0)
 
 

@@ -15,7 +15,7 @@ from .claims import Claim
 from .paper3dof import claims_paracatadioptric, claims_perspective, claims_stability
 from .beyond import claims_qp
 from .images import claims_images
-from .paper6dof import claims_sixdof, claims_table1
+from .paper6dof import claims_sixdof, claims_table1, table1_note
 
 __all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "format_measured", "format_criterion"]
 
@@ -91,8 +91,10 @@ def _row(c):
             f"| {_cell(format_criterion(c.criterion))} | {_cell(verdict)} |")
 
 
-def render_report(sections, elapsed, quick=False):
-    """The text of report.md for ``[(title, [Claim])]``."""
+def render_report(sections, elapsed, quick=False, notes=None):
+    """The text of report.md for ``[(title, [Claim])]``; ``notes`` maps a title to a paragraph shown
+    under its heading (e.g. the Table I start distribution)."""
+    notes = notes or {}
     claims = [c for _, rows in sections for c in rows]
     counts = {v: sum(c.verdict == v for c in claims) for v in ("reproduced", "partly", "not reproduced",
                                                                "beyond the paper")}
@@ -106,17 +108,18 @@ def render_report(sections, elapsed, quick=False):
              "section. The criterion of each row is in claims.json as data; a row whose number differs from "
              "the paper's says so (verdict `partly` or `not reproduced`) and why.", ""]
     for title, rows in sections:
-        lines += [f"## {title}", "", "| claim | paper | measured | criterion | verdict |", "|---|---|---|---|---|"]
+        lines += [f"## {title}", ""]
+        if title in notes:
+            lines += [notes[title], ""]
+        lines += ["| claim | paper | measured | criterion | verdict |", "|---|---|---|---|---|"]
         lines += [_row(c) for c in rows]
         lines.append("")
-        notes = [c for c in rows if c.id == "table1_distribution"]
         figs = []
         for c in rows:
             for f in [c.figure_file] + list(c.extra_files):
                 if f and f not in figs:
                     figs.append(f)
         lines += [f"![{f}]({f})" for f in figs] + [""]
-        del notes
     return "\n".join(lines)
 
 
@@ -146,15 +149,17 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None):
     if unknown:
         raise ValueError(f"groups: unknown group {unknown[0]!r} (one of {', '.join(names)})")
     t0 = time.perf_counter()
-    sections = []
+    sections, notes = [], {}
     for name, title, fn in CLAIM_GROUPS:
         if name not in want:
             continue
         if progress:
             progress(title)
         sections.append((title, fn(out, quick=quick)))
+        if name == "table1":
+            notes[title] = table1_note()
     elapsed = time.perf_counter() - t0
     claims = [c for _, rows in sections for c in rows]
     write_atomic(out / "claims.json", json.dumps([c.public() for c in claims], indent=2) + "\n")
-    write_atomic(out / "report.md", render_report(sections, elapsed, quick))
+    write_atomic(out / "report.md", render_report(sections, elapsed, quick, notes))
     return claims

@@ -81,7 +81,6 @@ def image_tracks_figure(out, name, scenario, results, labels, title):
     """Fig 16 (b-d): the image trajectories of the ball centre and of each mark (one panel each), for
     several runs of the same start (e.g. scc and sn), in pixels."""
     import matplotlib.pyplot as plt
-    cam = scenario.camera
     tracks = [mark_tracks(scenario, r) for r in results]
     m = tracks[0].shape[1]
     names = list(getattr(scenario.target, "mark_names", [f"P{j + 1}" for j in range(m)]))
@@ -94,10 +93,13 @@ def image_tracks_figure(out, name, scenario, results, labels, title):
             c = ax.lines[-1].get_color()
             ax.plot(*p[0], "o", ms=4, c=c)
             ax.plot(*p[-1], "*", ms=7, c=c)
-        ax.add_patch(plt.Rectangle((0, 0), cam.width, cam.height, fill=False, lw=0.8))
-        ax.set_xlim(-10, cam.width + 10)
-        ax.set_ylim(cam.height + 10, -10)
+        allp = np.concatenate([q[np.all(np.isfinite(q), axis=1)] for q in ps])
+        lo, hi = allp.min(0), allp.max(0)
+        mid, half = (lo + hi) / 2, max(float((hi - lo).max()) / 2 * 1.15, 5.0)
+        ax.set_xlim(mid[0] - half, mid[0] + half)
+        ax.set_ylim(mid[1] + half, mid[1] - half)          # image rows downwards
         ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
         ax.set_title(lab, fontsize=9)
         ax.set_xlabel("u (px)")
         ax.legend(fontsize=7)
