@@ -95,6 +95,9 @@ def test_quick_measurements_against_an_independent_route(quick_run):
     # R^ < 0 diverges in every closed loop; R^ > 0 converges in feature space
     m = c["IVA_closed_loops"]["measured"]
     assert m["R_hat_minus_R_diverged"] == m["runs"] == m["feature_space_converged_to_1e-3"]
+    # the caveat: with R^ = 16.5R the camera passes inside the ball (|s| < 1), at every period; not with R^ = R
+    assert m["caveat_min_abs_s_T0.04"] < 1 and m["caveat_min_abs_s_T0.004"] < 1 < m["caveat_min_abs_s_ideal"]
+    assert "Caveat" in c["IVA_closed_loops"]["why"]
 
 
 def test_feature_space_loop_matches_the_eigenvalue_rates():

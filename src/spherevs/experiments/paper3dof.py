@@ -212,20 +212,23 @@ def _fig14(out, rs, rp, cam):
     return "fig14_mirror.png"
 
 
-def feature_space_loop(s0, s_star, R, R_hat, gain, T, steps):
+def feature_space_loop(s0, s_star, R, R_hat, gain, T, steps, with_s=False):
     """The law (19) with the closed form (42) of ``Ls^+``, closed through the exact motion of the
-    sphere centre (no image, no field of view, no physical domain): ``|e|`` ``(steps + 1, N)``.
+    sphere centre (no image, no field of view, no physical domain): ``|e|`` ``(steps + 1, N)``
+    (and, ``with_s``, ``|s|`` ``(steps + 1, N)``: below 1 the camera is inside the ball).
 
     ``s0`` ``(N, 3)``, ``R_hat`` ``(N,)`` (m; may be negative).
     """
     O = np.asarray(s0, float) * R
     Rh = np.asarray(R_hat, float)[:, None]
     out = np.empty((steps + 1, len(O)))
+    ns = np.empty_like(out)
     with np.errstate(all="ignore"):
         for k in range(steps + 1):
             s = O / R
             e = s - s_star
             out[k] = np.linalg.norm(e, axis=1)
+            ns[k] = np.linalg.norm(s, axis=1)
             if k == steps:
                 break
             r2 = 1.0 / np.einsum("ij,ij->i", s, s)[:, None]
@@ -233,7 +236,7 @@ def feature_space_loop(s0, s_star, R, R_hat, gain, T, steps):
             v = gain * Rh * c * (Rh ** 2 * s * np.einsum("ij,ij->i", s, e)[:, None] + e)     # eq (42)
             w = gain * Rh ** 2 * c * np.cross(s, e)
             O = apply_twist_to_point(O, np.concatenate([v, w], 1), T)
-    return out
+    return (out, ns) if with_s else out
 
 
 def _random_starts(rng, n, R):
@@ -390,15 +393,25 @@ def _gas_closed_loops(out, rng, quick):
                 "simulator_camera_entered_sphere": int(inside.sum()),
                 "simulator_other_failures": int(other.sum()),
                 "smallest_R_hat_over_R_entering_sphere": float(k[inside].min()) if inside.any() else None}
+    # the caveat (a case found by a random search in feature space): with a large R^ the fast mode
+    # along s pulls |s| below 1 (the camera inside the ball) on the way, however small the period
+    s0, sg, kc = np.array([[40.5, -28.4, 8.5]]), np.array([-2.8, 2.6, 0.6]), 16.5
+    for Tc in ((0.04, 0.004) if quick else (0.04, 0.004, 0.0004)):
+        _, ns = feature_space_loop(s0, sg, R, np.array([kc * R]), gain, Tc, int(round(6.0 / Tc)), with_s=True)
+        measured[f"caveat_min_abs_s_T{Tc:g}"] = float(ns.min())
+    _, ns = feature_space_loop(s0, sg, R, np.array([R]), gain, 0.004, 1500, with_s=True)
+    measured["caveat_min_abs_s_ideal"] = float(ns.min())
     f = _gas_figure(out, k, en, inside)
     return claim("IVA_closed_loops", IVA, None, "GAS for any R^ > 0, divergence for R^ < 0, shown by closed loops "
                  "from random starts", "globally asymptotically stable iff R^ > 0 (Lyapunov proof)", measured,
                  [{"of": "feature_space_converged_to_1e-3", "equals": n}, {"of": "R_hat_minus_R_diverged", "equals": n},
                   {"of": "simulator_other_failures", "equals": 0}],
-                 why=("holds in feature space, which is what the proof covers; the proof ignores the physical "
-                      "domain |s| > 1 (camera outside the ball): with a large R^ the first steps are long and "
-                      "the camera can enter the sphere (counted above), and this persists as T -> 0"
-                      if inside.any() else None),
+                 why="holds in feature space, which is what the proof covers. Caveat: the proof ignores the physical "
+                     "domain |s| > 1 (camera outside the ball): from s0 = (40.5, -28.4, 8.5) to s* = (-2.8, 2.6, 0.6) "
+                     "with R^ = 16.5R the loop converges but |s| falls below 1 on the way (caveat_ rows), for "
+                     "T = 0.04, 0.004 and 0.0004 s alike, while R^ = R stays outside; "
+                     + ("some random starts above entered the ball too" if inside.any()
+                        else "none of the random starts above (0.25-1.5 m ahead) did"),
                  verdict="partly" if inside.any() else None, figure_file=f)
 
 
