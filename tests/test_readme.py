@@ -1,6 +1,5 @@
 """README facts that are checked: every ```python block runs (in a temporary folder), and the ```toml
 scenario block loads with ``load_scenario``."""
-import os
 import pathlib
 import re
 import warnings
@@ -52,10 +51,9 @@ def test_readme_python_block_runs(code, tmp_path, monkeypatch):
     import matplotlib.pyplot as plt
     ns = {"__name__": "__readme__"}
     try:
-        exec(compile(code, "README.md", "exec"), ns)
+        exec(compile(code, "README.md", "exec"), ns)      # raises on any error in the example
     finally:
         plt.close("all")
-    assert set(os.listdir(tmp_path)) <= {"examples"} | set(os.listdir(tmp_path))
 
 
 @pytest.mark.parametrize("text", [pytest.param(t, id=f"toml-block-{i}") for i, t in enumerate(TOML)])

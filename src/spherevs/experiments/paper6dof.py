@@ -27,7 +27,7 @@ TABLE1_SEEDS = tuple(range(10))
 VID, VD = "VI-D", "V-D"
 
 
-def table1_note(cfg=Table1Config()):
+def table1_note(cfg=Table1Config(), seeds=len(TABLE1_SEEDS)):
     """The Table I start distribution, in words (the paper does not publish its own)."""
     return (f"Table I start distribution (ours; the paper's is not published): R = {cfg.radius * 100:g} cm CC "
             f"target (P1 on the surface, P3 tangent at P1, |P1P3| = R/2), perspective 640 x 480 camera "
@@ -36,7 +36,7 @@ def table1_note(cfg=Table1Config()):
             f"{cfg.distance_max:g} m, roll uniform in +-{cfg.roll_deg:g} deg, the ball's centre uniform over the "
             f"image, starts with the ball or a mark not visible redrawn; lambda = {cfg.gain:g}, T = {cfg.period:g} s, "
             f"L^ at the current features, at most {cfg.iterations} steps; success = |e| <= {cfg.success_ratio:g} "
-            f"|e_0| with nothing lost. {len(TABLE1_SEEDS)} seeds x {cfg.runs} runs.")
+            f"|e_0| with nothing lost. {seeds} seeds x {cfg.runs} runs.")
 
 
 def fig18():

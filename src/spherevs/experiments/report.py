@@ -15,7 +15,7 @@ from .claims import Claim
 from .paper3dof import claims_paracatadioptric, claims_perspective, claims_stability
 from .beyond import claims_qp
 from .images import claims_images
-from .paper6dof import claims_sixdof, claims_table1, table1_note
+from .paper6dof import TABLE1_SEEDS, claims_sixdof, claims_table1, table1_note
 
 __all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "format_measured", "format_criterion"]
 
@@ -157,7 +157,7 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None):
             progress(title)
         sections.append((title, fn(out, quick=quick)))
         if name == "table1":
-            notes[title] = table1_note()
+            notes[title] = table1_note(seeds=2 if quick else len(TABLE1_SEEDS))
     elapsed = time.perf_counter() - t0
     claims = [c for _, rows in sections for c in rows]
     write_atomic(out / "claims.json", json.dumps([c.public() for c in claims], indent=2) + "\n")
