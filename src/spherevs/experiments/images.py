@@ -49,31 +49,28 @@ class ModelErrorScenario(Scenario):
         return self.hat
 
 
-def fit_unified(cam, n=400):
-    """The unified (xi) model fitted to a Kannala-Brandt fisheye ``cam`` over the image's field: the
-    radial pixel distance ``a sin(t) / (cos(t) + xi)`` least-squares matched to ``px theta_d(t)``.
+def fit_unified(cam, field_deg=60.0, n=400):
+    """The unified (xi) model fitted to a Kannala-Brandt fisheye ``cam`` over the central field of
+    half-angle ``field_deg``: the radial pixel distance ``a sin(t) / (cos(t) + xi)`` least-squares
+    matched to ``px theta_d(t)`` (``phi = 1 + xi``, so that ``a = px``).
 
     Returns
     -------
     UnifiedCamera, float
         The fitted camera and the largest radial gap over the fitted field, px.
     """
-    r_corner = math.hypot(max(cam.u0, cam.width - cam.u0), max(cam.v0, cam.height - cam.v0))
-    t = np.linspace(1e-4, cam.theta_max, 4000)
-    rd = cam.px * cam._theta_d(t)
-    t = t[rd <= r_corner][:: max(1, int(np.sum(rd <= r_corner)) // n)]
+    t = np.linspace(1e-4, min(cam.theta_max, math.radians(field_deg)), n)
     rd = cam.px * cam._theta_d(t)
     best = None
-    for xi in np.linspace(0.0, 0.98, 981):
+    for xi in np.linspace(0.0, 1.0, 1001):
         g = np.sin(t) / (np.cos(t) + xi)
         a = float(rd @ g / (g @ g))
         err = float(np.max(np.abs(a * g - rd)))
         if best is None or err < best[0]:
             best = (err, xi, a)
     err, xi, a = best
-    ratio = cam.py / cam.px
-    hat = UnifiedCamera(px=a / (1 - xi), py=ratio * a / (1 - xi), u0=cam.u0, v0=cam.v0, width=cam.width,
-                        height=cam.height, xi=float(xi), phi=1.0)
+    hat = UnifiedCamera(px=a, py=a * cam.py / cam.px, u0=cam.u0, v0=cam.v0, width=cam.width,
+                        height=cam.height, xi=float(xi), phi=1.0 + float(xi))
     return hat, err
 
 
@@ -189,7 +186,7 @@ def _fig20(out):
     uni, fit_err = fit_unified(cam)
     pert = dataclasses.replace(cam, k1=cam.k1 * 1.5, k2=cam.k2 * 0.5, k3=0.001, k4=-0.0002)
     hats = {"same_model": cam, "perturbed_k": pert, "unified_fit": uni}
-    meas = {"unified_fit_xi": uni.xi, "unified_fit_radial_gap_px": fit_err,
+    meas = {"unified_fit_xi": uni.xi, "unified_fit_field_deg": 60.0, "unified_fit_radial_gap_px": fit_err,
             "perturbed_k": [pert.k1, pert.k2, pert.k3, pert.k4], "true_k": [cam.k1, cam.k2, cam.k3, cam.k4]}
     crit = []
     for name, hat in hats.items():
