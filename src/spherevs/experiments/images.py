@@ -109,7 +109,7 @@ def fig19():
             "target": {"kind": "ellipsoid", "semi_axes": [0.06, 0.065, 0.069],
                        "marks": [[0.0, 0.0, -0.069], [0.0, 0.043233723178413, -0.051523944919097]]},
             "control": {"features": "sn", "gain": 0.5, "radius_estimate": 0.065, "interaction": "current",
-                        "period": 0.04, "iterations": 800, "h2": "lambda_min", "stop_relative": 1e-3},
+                        "period": 0.04, "iterations": 300, "h2": "lambda_min"},
             "images": {},
             "start": {"cMo": start},
             "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.6], [0, 0, 0, 1]]}}
@@ -148,7 +148,9 @@ def claims_images(out, quick=False):
     if quick:
         return rows
     rows += _fig20(out)
-    sc, r = run(fig19())
+    d19 = fig19()      # examples/fig19_balloon.toml, run here until it converges
+    d19["control"] = dict(d19["control"], iterations=800, stop_relative=IMAGE_EPS)
+    sc, r = run(d19)
     en = r.error_norm()
     pos = float(np.linalg.norm(r.o[-1] - sc.goal_cMo[:3, 3]))
     rot = float(np.degrees(np.linalg.norm(thetau(r.cMo[-1][:3, :3] @ sc.goal_cMo[:3, :3].T))))
