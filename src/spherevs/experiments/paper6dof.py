@@ -131,8 +131,8 @@ def claims_table1(out, quick=False):
                       "camera's field of view", "P1 leaves the camera FOV (large side motion)",
                       meas, [{"of": "scc_mark_out_of_image", "above": "scc_mark_hidden"}], figure_file=fig,
                       verdict=None if meas["scc_mark_out_of_image"] > meas["scc_mark_hidden"] else "partly",
-                      why="the side motion is there, but in our runs P1 is lost by going behind the limb (hidden, "
-                      "eq 32 has no root) before it reaches the image border; the paper does not separate the two"))
+                      why="the side motion is there, but in our runs P1 is lost by going behind the limb (hidden "
+                      "by the ball itself) before it reaches the image border; the paper does not separate the two"))
     ratios, sn_paths, scc_paths = [], [], []
     for s, d in per:
         both = d["scc"]["success"] & d["sn"]["success"]

@@ -77,6 +77,8 @@ def format_criterion(criterion):
             parts.append(f"{k} = {_fmt(c['equals'])}")
         if "in" in c:
             parts.append(f"{k} in {{{', '.join(_fmt(x) for x in c['in'])}}}")
+        if "basis" in c:
+            parts[-1] += f" ({c['basis']})"
     return "; ".join(parts)
 
 
