@@ -10,14 +10,22 @@ from __future__ import annotations
 import contextlib
 import os
 import pathlib
+import re
 import stat
 import tempfile
+import tomllib
 
 __all__ = ["FileError", "MAX_INPUT_BYTES", "read_bytes", "read_text", "write_atomic", "atomic_path",
-           "savefig_atomic"]
+           "savefig_atomic", "MAX_TOML_DEPTH", "parse_toml", "read_toml",
+           "MAX_IMAGE_PIXELS"]
 
 #: Largest text input (scenario, campaign, goal, calibration, URDF file) read, bytes.
 MAX_INPUT_BYTES = 8 * 1024 * 1024
+
+#: Pixel budget of one image (an image file, a video frame, a camera imaged by ``--images``):
+#: 12 Mpx (e.g. 4000 x 3000). Rendering or measuring costs about 165 bytes per pixel (measured:
+#: 2.0 GB at 12 Mpx), so one image stays near 2 GB.
+MAX_IMAGE_PIXELS = 12_000_000
 
 
 class FileError(ValueError):
@@ -98,3 +106,48 @@ def savefig_atomic(fig, path, **kw):
     fmt = kw.pop("format", path.suffix.lstrip(".") or "png")
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=fmt, **kw)
+
+
+#: Deepest nesting of arrays / tables accepted in a TOML input (spherevs files need fewer than 6).
+MAX_TOML_DEPTH = 64
+
+# a chain of MAX_TOML_DEPTH dotted key parts (``a.b.c...``): tomllib builds such keys in quadratic
+# time, so they are refused before parsing (possessive quantifiers: linear scan, < 1 s for 8 MB)
+_KEY_CHAIN = re.compile(r"(?<![A-Za-z0-9_\-\"'])(?:(?:[A-Za-z0-9_\-]++|\"[^\"\n]*+\"|'[^'\n]*+')[ \t]*+\.[ \t]*+)"
+                        r"{%d}" % MAX_TOML_DEPTH)
+
+
+def _depth(obj):
+    """Nesting depth of parsed TOML (dicts and lists), iteratively."""
+    best, stack = 0, [(obj, 1)]
+    while stack:
+        o, d = stack.pop()
+        if isinstance(o, (dict, list)):
+            best = max(best, d)
+            if best > MAX_TOML_DEPTH:
+                return best
+            stack.extend((x, d + 1) for x in (o.values() if isinstance(o, dict) else o))
+    return best
+
+
+def parse_toml(text, src, what="file"):
+    """Parsed TOML text; :class:`FileError` naming ``src`` when invalid or nested more than
+    :data:`MAX_TOML_DEPTH` levels (refused fast: a deep nesting never reaches a RecursionError's
+    traceback, a long dotted-key chain is refused before parsing)."""
+    deep = f"{src}: {what} is nested too deeply (more than {MAX_TOML_DEPTH} levels of arrays, tables or dotted keys)"
+    if _KEY_CHAIN.search(text):
+        raise FileError(deep)
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FileError(f"{src}: {what} is not valid TOML ({str(exc).splitlines()[0]})") from None
+    except RecursionError:
+        raise FileError(deep) from None
+    if _depth(d) > MAX_TOML_DEPTH:
+        raise FileError(deep)
+    return d
+
+
+def read_toml(path, max_bytes=MAX_INPUT_BYTES, what="file"):
+    """A TOML file as a dict (:func:`read_text`, then :func:`parse_toml`); :class:`FileError` naming it."""
+    return parse_toml(read_text(path, max_bytes, what), path, what)

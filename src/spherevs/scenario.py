@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import fileio
 from .cameras import CameraError, FisheyeCamera, camera_from_config
 from .control import AdaptiveGain
 from .features import INTERACTION_MODES, get_feature_set
@@ -314,15 +314,34 @@ def check_marks(scen, cMo, section):
                             "(r^2 <= sin^2 phi: invalid eq-32 root)")
 
 
-def scenario_from_dict(d):
-    """Validated :class:`Scenario` from a parsed scenario file."""
+TABLES = ("camera", "target", "control", "calibration_error", "start", "goal", "plant", "images")
+
+
+def _check_tables(d):
+    if not isinstance(d, dict):
+        raise ScenarioError(f"a scenario must be a TOML table, got {type(d).__name__}")
     for sec in ("camera", "target", "start", "goal"):
         if sec not in d:
             raise ScenarioError(f"[{sec}]: missing table")
-    unknown = sorted(set(d) - {"camera", "target", "control", "calibration_error", "start", "goal",
-                               "name", "description", "plant", "images"})
+    unknown = sorted(set(d) - set(TABLES) - {"name", "description"})
     if unknown:
         raise ScenarioError(f"[{unknown[0]}]: unknown table")
+    for sec in TABLES:
+        if sec in d and not isinstance(d[sec], dict):
+            raise ScenarioError(f"[{sec}]: must be a table, got {_short(d[sec])}")
+    for key in ("name", "description"):
+        if key in d and not isinstance(d[key], str):
+            raise ScenarioError(f"{key}: must be a string, got {_short(d[key])}")
+
+
+def _short(v, n=60):
+    r = repr(v)
+    return r if len(r) <= n else r[:n] + "..."
+
+
+def scenario_from_dict(d):
+    """Validated :class:`Scenario` from a parsed scenario file."""
+    _check_tables(d)
     try:
         camera = camera_from_config(d["camera"])
         target = target_from_config(d["target"])
@@ -350,7 +369,11 @@ def scenario_from_dict(d):
                     None if "images" not in d else dict(d["images"]))
     if scen.images_config is not None:
         scen.image_options()                   # validates the [images] table
-    hat = scen.camera_hat
+    try:
+        hat = scen.camera_hat
+    except (CameraError, ValueError) as exc:
+        msg = str(exc)
+        raise ScenarioError(msg if msg.startswith("calibration_error.") else f"calibration_error: {msg}") from None
     for f in ("px", "py"):
         if getattr(hat, f) <= 0:
             warnings.warn(f"calibration_error.{f}: the estimated {f} = {getattr(hat, f):g} is <= 0; "
@@ -367,17 +390,20 @@ def scenario_from_dict(d):
     return scen
 
 
-def read_toml(path):
-    """A TOML file as a dict; :class:`ScenarioError` naming the file when unreadable or invalid."""
+def read_toml(path, what="scenario"):
+    """A TOML file as a dict; :class:`ScenarioError` naming the file when unreadable or invalid
+    (:func:`spherevs.fileio.read_toml`: a regular UTF-8 file of at most ``MAX_INPUT_BYTES``, nested
+    at most ``MAX_TOML_DEPTH`` levels)."""
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML ({exc})") from None
+        return fileio.read_toml(path, what=what)
+    except fileio.FileError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def load_scenario(path):
-    """Read and validate a scenario TOML file."""
-    return scenario_from_dict(read_toml(path))
+    """Read and validate a scenario TOML file; a :class:`ScenarioError` names the file and the field."""
+    d = read_toml(path)
+    try:
+        return scenario_from_dict(d)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None

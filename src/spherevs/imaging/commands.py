@@ -4,27 +4,42 @@ Both return a process exit code: 0 whenever a result was produced (``ok`` or ``l
 with a one- or two-line message on stderr (no traceback) for unreadable or malformed images, videos,
 goal files and calibrations.
 
-Images are read with ``cv2.imread(..., IMREAD_UNCHANGED)``: 8- or 16-bit grey, BGR or BGRA (converted
-to RGB, alpha ignored).
+Images are read with ``cv2.imdecode(..., IMREAD_UNCHANGED)``: 8- or 16-bit grey, BGR or BGRA (converted
+to RGB, alpha ignored). Before decoding, the file (a regular file of at most :data:`MAX_IMAGE_BYTES`)
+has its header read (``PIL.Image.open`` reads only the header) and is refused when it declares more
+than :data:`MAX_IMAGE_PIXELS` pixels (the same budget holds for video frames, read from
+``CAP_PROP_FRAME_WIDTH/HEIGHT`` before the first frame is decoded, and for the calibration's image
+size): measuring costs about 165 bytes per pixel, so the budget keeps one image under about 2 GB.
 """
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import pathlib
 import sys
-import tomllib
+import warnings
 
 import cv2
 import numpy as np
+
+from .. import fileio
+from ..geometry import check_pose
 
 from ..control import control_law
 from ..features import get_feature_set
 from .calibration_io import CalibrationError, load_camera
 from .measure import MeasureOptions, measure
 
-__all__ = ["measure_command", "track_command", "read_image", "load_goal", "IMAGE_SUFFIXES"]
+__all__ = ["measure_command", "track_command", "read_image", "load_goal", "IMAGE_SUFFIXES",
+           "MAX_IMAGE_PIXELS", "MAX_IMAGE_BYTES", "GOAL_KEYS"]
+
+#: Pixel budget of an image (file, video frame, calibration size): 12 Mpx (e.g. 4000 x 3000).
+#: ``measure`` needs about 165 bytes per pixel (ray table and working images), so about 2 GB.
+MAX_IMAGE_PIXELS = fileio.MAX_IMAGE_PIXELS
+#: Largest image file read, bytes (12 Mpx of 16-bit RGB uncompressed is 72 MB).
+MAX_IMAGE_BYTES = 128 * 1024 * 1024
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp")
 
@@ -57,31 +72,62 @@ def _to_rgb(img, src):
     return img
 
 
+def _check_pixels(w, h, src, what="the image"):
+    if w * h > MAX_IMAGE_PIXELS:
+        raise _Fail(f"{src}: {what} is {w}x{h} px = {w * h / 1e6:.1f} Mpx, more than the budget of "
+                    f"{MAX_IMAGE_PIXELS / 1e6:g} Mpx (about {w * h * 165 / 2 ** 30:.1f} GB to measure)")
+
+
+def _header_size(data, src):
+    """``(width, height)`` declared by the image header (nothing is decoded)."""
+    from PIL import Image, UnidentifiedImageError
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")                     # PIL's DecompressionBombWarning
+        try:
+            with Image.open(io.BytesIO(data)) as im:
+                return im.size
+        except Image.DecompressionBombError as exc:         # declares over 2 x PIL's own limit
+            raise _Fail(f"{src}: the image header declares more than the budget of "
+                        f"{MAX_IMAGE_PIXELS / 1e6:g} Mpx ({str(exc).split('(')[0].strip()})") from None
+        except UnidentifiedImageError:
+            raise _Fail(f"{src}: cannot read the image (not an image file: {', '.join(IMAGE_SUFFIXES)})") from None
+        except (OSError, ValueError, SyntaxError) as exc:   # PIL reports bad headers with these
+            raise _Fail(f"{src}: cannot read the image header ({str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__})") from None
+
+
 def read_image(path):
     """Image file -> ``(H, W)`` grey or ``(H, W, 3)`` RGB array (uint8 or uint16).
+
+    The header is checked against :data:`MAX_IMAGE_PIXELS` before anything is decoded.
 
     Raises
     ------
     ValueError
-        Unreadable or malformed file.
+        Unreadable or malformed file, or one over the pixel budget (the message names the file).
     """
     p = pathlib.Path(path)
-    if not p.is_file():
-        raise ValueError(f"{p}: no such image file")
     try:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        data = fileio.read_bytes(p, MAX_IMAGE_BYTES, "image")
+        w, h = _header_size(data, p)
+        _check_pixels(w, h, p)
+        try:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        except cv2.error as exc:
+            raise _Fail(f"{p}: cannot decode the image: {str(exc).splitlines()[-1][:160]}") from None
+        if img is not None and img.shape[0] * img.shape[1] > MAX_IMAGE_PIXELS:   # header lied
+            _check_pixels(img.shape[1], img.shape[0], p)
         return _to_rgb(img, p)
-    except cv2.error as exc:
-        raise ValueError(f"{p}: cannot decode the image: {str(exc).splitlines()[-1][:160]}") from None
-    except _Fail as exc:
+    except (_Fail, fileio.FileError) as exc:
         raise ValueError(str(exc)) from None
 
 
 def _camera(camera_path):
     try:
-        return load_camera(camera_path)
+        cam = load_camera(camera_path)
     except CalibrationError as exc:
         raise _Fail(f"bad calibration: {exc}") from None
+    _check_pixels(int(cam.width), int(cam.height), camera_path, "the calibration's image size")
+    return cam
 
 
 def _radius(radius):
@@ -105,6 +151,17 @@ def _options(marks, polarity, kind=None):
         raise _Fail(f"kind must be 'cc' or 'special', got {kind!r}")
     on = (True, False) if kind == "cc" else None                  # the CC target's P3 is off the surface
     return MeasureOptions(marks=marks, polarity=polarity, mark_on_surface=on)
+
+
+def _finite_or_null(obj):
+    """``obj`` with every NaN / infinite float replaced by None (valid JSON: null, never NaN)."""
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite_or_null(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def measure_command(image_path, camera_path, radius, marks=0, polarity="bright", as_json=False, kind=None):
@@ -151,7 +208,7 @@ def measure_command(image_path, camera_path, radius, marks=0, polarity="bright",
     except _Fail as exc:
         return _fail(exc)
     if as_json:
-        print(json.dumps(res.to_dict()))
+        print(json.dumps(_finite_or_null(res.to_dict()), allow_nan=False))
         return 0
     print(f"status: {res.status}" + (f" ({res.reason}: {res.message})" if res.reason else ""))
     if res.s is not None:
@@ -189,23 +246,16 @@ def load_goal(goal_path, camera, radius, marks, polarity="bright"):
         ``feature_set``, ``f_star``, ``ref`` (``c*Ro`` for ``sn``), ``gain``, ``radius_estimate``, ``kind``.
     """
     p = pathlib.Path(goal_path)
-    try:
-        cfg = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise _Fail(f"{p}: no such goal file") from None
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise _Fail(f"{p}: not a valid goal TOML: {exc}") from None
+    cfg = _goal_table(p)
     ways = [k for k in ("s", "image", "cMo") if k in cfg]
     if len(ways) != 1:
         raise _Fail(f"{p}: give exactly one of s, image or cMo (got {ways or 'none'})")
     ctl = cfg.get("control", {})
-    if not isinstance(ctl, dict):
-        raise _Fail(f"{p}: [control] must be a table")
     gain = ctl.get("gain", 0.5)
     R_hat = ctl.get("radius_estimate", radius)
     for name, v in (("control.gain", gain), ("control.radius_estimate", R_hat)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-            raise _Fail(f"{p}: {name} must be a number > 0, got {v!r}")
+            raise _Fail(f"{p}: {name} must be a number > 0, got {_short(v)}")
     kind = cfg.get("kind")
     if marks:
         if marks != 2:
@@ -221,8 +271,13 @@ def load_goal(goal_path, camera, radius, marks, polarity="bright"):
         s_star = _vec(cfg["s"], 3, p, "s")
         if marks:
             mdirs = _mat(cfg.get("mark_directions"), (2, 3), p, "mark_directions")
-            mdirs = mdirs / np.linalg.norm(mdirs, axis=1, keepdims=True)
+            nrm = np.linalg.norm(mdirs, axis=1, keepdims=True)
+            if not np.all(nrm > 0) or not np.all(np.isfinite(nrm)):
+                raise _Fail(f"{p}: mark_directions must be two non-zero finite 3-vectors")
+            mdirs = mdirs / nrm
     elif way == "image":
+        if not isinstance(cfg["image"], str) or not cfg["image"]:
+            raise _Fail(f"{p}: image must be a file name (a string), got {_short(cfg['image'])}")
         ip = pathlib.Path(cfg["image"])
         ip = ip if ip.is_absolute() else p.parent / ip
         try:
@@ -230,7 +285,10 @@ def load_goal(goal_path, camera, radius, marks, polarity="bright"):
         except ValueError as exc:
             raise _Fail(f"{p}: goal image: {exc}") from None
         _check_size(img, camera, ip)
-        res = measure(img, camera, radius, _options(marks, polarity, kind if marks else None))
+        try:
+            res = measure(img, camera, radius, _options(marks, polarity, kind if marks else None))
+        except ValueError as exc:
+            raise _Fail(f"{p}: goal image {ip}: {exc}") from None
         if not res.ok:
             raise _Fail(f"{p}: the goal image gives no measurement ({res.reason}: {res.message})")
         s_star = res.s
@@ -238,6 +296,10 @@ def load_goal(goal_path, camera, radius, marks, polarity="bright"):
             mdirs = np.array([m.direction for m in res.marks])
     else:
         M = _mat(cfg["cMo"], (4, 4), p, "cMo")
+        try:
+            M = check_pose(M, "cMo")
+        except ValueError as exc:
+            raise _Fail(f"{p}: {exc}") from None
         s_star = M[:3, 3] / radius
         if marks:
             mt = _mat(cfg.get("marks_target"), (2, 3), p, "marks_target")
@@ -255,6 +317,40 @@ def load_goal(goal_path, camera, radius, marks, polarity="bright"):
         f_star = fs.value(s_star)
     return {"feature_set": fs, "f_star": np.asarray(f_star, float), "ref": ref, "gain": float(gain),
             "radius_estimate": float(R_hat), "kind": kind if marks else None}
+
+
+#: Keys of a goal file (``control`` is a table of ``gain`` and ``radius_estimate``).
+GOAL_KEYS = ("s", "image", "cMo", "mark_directions", "marks_target", "kind", "control")
+
+
+def _short(v, n=60):
+    r = repr(v)
+    return r if len(r) <= n else r[:n] + "..."
+
+
+def _goal_table(p):
+    """The goal file parsed (bounded read, nesting checked), its keys and their types validated."""
+    if not p.exists():
+        raise _Fail(f"{p}: no such goal file")
+    try:
+        cfg = fileio.read_toml(p, what="goal file")
+    except fileio.FileError as exc:
+        raise _Fail(str(exc)) from None
+    unknown = sorted(set(cfg) - set(GOAL_KEYS))
+    if unknown:
+        raise _Fail(f"{p}: {unknown[0]}: unknown key (a goal file has {', '.join(GOAL_KEYS)})")
+    ctl = cfg.get("control", {})
+    if not isinstance(ctl, dict):
+        raise _Fail(f"{p}: [control] must be a table, got {_short(ctl)}")
+    bad = sorted(set(ctl) - {"gain", "radius_estimate"})
+    if bad:
+        raise _Fail(f"{p}: control.{bad[0]}: unknown key (a goal's [control] has gain, radius_estimate)")
+    if "kind" in cfg and cfg["kind"] not in ("cc", "special"):
+        raise _Fail(f"{p}: kind must be 'cc' or 'special', got {_short(cfg['kind'])}")
+    for key in ("s", "cMo", "mark_directions", "marks_target"):
+        if key in cfg and not isinstance(cfg[key], list):
+            raise _Fail(f"{p}: {key} must be an array, got {_short(cfg[key])}")
+    return cfg
 
 
 def _vec(v, n, p, name):
@@ -283,7 +379,10 @@ def _frames(video_path):
     """Yield ``(index, name, image)``; a folder is read in sorted file-name order."""
     p = pathlib.Path(video_path)
     if p.is_dir():
-        files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        try:
+            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+        except OSError as exc:
+            raise _Fail(f"{p}: cannot list the folder ({exc.strerror})") from None
         if not files:
             raise _Fail(f"{p}: no image files in the folder")
 
@@ -300,6 +399,10 @@ def _frames(video_path):
     if not cap.isOpened():
         cap.release()
         raise _Fail(f"{p}: cannot open the video")
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+    if w * h > MAX_IMAGE_PIXELS:                   # before a frame is decoded
+        cap.release()
+        _check_pixels(w, h, p, "a video frame")
     ok, first = cap.read()
     if not ok or first is None:
         cap.release()
@@ -362,41 +465,49 @@ def track_command(video_path, camera_path, radius, goal_path, out_csv, marks=0, 
         out = pathlib.Path(out_csv)
         n = lost = 0
         try:
-            fh = out.open("w", newline="")
-        except OSError as exc:
-            raise _Fail(f"{out}: cannot write: {exc.strerror}") from None
-        with fh:
-            w = csv.writer(fh)
-            w.writerow(header)
-            for i, name, img in frames:
-                _check_size(img, cam, f"{video_path} frame {name}")
-                try:
-                    res = measure(img, cam, R, opt)
-                except ValueError as exc:
-                    raise _Fail(f"{video_path} frame {name}: {exc}") from None
-                row = [i, name, res.status, res.reason or ""]
-                v = None
-                if res.ok:
-                    if marks:
-                        md = np.array([m.direction for m in res.marks])
-                        if fs.marks_valid(res.s, md) >= 0:
-                            row[2:4] = ["lost", "mark_invalid"]
-                        else:
-                            f = fs.value(res.s, None, md, ref)
-                    else:
-                        f = fs.value(res.s)
-                    if row[2] == "ok":
-                        v, e = control_law(fs, f, f_star, goal["radius_estimate"], goal["gain"])   # (19)
-                        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(f))):
-                            row[2:4], v = ["lost", "degenerate"], None
-                if v is None:
-                    lost += 1
-                    row += [""] * (2 * len(labels)) + [0.0] * 6
-                else:
-                    row += [repr(float(x)) for x in f] + [repr(float(x)) for x in e] + [repr(float(x)) for x in v]
-                w.writerow(row)
-                n += 1
+            with fileio.atomic_path(out) as tmp:       # a failure leaves the previous file or none
+                n, lost = _track_rows(tmp, header, frames, cam, R, opt, fs, f_star, ref, goal, marks,
+                                      labels, video_path)
+        except fileio.FileError as exc:
+            raise _Fail(str(exc)) from None
     except _Fail as exc:
         return _fail(exc)
     print(f"wrote {n} frames to {out} ({lost} lost)")
     return 0
+
+
+def _track_rows(tmp, header, frames, cam, R, opt, fs, f_star, ref, goal, marks, labels, video_path):
+    """Measure each frame, write its row to ``tmp``; ``(frames, lost frames)``."""
+    n = lost = 0
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        for i, name, img in frames:
+            _check_size(img, cam, f"{video_path} frame {name}")
+            try:
+                res = measure(img, cam, R, opt)
+            except ValueError as exc:
+                raise _Fail(f"{video_path} frame {name}: {exc}") from None
+            row = [i, name, res.status, res.reason or ""]
+            v = None
+            if res.ok:
+                if marks:
+                    md = np.array([m.direction for m in res.marks])
+                    if fs.marks_valid(res.s, md) >= 0:
+                        row[2:4] = ["lost", "mark_invalid"]
+                    else:
+                        f = fs.value(res.s, None, md, ref)
+                else:
+                    f = fs.value(res.s)
+                if row[2] == "ok":
+                    v, e = control_law(fs, f, f_star, goal["radius_estimate"], goal["gain"])   # (19)
+                    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(f))):
+                        row[2:4], v = ["lost", "degenerate"], None
+            if v is None:
+                lost += 1
+                row += [""] * (2 * len(labels)) + [0.0] * 6
+            else:
+                row += [repr(float(x)) for x in f] + [repr(float(x)) for x in e] + [repr(float(x)) for x in v]
+            w.writerow(row)
+            n += 1
+    return n, lost
