@@ -7,8 +7,38 @@ import sys
 import warnings
 
 import typer
+from typer.core import TyperGroup
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+try:                                    # typer >= 0.2x vendors click; its no-args-help signal
+    from typer._click.exceptions import NoArgsIsHelpError as _NoArgsHelp
+except ImportError:                     # pragma: no cover - older typer on the real click
+    from click.exceptions import NoArgsIsHelpError as _NoArgsHelp
+
+
+class _OneLineErrors(TyperGroup):
+    """Bad options and arguments end with exit 2 and ONE line on stderr (``error: ...`` naming the
+    option and the value), not click's usage box."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _NoArgsHelp as exc:                            # bare `spherevs`: the help
+            exc.show()
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            typer.echo("error: aborted", err=True)
+            sys.exit(1)
+        except typer.TyperException as exc:                  # usage errors: bad option, value...
+            where = f"{exc.ctx.command_path}: " if getattr(exc, "ctx", None) is not None else ""
+            msg = " ".join(exc.format_message().split())
+            typer.echo(f"error: {where}{msg}", err=True)
+            sys.exit(getattr(exc, "exit_code", 2))
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, cls=_OneLineErrors,
                   help="Visual servoing from spherical targets (Tatsambon Fomena & Chaumette, T-RO 2009).")
 
 
@@ -30,6 +60,24 @@ def _load(path):
     return sc
 
 
+def _check_out_folder(out, option="--out"):
+    """Fail (one line) before any work when the output folder cannot be a folder."""
+    if out.exists() and not out.is_dir():
+        _fail(f"{option}: {out} exists and is not a folder")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                _fail(f"{option}: {out}: {parent} is not a folder")
+            break
+
+
+def _check_out_file(path, option="--out"):
+    """Fail (one line) before any work when ``path`` cannot be written as a regular file."""
+    if path.exists() and not path.is_file():
+        _fail(f"{option}: {path} exists and is not a regular file")
+    _check_out_folder(path.parent, option)
+
+
 @app.command()
 def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML file."),
              out: pathlib.Path = typer.Option(None, "--out", help="Output folder (default results/<name>)."),
@@ -39,27 +87,38 @@ def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML fi
              video: pathlib.Path = typer.Option(None, "--video", help="Save the camera view with overlays "
                                                 "(FILE.gif, or .mp4 with imageio-ffmpeg).")):
     """Run one closed loop; write DIR/trace.csv and DIR/summary.json."""
+    from .fileio import FileError
+    from .scenario import ScenarioError, check_budgets
     from .simulation import Simulation
-    sc = _load(scenario)
-    if images and sc.images_config is None:
-        sc = sc.replace(images_config={})
     if video is not None and video.suffix.lower() not in (".gif", ".mp4"):
         _fail(f"--video: expected a .gif or .mp4 file name, got {video}")
     out = out or pathlib.Path("results") / scenario.stem
-    from .scenario import ScenarioError
+    _check_out_folder(out)
+    if video is not None:
+        _check_out_file(video, "--video")
+    sc = _load(scenario)
+    if images and sc.images_config is None:
+        sc = sc.replace(images_config={})
     try:
+        check_budgets(sc, images=images or video is not None or sc.images_config is not None)
         res = Simulation(sc).run()
     except ScenarioError as exc:            # e.g. a target that only the image loop can image
-        _fail(str(exc))
-    res.write(out)
+        _fail(f"{scenario}: {exc}")
+    try:
+        res.write(out)
+    except FileError as exc:
+        _fail(f"--out: {exc}")
     if plot:
         from .plotting import run_figure
-        run_figure(res, sc.camera, scenario.stem, out / "run.png")
+        try:
+            run_figure(res, sc.camera, scenario.stem, out / "run.png")
+        except (FileError, OSError) as exc:
+            _fail(f"--plot: {out / 'run.png'}: cannot write ({getattr(exc, 'strerror', None) or exc})")
     if video is not None:
         from .plotting import save_video
         try:
             save_video(res, sc if sc.images_config is not None else sc.replace(images_config={}), video)
-        except ValueError as exc:
+        except ValueError as exc:           # FileError included
             _fail(str(exc))
     s = res.summary()
     typer.echo(f"{s['status']}: {s['iterations']} iterations, final |e| = {s['final_error_norm']:.3e}"
@@ -106,6 +165,7 @@ def track(video: pathlib.Path = typer.Argument(..., help="Video file or folder o
           polarity: str = typer.Option("bright", "--polarity", help="bright | dark ball.")):
     """Per-frame s, e and the velocity command of a video, to CSV."""
     from .imaging.commands import track_command
+    _check_out_file(out)
     raise typer.Exit(track_command(str(video), str(camera), radius, str(goal), str(out), marks=marks,
                                    polarity=polarity))
 

@@ -145,14 +145,19 @@ def save_video(result, scenario, path, max_frames=150, fps=12):
         txt = f"k={int(result.k[r])}  |e|={np.linalg.norm(result.e[r]):.3g}  {meas.status}"
         cv2.putText(rgb, txt, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 0), 1, cv2.LINE_AA)
         frames.append(rgb)
-    if path.suffix.lower() == ".mp4":
-        try:
-            import imageio.v3 as iio
-            iio.imwrite(path, np.stack(frames), fps=fps, codec="libx264")
-            return path
-        except Exception as exc:        # imageio-ffmpeg missing or unusable: say so, write nothing
-            raise ValueError(f"--video: cannot write mp4 ({exc}); use a .gif") from None
-    from PIL import Image
-    ims = [Image.fromarray(f) for f in frames]
-    ims[0].save(path, save_all=True, append_images=ims[1:], duration=int(1000 / fps), loop=0)
+    from .fileio import atomic_path
+    # written to a temporary name and renamed (a failure leaves the previous file or none)
+    with atomic_path(path, suffix=".tmp" + path.suffix.lower()) as tmp:
+        if path.suffix.lower() == ".mp4":
+            try:
+                import imageio.v3 as iio
+                iio.imwrite(tmp, np.stack(frames), fps=fps, codec="libx264")
+            except Exception as exc:        # imageio-ffmpeg missing or unusable: say so, write nothing
+                raise ValueError(f"--video: cannot write mp4 ({str(exc).splitlines()[0] if str(exc) else exc!r}); "
+                                 "use a .gif") from None
+        else:
+            from PIL import Image
+            ims = [Image.fromarray(f) for f in frames]
+            ims[0].save(tmp, format="GIF", save_all=True, append_images=ims[1:], duration=int(1000 / fps),
+                        loop=0)
     return path

@@ -22,7 +22,7 @@ from .measurement import (LOST_REASONS, MARK_REASONS, ROUTES, controller_measure
 from .targets import target_from_config
 
 __all__ = ["ControlConfig", "Scenario", "ScenarioError", "load_scenario", "scenario_from_dict",
-           "require_analytic_image"]
+           "require_analytic_image", "check_budgets", "run_memory", "MAX_TRACE_BYTES", "read_toml"]
 
 
 class ScenarioError(ValueError):
@@ -339,6 +339,39 @@ def _short(v, n=60):
     return r if len(r) <= n else r[:n] + "..."
 
 
+#: Memory budget of one run's trace and working arrays, bytes (``spherevs simulate``).
+MAX_TRACE_BYTES = 2 * 1024 ** 3
+
+
+def run_memory(control, n_features):
+    """Estimated bytes of one traced run: ``(trace, contour)``.
+
+    The trace keeps, per step, features and errors, the twist, the pose, the image centre (the
+    arrays of ``run_batch``, copied once by ``result_of`` and once into the CSV table): about
+    ``48 n + 480`` bytes for ``n`` features. Sampling the contour costs about 200 bytes per point
+    (measured peak: 195 for the unified model, 120 for the fisheye).
+    """
+    return (int(control.iterations) + 1) * (48 * n_features + 480), int(control.n_contour) * 200
+
+
+def check_budgets(scen, images=False):
+    """Raise naming the field when one run would exceed :data:`MAX_TRACE_BYTES` (``control.iterations``,
+    ``control.n_contour``), or, with ``images`` (the loop through rendered images, a video), when the
+    camera is beyond the pixel budget ``spherevs.fileio.MAX_IMAGE_PIXELS``."""
+    trace, contour = run_memory(scen.control, feature_set_of(scen).size)
+    gb = 2 ** 30
+    for key, need in (("iterations", trace), ("n_contour", contour)):
+        if need > MAX_TRACE_BYTES:
+            raise ScenarioError(f"control.{key} = {getattr(scen.control, key)}: one run would need about "
+                                f"{need / gb:.1f} GB, more than the budget of {MAX_TRACE_BYTES / gb:g} GB")
+    if images:
+        w, h = int(scen.camera.width), int(scen.camera.height)
+        if w * h > fileio.MAX_IMAGE_PIXELS:
+            raise ScenarioError(f"camera.width, camera.height: {w}x{h} px = {w * h / 1e6:.1f} Mpx is beyond the "
+                                f"image budget of {fileio.MAX_IMAGE_PIXELS / 1e6:g} Mpx (rendering needs about "
+                                f"{w * h * 165 / gb:.1f} GB)")
+
+
 def scenario_from_dict(d):
     """Validated :class:`Scenario` from a parsed scenario file."""
     _check_tables(d)
@@ -367,6 +400,7 @@ def scenario_from_dict(d):
             raise ScenarioError("control.law: 'qp' needs the optional extra: pip install 'spherevs[qp]'") from None
     scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce, plant,
                     None if "images" not in d else dict(d["images"]))
+    check_budgets(scen, images=scen.images_config is not None)
     if scen.images_config is not None:
         scen.image_options()                   # validates the [images] table
     try:

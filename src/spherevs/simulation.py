@@ -458,7 +458,13 @@ def _qp_step(scenario, fs, view, j, f, fst, e, v_classical, prm, axs, aux, arm_q
 
 @dataclass
 class RunResult:
-    """One run: the trace rows (k = 0 .. last) and the summary."""
+    """One run: the trace rows (k = 0 .. last) and the summary.
+
+    The rows are those where the target was measured. A run that lost the target at step k has no
+    row there; ``lost_row = (k, t, cMo)`` keeps its final state (the true pose where it stopped), and
+    :meth:`write` ends ``trace.csv`` with it: ``s`` and ``e`` nan (nothing measured), a zero twist
+    (the camera stops), ``o`` the true target centre.
+    """
 
     k: np.ndarray
     t: np.ndarray
@@ -473,6 +479,7 @@ class RunResult:
     iterations: int
     final_error_norm: float
     goal_cMo: np.ndarray
+    lost_row: tuple | None = None     # (k, t, cMo (4, 4)) of the step where the target was lost
 
     @property
     def o(self):
@@ -501,32 +508,60 @@ class RunResult:
         return {"status": self.status, "reason": self.reason, "iterations": int(self.iterations),
                 "final_error_norm": float(self.final_error_norm)}
 
-    def write(self, out_dir):
-        """Write ``trace.csv`` and ``summary.json`` into ``out_dir``."""
-        import pathlib
-        out = pathlib.Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+    def trace_table(self):
+        """``(columns, rows)`` of ``trace.csv``: one row per measured step, and for a run that lost
+        the target a final-state row (k where it was lost, s and e nan, zero twist, true ``o``)."""
         n = self.f.shape[1]
         cols = (["k", "t"] + [f"s_{i + 1}" for i in range(n)] + [f"e_{i + 1}" for i in range(n)]
                 + ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z", "o_x", "o_y", "o_z"])
-        data = np.column_stack([self.k, self.t, self.f, self.e, self.v, self.o])
-        with open(out / "trace.csv", "w") as fh:
+        data = np.column_stack([self.k, self.t, self.f, self.e, self.v, self.o]).reshape(-1, len(cols))
+        if self.lost_row is not None:
+            k, t, M = self.lost_row
+            end = np.concatenate([[k, t], np.full(2 * n, np.nan), np.zeros(6), np.asarray(M, float)[:3, 3]])
+            data = np.vstack([data, end])
+        return cols, data
+
+    def write(self, out_dir):
+        """Write ``trace.csv`` and ``summary.json`` into ``out_dir``, each atomically (a failure
+        leaves the previous file or none); :class:`spherevs.fileio.FileError` names the file that
+        could not be written."""
+        import pathlib
+        from .fileio import FileError, atomic_path, write_atomic
+        out = pathlib.Path(out_dir)
+        if out.exists() and not out.is_dir():
+            raise FileError(f"{out}: cannot write the results (exists and is not a folder)")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise FileError(f"{out}: cannot create the results folder ({exc.strerror})") from None
+        cols, data = self.trace_table()
+        with atomic_path(out / "trace.csv") as tmp, open(tmp, "w") as fh:
             fh.write(",".join(cols) + "\n")
-            for row in data:
-                fh.write(str(int(row[0])) + "," + ",".join(f"{x:.17g}" for x in row[1:]) + "\n")
-        (out / "summary.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
+            for lo in range(0, len(data), 4096):      # streamed: the text never sits in memory whole
+                fh.write("".join(str(int(row[0])) + "," + ",".join(f"{x:.17g}" for x in row[1:]) + "\n"
+                                 for row in data[lo:lo + 4096]))
+        write_atomic(out / "summary.json", json.dumps(_json_safe(self.summary()), indent=2, allow_nan=False) + "\n")
+
+
+def _json_safe(d):
+    """A summary dict with non-finite floats as None (valid JSON)."""
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in d.items()}
 
 
 def result_of(batch, scenario, i=0):
     """The :class:`RunResult` of run ``i`` of a :class:`BatchResult`."""
     rows = np.nonzero(batch.valid[:, i])[0]
+    lost_row = None
+    if STATUSES[batch.status[i]] == "target_lost":   # lost at the step after its last measured row
+        k = int(rows[-1]) + 1 if rows.size else 0
+        lost_row = (k, k * scenario.control.period, batch.final_cMo[i].copy())
     return RunResult(
         k=rows, t=rows * scenario.control.period, f=batch.f[rows, i], e=batch.e[rows, i],
         v=batch.v[rows, i], cMo=batch.cMo[rows, i], centre=batch.centre[rows, i],
         labels=feature_set_of(scenario).labels,
         status=STATUSES[batch.status[i]], reason=batch.reason[i] or None,
         iterations=int(batch.iterations[i]), final_error_norm=float(batch.final_error_norm[i]),
-        goal_cMo=scenario.goal_cMo)
+        goal_cMo=scenario.goal_cMo, lost_row=lost_row)
 
 
 class Simulation:
