@@ -52,18 +52,38 @@ Units: metres, radians, seconds. Arm plants work on one run at a time (no batch 
 """
 from __future__ import annotations
 
+import contextlib
+import os
 from importlib import resources
 from typing import Protocol
 
 import numpy as np
 
 from .geometry import check_pose, exp_se3
+from .fileio import read_text
 
 __all__ = ["Plant", "FreeCamera", "ArmPlant", "PLANT_STATUSES", "ur5_urdf_path"]
 
 #: statuses a plant's step reports: the twist was followed, a joint limit stopped or slowed it,
 #: the arm is at (or too near) a singular configuration
 PLANT_STATUSES = ("ok", "joint_limit", "singular")
+
+
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silence the process's fd 2 (C libraries' messages) for the block; the error raised says why."""
+    try:
+        saved = os.dup(2)
+    except OSError:                            # no fd 2: nothing to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def ur5_urdf_path():
@@ -178,7 +198,16 @@ class ArmPlant:
         import pinocchio as pin
         self._pin = pin
         self.urdf_path = str(urdf_path) if urdf_path is not None else ur5_urdf_path()
-        self.model = pin.buildModelFromUrdf(self.urdf_path)
+        # a regular UTF-8 file of bounded size (spherevs.fileio), parsed from the text
+        xml = read_text(self.urdf_path, what="URDF file")
+        if "<robot" not in xml:
+            raise ValueError(f"plant.urdf: {self.urdf_path}: not a URDF file (no <robot> element)")
+        try:
+            with _quiet_stderr():              # urdfdom prints its parse errors on fd 2
+                self.model = pin.buildModelFromXML(xml)
+        except (ValueError, RuntimeError) as exc:
+            msg = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+            raise ValueError(f"plant.urdf: {self.urdf_path}: not a valid URDF ({msg})") from None
         if self.model.nq != self.model.nv:
             raise ValueError(f"plant.urdf: joints with nq != nv are not supported "
                              f"(nq = {self.model.nq}, nv = {self.model.nv})")
