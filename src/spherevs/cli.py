@@ -32,8 +32,7 @@ class _OneLineErrors(TyperGroup):
             sys.exit(1)
         except typer.TyperException as exc:                  # usage errors: bad option, value...
             where = f"{exc.ctx.command_path}: " if getattr(exc, "ctx", None) is not None else ""
-            msg = " ".join(exc.format_message().split())
-            typer.echo(f"error: {where}{msg}", err=True)
+            typer.echo(f"error: {_one_line(where + exc.format_message())}", err=True)
             sys.exit(getattr(exc, "exit_code", 2))
         sys.exit(rv if isinstance(rv, int) else 0)
 
@@ -42,8 +41,14 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, cls=_OneLineErrors
                   help="Visual servoing from spherical targets (Tatsambon Fomena & Chaumette, T-RO 2009).")
 
 
+def _one_line(msg):
+    """``msg`` on one printable line: control characters (newlines, separators, in a file name too)
+    are shown escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(msg))
+
+
 def _fail(msg):
-    typer.echo(f"error: {msg}", err=True)
+    typer.echo(f"error: {_one_line(msg)}", err=True)
     raise typer.Exit(2)
 
 

@@ -49,7 +49,8 @@ class _Fail(Exception):
 
 
 def _fail(msg):
-    print(f"error: {msg}", file=sys.stderr)
+    line = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(msg))   # one printable line
+    print(f"error: {line}", file=sys.stderr)
     return 2
 
 
