@@ -407,6 +407,7 @@ def test_fuzzed_goal_files(scene, tmp_path, goal, ctl):
     p = tmp_path / "goal.toml"
     p.write_text(toml_text(goal))
     out = tmp_path / "t.csv"
+    out.unlink(missing_ok=True)
     r = runner.invoke(app, ["track", str(frames), "--camera", str(cam), "--radius", "0.02", "--goal", str(p),
                             "--out", str(out)])
     if r.exit_code != 0:

@@ -155,6 +155,8 @@ def control_from_config(cfg, radius, target_kind="sphere"):
         raise ScenarioError(f"control.{unknown[0]}: unknown key")
     out = {}
     if "features" in cfg:
+        if not isinstance(cfg["features"], str):
+            raise ScenarioError(f"control.features: must be a string, got {_short(cfg['features'])}")
         try:
             get_feature_set(cfg["features"], target_kind)
         except ValueError as exc:
@@ -372,18 +374,29 @@ def check_budgets(scen, images=False):
                                 f"{w * h * 165 / gb:.1f} GB)")
 
 
+def _built(sec, build, cfg):
+    """``build(cfg)``; any error of a malformed table becomes one :class:`ScenarioError` naming it."""
+    try:
+        return build(cfg)
+    except (CameraError, ValueError) as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ScenarioError(msg if msg.startswith(f"{sec}.") else f"{sec}: {msg}") from None
+    except (TypeError, KeyError, AttributeError, IndexError) as exc:   # a value of the wrong type
+        raise ScenarioError(f"{sec}: invalid value ({type(exc).__name__}: {str(exc)[:120]})") from None
+
+
 def scenario_from_dict(d):
     """Validated :class:`Scenario` from a parsed scenario file."""
     _check_tables(d)
-    try:
-        camera = camera_from_config(d["camera"])
-        target = target_from_config(d["target"])
-    except (CameraError, ValueError) as exc:
-        raise ScenarioError(str(exc)) from None
+    for sec, key in (("camera", "model"), ("target", "kind")):
+        if key in d[sec] and not isinstance(d[sec][key], str):
+            raise ScenarioError(f"{sec}.{key}: must be a string, got {_short(d[sec][key])}")
+    camera = _built("camera", camera_from_config, d["camera"])
+    target = _built("target", target_from_config, d["target"])
     if getattr(camera, "distorted", False):
         raise ScenarioError("camera.k1..k3, p1, p2: lens distortion is handled by the image pipeline "
                             "(spherevs measure / track) only; the simulator's analytic image has none")
-    control = control_from_config(d.get("control", {}), target.radius, target.kind)
+    control = _built("control", lambda c: control_from_config(c, target.radius, target.kind), d.get("control", {}))
     if control.features == "ellipse" and (isinstance(camera, FisheyeCamera) or camera.xi != 0):
         raise ScenarioError("control.features: 'ellipse' needs a perspective camera (xi = 0)")
     ce = dict(d.get("calibration_error", {}))
@@ -392,7 +405,7 @@ def scenario_from_dict(d):
         if k not in allowed:
             raise ScenarioError(f"calibration_error.{k}: unknown key for model {camera.model!r}")
         ce[k] = _number(ce, k, "calibration_error")
-    plant = plant_from_config(d.get("plant"))
+    plant = _built("plant", plant_from_config, d.get("plant"))
     if control.law == "qp":
         try:
             import qpsolvers  # noqa: F401
@@ -402,7 +415,7 @@ def scenario_from_dict(d):
                     None if "images" not in d else dict(d["images"]))
     check_budgets(scen, images=scen.images_config is not None)
     if scen.images_config is not None:
-        scen.image_options()                   # validates the [images] table
+        _built("images", lambda _: scen.image_options(), None)     # validates the [images] table
     try:
         hat = scen.camera_hat
     except (CameraError, ValueError) as exc:
