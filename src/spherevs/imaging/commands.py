@@ -18,6 +18,7 @@ import io
 import json
 import math
 import pathlib
+import re
 import sys
 import warnings
 
@@ -88,8 +89,10 @@ def _header_size(data, src):
             with Image.open(io.BytesIO(data)) as im:
                 return im.size
         except Image.DecompressionBombError as exc:         # declares over 2 x PIL's own limit
-            raise _Fail(f"{src}: the image header declares more than the budget of "
-                        f"{MAX_IMAGE_PIXELS / 1e6:g} Mpx ({str(exc).split('(')[0].strip()})") from None
+            n = re.search(r"(\d+) pixels", str(exc))
+            size = f"{int(n.group(1)) / 1e6:.1f} Mpx" if n else "far more"
+            raise _Fail(f"{src}: the image header declares {size}, more than the budget of "
+                        f"{MAX_IMAGE_PIXELS / 1e6:g} Mpx") from None
         except UnidentifiedImageError:
             raise _Fail(f"{src}: cannot read the image (not an image file: {', '.join(IMAGE_SUFFIXES)})") from None
         except (OSError, ValueError, SyntaxError) as exc:   # PIL reports bad headers with these
