@@ -238,6 +238,9 @@ def test_simulate_full_disk_keeps_the_previous_files(tmp_path, monkeypatch):
     out = tmp_path / "o"
     assert simulate(p, out).exit_code == 0
     before = {f: (out / f).read_bytes() for f in ("trace.csv", "summary.json")}
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert (out / "trace.csv").stat().st_mode & 0o777 == 0o666 & ~umask     # not mkstemp's 0600
 
     def full(fd):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

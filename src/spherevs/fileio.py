@@ -28,6 +28,10 @@ MAX_INPUT_BYTES = 8 * 1024 * 1024
 MAX_IMAGE_PIXELS = 12_000_000
 
 
+_UMASK = os.umask(0o022)                        # read once (os.umask can only be read by setting it)
+os.umask(_UMASK)
+
+
 class FileError(ValueError):
     """A file that cannot be read or written; the message names the file and the cause."""
 
@@ -82,6 +86,7 @@ def atomic_path(path, suffix=None):
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)             # mkstemp's 0600 -> what open() would have given
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
