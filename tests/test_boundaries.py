@@ -365,6 +365,37 @@ def test_folder_frame_beyond_the_budget(scene, tmp_path):
     assert not (tmp_path / "t.csv").exists()
 
 
+@pytest.mark.parametrize("source", ["video", "folder"])
+def test_frames_over_a_lowered_budget(scene, tmp_path, monkeypatch, source):
+    """With the budget lowered below 160 x 120, a video is refused from its declared frame size and a
+    folder from its first file's header; the calibration is checked first, so it is given room."""
+    from spherevs.imaging import commands
+    d, cam, frames, goal = scene
+    src = frames
+    if source == "video":
+        src = tmp_path / "v.avi"
+        vw = cv2.VideoWriter(str(src), cv2.VideoWriter_fourcc(*"MJPG"), 10, (W, H))
+        for _ in range(3):
+            vw.write(cv2.imread(str(frames / "000.png")))
+        vw.release()
+    real = commands._check_pixels
+
+    def lowered(w, h, where, what="the image"):
+        if what == "the calibration's image size":
+            return real(w, h, where, what)
+        monkeypatch.setattr(commands, "MAX_IMAGE_PIXELS", W * H - 1)
+        try:
+            return real(w, h, where, what)
+        finally:
+            monkeypatch.setattr(commands, "MAX_IMAGE_PIXELS", 12_000_000)
+    monkeypatch.setattr(commands, "_check_pixels", lowered)
+    r = runner.invoke(app, ["track", str(src), "--camera", str(cam), "--radius", "0.02", "--goal", str(goal),
+                            "--out", str(tmp_path / "t.csv")])
+    line = one_error_line(r)
+    assert f"{W}x{H} px" in line and "budget" in line
+    assert ("a video frame" in line) == (source == "video")
+
+
 def test_calibration_beyond_the_budget(scene, tmp_path):
     cam = tmp_path / "big.toml"
     cam.write_text('[camera]\nmodel = "perspective"\npx = 9000.0\npy = 9000.0\nu0 = 4000.0\nv0 = 3000.0\n'

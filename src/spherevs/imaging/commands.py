@@ -404,9 +404,11 @@ def _frames(video_path):
         cap.release()
         raise _Fail(f"{p}: cannot open the video")
     w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    if w * h > MAX_IMAGE_PIXELS:                   # before a frame is decoded
+    try:
+        _check_pixels(w, h, p, "a video frame")   # the declared size, before a frame is decoded
+    except _Fail:
         cap.release()
-        _check_pixels(w, h, p, "a video frame")
+        raise
     ok, first = cap.read()
     if not ok or first is None:
         cap.release()
