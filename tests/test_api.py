@@ -186,13 +186,13 @@ def test_reproduce_logs_plain_lines_off_a_terminal(monkeypatch, tmp_path):
     import spherevs.experiments as ex
 
     class Claim:
-        def __init__(self, id, holds):
-            self.id, self.holds = id, holds
+        def __init__(self, id, verdict):
+            self.id, self.verdict = id, verdict
 
-    def fake(out, progress=None):
+    def fake(out, progress=None, quick=False):
         for step in ("Fig 7", "Table I"):
             progress(step)
-        return [Claim("fig7", True), Claim("table1", False)]
+        return [Claim("fig7", "reproduced"), Claim("table1", "partly")]
 
     monkeypatch.setattr(ex, "reproduce", fake)
     r = CliRunner().invoke(cli.app, ["reproduce", "--out", str(tmp_path)])
@@ -200,7 +200,7 @@ def test_reproduce_logs_plain_lines_off_a_terminal(monkeypatch, tmp_path):
     lines = r.stderr.strip().splitlines()
     assert [ln.split("] ", 1)[1] for ln in lines[:3]] == ["reproducing", "Fig 7", "Table I"]
     assert all(ln.startswith("[") and " s] " in ln for ln in lines[:3])
-    assert "1 of 2 claims hold" in r.stdout
+    assert "2 claims: 1 reproduced, 1 partly" in r.stdout
 
 
 def test_missing_opencv_is_one_line(monkeypatch, capsys):

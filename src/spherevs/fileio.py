@@ -10,14 +10,26 @@ from __future__ import annotations
 import contextlib
 import os
 import pathlib
+import re
 import stat
 import tempfile
+import tomllib
 
 __all__ = ["FileError", "MAX_INPUT_BYTES", "read_bytes", "read_text", "write_atomic", "atomic_path",
-           "savefig_atomic", "json_safe"]
+           "savefig_atomic", "json_safe", "MAX_TOML_DEPTH", "parse_toml", "read_toml",
+           "MAX_IMAGE_PIXELS"]
 
 #: Largest text input (scenario, campaign, goal, calibration, URDF file) read, bytes.
 MAX_INPUT_BYTES = 8 * 1024 * 1024
+
+#: Pixel budget of one image (an image file, a video frame, a camera imaged by ``--images``):
+#: 12 Mpx (e.g. 4000 x 3000). Rendering or measuring costs about 165 bytes per pixel (measured:
+#: 2.0 GB at 12 Mpx), so one image stays near 2 GB.
+MAX_IMAGE_PIXELS = 12_000_000
+
+
+_UMASK = os.umask(0o022)                        # read once (os.umask can only be read by setting it)
+os.umask(_UMASK)
 
 
 class FileError(ValueError):
@@ -75,6 +87,7 @@ def atomic_path(path, suffix=None):
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)             # mkstemp's 0600 -> what open() would have given
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
@@ -121,3 +134,48 @@ def json_safe(x):
     if isinstance(x, (list, tuple)):
         return [json_safe(v) for v in x]
     return x
+
+
+#: Deepest nesting of arrays / tables accepted in a TOML input (spherevs files need fewer than 6).
+MAX_TOML_DEPTH = 64
+
+# a chain of MAX_TOML_DEPTH dotted key parts (``a.b.c...``): tomllib builds such keys in quadratic
+# time, so they are refused before parsing (possessive quantifiers: linear scan, < 1 s for 8 MB)
+_KEY_CHAIN = re.compile(r"(?<![A-Za-z0-9_\-\"'])(?:(?:[A-Za-z0-9_\-]++|\"[^\"\n]*+\"|'[^'\n]*+')[ \t]*+\.[ \t]*+)"
+                        r"{%d}" % MAX_TOML_DEPTH)
+
+
+def _depth(obj):
+    """Nesting depth of parsed TOML (dicts and lists), iteratively."""
+    best, stack = 0, [(obj, 1)]
+    while stack:
+        o, d = stack.pop()
+        if isinstance(o, (dict, list)):
+            best = max(best, d)
+            if best > MAX_TOML_DEPTH:
+                return best
+            stack.extend((x, d + 1) for x in (o.values() if isinstance(o, dict) else o))
+    return best
+
+
+def parse_toml(text, src, what="file"):
+    """Parsed TOML text; :class:`FileError` naming ``src`` when invalid or nested more than
+    :data:`MAX_TOML_DEPTH` levels (refused fast: a deep nesting never reaches a RecursionError's
+    traceback, a long dotted-key chain is refused before parsing)."""
+    deep = f"{src}: {what} is nested too deeply (more than {MAX_TOML_DEPTH} levels of arrays, tables or dotted keys)"
+    if _KEY_CHAIN.search(text):
+        raise FileError(deep)
+    try:
+        d = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise FileError(f"{src}: {what} is not valid TOML ({str(exc).splitlines()[0]})") from None
+    except RecursionError:
+        raise FileError(deep) from None
+    if _depth(d) > MAX_TOML_DEPTH:
+        raise FileError(deep)
+    return d
+
+
+def read_toml(path, max_bytes=MAX_INPUT_BYTES, what="file"):
+    """A TOML file as a dict (:func:`read_text`, then :func:`parse_toml`); :class:`FileError` naming it."""
+    return parse_toml(read_text(path, max_bytes, what), path, what)

@@ -7,13 +7,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cameras import CameraError, ContourCamera, camera_from_config
+from . import fileio
+from .cameras import CameraError, ContourCamera, FisheyeCamera, camera_from_config
 from .control import AdaptiveGain
 from .features import INTERACTION_MODES, get_feature_set
 from .geometry import check_pose
@@ -22,7 +22,7 @@ from .measurement import (LOST_REASONS, MARK_REASONS, ROUTES, controller_measure
 from .targets import target_from_config
 
 __all__ = ["ControlConfig", "Scenario", "ScenarioError", "load_scenario", "scenario_from_dict",
-           "require_analytic_image"]
+           "require_analytic_image", "check_budgets", "run_memory", "MAX_TRACE_BYTES", "read_toml"]
 
 
 class ScenarioError(ValueError):
@@ -155,6 +155,8 @@ def control_from_config(cfg, radius, target_kind="sphere"):
         raise ScenarioError(f"control.{unknown[0]}: unknown key")
     out = {}
     if "features" in cfg:
+        if not isinstance(cfg["features"], str):
+            raise ScenarioError(f"control.features: must be a string, got {_short(cfg['features'])}")
         try:
             get_feature_set(cfg["features"], target_kind)
         except ValueError as exc:
@@ -314,24 +316,87 @@ def check_marks(scen, cMo, section):
                             "(r^2 <= sin^2 phi: invalid eq-32 root)")
 
 
-def scenario_from_dict(d):
-    """Validated :class:`Scenario` from a parsed scenario file."""
+TABLES = ("camera", "target", "control", "calibration_error", "start", "goal", "plant", "images")
+
+
+def _check_tables(d):
+    if not isinstance(d, dict):
+        raise ScenarioError(f"a scenario must be a TOML table, got {type(d).__name__}")
     for sec in ("camera", "target", "start", "goal"):
         if sec not in d:
             raise ScenarioError(f"[{sec}]: missing table")
-    unknown = sorted(set(d) - {"camera", "target", "control", "calibration_error", "start", "goal",
-                               "name", "description", "plant", "images"})
+    unknown = sorted(set(d) - set(TABLES) - {"name", "description"})
     if unknown:
         raise ScenarioError(f"[{unknown[0]}]: unknown table")
+    for sec in TABLES:
+        if sec in d and not isinstance(d[sec], dict):
+            raise ScenarioError(f"[{sec}]: must be a table, got {_short(d[sec])}")
+    for key in ("name", "description"):
+        if key in d and not isinstance(d[key], str):
+            raise ScenarioError(f"{key}: must be a string, got {_short(d[key])}")
+
+
+def _short(v, n=60):
+    r = repr(v)
+    return r if len(r) <= n else r[:n] + "..."
+
+
+#: Memory budget of one run's trace and working arrays, bytes (``spherevs simulate``).
+MAX_TRACE_BYTES = 2 * 1024 ** 3
+
+
+def run_memory(control, n_features):
+    """Estimated bytes of one traced run: ``(trace, contour)``.
+
+    The trace keeps, per step, features and errors, the twist, the pose, the image centre (the
+    arrays of ``run_batch``, copied once by ``result_of`` and once into the CSV table): about
+    ``48 n + 480`` bytes for ``n`` features. Sampling the contour costs about 200 bytes per point
+    (measured peak: 195 for the unified model, 120 for the fisheye).
+    """
+    return (int(control.iterations) + 1) * (48 * n_features + 480), int(control.n_contour) * 200
+
+
+def check_budgets(scen, images=False):
+    """Raise naming the field when one run would exceed :data:`MAX_TRACE_BYTES` (``control.iterations``,
+    ``control.n_contour``), or, with ``images`` (the loop through rendered images, a video), when the
+    camera is beyond the pixel budget ``spherevs.fileio.MAX_IMAGE_PIXELS``."""
+    trace, contour = run_memory(scen.control, feature_set_of(scen).size)
+    gb = 2 ** 30
+    for key, need in (("iterations", trace), ("n_contour", contour)):
+        if need > MAX_TRACE_BYTES:
+            raise ScenarioError(f"control.{key} = {getattr(scen.control, key)}: one run would need about "
+                                f"{need / gb:.1f} GB, more than the budget of {MAX_TRACE_BYTES / gb:g} GB")
+    if images:
+        w, h = int(scen.camera.width), int(scen.camera.height)
+        if w * h > fileio.MAX_IMAGE_PIXELS:
+            raise ScenarioError(f"camera.width, camera.height: {w}x{h} px = {w * h / 1e6:.1f} Mpx is beyond the "
+                                f"image budget of {fileio.MAX_IMAGE_PIXELS / 1e6:g} Mpx (rendering needs about "
+                                f"{w * h * 165 / gb:.1f} GB)")
+
+
+def _built(sec, build, cfg):
+    """``build(cfg)``; any error of a malformed table becomes one :class:`ScenarioError` naming it."""
     try:
-        camera = camera_from_config(d["camera"])
-        target = target_from_config(d["target"])
+        return build(cfg)
     except (CameraError, ValueError) as exc:
-        raise ScenarioError(str(exc)) from None
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ScenarioError(msg if msg.startswith(f"{sec}.") else f"{sec}: {msg}") from None
+    except (TypeError, KeyError, AttributeError, IndexError) as exc:   # a value of the wrong type
+        raise ScenarioError(f"{sec}: invalid value ({type(exc).__name__}: {str(exc)[:120]})") from None
+
+
+def scenario_from_dict(d):
+    """Validated :class:`Scenario` from a parsed scenario file."""
+    _check_tables(d)
+    for sec, key in (("camera", "model"), ("target", "kind")):
+        if key in d[sec] and not isinstance(d[sec][key], str):
+            raise ScenarioError(f"{sec}.{key}: must be a string, got {_short(d[sec][key])}")
+    camera = _built("camera", camera_from_config, d["camera"])
+    target = _built("target", target_from_config, d["target"])
     if getattr(camera, "distorted", False):
         raise ScenarioError("camera.k1..k3, p1, p2: lens distortion is handled by the image pipeline "
                             "(spherevs measure / track) only; the simulator's analytic image has none")
-    control = control_from_config(d.get("control", {}), target.radius, target.kind)
+    control = _built("control", lambda c: control_from_config(c, target.radius, target.kind), d.get("control", {}))
     if control.features == "ellipse" and (isinstance(camera, ContourCamera) or camera.xi != 0):
         raise ScenarioError("control.features: 'ellipse' needs a perspective camera (xi = 0)")
     ce = dict(d.get("calibration_error", {}))
@@ -340,7 +405,7 @@ def scenario_from_dict(d):
         if k not in allowed:
             raise ScenarioError(f"calibration_error.{k}: unknown key for model {camera.model!r}")
         ce[k] = _number(ce, k, "calibration_error")
-    plant = plant_from_config(d.get("plant"))
+    plant = _built("plant", plant_from_config, d.get("plant"))
     if control.law == "qp":
         try:
             import qpsolvers  # noqa: F401
@@ -348,9 +413,14 @@ def scenario_from_dict(d):
             raise ScenarioError("control.law: 'qp' needs the optional extra: pip install 'spherevs[qp]'") from None
     scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce, plant,
                     None if "images" not in d else dict(d["images"]))
+    check_budgets(scen, images=scen.images_config is not None)
     if scen.images_config is not None:
-        scen.image_options()                   # validates the [images] table
-    hat = scen.camera_hat
+        _built("images", lambda _: scen.image_options(), None)     # validates the [images] table
+    try:
+        hat = scen.camera_hat
+    except (CameraError, ValueError) as exc:
+        msg = str(exc)
+        raise ScenarioError(msg if msg.startswith("calibration_error.") else f"calibration_error: {msg}") from None
     for f in ("px", "py"):
         if getattr(hat, f) <= 0:
             warnings.warn(f"calibration_error.{f}: the estimated {f} = {getattr(hat, f):g} is <= 0; "
@@ -367,17 +437,20 @@ def scenario_from_dict(d):
     return scen
 
 
-def read_toml(path):
-    """A TOML file as a dict; :class:`ScenarioError` naming the file when unreadable or invalid."""
+def read_toml(path, what="scenario"):
+    """A TOML file as a dict; :class:`ScenarioError` naming the file when unreadable or invalid
+    (:func:`spherevs.fileio.read_toml`: a regular UTF-8 file of at most ``MAX_INPUT_BYTES``, nested
+    at most ``MAX_TOML_DEPTH`` levels)."""
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML ({exc})") from None
+        return fileio.read_toml(path, what=what)
+    except fileio.FileError as exc:
+        raise ScenarioError(str(exc)) from None
 
 
 def load_scenario(path):
-    """Read and validate a scenario TOML file."""
-    return scenario_from_dict(read_toml(path))
+    """Read and validate a scenario TOML file; a :class:`ScenarioError` names the file and the field."""
+    d = read_toml(path)
+    try:
+        return scenario_from_dict(d)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{path}: {exc}") from None
