@@ -24,17 +24,20 @@ T = 0.04
 TWISTS = np.array([[0.1, -0.2, 0.05, 0.3, -0.2, 0.4], [-0.05, 0.02, -0.1, -0.1, 0.5, 0.05]])
 
 
-def _solvers():
+def _reference_solvers():
+    """qpsolvers' solvers installed here (proxsuite first: the reference)."""
     try:
         import qpsolvers
     except ImportError:
         return []
-    return [s for s in ("proxqp", "quadprog") if s in qpsolvers.available_solvers]
+    names = {"proxqp": "proxsuite", "quadprog": "quadprog", "daqp": "daqp"}
+    return [names[s] for s in ("proxqp", "quadprog", "daqp") if s in qpsolvers.available_solvers]
 
 
-SOLVERS = _solvers()
-needs_qp = pytest.mark.skipif(not SOLVERS, reason="qpsolvers with proxqp (proxsuite) or quadprog not installed")
-solver_param = pytest.mark.parametrize("solver", SOLVERS or ["none"])
+REFERENCE = _reference_solvers()
+SOLVERS = ["active_set"] + REFERENCE                 # the built-in solver needs no extra
+needs_qp = pytest.mark.skipif(not REFERENCE, reason="qpsolvers with proxsuite (or quadprog) not installed")
+solver_param = pytest.mark.parametrize("solver", SOLVERS)
 
 
 def moved(X, v, h):
@@ -145,7 +148,6 @@ def _sn_case(seed=0):
     return O, L, e
 
 
-@needs_qp
 @solver_param
 def test_no_active_constraint_equals_classical_law(solver):
     O, L, e = _sn_case()
@@ -178,7 +180,6 @@ def test_no_active_constraint_equals_classical_law(solver):
                                                           rcond=None)[0], atol=1e-8)
 
 
-@needs_qp
 @solver_param
 def test_sphere_kept_inside_the_image(solver):
     """The classical step would push the ball across the right margin; the QP step stops at it."""
@@ -211,7 +212,6 @@ def _marks_near_limb(O, angle_deg):
     return np.array([O + R * d, O + R * (np.cos(a) * d + np.sin(a) * perp)])
 
 
-@needs_qp
 @solver_param
 def test_mark_kept_on_the_visible_dome(solver):
     """sn task on a special sphere whose P2 is near the limb; the classical step turns it past the margin."""
@@ -241,7 +241,6 @@ def test_mark_kept_on_the_visible_dome(solver):
     assert cost(sol.v) < cost(scaled)
 
 
-@needs_qp
 @solver_param
 def test_joint_limits_mapped_through_the_plant(solver):
     pytest.importorskip("pinocchio", reason="pinocchio (pip install pin) is not installed")
@@ -270,7 +269,6 @@ def test_joint_limits_mapped_through_the_plant(solver):
     assert c.b[4] == 0.0
 
 
-@needs_qp
 @solver_param
 def test_infeasible_soft_rows_are_relaxed_and_hard_rows_kept(solver):
     O, L, e = _sn_case(2)
@@ -303,6 +301,6 @@ def test_linear_constraint_validation():
     # the classical shortcut needs no solver; an unknown one is refused, not silently replaced
     v, status = qp_velocity(np.eye(6), np.ones(6), 0.5, [c], solver="no-such-solver")
     assert status == "unconstrained"
-    if SOLVERS:
+    if REFERENCE:
         with pytest.raises(ValueError, match="not installed"):
             qp_velocity(np.eye(6), np.ones(6), 0.5, [c], solver="no-such-solver", check_classical=False)

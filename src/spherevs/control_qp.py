@@ -30,9 +30,11 @@ unit rotations or has a null space.
 Unconstrained step: the classical twist ``v0 = -lambda (W^1/2 L^)^+ W^1/2 e`` (``= -lambda L^+ e`` for
 ``W = I``; or the twist the caller passes as ``v_classical``) is computed first; when it satisfies every
 constraint (to ``tol``) it is returned unchanged with status ``"unconstrained"``: away from the
-constraints the QP law *is* the classical law, bit for bit. Otherwise (Q1) is solved with
-``qpsolvers`` (default solver: ``proxqp`` from the BSD-licensed ``proxsuite``, else ``quadprog``);
-status ``"constrained"`` (or ``"unconstrained"`` if no row ends up active).
+constraints the QP law *is* the classical law, bit for bit. Otherwise (Q1) is solved by the built-in
+dense dual active-set solver :mod:`spherevs.qp_solver` (Goldfarb-Idnani, exact to rounding, numba-compiled
+when ``spherevs[fast]`` is installed; optionally warm-started from the previous step's active rows), or
+with ``solver="proxsuite"`` (or another ``qpsolvers`` name) through ``qpsolvers``, the reference of the
+tests; status ``"constrained"`` (or ``"unconstrained"`` if no row ends up active).
 
 Infeasible constraints (e.g. a mark already inside its angular margin that cannot be brought back in
 one step within the twist bounds): every constraint is either *hard* (twist bounds and joint limits,
@@ -137,6 +139,7 @@ import numpy as np
 from .cameras import FisheyeCamera
 from .geometry import skew
 from .projection import _orthonormal_basis
+from .qp_solver import solve_qp
 
 __all__ = ["LinearConstraint", "QPSolution", "QP_STATUSES", "qp_velocity", "solve_velocity_qp",
            "point_pixel_interaction", "sphere_image_extremes", "image_constraints",
@@ -537,36 +540,55 @@ def _weight_matrix(weights, n):
     return 0.5 * (w + w.T)
 
 
-def _solve(P, q, G, h, solver, tol):
-    """``argmin (1/2) x^T P x + q^T x`` s.t. ``G x <= h`` with qpsolvers; ``(x or None, message)``."""
+#: The built-in solver (:mod:`spherevs.qp_solver`, Goldfarb-Idnani dual active set, no extra needed).
+ACTIVE_SET = "active_set"
+
+
+def _solve(P, q, G, h, solver, tol, warm=None):
+    """``argmin (1/2) x^T P x + q^T x`` s.t. ``G x <= h``; ``(x or None, message, active rows)``.
+
+    ``solver`` is :data:`ACTIVE_SET` (:func:`spherevs.qp_solver.solve_qp`, warm-started from the rows
+    ``warm``), ``"proxsuite"`` (= qpsolvers' ``"proxqp"``) or another qpsolvers name."""
+    if solver == ACTIVE_SET:
+        res = solve_qp(P, q, G, h, warm_start=warm)
+        if res.status != "optimal" or not np.all(np.isfinite(res.x)):
+            return None, res.status, ()
+        return res.x, "solved", tuple(int(i) for i in res.active)
     import qpsolvers
+    name = "proxqp" if solver == "proxsuite" else solver
     problem = qpsolvers.Problem(P, q, G if G.shape[0] else None, h if h.shape[0] else None)
-    opts = {"eps_abs": tol, "eps_rel": 0.0} if solver == "proxqp" else {}
+    opts = {"eps_abs": tol, "eps_rel": 0.0} if name == "proxqp" else {}
     try:
-        sol = qpsolvers.solve_problem(problem, solver=solver, **opts)
+        sol = qpsolvers.solve_problem(problem, solver=name, **opts)
     except Exception as exc:                                    # solver errors -> handled as failure
-        return None, f"{type(exc).__name__}: {exc}"
+        return None, f"{type(exc).__name__}: {exc}", ()
     if not sol.found or sol.x is None or not np.all(np.isfinite(sol.x)):
-        return None, "no solution found"
-    return np.asarray(sol.x, float), "solved"
+        return None, "no solution found", ()
+    return np.asarray(sol.x, float), "solved", ()
 
 
 def default_solver():
-    """The first installed of ``proxqp`` (package ``proxsuite``, BSD) and ``quadprog`` (GPL), as
-    qpsolvers names them; None if neither (or qpsolvers) is installed."""
+    """The default QP solver: :data:`ACTIVE_SET` (built in, always available)."""
+    return ACTIVE_SET
+
+
+def _check_solver(solver):
+    if solver == ACTIVE_SET:
+        return
     try:
         import qpsolvers
     except ImportError:
-        return None
-    for name in ("proxqp", "quadprog"):
-        if name in qpsolvers.available_solvers:
-            return name
-    return None
+        raise ImportError(f"qp_velocity: solver {solver!r} needs qpsolvers (pip install qpsolvers proxsuite); "
+                          f"the built-in {ACTIVE_SET!r} needs nothing") from None
+    name = "proxqp" if solver == "proxsuite" else solver
+    if name not in qpsolvers.available_solvers:
+        raise ValueError(f"qp_velocity: solver {solver!r} is not installed "
+                         f"(available: {[ACTIVE_SET] + list(qpsolvers.available_solvers)})")
 
 
 def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1e-10,
                       v_classical=None, solver=None, tol=1e-9, active_tol=1e-7,
-                      relax_penalty=1e6, check_classical=True):
+                      relax_penalty=1e6, check_classical=True, warm_start=None):
     """One step of the QP law (Q1)-(Q2), with details: a :class:`QPSolution`. See :func:`qp_velocity`."""
     t0 = time.perf_counter()
     L = np.asarray(L, float)
@@ -614,12 +636,7 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
 
     if check_classical and (not len(b) or np.all(A @ v0 - b <= tol)):
         return finish(v0.copy(), "unconstrained")
-    if solver is None:
-        raise ImportError("qp_velocity: the QP needs qpsolvers and a solver (pip install qpsolvers proxsuite)")
-    import qpsolvers
-    if solver not in qpsolvers.available_solvers:
-        raise ValueError(f"qp_velocity: solver {solver!r} is not installed "
-                         f"(available: {qpsolvers.available_solvers})")
+    _check_solver(solver)
 
     # (Q1) in preconditioned variables x: v = V D^-1/2 x, D = sigma^2 + eps, so that H becomes I:
     # (1/2)|x|^2 + (lambda D^-1/2 Sigma U^T W^1/2 e)^T x, rows A V D^-1/2 (renormalised).
@@ -634,11 +651,15 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     nx = np.where(nx > 0, nx, 1.0)
     Ax, bx = Ax / nx[:, None], b / nx
     # rows tightened by tol, so that an iterative solver's tolerance does not leave A v > b
-    x, msg = _solve(np.eye(6), cx, Ax, bx - tol, solver, tol)
+    warm = None
+    if warm_start:
+        pos = {nm: i for i, nm in enumerate(names)}
+        warm = [pos[nm] for nm in warm_start if nm in pos]
+    x, msg, rows = _solve(np.eye(6), cx, Ax, bx - tol, solver, tol, warm)
     if x is not None:
         worst = float(np.max(Ax @ x - bx)) if len(b) else 0.0      # in the solver's variables
         if worst <= 10 * tol * max(1.0, np.abs(bx).max(initial=0.0)):
-            return finish(Tm @ x, "constrained", message=msg)
+            return finish(Tm @ x, "constrained", message=msg, active_rows=tuple(names[i] for i in rows))
         msg = f"solution violates the rows by {worst:.3g}"
     # (Q2): elastic slacks on the soft rows (unit-normalised in v space, so t is a twist distance)
     soft = ~hard
@@ -652,14 +673,14 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     G2[np.nonzero(soft)[0], 6 + np.arange(ms)] = -1.0 / nx[soft]
     G2[len(b):, 6:] = -np.eye(ms)
     h2 = np.concatenate([bx - tol, np.zeros(ms)])
-    z, msg2 = _solve(P2, c2, G2, h2, solver, tol)
+    z, msg2, _ = _solve(P2, c2, G2, h2, solver, tol)
     if z is not None:
         return finish(Tm @ z[:6], "relaxed", message=f"{msg}; elastic: {msg2}", slack=z[6:])
     return finish(np.zeros(6), "failed", message=f"{msg}; elastic: {msg2}")
 
 
 def qp_velocity(L, e, gain, constraints=(), weights=None, regularisation=1e-10, v_classical=None,
-                solver=None, tol=1e-9, relax_penalty=1e6, check_classical=True):
+                solver=None, tol=1e-9, relax_penalty=1e6, check_classical=True, warm_start=None):
     """Camera twist of the constrained law (Q1) (module docstring), for one run.
 
     Parameters
@@ -682,14 +703,19 @@ def qp_velocity(L, e, gain, constraints=(), weights=None, regularisation=1e-10, 
         Candidate twist returned as is when it satisfies every row (default ``-lambda L^+ e``);
         pass the classical law's output to keep its exact twist away from the constraints.
     solver : str, optional
-        A ``qpsolvers`` solver name (default :func:`default_solver`: ``"proxqp"`` if ``proxsuite`` is
-        installed, else ``"quadprog"``). Only needed when the classical twist is infeasible.
+        ``"active_set"`` (default: the built-in dual active-set solver :mod:`spherevs.qp_solver`, exact
+        to rounding, no extra package), ``"proxsuite"`` (qpsolvers + proxsuite, the ``qp`` extra) or any
+        other ``qpsolvers`` solver name. Only used when the classical twist is infeasible.
     tol : float
         Feasibility tolerance on the unit-normalised rows (twist units), and the solver's ``eps_abs``.
     relax_penalty : float
         ``rho`` of the elastic problem (Q2), relative to the (unit) task Hessian of the solver's variables.
     check_classical : bool
         Return the classical twist when it is feasible (default); False always solves (Q1).
+    warm_start : sequence of str, optional
+        Names of the rows to try first as the active set of (Q1) (``"active_set"`` solver only), e.g.
+        the previous step's ``QPSolution.info["active_rows"]``; names not in this step's rows are ignored.
+        A warm start changes the work, not the solution (to rounding).
 
     Returns
     -------
@@ -716,5 +742,6 @@ def qp_velocity(L, e, gain, constraints=(), weights=None, regularisation=1e-10, 
     'unconstrained'
     """
     sol = solve_velocity_qp(L, e, gain, constraints, weights, regularisation, v_classical, solver,
-                            tol, relax_penalty=relax_penalty, check_classical=check_classical)
+                            tol, relax_penalty=relax_penalty, check_classical=check_classical,
+                            warm_start=warm_start)
     return sol.v, sol.status
