@@ -184,11 +184,18 @@ def _six_dof_case():
 
 def qp_step_us(number=300):
     """Time (us) of one QP-law step (6 DOF, sn, special sphere: constraints built from the image and
-    solved; unconstrained and constrained cases) next to the classical law's step on the same view."""
-    try:
-        import qpsolvers  # noqa: F401
-    except ImportError:
-        return None
+    solved; unconstrained and constrained cases) next to the classical law's step on the same view.
+
+    Keys: ``classical``; ``qp_unconstrained`` / ``qp_constrained``: the whole step of the simulation
+    (constraint rows built from the image + the law, default built-in solver); ``qp_law`` /
+    ``qp_law_proxsuite``: the law alone (:func:`spherevs.control_qp.solve_velocity_qp` on the same rows)
+    with the built-in solver / with proxsuite (None without the ``qp`` extra); ``qp_solve``: the QP
+    solve alone (:func:`spherevs.qp_solver.solve_qp` on the preconditioned problem), ``qp_solve_core``:
+    its compiled core without the Python wrapper (None without numba); ``qp_status``: the law's
+    status there; ``qp_rows``: ``[rows, unknowns]`` of the last QP solved; ``qp_solve_warm``: the solve
+    warm-started from its own active set."""
+    from . import control_qp as cq
+    from . import qp_solver
     from .simulation import RunParams, _qp_step, observe, view_of
     sc, fs, ref, f_star, mp, px = _six_dof_case()
     cMo = np.array(sc.start_cMo)
@@ -206,6 +213,47 @@ def qp_step_us(number=300):
     tight = sc.replace(control={"margin_px": 300.0})      # every image row active: the QP is solved
     out["qp_constrained"] = _best_us(lambda: _qp_step(tight, fs, view, 0, view.f, fst, e, v[0], prm, None, None,
                                                       None), number=max(50, number // 3))
+    # the law's arguments in that step, captured once
+    seen = {}
+    real = cq.qp_velocity
+
+    def spy(*args, **kw):
+        seen["args"], seen["kw"] = args, kw
+        return real(*args, **kw)
+    cq.qp_velocity = spy
+    try:
+        _qp_step(tight, fs, view, 0, view.f, fst, e, v[0], prm, None, None, None)
+    finally:
+        cq.qp_velocity = real
+    args, kw = seen["args"], seen["kw"]
+    sol = cq.solve_velocity_qp(*args, **kw)
+    n_law = max(50, number // 3)
+    out["qp_law"] = _best_us(lambda: cq.solve_velocity_qp(*args, **kw), number=n_law)
+    try:
+        cq._check_solver("proxsuite")
+        out["qp_law_proxsuite"] = _best_us(lambda: cq.solve_velocity_qp(*args, solver="proxsuite", **kw),
+                                           number=n_law)
+    except (ImportError, ValueError):
+        out["qp_law_proxsuite"] = None
+    qp = sol.info.get("qp")
+    out["qp_status"] = sol.status
+    out["qp_rows"] = None if qp is None else list(qp[2].shape)
+    if qp is None:
+        out["qp_solve"] = out["qp_solve_warm"] = out["qp_solve_core"] = None
+        return out
+    H, cx, Ax, bx = qp
+    res = qp_solver.solve_qp(H, cx, Ax, bx)
+    out["qp_solve"] = _best_us(lambda: qp_solver.solve_qp(H, cx, Ax, bx), number=number)
+    out["qp_solve_warm"] = _best_us(lambda: qp_solver.solve_qp(H, cx, Ax, bx, warm_start=res.active), number=number)
+    core = qp_solver.compiled()
+    if core is None:
+        out["qp_solve_core"] = None
+    else:
+        A_, b_ = np.ascontiguousarray(Ax), np.ascontiguousarray(bx)
+        x, lam, act, info = np.empty(len(cx)), np.empty(len(b_)), np.zeros(len(cx), np.int64), np.zeros(3, np.int64)
+        w0 = np.zeros(0, np.int64)
+        out["qp_solve_core"] = _best_us(lambda: core(H, cx, A_, b_, w0, 1e-12, 1e-10, 1000, x, lam, act, info),
+                                        number=number)
     return out
 
 

@@ -515,6 +515,11 @@ class QPSolution:
         The ``lambda`` used.
     solve_time : float
         Wall time of the whole step, s.
+    info : dict
+        ``solver``, ``unfixable_rows`` (zero rows that can never hold), ``message``; when (Q1) was
+        solved: ``active_rows`` (names of the rows the solver held active: a warm start for the next
+        step) and ``qp`` = ``(H, c, A, b)``, the last problem solved, in the solver's variables ((Q1):
+        ``H = I``; (Q2) when relaxed).
     """
 
     v: np.ndarray
@@ -659,7 +664,8 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     if x is not None:
         worst = float(np.max(Ax @ x - bx)) if len(b) else 0.0      # in the solver's variables
         if worst <= 10 * tol * max(1.0, np.abs(bx).max(initial=0.0)):
-            return finish(Tm @ x, "constrained", message=msg, active_rows=tuple(names[i] for i in rows))
+            return finish(Tm @ x, "constrained", message=msg, active_rows=tuple(names[i] for i in rows),
+                          qp=(np.eye(6), cx, Ax, bx - tol))
         msg = f"solution violates the rows by {worst:.3g}"
     # (Q2): elastic slacks on the soft rows (unit-normalised in v space, so t is a twist distance)
     soft = ~hard
@@ -675,7 +681,8 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     h2 = np.concatenate([bx - tol, np.zeros(ms)])
     z, msg2, _ = _solve(P2, c2, G2, h2, solver, tol)
     if z is not None:
-        return finish(Tm @ z[:6], "relaxed", message=f"{msg}; elastic: {msg2}", slack=z[6:])
+        return finish(Tm @ z[:6], "relaxed", message=f"{msg}; elastic: {msg2}", slack=z[6:],
+                      qp=(P2, c2, G2, h2))
     return finish(np.zeros(6), "failed", message=f"{msg}; elastic: {msg2}")
 
 

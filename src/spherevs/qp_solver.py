@@ -431,9 +431,10 @@ def solve_qp(H, g, A=None, b=None, lb=None, ub=None, warm_start=None, tol=1e-12,
     m_rows = A.shape[0]
     if b.shape != (m_rows,):
         raise ValueError(f"solve_qp: b must be ({m_rows},), got {b.shape}")
-    if not (np.all(np.isfinite(H)) and np.all(np.isfinite(g)) and np.all(np.isfinite(A))
-            and not np.any(np.isnan(b))):
-        raise ValueError("solve_qp: H, g, A must be finite and b not NaN")
+    if not math.isfinite(H.sum() + g.sum() + A.sum()) or math.isnan(b.sum()):    # one cheap test first
+        if not (np.isfinite(H).all() and np.isfinite(g).all() and np.isfinite(A).all()
+                and not np.isnan(b).any()):
+            raise ValueError("solve_qp: H, g, A must be finite and b not NaN")
     nb_up = nb_lo = 0
     up_idx = lo_idx = np.zeros(0, np.int64)
     if lb is not None or ub is not None:
@@ -446,8 +447,8 @@ def solve_qp(H, g, A=None, b=None, lb=None, ub=None, warm_start=None, tol=1e-12,
         A = np.concatenate([A, eye[up_idx], -eye[lo_idx]])
         b = np.concatenate([b, ubv[up_idx], -lbv[lo_idx]])
     # an infinite b_i is no constraint: drop it (the core needs finite c)
-    finite = np.isfinite(b)
-    if not finite.all():
+    finite = None if math.isfinite(b.sum()) else np.isfinite(b)
+    if finite is not None:
         if np.any(b == -np.inf):
             return QPResult(np.full(n, np.nan), "infeasible", np.zeros(0, np.int64), np.zeros(m_rows),
                             np.zeros(n), np.nan, 0)
