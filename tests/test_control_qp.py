@@ -304,3 +304,34 @@ def test_linear_constraint_validation():
     if REFERENCE:
         with pytest.raises(ValueError, match="not installed"):
             qp_velocity(np.eye(6), np.ones(6), 0.5, [c], solver="no-such-solver", check_classical=False)
+
+
+@needs_qp
+def test_built_in_solver_gives_proxsuites_twists():
+    """The law with the built-in solver returns the twists it returned with proxsuite (the solver of
+    the first version) to 1e-8, constrained and relaxed, on random sn steps with image, mark and
+    twist rows; a warm start from the previous step's active rows changes nothing."""
+    statuses, failed_ref = set(), 0
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        O = np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1), rng.uniform(0.35, 0.6)])
+        L = interaction_sn(np.r_[O / R, rng.normal(size=3) * 0.3], R)
+        e = np.r_[rng.normal(size=3) * 3, rng.normal(size=3) * 0.3]
+        P = _marks_near_limb(O, rng.uniform(40, 85))
+        cons = [image_constraints(CAM, O, R, P, rng.uniform(5, 120), T),
+                mark_visibility_constraints(O, P, np.radians(rng.uniform(0, 30)), T),
+                twist_bound_constraints(rng.uniform(0.05, 0.5), rng.uniform(0.2, 1.0))]
+        ref = solve_velocity_qp(L, e, 0.5, cons, solver="proxsuite")
+        got = solve_velocity_qp(L, e, 0.5, cons)
+        if ref.status == "failed" and got.status == "relaxed":   # proxsuite missed the elastic problem's
+            assert np.all(cons[2].residual(got.v) <= 1e-9)       # 1e-9 tolerance; the hard rows hold
+            failed_ref += 1
+            continue
+        assert got.status == ref.status
+        statuses.add(got.status)
+        np.testing.assert_allclose(got.v, ref.v, atol=1e-8 * max(1.0, np.abs(ref.v).max()), rtol=0)
+        if got.status == "constrained":
+            warm = solve_velocity_qp(L, e, 0.5, cons, warm_start=got.info["active_rows"])
+            np.testing.assert_allclose(warm.v, got.v, atol=1e-12, rtol=0)
+            assert set(got.info["active_rows"]) <= set(got.active)
+    assert {"constrained", "relaxed"} <= statuses and failed_ref <= 10
