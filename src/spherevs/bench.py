@@ -182,20 +182,31 @@ def _six_dof_case():
     return sc, feature_set_of(sc), ref, star.f, mp, px
 
 
+def _short_batches_us(fn, number):
+    """Best per-call time (us) over ``number`` calls split in short batches of ``number // 30`` (at
+    least 3): a short batch is less likely to be cut by another process's time slice."""
+    k = max(3, number // 30)
+    return min(timeit.repeat(fn, repeat=max(7, number // k), number=k)) / k * 1e6
+
+
 def qp_step_us(number=300):
     """Time (us) of one QP-law step (6 DOF, sn, special sphere: constraints built from the image and
     solved; unconstrained and constrained cases) next to the classical law's step on the same view.
 
     Keys: ``classical``; ``qp_unconstrained`` / ``qp_constrained``: the whole step of the simulation
-    (constraint rows built from the image + the law, default built-in solver); ``qp_law`` /
-    ``qp_law_proxsuite``: the law alone (:func:`spherevs.control_qp.solve_velocity_qp` on the same rows)
-    with the built-in solver / with proxsuite (None without the ``qp`` extra); ``qp_solve``: the QP
-    solve alone (:func:`spherevs.qp_solver.solve_qp` on the preconditioned problem), ``qp_solve_core``:
-    its compiled core without the Python wrapper (None without numba); ``qp_status``: the law's
-    status there; ``qp_rows``: ``[rows, unknowns]`` of the last QP solved; ``qp_solve_warm``: the solve
-    warm-started from its own active set."""
+    (constraint rows built from the image + the law with the default built-in solver; margin 300 px
+    for the constrained one, where the soft rows are infeasible and the law is relaxed); and two dicts,
+    ``constrained`` (margin 200 px, (Q1) solved) and ``relaxed`` (300 px, (Q1) then (Q2)), each with
+    ``law`` / ``law_proxsuite``: the law alone (:func:`spherevs.control_qp.solve_velocity_qp` on the
+    step's rows) with the built-in solver / with proxsuite (None without the ``qp`` extra); ``solve``:
+    the last QP alone through :func:`spherevs.qp_solver.solve_qp` (``solve_warm``: warm-started from
+    its own active set; ``solve_prepared``: through ``solve_prepared``, as the law calls it;
+    ``solve_core``: the compiled core alone, None without numba); ``rows``: ``[rows, unknowns]``."""
     from . import control_qp as cq
     from . import qp_solver
+
+    def _best_us(fn, number):            # many short batches: the best one on a loaded machine
+        return _short_batches_us(fn, number)
     from .simulation import RunParams, _qp_step, observe, view_of
     sc, fs, ref, f_star, mp, px = _six_dof_case()
     cMo = np.array(sc.start_cMo)
@@ -210,50 +221,52 @@ def qp_step_us(number=300):
     out = {"classical": _best_us(lambda: control_law(fs, view.f, fst, prm.radius_estimate, prm.gain), number=number)}
     out["qp_unconstrained"] = _best_us(lambda: _qp_step(sc, fs, view, 0, view.f, fst, e, v[0], prm, None, None, None),
                                        number=number)
-    tight = sc.replace(control={"margin_px": 300.0})      # every image row active: the QP is solved
+    tight = sc.replace(control={"margin_px": 300.0})      # soft rows infeasible: (Q1) tried, (Q2) solved
     out["qp_constrained"] = _best_us(lambda: _qp_step(tight, fs, view, 0, view.f, fst, e, v[0], prm, None, None,
                                                       None), number=max(50, number // 3))
-    # the law's arguments in that step, captured once
-    seen = {}
-    real = cq.qp_velocity
-
-    def spy(*args, **kw):
-        seen["args"], seen["kw"] = args, kw
-        return real(*args, **kw)
-    cq.qp_velocity = spy
-    try:
-        _qp_step(tight, fs, view, 0, view.f, fst, e, v[0], prm, None, None, None)
-    finally:
-        cq.qp_velocity = real
-    args, kw = seen["args"], seen["kw"]
-    sol = cq.solve_velocity_qp(*args, **kw)
+    # the law alone and the solve alone, on the rows of that step: margin 200 px (two image rows
+    # active, (Q1) solved) and 300 px (infeasible soft rows: (Q1) tried, then the elastic (Q2))
     n_law = max(50, number // 3)
-    out["qp_law"] = _best_us(lambda: cq.solve_velocity_qp(*args, **kw), number=n_law)
-    try:
-        cq._check_solver("proxsuite")
-        out["qp_law_proxsuite"] = _best_us(lambda: cq.solve_velocity_qp(*args, solver="proxsuite", **kw),
-                                           number=n_law)
-    except (ImportError, ValueError):
-        out["qp_law_proxsuite"] = None
-    qp = sol.info.get("qp")
-    out["qp_status"] = sol.status
-    out["qp_rows"] = None if qp is None else list(qp[2].shape)
-    if qp is None:
-        out["qp_solve"] = out["qp_solve_warm"] = out["qp_solve_core"] = None
-        return out
-    H, cx, Ax, bx = qp
-    res = qp_solver.solve_qp(H, cx, Ax, bx)
-    out["qp_solve"] = _best_us(lambda: qp_solver.solve_qp(H, cx, Ax, bx), number=number)
-    out["qp_solve_warm"] = _best_us(lambda: qp_solver.solve_qp(H, cx, Ax, bx, warm_start=res.active), number=number)
     core = qp_solver.compiled()
-    if core is None:
-        out["qp_solve_core"] = None
-    else:
-        A_, b_ = np.ascontiguousarray(Ax), np.ascontiguousarray(bx)
-        x, lam, act, info = np.empty(len(cx)), np.empty(len(b_)), np.zeros(len(cx), np.int64), np.zeros(3, np.int64)
-        w0 = np.zeros(0, np.int64)
-        out["qp_solve_core"] = _best_us(lambda: core(H, cx, A_, b_, w0, 1e-12, 1e-10, 1000, x, lam, act, info),
-                                        number=number)
+    for key, margin in (("constrained", 200.0), ("relaxed", 300.0)):
+        seen = {}
+        real = cq.qp_velocity
+
+        def spy(*args, **kw):
+            seen["args"], seen["kw"] = args, kw
+            return real(*args, **kw)
+        cq.qp_velocity = spy
+        try:
+            _qp_step(sc.replace(control={"margin_px": margin}), fs, view, 0, view.f, fst, e, v[0], prm, None, None,
+                     None)
+        finally:
+            cq.qp_velocity = real
+        args, kw = seen["args"], seen["kw"]
+        sol = cq.solve_velocity_qp(*args, **kw)
+        d = {"margin_px": margin, "status": sol.status, "active": list(sol.active)}
+        d["law"] = _best_us(lambda: cq.solve_velocity_qp(*args, **kw), number=n_law)
+        try:
+            cq._check_solver("proxsuite")
+            d["law_proxsuite"] = _best_us(lambda: cq.solve_velocity_qp(*args, solver="proxsuite", **kw),
+                                          number=n_law)
+        except (ImportError, ValueError):
+            d["law_proxsuite"] = None
+        H, cx, Ax, bx = sol.info["qp"]
+        d["rows"] = list(Ax.shape)
+        res = qp_solver.solve_qp(H, cx, Ax, bx)
+        d["solve"] = _best_us(lambda: qp_solver.solve_qp(H, cx, Ax, bx), number=number)
+        d["solve_warm"] = _best_us(lambda: qp_solver.solve_qp(H, cx, Ax, bx, warm_start=res.active), number=number)
+        d["solve_prepared"] = _best_us(lambda: qp_solver.solve_prepared(H, cx, Ax, bx), number=number)
+        if core is None:
+            d["solve_core"] = None
+        else:
+            A_, b_ = np.ascontiguousarray(Ax), np.ascontiguousarray(bx)
+            nv = len(cx)
+            x, lam, act, info = np.empty(nv), np.empty(len(b_)), np.zeros(nv, np.int64), np.zeros(3, np.int64)
+            w0 = np.zeros(0, np.int64)
+            d["solve_core"] = _best_us(lambda: core(H, cx, A_, b_, w0, 1e-12, 1e-10, 1000, x, lam, act, info),
+                                       number=number)
+        out[key] = d
     return out
 
 

@@ -139,7 +139,7 @@ import numpy as np
 from .cameras import FisheyeCamera
 from .geometry import skew
 from .projection import _orthonormal_basis
-from .qp_solver import solve_qp
+from .qp_solver import QP_SOLVER_STATUSES, solve_prepared
 
 __all__ = ["LinearConstraint", "QPSolution", "QP_STATUSES", "qp_velocity", "solve_velocity_qp",
            "point_pixel_interaction", "sphere_image_extremes", "image_constraints",
@@ -554,11 +554,13 @@ def _solve(P, q, G, h, solver, tol, warm=None):
 
     ``solver`` is :data:`ACTIVE_SET` (:func:`spherevs.qp_solver.solve_qp`, warm-started from the rows
     ``warm``), ``"proxsuite"`` (= qpsolvers' ``"proxqp"``) or another qpsolvers name."""
-    if solver == ACTIVE_SET:
-        res = solve_qp(P, q, G, h, warm_start=warm)
-        if res.status != "optimal" or not np.all(np.isfinite(res.x)):
-            return None, res.status, ()
-        return res.x, "solved", tuple(int(i) for i in res.active)
+    if solver == ACTIVE_SET:                                     # arrays built here: finite, float64
+        x, _, status, active, _ = solve_prepared(
+            np.ascontiguousarray(P), np.ascontiguousarray(q), np.ascontiguousarray(G),
+            np.ascontiguousarray(h), None if not warm else np.asarray(warm, np.int64))
+        if status != 0 or not np.isfinite(x).all():
+            return None, QP_SOLVER_STATUSES[status], ()
+        return x, "solved", tuple(active.tolist())
     import qpsolvers
     name = "proxqp" if solver == "proxsuite" else solver
     problem = qpsolvers.Problem(P, q, G if G.shape[0] else None, h if h.shape[0] else None)

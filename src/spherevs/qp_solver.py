@@ -62,7 +62,7 @@ except ImportError:                                             # pragma: no cov
     def _jitable(f):
         return f
 
-__all__ = ["QPResult", "QP_SOLVER_STATUSES", "solve_qp", "compiled"]
+__all__ = ["QPResult", "QP_SOLVER_STATUSES", "solve_qp", "solve_prepared", "compiled"]
 
 OPTIMAL, INFEASIBLE, MAX_ITER, NOT_CONVEX = 0, 1, 2, 3
 #: Status names, indexed by the core's integer status.
@@ -347,6 +347,25 @@ def compiled():
     return _jit["gi"]
 
 
+_NO_WARM = np.zeros(0, np.int64)
+
+
+def solve_prepared(H, g, A, b, warm=None, tol=1e-12, dep_tol=1e-10, max_iter=None, use_numba=True):
+    """The core of :func:`solve_qp` without its checks and bounds, for callers whose arrays are
+    already C-contiguous float64 ``H`` ``(n, n)``, ``g`` ``(n,)``, ``A`` ``(m, n)``, finite ``b`` ``(m,)``
+    (and ``warm`` an int64 array or None): ``(x, multipliers, status code, active rows, iterations)``
+    (status codes index :data:`QP_SOLVER_STATUSES`)."""
+    n, m = g.shape[0], b.shape[0]
+    x = np.empty(n)
+    lam = np.empty(m)
+    act = np.zeros(n, np.int64)
+    info = np.zeros(3, np.int64)
+    core = compiled() if use_numba else None
+    (core or _gi_solve)(H, g, A, b, _NO_WARM if warm is None else warm, float(tol), float(dep_tol),
+                        int(10 * (m + n) + 20 if max_iter is None else max_iter), x, lam, act, info)
+    return x, lam, int(info[0]), act[:int(info[1])].copy(), int(info[2])
+
+
 @dataclass
 class QPResult:
     """Result of :func:`solve_qp`.
@@ -466,15 +485,7 @@ def solve_qp(H, g, A=None, b=None, lb=None, ub=None, warm_start=None, tol=1e-12,
             where = np.full(b.shape[0], -1, np.int64)
             where[keep] = np.arange(keep.size)
             warm = where[np.clip(warm, 0, b.shape[0] - 1)]
-    x = np.empty(n)
-    lam = np.empty(m)
-    act = np.zeros(n, np.int64)
-    info = np.zeros(3, np.int64)
-    core = compiled() if use_numba else None
-    (core or _gi_solve)(H, g, A2, b2, warm, float(tol), float(dep_tol),
-                        int(10 * (m + n) + 20 if max_iter is None else max_iter), x, lam, act, info)
-    status, q, iters = int(info[0]), int(info[1]), int(info[2])
-    active = act[:q].copy()
+    x, lam, status, active, iters = solve_prepared(H, g, A2, b2, warm, tol, dep_tol, max_iter, use_numba)
     lam_all = np.zeros(b.shape[0])
     if keep is not None:
         active = keep[active]
