@@ -63,7 +63,7 @@ the twist, ``g_dot = G v`` (``G`` ``(1, 6)``, an interaction-matrix row). Predic
 (``>=`` bounds change sign). ``gamma`` in ``(0, 1]`` lets the quantity close at most that fraction of
 its remaining distance to the bound in one period: ``gamma = 1`` is the plain first-order prediction;
 ``gamma < 1`` absorbs the second-order error and approaches the bound geometrically (a velocity
-damper). Motion of scene points seen from the moving camera (SPEC 1): a fixed point ``X`` moves as
+damper). Motion of scene points seen from the moving camera (derivations §1): a fixed point ``X`` moves as
 ``X_dot = -v - w x X = [-I3, [X]x] v``.
 
 (a) Image of a point (:func:`point_pixel_interaction`). Unified camera (eqs 10, 20),

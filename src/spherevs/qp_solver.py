@@ -8,9 +8,9 @@ Problem
 with ``H`` ``(n, n)`` symmetric positive definite (``n`` a handful: 6 for the twist, 6 + m for the
 elastic problem of :mod:`spherevs.control_qp`) and ``m`` up to a few dozen rows. ``H`` must be
 positive definite: a rank-deficient task (``L^`` with fewer than 6 independent rows) is made so by
-the caller's Tikhonov term ``eps I`` (derivations §19 via ``control_qp``'s (Q1): ``eps`` is
-``regularisation`` times the smallest non-zero squared singular value, 1e-10 by default, which biases
-the task by that relative amount); a ``H`` whose Cholesky factorisation fails is reported with status
+the caller's Tikhonov term ``eps I`` (in :mod:`spherevs.control_qp`'s (Q1), which extends the
+law (19) of derivations §7: ``eps`` is ``regularisation`` times the smallest non-zero squared singular
+value of the task, 1e-10 by default, which biases the task by that relative amount); a ``H`` whose Cholesky factorisation fails is reported with status
 ``"not_convex"``, never silently regularised here.
 
 Method: the dual active-set method of Goldfarb and Idnani (Math. Programming 27, 1983), which suits a
