@@ -612,16 +612,24 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
             raise ValueError("qp_velocity: weights must be positive semi-definite")
         S = np.sqrt(np.maximum(lw, 0.0))[:, None] * Q.T         # S^T S = W
         Lw, ew = S @ L, S @ e                                   # |S (L v + lambda e)|^2 = |.|_W^2
-    # SVD of the weighted task: (W^1/2 L)^+ and the preconditioner of (Q1)
-    U, sig, Vt = np.linalg.svd(Lw, full_matrices=True)
-    sig6 = np.zeros(6)
-    sig6[:sig.size] = sig
-    rank = int(np.sum(sig6 > 1e-6 * max(sig6[0], 1e-300)))
-    Uew = U.T @ ew
-    y = np.zeros(6)
-    y[:rank] = Uew[:rank] / sig6[:rank]
-    u = Vt.T @ y                                                # (W^1/2 L)^+ W^1/2 e
-    lam = float(gain(np.max(np.abs(u)))) if callable(gain) else float(gain)
+    def task_svd():
+        """SVD of the weighted task: (W^1/2 L)^+ W^1/2 e and the preconditioner of (Q1)."""
+        U, sig, Vt = np.linalg.svd(Lw, full_matrices=True)
+        sig6 = np.zeros(6)
+        sig6[:sig.size] = sig
+        rank = int(np.sum(sig6 > 1e-6 * max(sig6[0], 1e-300)))
+        Uew = U.T @ ew
+        y = np.zeros(6)
+        y[:rank] = Uew[:rank] / sig6[:rank]
+        return Vt, sig6, rank, Uew, Vt.T @ y
+
+    # the classical twist given with a constant gain: the SVD is only needed if (Q1) must be solved
+    svd = None if v_classical is not None and not callable(gain) else task_svd()
+    if svd is None:
+        lam = float(gain)
+    else:
+        u = svd[4]
+        lam = float(gain(np.max(np.abs(u)))) if callable(gain) else float(gain)
     v0 = -lam * u if v_classical is None else np.asarray(v_classical, float)
 
     A, b, names, hard = stack_constraints(constraints)
@@ -644,6 +652,7 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
     if check_classical and (not len(b) or np.all(A @ v0 - b <= tol)):
         return finish(v0.copy(), "unconstrained")
     _check_solver(solver)
+    Vt, sig6, rank, Uew, _ = task_svd() if svd is None else svd
 
     # (Q1) in preconditioned variables x: v = V D^-1/2 x, D = sigma^2 + eps, so that H becomes I:
     # (1/2)|x|^2 + (lambda D^-1/2 Sigma U^T W^1/2 e)^T x, rows A V D^-1/2 (renormalised).
