@@ -406,11 +406,6 @@ def scenario_from_dict(d):
             raise ScenarioError(f"calibration_error.{k}: unknown key for model {camera.model!r}")
         ce[k] = _number(ce, k, "calibration_error")
     plant = _built("plant", plant_from_config, d.get("plant"))
-    if control.law == "qp":
-        try:
-            import qpsolvers  # noqa: F401
-        except ImportError:
-            raise ScenarioError("control.law: 'qp' needs the optional extra: pip install 'spherevs[qp]'") from None
     scen = Scenario(camera, target, control, _pose(d["start"], "start"), _pose(d["goal"], "goal"), ce, plant,
                     None if "images" not in d else dict(d["images"]))
     check_budgets(scen, images=scen.images_config is not None)

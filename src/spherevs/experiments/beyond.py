@@ -26,12 +26,6 @@ def _run(cfg, features, law, starts):
 
 
 def claims_qp(out, quick=False):
-    try:
-        import qpsolvers  # noqa: F401
-    except ImportError:
-        return [claim("qp_available", "VIII", None, "the QP law needs the optional extra spherevs[qp]", None,
-                      {"qpsolvers_installed": False}, [{"of": "qpsolvers_installed", "equals": True}],
-                      verdict="beyond the paper", why="qpsolvers is not installed: the QP rows were not run")]
     rows = []
     cfg = Table1Config(runs=10 if quick else QP_RUNS)
     starts = draw_starts(cfg)
