@@ -378,17 +378,21 @@ def test_frames_over_a_lowered_budget(scene, tmp_path, monkeypatch, source):
         for _ in range(3):
             vw.write(cv2.imread(str(frames / "000.png")))
         vw.release()
-    real = commands._check_pixels
+    from spherevs.imaging import image_files as _imf
+    real = _imf._check_pixels
 
     def lowered(w, h, where, what="the image"):
         if what == "the calibration's image size":
             return real(w, h, where, what)
-        monkeypatch.setattr(commands, "MAX_IMAGE_PIXELS", W * H - 1)
+        from spherevs.imaging import image_files
+        monkeypatch.setattr(image_files, "MAX_IMAGE_PIXELS", W * H - 1)
         try:
             return real(w, h, where, what)
         finally:
-            monkeypatch.setattr(commands, "MAX_IMAGE_PIXELS", 12_000_000)
-    monkeypatch.setattr(commands, "_check_pixels", lowered)
+            monkeypatch.setattr(image_files, "MAX_IMAGE_PIXELS", 12_000_000)
+    from spherevs.imaging import image_files
+    monkeypatch.setattr(commands, "_check_pixels", lowered)          # video frames (declared size)
+    monkeypatch.setattr(image_files, "_check_pixels", lowered)       # image files (header)
     r = runner.invoke(app, ["track", str(src), "--camera", str(cam), "--radius", "0.02", "--goal", str(goal),
                             "--out", str(tmp_path / "t.csv")])
     line = one_error_line(r)

@@ -251,12 +251,10 @@ def servo(source: str = typer.Argument(..., help="Camera device index, video, fo
           max_frames: int = typer.Option(None, "--max-frames", min=1, help="Stop after N frames.")):
     """One velocity command per frame (s, e, twist, latency) from a camera, video, images or ROS 2 bag."""
     import math
-    import numpy as np
     from .fileio import FileError
     from .imaging import commands as cmds
     from .imaging.calibration_io import CalibrationError, load_camera
-    from .servo import CommandWriter, Goal, Servo, ServoError, open_source
-    from .targets import CCTarget, SpecialSphere, default_marks
+    from .servo import CommandWriter, Servo, ServoError, open_source
     user_errors = (ServoError, FileError, CalibrationError, getattr(cmds, "_Fail", ServoError))
     try:
         from .rosbag_io import BagError
@@ -287,14 +285,7 @@ def servo(source: str = typer.Argument(..., help="Camera device index, video, fo
         if cam is None:
             raise ServoError(f"--camera: needed ({source} has no camera_info)")
         g = cmds.load_goal(str(goal), cam, radius, marks, polarity)
-        target = radius
-        if marks:
-            target = (CCTarget if g["kind"] == "cc" else SpecialSphere)(
-                radius, marks=np.array(default_marks(g["kind"], radius)))
-        from .imaging.measure import MeasureOptions
-        sv = Servo(cam, target, Goal.precomputed(g["f_star"], g["ref"]), features=g["feature_set"].name,
-                   gain=g["gain"], radius_estimate=g["radius_estimate"], smoothing=smoothing, period=period,
-                   options=MeasureOptions(polarity=polarity)).warm_up()
+        sv = Servo.for_goal(cam, radius, g, marks, polarity, smoothing=smoothing, period=period).warm_up()
         writer = CommandWriter(sv, None if out is None else str(out), fmt)
         try:
             for frame in src:

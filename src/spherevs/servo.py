@@ -306,6 +306,21 @@ class Servo:
         self.f_star, self.ref = self._desired(self.goal)
         self.reset()
 
+    @classmethod
+    def for_goal(cls, camera, radius, goal, marks=0, polarity="bright", **kw):
+        """The servo of a goal file read by :func:`spherevs.imaging.commands.load_goal` (a dict with
+        ``feature_set``, ``f_star``, ``ref``, ``kind``, ``gain``, ``radius_estimate``), as ``spherevs
+        track`` and ``spherevs servo`` build it: the ball of ``radius`` (m), with the default marks of
+        the goal's target ``kind`` when ``marks`` is 2; other keywords go to :class:`Servo`."""
+        from .targets import CCTarget, SpecialSphere, default_marks
+        target = radius
+        if marks:
+            target = (CCTarget if goal["kind"] == "cc" else SpecialSphere)(
+                radius, marks=np.array(default_marks(goal["kind"], radius)))
+        return cls(camera, target, Goal.precomputed(goal["f_star"], goal["ref"]),
+                   features=goal["feature_set"].name, gain=goal["gain"],
+                   radius_estimate=goal["radius_estimate"], options=MeasureOptions(polarity=polarity), **kw)
+
     # -- set-up ---------------------------------------------------------------------------------
     def _goal(self, goal):
         if isinstance(goal, Goal):
@@ -469,7 +484,7 @@ class _Source:
 
 class _FolderSource(_Source):
     def __init__(self, folder, period, max_frames):
-        from .imaging.commands import IMAGE_SUFFIXES
+        from .imaging.image_files import IMAGE_SUFFIXES
         self.files = sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
         if not self.files:
             raise ServoError(f"{folder}: no image files in the folder")
@@ -477,7 +492,7 @@ class _FolderSource(_Source):
         self.period = period
 
     def __iter__(self):
-        from .imaging.commands import read_image
+        from .imaging.image_files import read_image
         for i, f in enumerate(self.files):
             try:
                 img = read_image(f)

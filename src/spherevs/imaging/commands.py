@@ -14,13 +14,10 @@ size): measuring costs about 165 bytes per pixel, so the budget keeps one image 
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 import pathlib
-import re
 import sys
-import warnings
 
 import cv2
 import numpy as np
@@ -28,101 +25,19 @@ import numpy as np
 from .. import fileio
 from ..geometry import check_pose
 
-from ..control import control_law
 from ..features import get_feature_set
 from .calibration_io import CalibrationError, load_camera
+from .image_files import (IMAGE_SUFFIXES, MAX_IMAGE_BYTES, MAX_IMAGE_PIXELS, _check_pixels, _Fail, _to_rgb,
+                          read_image)
 from .measure import MeasureOptions, measure
 
 __all__ = ["measure_command", "track_command", "read_image", "load_goal", "IMAGE_SUFFIXES",
            "MAX_IMAGE_PIXELS", "MAX_IMAGE_BYTES", "GOAL_KEYS"]
 
-#: Pixel budget of an image (file, video frame, calibration size): 12 Mpx (e.g. 4000 x 3000).
-#: ``measure`` needs about 165 bytes per pixel (ray table and working images), so about 2 GB.
-MAX_IMAGE_PIXELS = fileio.MAX_IMAGE_PIXELS
-#: Largest image file read, bytes (12 Mpx of 16-bit RGB uncompressed is 72 MB).
-MAX_IMAGE_BYTES = 128 * 1024 * 1024
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm", ".pnm", ".webp")
-
-
-class _Fail(Exception):
-    """A user error: its message is printed and the command exits with 2."""
-
-
 def _fail(msg):
     line = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(msg))   # one printable line
     print(f"error: {line}", file=sys.stderr)
     return 2
-
-
-def _to_rgb(img, src):
-    if img is None:
-        raise _Fail(f"{src}: cannot read the image (missing, unreadable or not an image)")
-    if img.dtype not in (np.uint8, np.uint16, np.float32):
-        raise _Fail(f"{src}: unsupported pixel type {img.dtype}")
-    if img.ndim == 3:
-        if img.shape[2] == 4:
-            img = cv2.cvtColor(img, cv2.COLOR_BGRA2RGB)
-        elif img.shape[2] == 3:
-            img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        elif img.shape[2] == 1:
-            img = img[..., 0]
-        else:
-            raise _Fail(f"{src}: unsupported number of channels {img.shape[2]}")
-    elif img.ndim != 2:
-        raise _Fail(f"{src}: unsupported image shape {img.shape}")
-    return img
-
-
-def _check_pixels(w, h, src, what="the image"):
-    if w * h > MAX_IMAGE_PIXELS:
-        raise _Fail(f"{src}: {what} is {w}x{h} px = {w * h / 1e6:.1f} Mpx, more than the budget of "
-                    f"{MAX_IMAGE_PIXELS / 1e6:g} Mpx (about {w * h * 165 / 2 ** 30:.1f} GB to measure)")
-
-
-def _header_size(data, src):
-    """``(width, height)`` declared by the image header (nothing is decoded)."""
-    from PIL import Image, UnidentifiedImageError
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")                     # PIL's DecompressionBombWarning
-        try:
-            with Image.open(io.BytesIO(data)) as im:
-                return im.size
-        except Image.DecompressionBombError as exc:         # declares over 2 x PIL's own limit
-            n = re.search(r"(\d+) pixels", str(exc))
-            size = f"{int(n.group(1)) / 1e6:.1f} Mpx" if n else "far more"
-            raise _Fail(f"{src}: the image header declares {size}, more than the budget of "
-                        f"{MAX_IMAGE_PIXELS / 1e6:g} Mpx") from None
-        except UnidentifiedImageError:
-            raise _Fail(f"{src}: cannot read the image (not an image file: {', '.join(IMAGE_SUFFIXES)})") from None
-        except (OSError, ValueError, SyntaxError) as exc:   # PIL reports bad headers with these
-            raise _Fail(f"{src}: cannot read the image header ({str(exc).splitlines()[0][:120] if str(exc) else type(exc).__name__})") from None
-
-
-def read_image(path):
-    """Image file -> ``(H, W)`` grey or ``(H, W, 3)`` RGB array (uint8 or uint16).
-
-    The header is checked against :data:`MAX_IMAGE_PIXELS` before anything is decoded.
-
-    Raises
-    ------
-    ValueError
-        Unreadable or malformed file, or one over the pixel budget (the message names the file).
-    """
-    p = pathlib.Path(path)
-    try:
-        data = fileio.read_bytes(p, MAX_IMAGE_BYTES, "image")
-        w, h = _header_size(data, p)
-        _check_pixels(w, h, p)
-        try:
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-        except cv2.error as exc:
-            raise _Fail(f"{p}: cannot decode the image: {str(exc).splitlines()[-1][:160]}") from None
-        if img is not None and img.shape[0] * img.shape[1] > MAX_IMAGE_PIXELS:   # header lied
-            _check_pixels(img.shape[1], img.shape[0], p)
-        return _to_rgb(img, p)
-    except (_Fail, fileio.FileError) as exc:
-        raise ValueError(str(exc)) from None
 
 
 def _camera(camera_path):
@@ -462,18 +377,13 @@ def track_command(video_path, camera_path, radius, goal_path, out_csv, marks=0, 
         _options(marks, polarity)
         cam = _camera(camera_path)
         goal = load_goal(goal_path, cam, R, marks, polarity)
-        opt = _options(marks, polarity, goal["kind"])
-        fs, f_star, ref = goal["feature_set"], goal["f_star"], goal["ref"]
+        _options(marks, polarity, goal["kind"])
         frames = _frames(video_path)
-        labels = list(fs.labels)
-        header = (["frame", "name", "status", "reason"] + [f"f_{x}" for x in labels] + [f"e_{x}" for x in labels]
-                  + ["v_x", "v_y", "v_z", "w_x", "w_y", "w_z"])
         out = pathlib.Path(out_csv)
         n = lost = 0
         try:
             with fileio.atomic_path(out) as tmp:       # a failure leaves the previous file or none
-                n, lost = _track_rows(tmp, header, frames, cam, R, opt, fs, f_star, ref, goal, marks,
-                                      labels, video_path)
+                n, lost = _track_rows(tmp, frames, cam, R, goal, marks, polarity, video_path)
         except fileio.FileError as exc:
             raise _Fail(str(exc)) from None
     except _Fail as exc:
@@ -482,38 +392,25 @@ def track_command(video_path, camera_path, radius, goal_path, out_csv, marks=0, 
     return 0
 
 
-def _track_rows(tmp, header, frames, cam, R, opt, fs, f_star, ref, goal, marks, labels, video_path):
-    """Measure each frame, write its row to ``tmp``; ``(frames, lost frames)``."""
+def _track_rows(tmp, frames, cam, R, goal, marks, polarity, video_path):
+    """Step a :class:`spherevs.Servo` on each frame (stamps ``k * period``), write its row to
+    ``tmp``; ``(frames, lost frames)``."""
+    from ..servo import Servo, ServoError
+    try:
+        sv = Servo.for_goal(cam, R, goal, marks, polarity)
+    except ServoError as exc:
+        raise _Fail(str(exc)) from None
     n = lost = 0
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(header)
+        w.writerow(sv.columns())
         for i, name, img in frames:
             _check_size(img, cam, f"{video_path} frame {name}")
             try:
-                res = measure(img, cam, R, opt)
-            except ValueError as exc:
+                cmd = sv.step(img, i * sv.default_period)
+            except (ServoError, ValueError) as exc:
                 raise _Fail(f"{video_path} frame {name}: {exc}") from None
-            row = [i, name, res.status, res.reason or ""]
-            v = None
-            if res.ok:
-                if marks:
-                    md = np.array([m.direction for m in res.marks])
-                    if fs.marks_valid(res.s, md) >= 0:
-                        row[2:4] = ["lost", "mark_invalid"]
-                    else:
-                        f = fs.value(res.s, None, md, ref)
-                else:
-                    f = fs.value(res.s)
-                if row[2] == "ok":
-                    v, e = control_law(fs, f, f_star, goal["radius_estimate"], goal["gain"])   # (19)
-                    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(f))):
-                        row[2:4], v = ["lost", "degenerate"], None
-            if v is None:
-                lost += 1
-                row += [""] * (2 * len(labels)) + [0.0] * 6
-            else:
-                row += [repr(float(x)) for x in f] + [repr(float(x)) for x in e] + [repr(float(x)) for x in v]
-            w.writerow(row)
+            lost += not cmd.ok
+            w.writerow(cmd.row(i, name))
             n += 1
     return n, lost
