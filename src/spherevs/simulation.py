@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .control import AdaptiveGain, control_law
-from .scenario import feature_set_of
+from .scenario import feature_set_of, split_image_options
 from .geometry import apply_inverse_twist, exp_parts, inv_pose, norm
 from .measurement import LOST_REASONS, MARK_REASONS, controller_measurement, image_marks, image_sphere
 from .projection import polygon_moments
@@ -60,9 +60,12 @@ def observe_images(scenario, cMo, frame=0):
     and measure it (``spherevs.imaging.measure``, with the controller's camera, as a user would):
     a :class:`SphereImage` of the measured pixel moments or contour and marks, whose lost codes are
     the measurement's (``no_ball``, ``ball_clipped``, ``mark_missing``, ``ambiguous``)."""
-    from .imaging import measure, render
+    from .imaging import MeasureOptions, RenderOptions, measure, render
     from .measurement import SphereImage
-    ro, mo = scenario.image_options()
+    cfg = dict(scenario.images_config or {})
+    if cfg.pop("renderer", "spherevs") == "mujoco":     # [images] renderer = "mujoco": MuJoCo's images
+        from .imaging.mujoco_render import render_mujoco as render
+    ro, mo = split_image_options(cfg, RenderOptions, MeasureOptions)
     fs = feature_set_of(scenario)
     m = len(scenario.target.mark_names) if fs.needs_marks else 0
     mo = dataclasses.replace(mo, marks=m, route=scenario.control.route, h2=scenario.control.h2,
