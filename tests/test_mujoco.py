@@ -1,0 +1,165 @@
+"""MuJoCo's images (a renderer spherevs did not write) measured by spherevs, and in the loop.
+
+The truth is the pose given to MuJoCo (s = O / R, the marks' directions from the target's geometry),
+independent of both the renderer and the measurement. Skipped when mujoco or an offscreen OpenGL
+(EGL, OSMesa) is missing.
+"""
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from spherevs.cameras import FisheyeCamera, PerspectiveCamera, UnifiedCamera  # noqa: E402
+from spherevs.imaging import measure  # noqa: E402
+from spherevs.imaging.measure import MeasureOptions  # noqa: E402
+from spherevs.imaging.mujoco_render import MujocoRoom, MujocoScene, mujoco_available, render_mujoco  # noqa: E402
+from spherevs.imaging.render import RenderOptions  # noqa: E402
+from spherevs.targets import CCTarget, Ellipsoid, SpecialSphere  # noqa: E402
+
+_OK, _WHY = mujoco_available()
+pytestmark = pytest.mark.skipif(not _OK, reason=f"no MuJoCo offscreen rendering: {_WHY}")
+
+CAM = PerspectiveCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
+# px != py and an off-centre principal point (MuJoCo's focalpixel / principalpixel)
+CAM_OFF = PerspectiveCamera(700.0, 760.0, 301.3, 262.7, 640, 480)
+R = 0.02
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "mujoco_fig7.toml"
+
+
+def _pose(t, rx=0.0, ry=0.0):
+    cx, sx, cy, sy = math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry)
+    M = np.eye(4)
+    M[:3, :3] = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]]) @ np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    M[:3, 3] = t
+    return M
+
+
+_SCENES = {}
+
+
+def _scene(camera, target=R, room=("uniform", False, 3), options=None):
+    key = (camera, repr(target), room, options)
+    if key not in _SCENES:
+        _SCENES.clear()
+        _SCENES[key] = MujocoScene(camera, target, options or RenderOptions(),
+                                   MujocoRoom(room[0], shadows=room[1], supersample=room[2]))
+    return _SCENES[key]
+
+
+# ball images from 40 px (0.8 m) to 200 px (0.16 m) across, on and off the axis
+POSES = [(0.0, 0.0, 0.8), (0.1, 0.08, 0.8), (-0.05, 0.03, 0.45), (0.06, -0.05, 0.3), (0.01, 0.012, 0.16)]
+
+
+@pytest.mark.parametrize("camera", [CAM, CAM_OFF], ids=["centred", "off_centre"])
+def test_s_from_mujoco_images_within_1e3(camera):
+    sc = _scene(camera)
+    errs = []
+    for t in POSES:
+        M = _pose(t, 0.2, -0.1)                                 # the ball's rotation does not matter
+        m = measure(sc.render(M), camera)
+        assert m.ok, (t, m.reason)
+        s_true = M[:3, 3] / R
+        errs.append(np.linalg.norm(m.s - s_true) / np.linalg.norm(s_true))
+    # measured (supersample 3): at most 7.7e-4 (40 px across, off the axis), 1e-4 to 3e-4 elsewhere
+    assert max(errs) <= 1e-3, errs
+
+
+def test_rows_top_down_and_rgb_grey():
+    sc_rgb = _scene(CAM, options=RenderOptions(rgb=True, colour=(0.9, 0.5, 0.2)), room=("uniform", False, 2))
+    M = _pose((0.06, -0.06, 0.5))                               # up and to the right in the image
+    rgb = sc_rgb.render(M)
+    assert rgb.shape == (480, 640, 3) and rgb.dtype == np.uint8
+    v, u = np.nonzero(rgb[..., 0] > 100)
+    # the centre projects to u = 320 + 800 * 0.12 = 416, v = 240 - 96 = 144
+    assert abs(u.mean() - 416) < 2 and abs(v.mean() - 144) < 2
+    r, g, b = (rgb[v, u, i].astype(float).mean() for i in range(3))
+    assert r > g > b                                            # orange
+    sc = _scene(CAM, options=RenderOptions(colour=(0.9, 0.5, 0.2)), room=("uniform", False, 2))
+    grey = sc.render(M)
+    assert grey.shape == (480, 640)
+    luma = rgb.astype(float) @ np.array([0.299, 0.587, 0.114])
+    assert np.abs(grey - luma).max() <= 1.0
+
+
+@pytest.mark.parametrize("kind", ["cc", "special"])
+def test_mark_directions(kind):
+    if kind == "cc":
+        tg = CCTarget(0.03, marks=np.array([[0.0, 0.0, -0.03], [0.015, 0.0, -0.03]])).validate()
+        on = (True, False)
+    else:
+        a = math.radians(40.0)
+        tg = SpecialSphere(0.03, marks=np.array([[0.0, 0.0, -0.03],
+                                                 [0.03 * math.sin(a), 0.0, -0.03 * math.cos(a)]])).validate()
+        on = tuple(tg.on_surface)
+    sc = _scene(CAM, tg)
+    opt = MeasureOptions(marks=2, mark_on_surface=on)
+    worst = 0.0
+    for t, rx, ry in [((0.0, 0.0, 0.5), 0.1, -0.15), ((0.05, -0.03, 0.45), -0.2, 0.25), ((-0.04, 0.02, 0.6), 0.3, 0.1)]:
+        M = _pose(t, rx, ry)
+        m = measure(sc.render(M), CAM, None, opt)
+        assert m.ok, (t, m.reason)
+        P = (M[:3, :3] @ np.asarray(tg.marks, float).T).T + M[:3, 3]
+        for j in range(2):
+            d = P[j] / np.linalg.norm(P[j])
+            worst = max(worst, math.degrees(math.acos(min(1.0, float(d @ m.marks[j].direction)))))
+    assert worst < 0.1, worst
+
+
+def test_refuses_what_mujoco_cannot_draw():
+    M = _pose((0, 0, 0.5))
+    with pytest.raises(ValueError, match="perspective"):
+        render_mujoco(UnifiedCamera(300.0, 300.0, 320.0, 240.0, 640, 480, xi=0.8, phi=1.6), M, R)
+    with pytest.raises(ValueError, match="perspective"):
+        render_mujoco(FisheyeCamera(250.0, 250.0, 320.0, 240.0, 640, 480), M, R)
+    with pytest.raises(ValueError, match="distortion"):
+        render_mujoco(PerspectiveCamera(800.0, 800.0, 320.0, 240.0, 640, 480, k1=0.1), M, R)
+    with pytest.raises(ValueError, match="ball targets"):
+        render_mujoco(CAM, M, Ellipsoid(0.03, 0.02, 0.02))
+    with pytest.raises(ValueError, match="mujoco.room"):
+        MujocoRoom("jungle").validate()
+    with pytest.raises(ValueError, match="cMo"):
+        render_mujoco(CAM, np.eye(3), R)
+
+
+def _example_scenario(**control):
+    """The example with its [images] table (``renderer`` passed after validation when this branch's
+    scenario.py does not know the key yet)."""
+    from spherevs.scenario import ScenarioError, scenario_from_dict
+    d = tomllib.loads(EXAMPLE.read_text())
+    d["control"].update(control)
+    try:
+        return scenario_from_dict(d)
+    except ScenarioError as exc:
+        if "renderer" not in str(exc):
+            raise
+    images = d.pop("images")
+    d["images"] = {k: v for k, v in images.items() if k != "renderer"}
+    sc = scenario_from_dict(d)
+    return sc.replace(images_config={**sc.images_config, "renderer": images["renderer"]})
+
+
+def test_loop_through_mujoco_images_starts_right():
+    """The first frames of Fig 7 through MuJoCo images: measured s close to the truth, error falls."""
+    from spherevs.simulation import Simulation
+    sc = _example_scenario(iterations=3, gain=0.5, period=0.2)
+    assert sc.images_config["renderer"] == "mujoco"
+    r = Simulation(sc).run()
+    assert r.status == "max_iterations"
+    e = r.error_norm()
+    assert e[-1] < 0.8 * e[0]
+    # the s of the first frame, from MuJoCo's pixels, against the start pose: 1e-3 (textured room)
+    s0 = sc.start_cMo[:3, 3] / R
+    assert np.linalg.norm(r.e[0][:3] - (s0 - sc.goal_cMo[:3, 3] / R)) <= 3e-3 * np.linalg.norm(s0)
+
+
+@pytest.mark.slow
+def test_fig7_converges_through_mujoco_images():
+    from spherevs.simulation import Simulation
+    sc = _example_scenario(gain=0.5, period=0.2, iterations=200, stop_tolerance=0.01)
+    r = Simulation(sc).run()
+    assert r.status == "converged", r.summary()
+    assert np.allclose(r.cMo[-1][:3, 3], sc.goal_cMo[:3, 3], atol=2e-3)
