@@ -91,7 +91,7 @@ class MujocoRoom:
     n_objects: int = 14
     floor: float = 0.35
     back_wall: float = 1.6
-    supersample: int = 2
+    supersample: int = 3
 
     def validate(self):
         """Raise ``ValueError`` naming the first bad field."""
