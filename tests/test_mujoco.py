@@ -163,3 +163,14 @@ def test_fig7_converges_through_mujoco_images():
     r = Simulation(sc).run()
     assert r.status == "converged", r.summary()
     assert np.allclose(r.cMo[-1][:3, 3], sc.goal_cMo[:3, 3], atol=2e-3)
+
+
+def test_report_setups_are_valid_and_measured():
+    from spherevs.experiments.mujoco_loop import detection_along, fig7_mujoco, load, sixdof_mujoco
+    sc7 = load(fig7_mujoco())
+    assert sc7.images_config["renderer"] == "mujoco" and sc7.control.features == "s"
+    sc6 = load(sixdof_mujoco())                     # the start passes the scenario's visibility checks
+    assert sc6.target.kind == "cc" and sc6.control.features == "sn"
+    poses = np.stack([sc6.start_cMo, sc6.goal_cMo])
+    ok, total, worst, why = detection_along(sc6, poses, "textured", every=1)
+    assert (ok, total, why) == (2, 2, {}) and worst < 2e-3

@@ -144,10 +144,13 @@ def mujoco_available():
     """``(True, "")`` when MuJoCo can render offscreen here, else ``(False, reason)``."""
     try:
         cam = PerspectiveCamera(100.0, 100.0, 15.5, 11.5, 32, 24)
-        MujocoScene(cam, 0.02, RenderOptions(), MujocoRoom("uniform", shadows=False)).render(
-            np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1.0]]))
+        sc = MujocoScene(cam, 0.02, RenderOptions(), MujocoRoom("uniform", shadows=False, supersample=1))
+        img = sc.render(np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.5], [0, 0, 0, 1.0]]))
+        sc.close()
     except (ImportError, RuntimeError) as exc:
         return False, str(exc)
+    if not img[12, 16] > img[0, 0]:                                 # the ball must be drawn
+        return False, "mujoco: the offscreen renderer returned a blank image"
     return True, ""
 
 
