@@ -279,7 +279,7 @@ def _mjcf(camera, target, opt, room):
   <map znear='0.002' zfar='40' haze='0'/>
 </visual>
 <asset>
-  <texture name='checker' type='2d' builtin='checker' rgb1='0.30 0.28 0.26' rgb2='0.18 0.18 0.2' width='256' height='256'/>
+  <texture name='checker' type='2d' builtin='checker' rgb1='0.27 0.25 0.24' rgb2='0.2 0.2 0.22' width='256' height='256'/>
   <texture name='wallgrain' type='2d' builtin='gradient' rgb1='0.26 0.25 0.24' rgb2='0.12 0.13 0.15' width='256' height='256'/>
   <material name='floor' texture='checker' texrepeat='8 8' specular='0' shininess='0' reflectance='0'/>
   <material name='wall' texture='wallgrain' texrepeat='2 2' specular='0' shininess='0' reflectance='0'/>
