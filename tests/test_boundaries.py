@@ -587,3 +587,16 @@ def test_deep_nesting_is_refused_within_4_gb(tmp_path):
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "nested too deeply" in lines[0]
+
+
+def test_images_renderer_is_checked(tmp_path):
+    base = pathlib.Path(__file__).resolve().parents[1] / "examples" / "mujoco_fig7.toml"
+    text = base.read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('renderer = "mujoco"', 'renderer = "povray"'))
+    line = one_error_line(runner.invoke(app, ["simulate", str(bad), "--out", str(tmp_path / "o")]))
+    assert "images.renderer" in line and "povray" in line
+    fish = tmp_path / "fish.toml"
+    fish.write_text(text.replace('model = "perspective"', 'model = "fisheye"'))
+    line = one_error_line(runner.invoke(app, ["simulate", str(fish), "--out", str(tmp_path / "o")]))
+    assert "images.renderer" in line and "perspective" in line

@@ -280,12 +280,20 @@ def make_plant(cfg):
         raise ScenarioError(msg if msg.startswith("plant.") else f"plant.urdf: {msg}") from None
 
 
+#: renderers of the image loop: spherevs' own ray caster, or MuJoCo (extra ``mujoco``; perspective cameras)
+RENDERERS = ("spherevs", "mujoco")
+
+
 def split_image_options(cfg, render_cls, measure_cls):
     """Split an ``[images]`` table into render and measure options by field name."""
     rf = {f.name for f in dataclasses.fields(render_cls)}
     mf = {f.name for f in dataclasses.fields(measure_cls)} - {"marks", "route", "h2"}
     r, m = {}, {}
     for k, v in cfg.items():
+        if k == "renderer":                 # who renders the loop's images (not a render option)
+            if v not in RENDERERS:
+                raise ScenarioError(f"images.renderer: expected one of {list(RENDERERS)}, got {v!r}")
+            continue
         if k in rf:
             r[k] = tuple(tuple(x) if isinstance(x, list) else x for x in v) if isinstance(v, list) else v
         elif k in mf:
@@ -411,6 +419,10 @@ def scenario_from_dict(d):
     check_budgets(scen, images=scen.images_config is not None)
     if scen.images_config is not None:
         _built("images", lambda _: scen.image_options(), None)     # validates the [images] table
+        if scen.images_config.get("renderer") == "mujoco" and (camera.model != "perspective"
+                                                               or getattr(camera, "distorted", False)):
+            raise ScenarioError(f"images.renderer: 'mujoco' renders perspective cameras without distortion "
+                                f"only (camera.model is {camera.model!r})")
     try:
         hat = scen.camera_hat
     except (CameraError, ValueError) as exc:

@@ -121,22 +121,13 @@ def detection_along(scenario, cMo, room, every=DETECTION_EVERY):
 
 
 def load(d):
-    """The validated scenario of ``d``, its ``[images] renderer`` passed on after the validation (for a
-    scenario module that does not know the key)."""
+    """The validated scenario of ``d`` (its warnings silenced)."""
     import warnings
 
-    from ..scenario import ScenarioError, scenario_from_dict
+    from ..scenario import scenario_from_dict
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        try:
-            return scenario_from_dict(d)
-        except ScenarioError as exc:
-            if "renderer" not in str(exc):
-                raise
-        d = copy.deepcopy(d)
-        renderer = d["images"].pop("renderer")
-        sc = scenario_from_dict(d)
-    return sc.replace(images_config={**sc.images_config, "renderer": renderer})
+        return scenario_from_dict(d)
 
 
 def run(d):
@@ -197,12 +188,15 @@ def _row(key, title, paper, sc, r, out, six_dof):
                  _figure(out, f"{key}.png", [(title, sc, r)]))
 
 
-def claims_mujoco(out):
-    """The MuJoCo rows (empty when MuJoCo cannot render here: the reason is in the warning)."""
+def claims_mujoco(out, quick=False):
+    """The MuJoCo rows (empty when MuJoCo cannot render here: the reason is in the warning; not run
+    in the quick subset)."""
     import pathlib
     import warnings
 
     from ..imaging.mujoco_render import mujoco_available
+    if quick:
+        return []
     ok, why = mujoco_available()
     if not ok:
         warnings.warn(f"MuJoCo rows skipped: {why}", stacklevel=2)

@@ -15,6 +15,7 @@ from .claims import Claim
 from .paper3dof import claims_paracatadioptric, claims_perspective, claims_stability
 from .beyond import claims_qp
 from .images import claims_images
+from .mujoco_loop import claims_mujoco
 from .paper6dof import TABLE1_SEEDS, claims_sixdof, claims_table1, table1_note
 
 __all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "format_measured", "format_criterion"]
@@ -29,6 +30,8 @@ CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", 
                  claims_sixdof),
                 ("images", "Images in the loop: rendered images, measurement from pixels (Figs 7-14, 19, 20; "
                  "accuracy)", claims_images),
+                ("mujoco", "Images from a renderer the project did not write: MuJoCo (Fig 7, six-DOF CC target "
+                 "with sn)", claims_mujoco),
                 ("beyond", "Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
 
 #: the groups of ``reproduce(quick=True)``: the report machinery on a cheap subset (each group is
