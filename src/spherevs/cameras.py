@@ -478,6 +478,16 @@ def _check_params(cam, names):
             raise CameraError(f"camera.{f} must be a finite number, got {v!r}")
 
 
+def _into_disc(mx, my, r2, r2_max):
+    """Normalised pixels ``(mx, my)`` (``r2 = mx^2 + my^2``) beyond the valid disc ``r^2 <= r2_max``
+    moved onto its edge, in their direction (DS and EUCM lifts); ``(mx, my, r2)``."""
+    if not math.isfinite(r2_max):
+        return mx, my, r2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shrink = np.where(r2 > r2_max, np.sqrt(r2_max / r2), 1.0)
+    return mx * shrink, my * shrink, np.minimum(r2, r2_max)
+
+
 @dataclass(frozen=True)
 class DoubleSphereCamera(ContourCamera):
     """Double sphere camera (Usenko, Demmel and Cremers, 3DV 2018).
@@ -583,11 +593,7 @@ class DoubleSphereCamera(ContourCamera):
         mx, my = self._normalised(uv)
         r2 = mx * mx + my * my
         a, xi = self.alpha, self.xi
-        if self.alpha > 0.5:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                shrink = np.where(r2 > self.r2_max, np.sqrt(self.r2_max / r2), 1.0)
-            mx, my = mx * shrink, my * shrink
-            r2 = np.minimum(r2, self.r2_max)
+        mx, my, r2 = _into_disc(mx, my, r2, self.r2_max)
         mz = (1.0 - a * a * r2) / (a * np.sqrt(np.maximum(1.0 - (2 * a - 1) * r2, 0.0)) + 1.0 - a)
         k = (mz * xi + np.sqrt(mz * mz + (1.0 - xi * xi) * r2)) / (mz * mz + r2)
         ray = np.stack([k * mx, k * my, k * mz - xi], -1)
@@ -679,11 +685,7 @@ class EUCMCamera(ContourCamera):
         mx, my = self._normalised(uv)
         r2 = mx * mx + my * my
         a, b = self.alpha, self.beta
-        if a > 0.5:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                shrink = np.where(r2 > self.r2_max, np.sqrt(self.r2_max / r2), 1.0)
-            mx, my = mx * shrink, my * shrink
-            r2 = np.minimum(r2, self.r2_max)
+        mx, my, r2 = _into_disc(mx, my, r2, self.r2_max)
         mz = (1.0 - b * a * a * r2) / (a * np.sqrt(np.maximum(1.0 - (2 * a - 1) * b * r2, 0.0)) + 1.0 - a)
         ray = np.stack([mx, my, mz], -1)
         return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
