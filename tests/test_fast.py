@@ -1,4 +1,4 @@
-"""The compiled 3-DOF kernel (spherevs.fast) gives the NumPy path's summaries to 1e-12."""
+"""The compiled 3-DOF kernel (spherevs.fast) gives the NumPy path's summaries and traces to 1e-12."""
 import dataclasses
 
 import numpy as np
@@ -14,24 +14,19 @@ UNIFIED = {"model": "unified", "xi": 0.8, "phi": 1.6, "px": 300.0, "py": 300.0, 
            "width": 640, "height": 480}
 
 
-@pytest.mark.parametrize("camera", [None, UNIFIED])
-@pytest.mark.parametrize("control", [dict(stop_relative=1e-3), dict(stop_tolerance=1e-4, max_linear_velocity=0.05,
-                                                                    max_angular_velocity=0.2)])
-def test_compiled_kernel_equals_numpy(camera, control):
-    from spherevs import fast
+def _batch_case(camera, control, N=120):
     d = scenario_dict(camera=camera, iterations=300, goal=(0.02, 0.01, 0.3), **control)
     d["calibration_error"] = {"px": 0.1, "v0": -0.05}
     sc = scenario_from_dict(d)
-    N = 120
     rng = np.random.default_rng(4)
     starts = make_pose(exp_so3(rng.normal(size=(N, 3)) * 0.1),
                        np.stack([rng.uniform(-0.08, 0.08, N), rng.uniform(-0.08, 0.08, N), rng.uniform(0.2, 0.6, N)], 1))
     hat = dataclasses.replace(sc.camera_hat, px=(sc.camera_hat.px * (1 + rng.uniform(-0.3, 0.3, N)))[:, None])
     prm = RunParams(0.02 * np.exp(rng.uniform(-1.5, 1.5, N)), rng.uniform(0.2, 0.9, N), hat)
-    assert fast.applies(sc, prm, "summary")
-    a = run_batch(sc, starts, prm, record="summary", compiled=False)
-    b = run_batch(sc, starts, prm, record="summary")
-    assert len(set(a.status.tolist())) >= 2            # several outcomes are covered
+    return sc, starts, prm
+
+
+def _assert_same_summary(a, b):
     np.testing.assert_array_equal(a.status, b.status)
     np.testing.assert_array_equal(a.iterations, b.iterations)
     assert a.reason == b.reason
@@ -40,12 +35,49 @@ def test_compiled_kernel_equals_numpy(camera, control):
         np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True)
 
 
+CONTROLS = [dict(stop_relative=1e-3), dict(stop_tolerance=1e-4, max_linear_velocity=0.05, max_angular_velocity=0.2)]
+
+
+@pytest.mark.parametrize("camera", [None, UNIFIED])
+@pytest.mark.parametrize("control", CONTROLS)
+def test_compiled_kernel_equals_numpy(camera, control):
+    from spherevs import fast
+    sc, starts, prm = _batch_case(camera, control)
+    assert fast.applies(sc, prm, "summary")
+    a = run_batch(sc, starts, prm, record="summary", compiled=False)
+    b = run_batch(sc, starts, prm, record="summary")
+    assert len(set(a.status.tolist())) >= 2            # several outcomes are covered
+    _assert_same_summary(a, b)
+
+
+@pytest.mark.parametrize("camera", [None, UNIFIED])
+@pytest.mark.parametrize("control", CONTROLS)
+def test_compiled_trace_equals_numpy(camera, control):
+    from spherevs import fast
+    sc, starts, prm = _batch_case(camera, control, N=60)
+    assert fast.applies(sc, prm, "trace")
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert b.f is not None and b.f.shape == a.f.shape == (a.iterations.max() + 1, 60, 3)
+    assert len(set(a.status.tolist())) >= 2 and not a.valid.all()    # runs end at different steps
+    _assert_same_summary(a, b)
+    np.testing.assert_array_equal(b.valid, a.valid)
+    for k in ("f", "e", "v", "cMo", "centre"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_array_equal(np.isnan(y), np.isnan(x))       # the same rows are unset
+        np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
+    # a run's rows end with the zero twist of its last measurement, as the NumPy path leaves them
+    last = b.iterations
+    assert np.all(b.v[last, np.arange(60)] == 0) and np.all(b.valid[last[b.status != 3], np.nonzero(b.status != 3)[0]])
+
+
 def test_kernel_does_not_apply_outside_its_case():
     from spherevs import fast
     sc = scenario_from_dict(scenario_dict(features="sp"))
     assert not fast.applies(sc, RunParams.of(sc, 1), "summary")
     sc = scenario_from_dict(scenario_dict())
-    assert not fast.applies(sc, RunParams.of(sc, 1), "trace")
+    assert fast.applies(sc, RunParams.of(sc, 1), "trace")
+    assert not fast.applies(sc.replace(control={"law": "qp"}), RunParams.of(sc, 1), "trace")
 
 
 def test_compiled_step_equals_numpy_step():

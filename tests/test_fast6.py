@@ -1,4 +1,4 @@
-"""The compiled six-DOF kernel (spherevs.fast6) gives the NumPy path's summaries to 1e-12.
+"""The compiled six-DOF kernel (spherevs.fast6) gives the NumPy path's summaries and traces to 1e-12.
 
 The kernel repeats the NumPy path's image and features in NumPy's own order of operations (its
 einsum and BLAS summations), so both see the same features at the same pose; the linear solves
@@ -14,7 +14,7 @@ from helpers import scenario_dict
 
 from spherevs.geometry import exp_so3, make_pose
 from spherevs.scenario import scenario_from_dict
-from spherevs.simulation import RunParams, run_batch
+from spherevs.simulation import RunParams, goal_view, observe, run_batch, view_of
 
 pytest.importorskip("numba")
 UNIFIED = {"model": "unified", "xi": 0.8, "phi": 1.6, "px": 300.0, "py": 300.0, "u0": 320.0, "v0": 240.0,
@@ -72,6 +72,43 @@ def test_compiled_kernel_equals_numpy(kind, features, camera, control):
     assert len(set(a.status.tolist())) >= 2                 # max_iterations, lost (converged, diverged)
     assert any("mark" in r for r in a.reason)               # a mark is lost (hidden or invalid root)
     _assert_same(a, b)
+
+
+@pytest.mark.parametrize("kind,features,camera,control", [
+    ("cc", "sn", None, {"max_linear_velocity": 0.05, "max_angular_velocity": 0.3}),
+    ("special", "st", UNIFIED, {}),
+    ("special", "scc", None, {"max_linear_velocity": 0.05, "max_angular_velocity": 0.3}),
+    ("cc", "scc", UNIFIED, {"interaction": "desired"}),
+    ("cc", "st", None, {"interaction": "mean"}),
+])
+def test_compiled_trace_equals_numpy(kind, features, camera, control):
+    from spherevs import fast6
+    sc, starts, prm = _case(kind, features, camera, N=30, **control)
+    assert fast6.applies(sc, prm, "trace")
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    n = 7 if features == "scc" else 6
+    assert b.f is not None and b.f.shape == a.f.shape == (a.iterations.max() + 1, 30, n)
+    assert len(set(a.status.tolist())) >= 2 and not a.valid.all()    # runs end at different steps
+    _assert_same(a, b)
+    np.testing.assert_array_equal(b.valid, a.valid)
+    # sn, st: well-conditioned solves; scc: the twist from the normal equations (cond^2, LAPACK
+    # there), to the step test's 1e-10
+    tol = 1e-10 if features == "scc" else 1e-12
+    for k in ("v", "cMo", "centre"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_array_equal(np.isnan(y), np.isnan(x))       # the same rows are unset
+        np.testing.assert_allclose(y, x, rtol=tol, atol=tol * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
+    # the features and errors of every row are the NumPy path's at that row's pose (compared at the
+    # same pose: near a mark's limb they vary 1e7 times faster than the pose, and the poses of both
+    # engines differ by rounding)
+    assert np.isnan(b.f[~b.valid]).all() and np.isnan(b.e[~b.valid]).all()
+    kk, ii = np.nonzero(b.valid)
+    p = prm.take(ii)
+    ref, star = goal_view(sc, p.camera_hat, len(ii))
+    want = view_of(sc, observe(sc, b.cMo[kk, ii]), p.camera_hat, ref).f
+    for got, x in ((b.f[kk, ii], want), (b.e[kk, ii], want - star.f)):
+        np.testing.assert_allclose(got, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True)
 
 
 def test_lost_sphere_and_marks_give_the_numpy_reasons():
@@ -141,7 +178,7 @@ def test_kernel_does_not_apply_outside_its_case():
     sc = scenario_from_dict(d)
     prm = RunParams.of(sc, 1)
     assert fast6.applies(sc, prm, "summary")
-    assert not fast6.applies(sc, prm, "trace")
+    assert fast6.applies(sc, prm, "trace")
     assert not fast6.applies(sc.replace(control={"law": "qp"}), prm, "summary")
     noisy = RunParams(prm.radius_estimate, prm.gain, prm.camera_hat, noise_px=np.ones(1))
     assert not fast6.applies(sc, noisy, "summary")

@@ -5,7 +5,7 @@ unified model (eqs 12, 20), visibility, s from the moments (eqs 13-16, the paper
 (19) with the closed-form ``Ls^+`` (21) at the current s, optional ViSP saturation, and the SE(3)
 update of ``vpSimulatorCamera`` — for the case that campaigns run by the million: feature set
 ``s``, a unified or perspective camera without dead zone, the classical law, a free camera, no
-noise, summary recording. ``run_batch`` uses it automatically when numba is installed and the
+noise, summary or trace recording. ``run_batch`` uses it automatically when numba is installed and the
 scenario fits (:func:`applies`); tests check it against the NumPy path to 1e-12.
 """
 from __future__ import annotations
@@ -21,7 +21,7 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
     prange = range
 
-__all__ = ["applies", "available", "run_s_summary", "step_s"]
+__all__ = ["applies", "available", "run_s", "run_s_summary", "step_s", "trace_arrays", "trace_of"]
 
 
 def available():
@@ -35,13 +35,13 @@ def applies(scenario, params, record):
 
 
 def common_case(scenario, params, record):
-    """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary recording,
+    """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
     the classical law on the moment route with the paper's h2, undistorted unified (or perspective)
     true and estimated cameras without dead zone, a free camera, no images, no noise, a constant gain."""
     from .cameras import UnifiedCamera
     from .control import AdaptiveGain
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
-    return (numba is not None and record == "summary"
+    return (numba is not None and record in ("summary", "trace")
             and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
             and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
@@ -60,19 +60,25 @@ def _coeffs(theta):
     return s / theta, 2 * h * h, (theta - s) / theta ** 3
 
 
-def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, R_, lam, vmax, v):
-    """One control step from pixel moments: eq 20 with the estimated intrinsics, eqs 13-16 (the
-    paper's h2), the law (19) with the closed form (21), ViSP saturation; writes v (6,), returns |e|."""
+def _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
+    """s from pixel moments with the estimated intrinsics: eq (20), eqs (13)-(16) (the paper's h2);
+    shared by the 3-DOF and six-DOF kernels (derivations §3, §5)."""
     qx, qy = (gu - hu0) / hax, (gv - hv0) / hay
     q20, q11, q02 = m20 / (hax * hax), m11 / (hax * hay), m02 / (hay * hay)
     num = qx * qx + qy * qy
     den = 4 * q20 * qy * qy + 4 * q02 * qx * qx - 8 * q11 * qx * qy
     cc = 1.0 if num == 0 else 0.0
-    h2 = (num + cc / (2 * (q20 + q02))) / (den + cc)
+    h2 = (num + cc / (2 * (q20 + q02))) / (den + cc)                          # (13)
     h1 = math.sqrt(h2 + 1 - hxi * hxi)
     sx, sy = qx * h2 / h1, qy * h2 / h1
     rho2 = sx * sx + sy * sy
-    sz = (h2 + 1 - hxi * hxi * rho2) / (h1 + hxi * math.sqrt(h2 + (1 - hxi * hxi) * rho2))
+    sz = (h2 + 1 - hxi * hxi * rho2) / (h1 + hxi * math.sqrt(h2 + (1 - hxi * hxi) * rho2))   # (15)
+    return sx, sy, sz
+
+
+def _law_s(sx, sy, sz, s0, s1, s2, R_, lam, vmax, v):
+    """The law (19) for s with the closed form (21) of ``Ls^+`` at the current s (derivations §7.1),
+    ViSP saturation; writes v (6,), returns |e|."""
     ex, ey, ez = sx - s0, sy - s1, sz - s2
     r2 = 1.0 / (sx * sx + sy * sy + sz * sz)
     cf = r2 / (r2 + R_ * R_)
@@ -92,6 +98,46 @@ def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, R_, lam
     for j in range(6):
         v[j] *= scale
     return math.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, R_, lam, vmax, v):
+    """One control step from pixel moments: :func:`_s_of` then :func:`_law_s`; writes v (6,), returns |e|."""
+    sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+    return _law_s(sx, sy, sz, s0, s1, s2, R_, lam, vmax, v)
+
+
+def _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, n, v, going):
+    """Trace row ``k`` of run ``i`` (as ``run_batch``'s NumPy path keeps it): features ``f[:n]``, errors
+    ``e[:n]``, the applied twist (zero unless the run goes on), the pose ``M`` (4, 4) at the
+    measurement and the image centre ``(gu, gv)`` px; shared by both kernels."""
+    for j in range(n):
+        TF[k, i, j] = f[j]
+        TE[k, i, j] = e[j]
+    if going:
+        for j in range(6):
+            TV[k, i, j] = v[j]
+    for r in range(4):
+        for q in range(4):
+            TP[k, i, r, q] = M[r, q]
+    TG[k, i, 0] = gu
+    TG[k, i, 1] = gv
+    TOK[k, i] = True
+
+
+def trace_arrays(record, K, N, n):
+    """The trace buffers of a kernel: ``F, E`` (K+1, N, n) NaN, ``V`` (K+1, N, 6) and ``P``
+    (K+1, N, 4, 4) zero, ``G`` (K+1, N, 2) NaN, ``valid`` (K+1, N) False (the NumPy path's initial
+    values); empty (0 rows) unless ``record == "trace"``."""
+    m = K + 1 if record == "trace" else 0
+    return (np.full((m, N, n), np.nan), np.full((m, N, n), np.nan), np.zeros((m, N, 6)),
+            np.zeros((m, N, 4, 4)), np.full((m, N, 2), np.nan), np.zeros((m, N), np.bool_))
+
+
+def trace_of(buffers, iterations):
+    """The kept rows of the trace buffers: up to the last step any run reached (the NumPy path's
+    ``k + 1`` rows, ``k`` the step where its last run ended)."""
+    last = int(iterations.max()) + 1 if iterations.size else 1
+    return tuple(b[:last] for b in buffers)
 
 
 def _verdict(en, v, e0, k, K, stop_tol, stop_rel, div_factor):
@@ -143,8 +189,9 @@ def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
 
 
 def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, div_factor,
-            status, why, iterations, final, e0, path):
-    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch."""
+            status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
+    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch; with
+    ``trace``, the rows of each run go into the buffers of :func:`trace_arrays`."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
@@ -152,6 +199,11 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, 
     for i in prange(N):                # runs are independent: one per thread
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
+        fv = np.empty(3)
+        ev = np.empty(3)
+        v = np.empty(6)
+        Rd = np.empty((3, 3))
+        Mr = np.empty((3, 3))
         e0[i] = 0.0                    # as the NumPy path, where a view lost at k = 0 has e = 0
         for k in range(K + 1):
             Ox, Oy, Oz = cMo[i, 0, 3], cMo[i, 1, 3], cMo[i, 2, 3]
@@ -161,13 +213,16 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, 
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
-            v = np.empty(6)
-            en = _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s_star[i, 0], s_star[i, 1],
-                          s_star[i, 2], Rh[i], gain[i], vmax, v)
+            sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+            en = _law_s(sx, sy, sz, s_star[i, 0], s_star[i, 1], s_star[i, 2], Rh[i], gain[i], vmax, v)
             if k == 0:
                 e0[i] = en
             final[i] = en
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
+            if trace:
+                fv[0], fv[1], fv[2] = sx, sy, sz
+                ev[0], ev[1], ev[2] = sx - s_star[i, 0], sy - s_star[i, 1], sz - s_star[i, 2]
+                _record(TF, TE, TV, TP, TG, TOK, k, i, cMo[i], gu, gv, fv, ev, 3, v, verdict == 0)
             if verdict != 0:
                 status[i] = verdict
                 if verdict == 4:
@@ -179,7 +234,6 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, 
             w0, w1, w2 = v[0] * T, v[1] * T, v[2] * T
             t2 = p0 * p0 + p1 * p1 + p2 * p2
             ca, cb, cc3 = _coeffs(math.sqrt(t2))
-            Rd = np.empty((3, 3))
             Pm = ((p0, p1, p2))
             Kx = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
             for r in range(3):
@@ -191,7 +245,6 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, 
             td1 = w1 + cb * cx1 + cc3 * (p1 * pv - t2 * w1)
             td2 = w2 + cb * cx2 + cc3 * (p2 * pv - t2 * w2)
             path[i] += math.sqrt(td0 * td0 + td1 * td1 + td2 * td2)
-            Mr = np.empty((3, 3))
             for r in range(3):
                 for q in range(3):
                     Mr[r, q] = Rd[0, r] * cMo[i, 0, q] + Rd[1, r] * cMo[i, 1, q] + Rd[2, r] * cMo[i, 2, q]
@@ -207,17 +260,18 @@ _compiled = {}
 
 def _get():
     if "k" not in _compiled:
-        global _coeffs, _control, _sphere_image, _verdict
-        _coeffs = numba.njit(cache=True, nogil=True)(_coeffs)
-        _control = numba.njit(cache=True, nogil=True)(_control)
-        _sphere_image = numba.njit(cache=True, nogil=True)(_sphere_image)
-        _verdict = numba.njit(cache=True, nogil=True)(_verdict)
+        g = globals()
+        for name in ("_coeffs", "_s_of", "_law_s", "_control", "_record", "_sphere_image", "_verdict"):
+            # (a helper shared with fast6.py may be jitted there already)
+            g[name] = numba.njit(cache=True, nogil=True)(getattr(g[name], "py_func", g[name]))
         _compiled["k"] = numba.njit(cache=True, nogil=True, parallel=True)(_kernel)
     return _compiled["k"]
 
 
-def run_s_summary(scenario, cMo, params, s_star):
-    """The summary of N runs (``BatchResult`` fields) computed by the compiled kernel."""
+def run_s(scenario, cMo, params, s_star, record="summary"):
+    """N runs computed by the compiled kernel: the ``BatchResult`` summary fields ``status, why,
+    iterations, final, e0, path, final_cMo`` and, with ``record="trace"``, the trace
+    ``(f, e, v, cMo, centre, valid)`` as the NumPy path keeps it (else None)."""
     c, cam = scenario.control, scenario.camera
     N = cMo.shape[0]
     hat = params.camera_hat
@@ -235,13 +289,20 @@ def run_s_summary(scenario, cMo, params, s_star):
     final = np.full(N, np.nan)
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
+    buffers = trace_arrays(record, int(c.iterations), N, 3)
     _get()(M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
            np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
            np.ascontiguousarray(np.broadcast_to(params.gain, (N,)), dtype=float), vmax, int(c.iterations),
            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
-           status, why, iterations, final, e0, path)
-    return status, why, iterations, final, e0, path, M
+           status, why, iterations, final, e0, path, record == "trace", *buffers)
+    tr = trace_of(buffers, iterations) if record == "trace" else None
+    return status, why, iterations, final, e0, path, M, tr
+
+
+def run_s_summary(scenario, cMo, params, s_star):
+    """The summary of N runs (``BatchResult`` fields) computed by the compiled kernel."""
+    return run_s(scenario, cMo, params, s_star)[:7]
 
 
 def step_s(mp, cam_hat, s_star, R_hat, gain, vmax=None):

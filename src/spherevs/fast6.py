@@ -14,7 +14,7 @@ It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF f
   6x6 LU solve of ``L`` (n = 6) or of the normal equations ``L^T L`` (scc, n = 7));
 * the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
 
-Covered: summary recording, a unified or perspective camera without dead zone or distortion, the
+Covered: summary or trace recording, a unified or perspective camera without dead zone or distortion, the
 classical law, a free camera, no noise, a constant (per-run) gain. ``run_batch`` dispatches here
 when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
 checks it against the NumPy path to 1e-12.
@@ -40,9 +40,9 @@ except ImportError:           # the NumPy path serves everywhere
     prange = range
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import _sphere_image, _verdict, common_case
+from .fast import _record, _s_of, _sphere_image, _verdict, common_case, trace_arrays, trace_of
 
-__all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run_summary", "step_6dof"]
+__all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
 FEATURES = ("sn", "st", "scc")
@@ -294,21 +294,6 @@ def _interaction(fsid, f, R, P1, P2, L, Q):
             L[3 + p, 3 + q] = Lw[p, q]
 
 
-def _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
-    """s from pixel moments with the estimated intrinsics: eq (20), eqs (13)-(16) (the paper's h2)."""
-    qx, qy = (gu - hu0) / hax, (gv - hv0) / hay
-    q20, q11, q02 = m20 / (hax * hax), m11 / (hax * hay), m02 / (hay * hay)
-    num = qx * qx + qy * qy
-    den = 4 * q20 * qy * qy + 4 * q02 * qx * qx - 8 * q11 * qx * qy
-    cc = 1.0 if num == 0 else 0.0
-    h2 = (num + cc / (2 * (q20 + q02))) / (den + cc)                          # (13)
-    h1 = math.sqrt(h2 + 1 - hxi * hxi)
-    sx, sy = qx * h2 / h1, qy * h2 / h1
-    rho2 = sx * sx + sy * sy
-    sz = (h2 + 1 - hxi * hxi * rho2) / (h1 + hxi * math.sqrt(h2 + (1 - hxi * hxi) * rho2))   # (15)
-    return sx, sy, sz
-
-
 def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast,
               R_, lam, vmax, f, e, L, L2, A, b, Q, v):
     """One six-DOF control step from the pixel moments and the marks' pixels ``mk`` ``(2, 2)``.
@@ -494,8 +479,10 @@ def _scratch():
 
 
 def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, vmax, K,
-            T, stop_tol, stop_rel, div_factor, status, why, iterations, final, e0, path):
-    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch."""
+            T, stop_tol, stop_rel, div_factor, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG,
+            TOK):
+    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch; with
+    ``trace``, the rows of each run go into the buffers of ``fast.trace_arrays``."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
@@ -544,6 +531,8 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
                 e0[i] = en
             final[i] = en
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
+            if trace:
+                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, 7 if fsid == SCC else 6, v, verdict == 0)
             if verdict != 0:
                 status[i] = verdict
                 if verdict == 4:
@@ -563,8 +552,8 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
     return v
 
 
-_HELPERS = ("_sphere_image", "_verdict", "_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into",
-            "_exp_so3_into", "_solve",
+_HELPERS = ("_sphere_image", "_verdict", "_record", "_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3",
+            "_thetau", "_jac_into", "_exp_so3_into", "_solve",
             "_lift", "_depth", "_omega_translation", "_interaction", "_s_of", "_control6", "_mark_code",
             "_move", "_scratch")
 _compiled = {}
@@ -604,7 +593,12 @@ def _per_run(x, shape):
 
 
 def run_summary(scenario, cMo, params, ref, f_star, aux_star=None):
-    """The summary of N six-DOF runs (``BatchResult`` fields) computed by the compiled kernel.
+    """The summary of N six-DOF runs (``BatchResult`` fields): :func:`run` without its trace."""
+    return run(scenario, cMo, params, ref, f_star, aux_star)[:7]
+
+
+def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
+    """N six-DOF runs computed by the compiled kernel.
 
     Parameters
     ----------
@@ -618,11 +612,13 @@ def run_summary(scenario, cMo, params, ref, f_star, aux_star=None):
     f_star : ndarray (N, n)
     aux_star : tuple of ndarray (N, 3), optional
         The goal's ``(P1/R, P2/R)`` (scc with L^ at the desired features or the mean).
+    record : {"summary", "trace"}
 
     Returns
     -------
     tuple
-        ``status, why, iterations, final, e0, path, final_cMo`` as ``fast.run_s_summary``.
+        ``status, why, iterations, final, e0, path, final_cMo, trace`` as ``fast.run_s``: ``trace`` is
+        ``(f, e, v, cMo, centre, valid)`` (``(K', N, n)``, ..., ``(K', N)``) or None.
     """
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
@@ -648,14 +644,16 @@ def run_summary(scenario, cMo, params, ref, f_star, aux_star=None):
     final = np.full(N, np.nan)
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
+    buffers = trace_arrays(record, int(c.iterations), N, 7 if fsid == SCC else 6)
     _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
                      np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
                      _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
                      _per_run(params.gain, (N,)), vmax, int(c.iterations), float(c.period),
                      -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
                      -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
-                     status, why, iterations, final, e0, path)
-    return status, why, iterations, final, e0, path, M
+                     status, why, iterations, final, e0, path, record == "trace", *buffers)
+    tr = trace_of(buffers, iterations) if record == "trace" else None
+    return status, why, iterations, final, e0, path, M, tr
 
 
 _NO_BOUND = np.full(6, np.inf)

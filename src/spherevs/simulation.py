@@ -241,8 +241,8 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         Keep the full traces (memory ``O(N K)``) or only the per-run summary (``O(N)``).
     compiled : bool or None
         ``False`` forces the NumPy path; otherwise the numba kernels of :mod:`spherevs.fast` (feature
-        set s) and :mod:`spherevs.fast6` (sn, st, scc) run the batch when they apply (summary mode,
-        ...; see ``fast.applies``, ``fast6.applies``).
+        set s) and :mod:`spherevs.fast6` (sn, st, scc) run the batch, summary or trace, when they
+        apply (see ``fast.applies``, ``fast6.applies``).
 
     Returns
     -------
@@ -273,13 +273,16 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         from . import fast, fast6
         out = None
         if fast.applies(scenario, params, record):      # the same step, compiled (spherevs[fast])
-            out = fast.run_s_summary(scenario, cMo, params, f_star)
+            out = fast.run_s(scenario, cMo, params, f_star, record)
         elif fast6.applies(scenario, params, record):   # the six-DOF sets sn, st, scc
-            out = fast6.run_summary(scenario, cMo, params, ref, f_star, aux_star)
+            out = fast6.run(scenario, cMo, params, ref, f_star, aux_star, record)
         if out is not None:
-            st, why, its, fin, e0, path, fM = out
-            return BatchResult(st, [_reason(w, names, c.divergence_factor) if w[0] else "" for w in why],
-                               its, fin, e0, path, fM)
+            st, why, its, fin, e0, path, fM, tr = out
+            res = BatchResult(st, [_reason(w, names, c.divergence_factor) if w[0] else "" for w in why],
+                              its, fin, e0, path, fM)
+            if tr is not None:
+                res.f, res.e, res.v, res.cMo, res.centre, res.valid = tr
+            return res
     trace = record == "trace"
     if trace:
         F = np.full((K + 1, N, fs.size), np.nan)
