@@ -175,7 +175,8 @@ def plot_table1(detail, path, max_paths=30):
     fig = Figure(figsize=(11, 5))
     for j, name in enumerate(("scc", "sn")):
         ax = fig.add_subplot(1, 2, j + 1, projection="3d")
-        b = run_batch(detail[name]["scenario"], detail["starts"][:max_paths])     # traces, same runs
+        # traces of the same runs, on the compiled engine where it applies (run_batch's dispatch)
+        b = run_batch(detail[name]["scenario"], detail["starts"][:max_paths], record="trace")
         C = inv_pose(b.cMo)[..., :3, 3]
         for i in range(min(max_paths, C.shape[1])):
             rows = b.valid[:, i]
