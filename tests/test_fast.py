@@ -61,14 +61,37 @@ def test_compiled_trace_equals_numpy(camera, control):
     assert b.f is not None and b.f.shape == a.f.shape == (a.iterations.max() + 1, 60, 3)
     assert len(set(a.status.tolist())) >= 2 and not a.valid.all()    # runs end at different steps
     _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+    # a run's rows end with the zero twist of its last measurement, as the NumPy path leaves them
+    last = b.iterations
+    assert np.all(b.v[last, np.arange(60)] == 0) and np.all(b.valid[last[b.status != 3], np.nonzero(b.status != 3)[0]])
+
+
+def _assert_same_trace(a, b):
     np.testing.assert_array_equal(b.valid, a.valid)
     for k in ("f", "e", "v", "cMo", "centre"):
         x, y = getattr(a, k), getattr(b, k)
         np.testing.assert_array_equal(np.isnan(y), np.isnan(x))       # the same rows are unset
         np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
-    # a run's rows end with the zero twist of its last measurement, as the NumPy path leaves them
-    last = b.iterations
-    assert np.all(b.v[last, np.arange(60)] == 0) and np.all(b.valid[last[b.status != 3], np.nonzero(b.status != 3)[0]])
+
+
+@pytest.mark.parametrize("interaction,adaptive", [("desired", False), ("mean", False), ("current", True),
+                                                  ("desired", True)])
+def test_compiled_interaction_modes_and_adaptive_gain_equal_numpy(interaction, adaptive):
+    from spherevs import fast
+    from spherevs.control import AdaptiveGain
+    sc, starts, prm = _batch_case(UNIFIED if adaptive else None, dict(stop_relative=1e-3, interaction=interaction,
+                                                                    max_linear_velocity=0.05), N=60)
+    if adaptive:         # vpAdaptiveGain: 1.2 at |L^+ e| = 0 down to 0.2, over the range of |L^+ e|_inf here
+        prm = RunParams(prm.radius_estimate, AdaptiveGain(1.2, 0.2, 15.0), prm.camera_hat)
+    assert fast.applies(sc, prm, "trace") and fast.applies(sc, prm, "summary")
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+    c = run_batch(sc, starts, prm, record="summary")
+    _assert_same_summary(a, c)
 
 
 def test_kernel_does_not_apply_outside_its_case():

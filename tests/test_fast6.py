@@ -74,16 +74,21 @@ def test_compiled_kernel_equals_numpy(kind, features, camera, control):
     _assert_same(a, b)
 
 
-@pytest.mark.parametrize("kind,features,camera,control", [
-    ("cc", "sn", None, {"max_linear_velocity": 0.05, "max_angular_velocity": 0.3}),
-    ("special", "st", UNIFIED, {}),
-    ("special", "scc", None, {"max_linear_velocity": 0.05, "max_angular_velocity": 0.3}),
-    ("cc", "scc", UNIFIED, {"interaction": "desired"}),
-    ("cc", "st", None, {"interaction": "mean"}),
+@pytest.mark.parametrize("kind,features,camera,control,adaptive", [
+    ("cc", "sn", None, {"max_linear_velocity": 0.05, "max_angular_velocity": 0.3}, False),
+    ("special", "st", UNIFIED, {}, False),
+    ("special", "scc", None, {"max_linear_velocity": 0.05, "max_angular_velocity": 0.3}, False),
+    ("cc", "scc", UNIFIED, {"interaction": "desired"}, False),
+    ("cc", "st", None, {"interaction": "mean"}, False),
+    ("special", "sn", UNIFIED, {"max_linear_velocity": 0.05}, True),
+    ("cc", "scc", None, {"interaction": "mean"}, True),
 ])
-def test_compiled_trace_equals_numpy(kind, features, camera, control):
+def test_compiled_trace_equals_numpy(kind, features, camera, control, adaptive):
     from spherevs import fast6
+    from spherevs.control import AdaptiveGain
     sc, starts, prm = _case(kind, features, camera, N=30, **control)
+    if adaptive:         # vpAdaptiveGain from 0.9 down to 0.3 over the range of |L^+ e|_inf here
+        prm = RunParams(prm.radius_estimate, AdaptiveGain(0.9, 0.3, 20.0), prm.camera_hat)
     assert fast6.applies(sc, prm, "trace")
     a = run_batch(sc, starts, prm, record="trace", compiled=False)
     b = run_batch(sc, starts, prm, record="trace")

@@ -2,10 +2,11 @@
 
 It runs the same step as :func:`spherevs.simulation.run_batch` — analytic image of the sphere by the
 unified model (eqs 12, 20), visibility, s from the moments (eqs 13-16, the paper's h2), the law
-(19) with the closed-form ``Ls^+`` (21) at the current s, optional ViSP saturation, and the SE(3)
-update of ``vpSimulatorCamera`` — for the case that campaigns run by the million: feature set
-``s``, a unified or perspective camera without dead zone, the classical law, a free camera, no
-noise, summary or trace recording. ``run_batch`` uses it automatically when numba is installed and the
+(19) with the closed-form ``Ls^+`` (21) at the current s, at s* or at their mean, a constant,
+per-run or adaptive (``vpAdaptiveGain``) gain, optional ViSP saturation, and the SE(3) update of
+``vpSimulatorCamera`` — for the case that campaigns run by the million: feature set ``s``, a
+unified or perspective camera without dead zone, the classical law, a free camera, no noise,
+summary or trace recording. ``run_batch`` uses it automatically when numba is installed and the
 scenario fits (:func:`applies`); tests check it against the NumPy path to 1e-12.
 """
 from __future__ import annotations
@@ -21,6 +22,9 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
     prange = range
 
+#: interaction modes of the kernels (their integer codes are the indices)
+MODES = ("current", "desired", "mean")
+
 __all__ = ["applies", "available", "run_s", "run_s_summary", "step_s", "trace_arrays", "trace_of"]
 
 
@@ -31,23 +35,22 @@ def available():
 def applies(scenario, params, record):
     """Whether the compiled kernel can run this batch exactly like the NumPy path."""
     c = scenario.control
-    return common_case(scenario, params, record) and c.features == "s" and c.interaction == "current"
+    return common_case(scenario, params, record) and c.features == "s" and c.interaction in MODES
 
 
 def common_case(scenario, params, record):
     """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
     the classical law on the moment route with the paper's h2, undistorted unified (or perspective)
-    true and estimated cameras without dead zone, a free camera, no images, no noise, a constant gain."""
+    true and estimated cameras without dead zone, a free camera, no images, no noise (a constant,
+    per-run or adaptive gain)."""
     from .cameras import UnifiedCamera
-    from .control import AdaptiveGain
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
     return (numba is not None and record in ("summary", "trace")
             and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
             and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None
-            and (params.noise_px is None or not np.any(params.noise_px > 0))
-            and not isinstance(params.gain, AdaptiveGain))
+            and (params.noise_px is None or not np.any(params.noise_px > 0)))
 
 
 def _coeffs(theta):
@@ -76,22 +79,51 @@ def _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
     return sx, sy, sz
 
 
-def _law_s(sx, sy, sz, s0, s1, s2, R_, lam, vmax, v):
-    """The law (19) for s with the closed form (21) of ``Ls^+`` at the current s (derivations §7.1),
+def _adaptive(x, l0, linf, slope):
+    """ViSP's ``vpAdaptiveGain`` at ``x`` (``control.AdaptiveGain``):
+    ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf`` (derivations §7.1)."""
+    a = l0 - linf
+    if a == 0:
+        return linf
+    return a * math.exp(-slope * x / a) + linf
+
+
+def _gain_of(u, n, lam, ag):
+    """The gain of the law (19): ``lam``, or with ``ag = (1, l0, linf, l0')`` the adaptive gain at
+    ``x = |u[:n]|_inf`` (``u = L^+ e``), as ``control.control_law``."""
+    if ag[0] == 0:
+        return lam
+    x = 0.0
+    for j in range(n):
+        x = max(x, abs(u[j]))
+    return _adaptive(x, ag[1], ag[2], ag[3])
+
+
+def _law_s(sx, sy, sz, s0, s1, s2, mode, R_, lam, ag, vmax, v):
+    """The law (19) for s with the closed form (21) of ``Ls^+`` (derivations §7.1) at the current s
+    (``mode`` 0), at s* (1) or at their mean (2; Ls is affine in s), the gain of :func:`_gain_of`,
     ViSP saturation; writes v (6,), returns |e|."""
     ex, ey, ez = sx - s0, sy - s1, sz - s2
-    r2 = 1.0 / (sx * sx + sy * sy + sz * sz)
+    if mode == 0:
+        tx, ty, tz = sx, sy, sz
+    elif mode == 1:
+        tx, ty, tz = s0, s1, s2
+    else:
+        tx, ty, tz = 0.5 * (sx + s0), 0.5 * (sy + s1), 0.5 * (sz + s2)
+    r2 = 1.0 / (tx * tx + ty * ty + tz * tz)
     cf = r2 / (r2 + R_ * R_)
     a_, b_ = -R_ * cf, -R_ * R_ * cf
-    kk = R_ * R_ * (sx * ex + sy * ey + sz * ez)
-    v[0] = -lam * (a_ * (kk * sx + ex))
-    v[1] = -lam * (a_ * (kk * sy + ey))
-    v[2] = -lam * (a_ * (kk * sz + ez))
-    v[3] = -lam * (b_ * (sy * ez - sz * ey))
-    v[4] = -lam * (b_ * (sz * ex - sx * ez))
-    v[5] = -lam * (b_ * (sx * ey - sy * ex))
+    kk = R_ * R_ * (tx * ex + ty * ey + tz * ez)
+    v[0] = a_ * (kk * tx + ex)                      # u = Ls^+ e (21)
+    v[1] = a_ * (kk * ty + ey)
+    v[2] = a_ * (kk * tz + ez)
+    v[3] = b_ * (ty * ez - tz * ey)
+    v[4] = b_ * (tz * ex - tx * ez)
+    v[5] = b_ * (tx * ey - ty * ex)
+    g = _gain_of(v, 6, lam, ag)
     scale = 1.0
     for j in range(6):
+        v[j] = -g * v[j]                            # (19)
         aj = abs(v[j])
         if aj > vmax[j]:
             scale = min(scale, vmax[j] / aj)
@@ -103,7 +135,7 @@ def _law_s(sx, sy, sz, s0, s1, s2, R_, lam, vmax, v):
 def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, R_, lam, vmax, v):
     """One control step from pixel moments: :func:`_s_of` then :func:`_law_s`; writes v (6,), returns |e|."""
     sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-    return _law_s(sx, sy, sz, s0, s1, s2, R_, lam, vmax, v)
+    return _law_s(sx, sy, sz, s0, s1, s2, 0, R_, lam, _NO_ADAPT, vmax, v)
 
 
 def _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, n, v, going):
@@ -188,7 +220,7 @@ def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
     return 0, gu, gv, m20, m11, m02
 
 
-def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, div_factor,
+def _kernel(cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor,
             status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
     """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch; with
     ``trace``, the rows of each run go into the buffers of :func:`trace_arrays`."""
@@ -214,7 +246,7 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, gain, vmax, K, T, stop_tol, stop_rel, 
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
             sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-            en = _law_s(sx, sy, sz, s_star[i, 0], s_star[i, 1], s_star[i, 2], Rh[i], gain[i], vmax, v)
+            en = _law_s(sx, sy, sz, s_star[i, 0], s_star[i, 1], s_star[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
             if k == 0:
                 e0[i] = en
             final[i] = en
@@ -261,11 +293,20 @@ _compiled = {}
 def _get():
     if "k" not in _compiled:
         g = globals()
-        for name in ("_coeffs", "_s_of", "_law_s", "_control", "_record", "_sphere_image", "_verdict"):
+        for name in ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_s", "_control", "_record", "_sphere_image",
+                     "_verdict"):
             # (a helper shared with fast6.py may be jitted there already)
             g[name] = numba.njit(cache=True, nogil=True)(getattr(g[name], "py_func", g[name]))
         _compiled["k"] = numba.njit(cache=True, nogil=True, parallel=True)(_kernel)
     return _compiled["k"]
+
+
+def gain_args(gain, N):
+    """The kernels' gain arguments: per-run lambda ``(N,)`` and ``ag = (adaptive, l0, linf, l0')`` (4,)."""
+    from .control import AdaptiveGain
+    if isinstance(gain, AdaptiveGain):
+        return np.zeros(N), np.array([1.0, gain.gain_zero, gain.gain_inf, gain.slope_zero], float)
+    return np.array(np.broadcast_to(np.asarray(gain, float), (N,)), float), np.zeros(4)
 
 
 def run_s(scenario, cMo, params, s_star, record="summary"):
@@ -290,9 +331,10 @@ def run_s(scenario, cMo, params, s_star, record="summary"):
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 3)
+    gain, ag = gain_args(params.gain, N)
     _get()(M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
            np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
-           np.ascontiguousarray(np.broadcast_to(params.gain, (N,)), dtype=float), vmax, int(c.iterations),
+           MODES.index(c.interaction), gain, ag, vmax, int(c.iterations),
            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
            status, why, iterations, final, e0, path, record == "trace", *buffers)
@@ -315,3 +357,4 @@ def step_s(mp, cam_hat, s_star, R_hat, gain, vmax=None):
 
 
 _NO_BOUND = np.full(6, np.inf)
+_NO_ADAPT = np.zeros(4)

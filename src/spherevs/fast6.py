@@ -15,7 +15,7 @@ It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF f
 * the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
 
 Covered: summary or trace recording, a unified or perspective camera without dead zone or distortion, the
-classical law, a free camera, no noise, a constant (per-run) gain. ``run_batch`` dispatches here
+classical law, a free camera, no noise, a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
 when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
 checks it against the NumPy path to 1e-12.
 
@@ -40,14 +40,14 @@ except ImportError:           # the NumPy path serves everywhere
     prange = range
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import _record, _s_of, _sphere_image, _verdict, common_case, trace_arrays, trace_of
+from .fast import (MODES, _gain_of, _record, _s_of, _sphere_image, _verdict, common_case, gain_args, trace_arrays,
+                   trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
 FEATURES = ("sn", "st", "scc")
 KINDS = ("cc", "special")
-MODES = ("current", "desired", "mean")
 SN, ST, SCC = 0, 1, 2
 CC, SPECIAL = 0, 1
 CURRENT, DESIRED, MEAN = 0, 1, 2
@@ -295,7 +295,7 @@ def _interaction(fsid, f, R, P1, P2, L, Q):
 
 
 def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast,
-              R_, lam, vmax, f, e, L, L2, A, b, Q, v):
+              R_, lam, ag, vmax, f, e, L, L2, A, b, Q, v):
     """One six-DOF control step from the pixel moments and the marks' pixels ``mk`` ``(2, 2)``.
 
     Writes the twist into ``v`` (6,) and returns ``(bad, |e|)``: ``bad`` the index of the first mark
@@ -410,10 +410,11 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
                         acc = _fma(L[j, p], L[j, q], acc)                      # L^T L as NumPy's @
                     A[p, q] = acc
         _solve(A, u, 6)
-    # -- the law (19) and ViSP's saturation
+    # -- the law (19) (constant or adaptive gain) and ViSP's saturation
+    g = _gain_of(u, 6, lam, ag)
     scale = 1.0
     for j in range(6):
-        v[j] = -lam * u[j]
+        v[j] = -g * u[j]
         aj = abs(v[j])
         if aj > vmax[j]:
             scale = min(scale, vmax[j] / aj)
@@ -478,7 +479,7 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, vmax, K,
+def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, ag, vmax, K,
             T, stop_tol, stop_rel, div_factor, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG,
             TOK):
     """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch; with
@@ -522,7 +523,7 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
                 why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
                 break
             bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
-                                sref[i], fstar[i], astar[i], Rh[i], gain[i], vmax, f, e, L, L2, A, b, Q, v)
+                                sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
@@ -546,13 +547,13 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
     """One step, allocating its scratch: the twist (6,) (nan if a root is invalid)."""
     f, e, L, L2, A, b, Q, v = _scratch()
     bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
-                       ref, sref, fst, ast, R_, lam, vmax, f, e, L, L2, A, b, Q, v)
+                       ref, sref, fst, ast, R_, lam, _NO_ADAPT, vmax, f, e, L, L2, A, b, Q, v)
     if bad >= 0:
         v[:] = math.nan
     return v
 
 
-_HELPERS = ("_sphere_image", "_verdict", "_record", "_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3",
+_HELPERS = ("_sphere_image", "_verdict", "_record", "_gain_of", "_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3",
             "_thetau", "_jac_into", "_exp_so3_into", "_solve",
             "_lift", "_depth", "_omega_translation", "_interaction", "_s_of", "_control6", "_mark_code",
             "_move", "_scratch")
@@ -577,6 +578,8 @@ if numba is not None:
 def _get():
     """The compiled kernel and step (compiled once, cached on disk by numba)."""
     if not _compiled:
+        from . import fast
+        fast._get()                     # the helpers shared with fast.py, with theirs (_adaptive)
         g = globals()
         g["_fma"] = _fma_llvm
         opts = {"cache": True, "nogil": True, "error_model": "numpy"}   # NumPy's inf/nan, no Python exceptions
@@ -648,7 +651,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
                      np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
                      _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
-                     _per_run(params.gain, (N,)), vmax, int(c.iterations), float(c.period),
+                     *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
                      -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
                      -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
                      status, why, iterations, final, e0, path, record == "trace", *buffers)
@@ -657,6 +660,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
 
 
 _NO_BOUND = np.full(6, np.inf)
+_NO_ADAPT = np.zeros(4)
 _NO_S = np.zeros(3)
 _NO_AUX = np.zeros((2, 3))
 
