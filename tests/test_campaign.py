@@ -323,7 +323,7 @@ def test_batched_traces_equal_single_runs(cam, kind, features, mode):
 def test_summary_mode_equals_trace_mode():
     sc = scenario_from_dict(scenario_dict(iterations=200, stop_relative=1e-3))
     starts = np.stack([make_pose(t=[x, 0.02, 0.4]) for x in (-0.05, 0.0, 0.06)])
-    a = run_batch(sc, starts, record="trace")
+    a = run_batch(sc, starts, record="trace", compiled=False)
     b = run_batch(sc, starts, record="summary", compiled=False)   # the NumPy engine in both modes
     assert b.f is None
     for k in ("status", "iterations", "final_error_norm", "path_length", "final_cMo"):
