@@ -312,4 +312,4 @@ def test_closed_loop_error_decays_at_the_predicted_rates():
 
 
 def test_public_names():
-    assert set(control.__all__) == {"AdaptiveGain", "saturate", "control_law"}
+    assert set(control.__all__) == {"AdaptiveGain", "adaptive_gain", "saturate", "control_law"}

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["AdaptiveGain", "saturate", "control_law"]
+__all__ = ["AdaptiveGain", "adaptive_gain", "saturate", "control_law"]
 
 
 @dataclass(frozen=True)
@@ -30,10 +30,18 @@ class AdaptiveGain:
     slope_zero: float
 
     def __call__(self, x):
-        a = self.gain_zero - self.gain_inf
-        if a == 0:
-            return np.full_like(np.asarray(x, float), self.gain_inf)
-        return a * np.exp(-self.slope_zero * np.asarray(x, float) / a) + self.gain_inf
+        x = np.asarray(x, float)
+        return adaptive_gain(x, self.gain_zero, self.gain_inf, self.slope_zero) + np.zeros_like(x)
+
+
+def adaptive_gain(x, gain_zero, gain_inf, slope_zero):
+    """ViSP's ``vpAdaptiveGain`` at ``x``: ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf``
+    (derivations §7.1). One description for the NumPy path (arrays) and the compiled kernels
+    (scalars: :mod:`spherevs.fast` compiles this function)."""
+    a = gain_zero - gain_inf
+    if a == 0:
+        return gain_inf
+    return a * np.exp(-slope_zero * x / a) + gain_inf
 
 
 def saturate(v, max_linear=None, max_angular=None):

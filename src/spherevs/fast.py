@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from .control import adaptive_gain as _adaptive      # vpAdaptiveGain: one description, compiled here
+
 try:
     import numba
     prange = numba.prange
@@ -78,14 +80,6 @@ def _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
     sz = (h2 + 1 - hxi * hxi * rho2) / (h1 + hxi * math.sqrt(h2 + (1 - hxi * hxi) * rho2))   # (15)
     return sx, sy, sz
 
-
-def _adaptive(x, l0, linf, slope):
-    """ViSP's ``vpAdaptiveGain`` at ``x`` (``control.AdaptiveGain``):
-    ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf`` (derivations §7.1)."""
-    a = l0 - linf
-    if a == 0:
-        return linf
-    return a * math.exp(-slope * x / a) + linf
 
 
 def _gain_of(u, n, lam, ag):
