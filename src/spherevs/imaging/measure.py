@@ -78,6 +78,7 @@ from ..cameras import UnifiedCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
 from . import _measure_kernels as _K
+from .limb import fit_limb
 from .rays import check_camera, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
@@ -85,6 +86,8 @@ __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "L
 
 #: reasons of a ``lost`` result
 LOST_REASONS = ("no_ball", "ball_clipped", "mark_missing", "ambiguous")
+#: the ``occlusion`` of a result: the whole limb is seen, or only part of it (limb fit)
+OCCLUSION = ("clear", "partly_occluded")
 _LUMA = (0.299, 0.587, 0.114)
 
 
@@ -136,6 +139,20 @@ class MeasureOptions:
     mark_on_surface : tuple of bool or None
         Per mark (target order): a disc painted on the surface (True, the default for all) or a bead
         off the surface (False: the CC target's P3 as the renderer draws it, ``(True, False)``).
+    limb : bool
+        Check the result against a robust fit of the limb (:mod:`spherevs.imaging.limb`) and, when
+        the region route fails or disagrees (clutter, occlusion), search the limb from region seeds
+        (module doc, item 7).
+    limb_rays : int
+        Number of search segments around the limb.
+    min_limb : float
+        Smallest fraction of the limb (inlier segments) for an ``ok`` limb-fit result.
+    clear_limb : float
+        A fit that uses at least this fraction of the limb is ``clear``; below, ``partly_occluded``.
+    limb_agree_px : float
+        The region route's ``s`` stands when its limb is within this distance (px, about) of the limb fit.
+    track_px : float
+        Tracking mode (``measure(..., prediction=s)``): half-width of the search around the predicted limb, px.
     """
 
     polarity: str = "bright"
@@ -156,6 +173,12 @@ class MeasureOptions:
     refine: int = 2
     refine_tol: float = 3e-4
     mark_on_surface: tuple | None = None
+    limb: bool = True
+    limb_rays: int = 96
+    min_limb: float = 0.55
+    clear_limb: float = 0.85
+    limb_agree_px: float = 0.4
+    track_px: float = 8.0
 
     def validate(self):
         """Raise ``ValueError`` naming the first bad field."""
@@ -174,7 +197,13 @@ class MeasureOptions:
             raise ValueError("measure.mark_colours: one colour per mark is needed to identify marks by colour")
         if not (isinstance(self.refine, (int, np.integer)) and 0 <= self.refine <= 5):
             raise ValueError(f"measure.refine must be an integer in [0, 5], got {self.refine!r}")
-        for f in ("refine_tol", "min_area", "ambiguity", "shape_tolerance", "psf_sigma", "clip_margin", "min_arc",
+        if not (isinstance(self.limb_rays, (int, np.integer)) and 16 <= self.limb_rays <= 1024):
+            raise ValueError(f"measure.limb_rays must be an integer in [16, 1024], got {self.limb_rays!r}")
+        for f in ("min_limb", "clear_limb"):
+            v = getattr(self, f)
+            if not (isinstance(v, (int, float)) and 0 < v <= 1):
+                raise ValueError(f"measure.{f} must be a number in (0, 1], got {v!r}")
+        for f in ("refine_tol", "min_area", "limb_agree_px", "track_px", "ambiguity", "shape_tolerance", "psf_sigma", "clip_margin", "min_arc",
                   "min_contrast", "min_mark_area"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -252,6 +281,8 @@ class BallMeasurement:
     bbox: tuple | None = None
     levels: tuple | None = None
     message: str = ""
+    occlusion: str = "clear"
+    limb_fraction: float = math.nan
 
     @property
     def ok(self):
@@ -1015,7 +1046,7 @@ def _find_marks(reg, z, camera, tab, img, s, opt):
 
 
 # --------------------------------------------------------------------------------------------------
-def measure(image, camera, radius=None, options=None):
+def measure(image, camera, radius=None, options=None, prediction=None):
     """Measure ``s = O/R`` (and the marks) from one image.
 
     Parameters
@@ -1027,6 +1058,9 @@ def measure(image, camera, radius=None, options=None):
     radius : float, optional
         Ball radius, m; gives ``O = radius * s``.
     options : MeasureOptions, optional
+    prediction : array_like (3,), optional
+        Tracking mode: the predicted ``s`` (e.g. the previous frame's). The limb is searched within
+        ``options.track_px`` px of the predicted one; when that fails, the whole image is searched.
 
     Returns
     -------
@@ -1050,9 +1084,18 @@ def measure(image, camera, radius=None, options=None):
     _check_image(image, camera)
     if radius is not None and not (isinstance(radius, (int, float)) and math.isfinite(radius) and radius > 0):
         raise ValueError(f"measure: radius must be a number > 0, got {radius!r}")
+    if prediction is not None:
+        prediction = np.asarray(prediction, float)
+        if prediction.shape != (3,) or not np.all(np.isfinite(prediction)) or not float(prediction @ prediction) > 1:
+            raise ValueError(f"measure: prediction must be 3 finite numbers with |s| > 1, got {prediction!r}")
     try:
         with np.errstate(all="ignore"):                           # degenerate cases end as lost, not warnings
-            return _measure(image, camera, tab, radius, opt)
+            if prediction is not None and opt.limb:
+                r = _track(image, camera, tab, radius, opt, prediction)
+                if r is not None:
+                    return r
+            r0 = _measure(image, camera, tab, radius, opt)
+            return _limb_stage(r0, image, camera, tab, radius, opt) if opt.limb else r0
     except cv2.error as exc:                                      # never let OpenCV's errors escape
         return _lost("no_ball", f"OpenCV could not process the image: {str(exc).splitlines()[-1][:200]}")
 
@@ -1269,3 +1312,217 @@ def _contour_estimate(ab, z, reg, camera, tab, clipped, opt, epar=None):
     if not float(s @ s) > 1.0:
         return "no_ball", "degenerate contour (|s| <= 1)"
     return s, pts, dev
+
+
+# --------------------------------------------------------------------------------------------------
+# the limb: check, search from seeds, tracking (module doc, item 7)
+def _window_fn(img):
+    return img.gray
+
+
+def _px_scale(camera, s):
+    """About how many radians of cone angle one pixel is at the limb of ``s``, and the limb radius, px."""
+    e = _frame(s / math.sqrt(float(s @ s)))
+    a = math.asin(1.0 / math.sqrt(float(s @ s)))
+    os_ = s / math.sqrt(float(s @ s))
+    dirs = []
+    for k in range(4):
+        t_ = 0.5 * math.pi * k
+        rad = math.cos(t_) * e[0] + math.sin(t_) * e[1]
+        for th in (a, a + 1e-3):
+            dirs.append(math.cos(th) * os_ + math.sin(th) * rad)
+    p = np.asarray(camera.project(np.array(dirs)), float).reshape(4, 2, 2)
+    d = np.linalg.norm(p[:, 1] - p[:, 0], axis=1)
+    c = np.asarray(camera.project(os_), float)
+    rpx = float(np.mean(np.linalg.norm(p[:, 0] - c, axis=1)))
+    dm = float(np.mean(d))
+    if not (math.isfinite(dm) and dm > 0):
+        return math.nan, math.nan
+    return 1e-3 / dm, rpx if math.isfinite(rpx) else math.nan
+
+
+def _agree(f_s, s, camera):
+    """Distance (px, about) between the limbs of two ``s``: the relative difference times the limb radius."""
+    _, rpx = _px_scale(camera, s)
+    return float(np.linalg.norm(f_s - s) / np.linalg.norm(s)) * rpx
+
+
+def _agrees(f_s, s, camera, opt):
+    """The region route's ``s`` stands next to a limb fit ``f_s``: limbs within ``limb_agree_px`` and
+    ``s`` within 5e-3 (relative; the limb fit itself is within about 0.1 px / radius px)."""
+    return (float(np.linalg.norm(f_s - s) / np.linalg.norm(s)) <= 5e-3
+            and _agree(f_s, s, camera) <= opt.limb_agree_px)
+
+
+def _limb_result(f, camera, radius, opt, r0=None):
+    clipped = f.visible < 0.999
+    occl = "clear" if f.used >= opt.clear_limb else "partly_occluded"
+    return BallMeasurement("ok", None, s=f.s, O=None if radius is None else radius * f.s, contour=f.points,
+                           route="limb", clipped=clipped, occlusion=occl, limb_fraction=f.used,
+                           bbox=None if r0 is None else r0.bbox, levels=None if r0 is None else r0.levels,
+                           message=f"limb fit on {f.used:.0%} of the limb, rms {f.rms:.2f} px")
+
+
+def _limb_ok(f, opt):
+    """An acceptable limb fit: enough of the limb, all around enough, small residuals, and mostly
+    brighter inside than outside (the working grey image is brighter on the ball)."""
+    return (f.s is not None and f.used >= opt.min_limb and f.rms <= 0.4 and f.span >= opt.min_arc
+            and f.falling >= 0.6 and float(f.s @ f.s) > 1.0)
+
+
+def _verify(r, img, camera, tab, opt):
+    """Limb fit around an ``ok`` region result: the fit, or None."""
+    sc, rpx = _px_scale(camera, r.s)
+    if not math.isfinite(sc):
+        return None
+    w = 4.0 * sc
+    return fit_limb(_window_fn(img), camera, tab.valid, r.s, w, w, n_rays=opt.limb_rays, hypotheses=0,
+                    refine_px=2.0, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+
+
+def _seeds(image, img, camera, tab, opt):
+    """Seeds ``s0`` from the bright blobs of the subsampled image: the centre and radius of the largest
+    disc inside each (distance transform), lifted with the camera."""
+    H, W = image.shape[:2]
+    f = 4 if min(H, W) >= 240 else (2 if min(H, W) >= 60 else 1)
+    o = f // 2
+    small = img.small(f)
+    if not tab.all_valid:
+        sv, bad = _small_valid(camera, tab, f)
+        if sv.shape == small.shape and len(bad) < sv.size:
+            small = small.copy()
+            small.ravel()[bad] = cv2.minMaxLoc(small, sv.view(np.uint8))[0]
+    lo, hi = (float(v) for v in cv2.minMaxLoc(small)[:2])
+    if not hi - lo >= opt.min_contrast:
+        return []
+    s8 = cv2.convertScaleAbs(small, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
+    t8, _ = cv2.threshold(s8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    seeds = []
+    amin = opt.min_area / (f * f)
+    rmin = max(1.0, 0.5 * math.sqrt(amin / math.pi))
+    picks = []
+    for thr in (t8, 0.5 * (t8 + 255.0)):                          # Otsu's threshold, and one above it
+        binary = (s8 > thr).view(np.uint8)
+        d = cv2.distanceTransform(np.pad(binary, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        for _ in range(5):                                        # the largest inscribed discs, greedily
+            _, mx, _, (x, y) = cv2.minMaxLoc(d)
+            if mx < rmin:
+                break
+            cv2.circle(d, (x, y), int(math.ceil(mx)), 0, -1)
+            if any(math.hypot(x - a, y - b) < 0.5 * max(mx, m) and abs(mx - m) < 0.3 * max(mx, m)
+                   for a, b, m in picks):
+                continue
+            picks.append((x, y, mx))
+    for x, y, mx in picks:
+        uv = np.array([x * f + o, y * f + o], float)
+        r = mx * f
+        ms = np.asarray(lift_points(camera, np.array([uv, uv + (r, 0.0), uv - (r, 0.0), uv + (0.0, r),
+                                                        uv - (0.0, r)])), float)
+        ang = float(np.mean(np.arccos(np.clip(ms[1:] @ ms[0], -1, 1))))
+        if not (math.isfinite(ang) and 0 < ang < 0.5 * math.pi):
+            continue
+        seeds.append(ms[0] / math.sin(ang))
+    return seeds
+
+
+def _search(seeds, img, camera, tab, opt):
+    """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first."""
+    fits = []
+    for k, s0 in enumerate(seeds):
+        a0 = math.asin(1.0 / math.sqrt(float(s0 @ s0)))
+        f = fit_limb(_window_fn(img), camera, tab.valid, s0, 0.6 * a0, 1.0 * a0, n_rays=opt.limb_rays,
+                     hypotheses=128, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+        if not _limb_ok(f, opt):
+            continue
+        if any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
+            continue
+        fits.append(f)
+    fits.sort(key=lambda g: (-_size(g.s), -g.used))                # the largest first (as the region route)
+    return fits
+
+
+def _size(s):
+    """Solid-angle size of the ball image of ``s``: ``1 - cos(alpha) ~ alpha^2 / 2``."""
+    return 1.0 - math.sqrt(max(0.0, 1.0 - 1.0 / float(s @ s)))
+
+
+def _limb_stage(r0, image, camera, tab, radius, opt):
+    """Check an ``ok`` result against the limb; else search the limb (module doc, item 7)."""
+    img = _Image(image, opt)
+    if r0.ok or r0.reason == "mark_missing":
+        f = _verify(r0, img, camera, tab, opt)
+        if f is not None and _limb_ok(f, opt) and f.used >= opt.clear_limb and _agrees(f.s, r0.s, camera, opt):
+            r0.limb_fraction = f.used
+            return r0
+    seeds = ([r0.s] if r0.s is not None else []) + _seeds(image, img, camera, tab, opt)
+    fits = _search(seeds, img, camera, tab, opt)
+    if not fits:
+        if r0.ok:                                                   # the region result is not confirmed
+            return _lost("no_ball", "the region's limb is not confirmed by the edges", bbox=r0.bbox)
+        return r0
+    best = fits[0]
+    if len(fits) > 1 and _size(fits[1].s) >= opt.ambiguity * _size(best.s):
+        return _lost("ambiguous", "two limb fits of similar size")
+    # the region route seeded by the limb: precise when it agrees with the limb fit
+    if best.used >= opt.clear_limb:
+        r1 = _region_at(best, img, image, camera, tab, radius, opt)
+        if r1 is not None and r1.s is not None and _agrees(best.s, r1.s, camera, opt):
+            r1.limb_fraction = best.used
+            return r1
+    if opt.marks:
+        return _lost("mark_missing", "marks are looked for in the region route only",
+                     s=best.s, O=None if radius is None else radius * best.s, contour=best.points, route="limb",
+                     occlusion="clear" if best.used >= opt.clear_limb else "partly_occluded",
+                     limb_fraction=best.used)
+    return _limb_result(best, camera, radius, opt)
+
+
+def _region_at(f, img, image, camera, tab, radius, opt):
+    """The region route in a window around the limb fit ``f`` (or None)."""
+    H, W = image.shape[:2]
+    p = f.points
+    pad = 6 + int(math.ceil(3 * opt.psf_sigma))
+    x0, y0 = int(max(0, math.floor(p[:, 0].min()) - pad)), int(max(0, math.floor(p[:, 1].min()) - pad))
+    x1, y1 = int(min(W, math.ceil(p[:, 0].max()) + pad + 1)), int(min(H, math.ceil(p[:, 1].max()) + pad + 1))
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None
+    roi = img.gray(x0, y0, x1, y1)
+    inside = _poly_inside(p - (x0, y0), roi.shape)
+    if inside is None:
+        return None
+    Fin = float(np.median(roi[inside]))
+    Bout = float(np.median(roi[~cv2.dilate(inside.view(np.uint8), _disk(3)).view(bool)]))
+    reg = _region(img, (x0, y0, x1, y1), 0.5 * (Fin + Bout), opt)
+    if reg is None or reg.area < opt.min_area:
+        return None
+    pts = _valid_contour_points(reg, tab, opt.clip_margin + 1)
+    if len(pts) < 0.25 * len(reg.contour) or not _shape_ok(pts, opt):
+        return None
+    r = _finish(reg, img, camera, tab, radius, opt)
+    return r if r.ok else None
+
+
+def _poly_inside(p, shape):
+    """Pixels inside the closed polygon of the limb points ``p`` (k, 2) ordered by angle (bool, ``shape``)."""
+    if len(p) < 5:
+        return None
+    c = p.mean(0)
+    order = np.argsort(np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0]))
+    m = np.zeros(shape, np.uint8)
+    cv2.fillPoly(m, [np.round(p[order]).astype(np.int32)], 1)
+    m = cv2.erode(m, _disk(2))
+    return m.view(bool) if m.any() else None
+
+
+def _track(image, camera, tab, radius, opt, prediction):
+    """Tracking mode: the limb fit within ``track_px`` of the prediction (None: search the whole image)."""
+    sc, _ = _px_scale(camera, prediction)
+    if not math.isfinite(sc):
+        return None
+    img = _Image(image, opt)
+    w = opt.track_px * sc
+    f = fit_limb(_window_fn(img), camera, tab.valid, prediction, w, w, n_rays=opt.limb_rays, hypotheses=48,
+                 min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+    if not _limb_ok(f, opt) or opt.marks:
+        return None
+    return _limb_result(f, camera, radius, opt)

@@ -1,0 +1,459 @@
+"""Robust fit of a ball's limb on the unit sphere, for any central camera.
+
+The limb (occluding contour) of a sphere S(O, R) seen from the projection centre is the small circle
+``{x : |x| = 1, x . O/|O| = sqrt(1 - R^2/|O|^2)}`` (derivations §2, eqs 5-6), i.e. the unit vectors
+on the plane ``n . x = d`` with ``n = O/|O|`` and ``d = sqrt(1 - r^2)``, ``r = R/|O|``. So a plane
+``(n, d)`` fitted to limb points lifted to the unit sphere gives (eq 7)
+
+    ``s = O / R = n / r = n / sqrt(1 - d^2)``,
+
+from any part of the limb that is visible, whatever the camera (the lifting ``camera.lift`` is the
+only place where the camera model enters).
+
+Pipeline of :func:`fit_limb`, from a seed ``s0`` (a previous frame's ``s``, or a blob's centre and
+radius):
+
+1. **Search segments**: ``n_rays`` great-circle arcs through the seed's limb, from the cone angle
+   ``alpha0 - inner`` to ``alpha0 + outer`` (``alpha0 = asin(1/|s0|)``), projected to pixels; each
+   is sampled every ``step`` px (bilinear). Samples on invalid pixels (outside the image, the dead
+   zone, beyond the fisheye's field) end the segment.
+2. **Edge candidates**: local extrema of the central difference of each profile whose magnitude is
+   at least ``min_step`` grey levels per px; the sub-pixel position is the vertex of the parabola
+   through the extremum and its neighbours (a blurred step's steepest point). Both signs are kept
+   (a ball in front of a brighter object has a dark-to-bright limb), the strongest few per segment.
+3. **RANSAC** on approximate directions (interpolated along the arc): planes through three
+   candidates of three different segments, scored by the number of segments with a candidate within
+   ``inlier_px`` of the plane's circle (angular residual converted to px with each segment's scale).
+4. **M-estimation**: the inliers are lifted exactly with the camera and the plane is refitted by
+   iteratively reweighted total least squares with Huber weights (scale ``huber_px``); a second
+   narrow search around the fitted limb (``refine_px``) picks, per segment, the candidate nearest
+   to it, and the plane is fitted again.
+
+The result gives ``s``, the fraction of the segments that carry an inlier (the part of the limb
+used), the rms residual (px) and the runner-up hypothesis' support (to tell ambiguous scenes).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .rays import lift_points
+
+__all__ = ["LimbFit", "fit_limb", "limb_directions", "plane_to_s", "s_to_plane"]
+
+
+@dataclass
+class LimbFit:
+    """Result of :func:`fit_limb`.
+
+    Attributes
+    ----------
+    s : ndarray (3,) or None
+        ``O / R`` from the fitted plane (None: no fit).
+    points : ndarray (k, 2)
+        Pixels of the inlier limb points, px.
+    used : float
+        Fraction of the search segments (of the whole limb) carrying an inlier point, in [0, 1].
+    visible : float
+        Fraction of the segments that lie on valid pixels (the rest is clipped by the image border,
+        the dead zone or the lens's field).
+    rms : float
+        Rms residual of the inliers, px.
+    runner_up : float
+        Fraction of the segments supporting the best RANSAC hypothesis that differs clearly from the
+        result (0 when none): close to ``used`` for two alike candidates.
+    contrast : float
+        Median edge strength of the inliers, grey levels per px.
+    falling : float
+        Fraction of the inliers whose grey level decreases outwards (a ball brighter than what is
+        around it: 1).
+    span : float
+        Angle spanned around the limb by the inlier segments, rad (2 pi: all around).
+    """
+
+    s: np.ndarray | None
+    points: np.ndarray
+    used: float
+    visible: float
+    rms: float
+    runner_up: float = 0.0
+    contrast: float = 0.0
+    falling: float = 0.0
+    span: float = 0.0
+
+
+def s_to_plane(s):
+    """Plane ``(n, d)`` of the limb circle of ``s`` (3,), ``|s| > 1``: ``n = s/|s|``, ``d = sqrt(1 - 1/|s|^2)``."""
+    s = np.asarray(s, float)
+    ns = float(np.linalg.norm(s))
+    return s / ns, math.sqrt(1.0 - 1.0 / (ns * ns))
+
+
+def plane_to_s(n, d):
+    """``s = n / sqrt(1 - d^2)`` (eq 7 with ``r = sqrt(1 - d^2)``) of a plane ``n . x = d``, ``|n| = 1``, ``0 < d < 1``."""
+    return np.asarray(n, float) / math.sqrt(1.0 - d * d)
+
+
+def _frame(n):
+    n = np.asarray(n, float)
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def limb_directions(s, n, theta=None):
+    """Unit vectors ``(n, 3)`` on the circle of cone angle ``theta`` (default: the limb of ``s``,
+    ``asin(1/|s|)``) around ``s/|s|``, at azimuths ``2 pi k / n``."""
+    os_, d = s_to_plane(s)
+    th = math.acos(d) if theta is None else theta
+    e1, e2 = _frame(os_)
+    t = np.arange(n) * (2 * np.pi / n)
+    return (math.cos(th) * os_[None, :] + math.sin(th) * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2))
+
+
+def _plane_fit(X, w=None):
+    """Weighted total least squares plane ``n . x = d`` of points ``X`` (k, 3), ``d >= 0``."""
+    if w is None:
+        c = X.mean(0)
+        Y = X - c
+        M = Y.T @ Y
+    else:
+        c = (w @ X) / w.sum()
+        Y = X - c
+        M = (Y * w[:, None]).T @ Y
+    _, vec = np.linalg.eigh(M)
+    n = vec[:, 0]
+    d = float(n @ c)
+    if d < 0:
+        n, d = -n, -d
+    return n, d
+
+
+def _candidates(gray, valid, P0, P1, step, min_step, per_ray):
+    """Edge candidates along the pixel segments ``P0 -> P1`` (m, 2): ``(t px from P0, strength, ray)``.
+    ``gray``: an (H, W) float32 image, or a function ``(x0, y0, x1, y1) -> float32 window``."""
+    L = np.linalg.norm(P1 - P0, axis=1)
+    K = int(min(400, max(8, math.ceil(float(L.max()) / step) + 1)))
+    t = np.arange(K) * step
+    u = (P1 - P0) / np.maximum(L, 1e-12)[:, None]
+    X = (P0[:, None, 0] + t[None, :] * u[:, None, 0]).astype(np.float32)
+    Y = (P0[:, None, 1] + t[None, :] * u[:, None, 1]).astype(np.float32)
+    H, W = valid.shape
+    if callable(gray):                                           # only the window the segments cross
+        x0 = int(max(0, math.floor(min(P0[:, 0].min(), P1[:, 0].min())) - 1))
+        y0 = int(max(0, math.floor(min(P0[:, 1].min(), P1[:, 1].min())) - 1))
+        x1 = int(min(W, math.ceil(max(P0[:, 0].max(), P1[:, 0].max())) + 2))
+        y1 = int(min(H, math.ceil(max(P0[:, 1].max(), P1[:, 1].max())) + 2))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            z = np.zeros(0)
+            return z, z, z.astype(np.intp), z, np.zeros(len(P0), bool), L
+        prof = cv2.remap(gray(x0, y0, x1, y1), X - x0, Y - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=np.nan)
+    else:
+        prof = cv2.remap(gray, X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    iu = np.clip(np.rint(X).astype(np.intp), 0, W - 1)
+    iv = np.clip(np.rint(Y).astype(np.intp), 0, H - 1)
+    ok = valid[iv, iu] & (X >= 0) & (Y >= 0) & (X <= W - 1) & (Y <= H - 1) & (t[None, :] <= L[:, None])
+    prof = np.where(ok, prof, np.nan)
+    D = (prof[:, 2:] - prof[:, :-2]) * (0.5 / step)               # grey levels per px, at samples 1..K-2
+    A = np.abs(D)
+    A = np.where(np.isfinite(A), A, 0.0)
+    peak = np.zeros_like(A, bool)
+    peak[:, 1:-1] = (A[:, 1:-1] >= A[:, :-2]) & (A[:, 1:-1] > A[:, 2:]) & (A[:, 1:-1] >= min_step)
+    if per_ray and peak.any():                                    # the strongest few per segment
+        Ap = np.where(peak, A, 0.0)
+        k = min(per_ray, Ap.shape[1])
+        thr = -np.partition(-Ap, k - 1, axis=1)[:, k - 1:k]
+        peak &= Ap >= np.maximum(thr, 1e-300)
+    ri, ci = np.nonzero(peak)
+    a0, a1, a2 = A[ri, ci - 1], A[ri, ci], A[ri, ci + 1]
+    den = a0 - 2 * a1 + a2
+    off = np.where(den < 0, 0.5 * (a0 - a2) / np.where(den < 0, den, -1.0), 0.0)
+    tc = (ci + 1 + np.clip(off, -0.5, 0.5)) * step
+    sgn = np.sign(D[ri, ci])
+    return tc, a1, ri, sgn, ok.any(1), L
+
+
+def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_step=3.0, per_ray=3,
+             inlier_px=1.0, huber_px=0.5, refine_px=2.0, hypotheses=96, rng=0, sign=None, model=True,
+             psf_sigma=0.0):
+    """Fit the limb near a seed ``s0`` (see the module docstring).
+
+    Parameters
+    ----------
+    gray : ndarray (H, W) float32
+        Working grey image.
+    camera : PerspectiveCamera, UnifiedCamera or FisheyeCamera
+    valid : ndarray (H, W) bool
+        Pixels that see the scene.
+    s0 : ndarray (3,)
+        Seed, ``|s0| > 1``.
+    inner, outer : float
+        Search range inside and outside the seed's cone angle, rad (both > 0).
+    n_rays : int
+        Number of search segments around the limb.
+    step : float
+        Sampling step along the segments, px.
+    min_step : float
+        Smallest edge strength, grey levels per px.
+    per_ray : int
+        Largest number of candidates kept per segment.
+    inlier_px, huber_px, refine_px : float
+        RANSAC inlier threshold, Huber scale, and half-width of the refining search, px.
+    hypotheses : int
+        RANSAC hypotheses (0: no RANSAC, the seed is taken as the hypothesis, for tracking).
+    rng : int
+        Seed of the RANSAC sampling (deterministic results).
+    sign : {+1, -1} or None
+        Keep only edges whose grey level decreases (-1) or increases (+1) outwards.
+    model : bool
+        Refine each inlier edge by fitting its profile (:func:`_profile_edges`).
+    psf_sigma : float
+        Known Gaussian blur of the optics, px (for the profile model).
+
+    Returns
+    -------
+    LimbFit
+    """
+    os0, d0 = s_to_plane(s0)
+    a0 = math.acos(d0)
+    ti, to = max(1e-6, a0 - inner), min(math.pi - 1e-6, a0 + outer)
+    e1, e2 = _frame(os0)
+    az = np.arange(n_rays) * (2 * np.pi / n_rays)
+    rad = np.cos(az)[:, None] * e1 + np.sin(az)[:, None] * e2        # (m, 3) unit, normal to os0
+    Min = math.cos(ti) * os0 + math.sin(ti) * rad
+    Mout = math.cos(to) * os0 + math.sin(to) * rad
+    with np.errstate(all="ignore"):
+        P0 = np.asarray(camera.project(Min), float)
+        P1 = np.asarray(camera.project(Mout), float)
+        vis = np.asarray(camera.visible_directions(Min), bool)
+    good = vis & np.all(np.isfinite(P0), 1) & np.all(np.isfinite(P1), 1)
+    none = LimbFit(None, np.zeros((0, 2)), 0.0, 0.0, math.inf)
+    if good.sum() < 6:
+        return none
+    gi = np.flatnonzero(good)
+    tc, strength, ri, sgn, seen, L = _candidates(gray, valid, P0[gi], P1[gi], step, min_step, per_ray)
+    visible = float(seen.sum()) / n_rays
+    if sign is not None and len(tc):
+        keep = sgn == sign
+        tc, strength, ri, sgn = tc[keep], strength[keep], ri[keep], sgn[keep]
+    if len(tc) < 3:
+        return LimbFit(None, np.zeros((0, 2)), 0.0, visible, math.inf)
+    ray = gi[ri]
+    # approximate cone angle of each candidate along its arc (exact lifting comes later)
+    frac = np.clip(tc / np.maximum(L[ri], 1e-12), 0.0, 1.0)
+    th = ti + frac * (to - ti)
+    X = np.cos(th)[:, None] * os0 + np.sin(th)[:, None] * rad[ray]
+    scale = (to - ti) / np.maximum(L[ri], 1e-12)                    # rad per px along each segment
+    runner = 0.0
+    if hypotheses:
+        n, d, runner = _ransac(X, ray, scale, strength, n_rays, inlier_px, hypotheses, rng, os0, inner + outer)
+        if n is None:
+            return LimbFit(None, np.zeros((0, 2)), 0.0, visible, math.inf)
+    else:
+        n, d = os0, d0
+    # exact lifting of the candidates near the hypothesis, then M-estimation and a narrow re-search
+    P = P0[ray] + (tc / np.maximum(L[ri], 1e-12))[:, None] * (P1[ray] - P0[ray])
+    Xe = None
+    for it, tol in enumerate((max(inlier_px, refine_px), refine_px, inlier_px)):
+        res = (np.arccos(np.clip(X @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale
+        near = np.abs(res) < tol
+        if near.sum() < 5:
+            return LimbFit(None, np.zeros((0, 2)), 0.0, visible, math.inf)
+        # one point per segment: the candidate nearest to the circle
+        idx = np.flatnonzero(near)
+        order = np.lexsort((np.abs(res[idx]), ray[idx]))
+        idx = idx[order]
+        first = np.ones(len(idx), bool)
+        first[1:] = ray[idx][1:] != ray[idx][:-1]
+        idx = idx[first]
+        if Xe is None:
+            Xe = np.full_like(X, np.nan)
+        need = idx[~np.isfinite(Xe[idx, 0])]
+        if len(need):
+            Xe[need] = lift_points(camera, P[need])
+        Xi = Xe[idx]
+        w = None
+        for _ in range(3):                                         # Huber IRLS
+            n, d = _plane_fit(Xi, w)
+            r = (np.arccos(np.clip(Xi @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale[idx]
+            a = np.abs(r)
+            w = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12))
+        X[idx] = Xi
+    r = (np.arccos(np.clip(Xi @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale[idx]
+    inl = np.abs(r) < inlier_px
+    if inl.sum() < 5 or not (0.0 < d < 1.0):
+        return LimbFit(None, np.zeros((0, 2)), 0.0, visible, math.inf)
+    n, d = _plane_fit(Xi[inl])
+    r = (np.arccos(np.clip(Xi[inl] @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale[idx][inl]
+    if not (0.0 < d < 1.0):
+        return LimbFit(None, np.zeros((0, 2)), 0.0, visible, math.inf)
+    if model:                                                    # model fit of each inlier's profile
+        sel = idx[inl]
+        ri_sel = np.searchsorted(gi, ray[sel])
+        e = _profile_edges(gray, valid, P0[ray[sel]], P1[ray[sel]], tc[sel], step, psf_sigma)
+        ok = np.isfinite(e)
+        if ok.sum() >= 5:
+            sel, e = sel[ok], e[ok]
+            Pm = P0[ray[sel]] + (e / np.maximum(L[ri_sel[ok]], 1e-12))[:, None] * (P1[ray[sel]] - P0[ray[sel]])
+            Xm = lift_points(camera, Pm)
+            w = None
+            for _ in range(3):
+                n2, d2 = _plane_fit(Xm, w)
+                rr = (np.arccos(np.clip(Xm @ n2, -1, 1)) - math.acos(min(d2, 1.0))) / scale[sel]
+                a = np.abs(rr)
+                w = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12))
+            if 0.0 < d2 < 1.0:
+                # a blurred disc's edge (the straight-edge model's) lies sigma^2 / (2 r) inside it
+                var = psf_sigma ** 2 + _KERNEL_VAR
+                a2 = math.acos(d2)
+                rpx = math.sin(a2) / float(np.median(scale[sel])) if a2 < 0.5 * math.pi else math.inf
+                a2 = a2 + var / (2 * rpx) * float(np.median(scale[sel]))
+                n, d = n2, math.cos(a2)
+                P = P.copy()
+                P[sel] = Pm
+                r_ = rr[a <= 3 * huber_px] if np.any(a <= 3 * huber_px) else rr
+                r = r_
+    used = ray[idx][inl]
+    gaps = np.diff(np.concatenate([np.sort(used), [np.min(used) + n_rays]]))
+    span = 2 * np.pi * (1.0 - (float(gaps.max()) - 1.0) / n_rays)
+    return LimbFit(plane_to_s(n, d), P[idx][inl], float(inl.sum()) / n_rays, visible,
+                   float(np.sqrt(np.mean(r * r))), runner, float(np.median(strength[idx][inl])),
+                   float(np.mean(sgn[idx][inl] < 0)), span)
+
+
+def _ransac(X, ray, scale, strength, n_rays, inlier_px, hypotheses, rng, os0, spread):
+    """Best plane through three candidates of different segments ``(n, d, runner-up support)``."""
+    g = np.random.default_rng(rng)
+    N = len(X)
+    wgt = strength / strength.sum()
+    idx = g.choice(N, size=(hypotheses * 2, 3), p=wgt)
+    r = ray[idx]
+    # three different segments, well apart around the limb
+    sep = np.minimum(np.abs(r[:, 0] - r[:, 1]), n_rays - np.abs(r[:, 0] - r[:, 1]))
+    sep = np.minimum(sep, np.minimum(np.abs(r[:, 1] - r[:, 2]), n_rays - np.abs(r[:, 1] - r[:, 2])))
+    sep = np.minimum(sep, np.minimum(np.abs(r[:, 0] - r[:, 2]), n_rays - np.abs(r[:, 0] - r[:, 2])))
+    idx = idx[sep >= max(2, n_rays // 16)][:hypotheses]
+    if len(idx) == 0:
+        return None, None, 0.0
+    A, B, C = X[idx[:, 0]], X[idx[:, 1]], X[idx[:, 2]]
+    n = np.cross(B - A, C - A)
+    nn = np.linalg.norm(n, axis=1)
+    n = n / np.maximum(nn, 1e-300)[:, None]
+    d = np.einsum("ij,ij->i", n, A)
+    flip = d < 0
+    n[flip] *= -1
+    d = np.abs(d)
+    ok = (nn > 1e-12) & (d < 1.0) & (d > 0.0) & (n @ os0 > math.cos(min(math.pi, 2 * spread + 0.05)))
+    if not ok.any():
+        return None, None, 0.0
+    n, d = n[ok], d[ok]
+    res = (np.arccos(np.clip(n @ X.T, -1, 1)) - np.arccos(d)[:, None]) / scale[None, :]   # (h, N) px
+    inl = np.abs(res) < inlier_px
+    # support = number of distinct segments with an inlier
+    sup = np.zeros((len(n), n_rays), bool)
+    hh, jj = np.nonzero(inl)
+    sup[hh, ray[jj]] = True
+    score = sup.sum(1)
+    b = int(np.argmax(score))
+    s_all = n / np.sqrt(1 - d * d)[:, None]
+    sb = s_all[b]
+    diff = np.linalg.norm(s_all - sb, axis=1) / np.linalg.norm(sb)
+    # a clearly different hypothesis: sharing under half of the best's segments
+    overlap = (sup & sup[b]).sum(1) / max(1, score[b])
+    other = (diff > 0.05) & (overlap < 0.5)
+    runner = float(score[other].max()) / n_rays if other.any() else 0.0
+    return n[b], float(d[b]), runner
+
+
+#: variance (px^2) of the sampling kernel of a profile: the pixel's box (1/12) and the bilinear
+#: interpolation's triangle (1/6), seen along the profile
+_KERNEL_VAR = 0.25
+_PROFILE_OFFSETS = np.linspace(-1.2, 1.2, 25)
+
+
+def _tables(sigma):
+    """Blurred step ``H``, square-root ramp ``S`` and ramp ``Q`` of depth ``x`` (px, > 0 inside), tabulated."""
+    key = round(float(sigma), 4)
+    hit = _TABLES.get(key)
+    if hit is not None:
+        return hit
+    x = np.array([-12.0, 12.0])
+    y = np.arange(-12.0 - 6 * sigma, 12.0 + 6 * sigma + 1e-9, 0.02)
+    k = np.exp(-0.5 * (np.arange(-6 * sigma, 6 * sigma + 1e-9, 0.02) / sigma) ** 2)
+    k /= k.sum()
+    pos = np.maximum(y, 0.0)
+    H = np.convolve((y > 0).astype(float), k, "same")
+    S = np.convolve(np.sqrt(pos), k, "same")
+    Q = np.convolve(pos, k, "same")
+    inner = (y >= x[0] - 1e-9) & (y <= x[-1] + 1e-9)            # away from the convolution's ends
+    out = (y[inner], H[inner], S[inner], Q[inner])
+    _TABLES[key] = out
+    return out
+
+
+_TABLES = {}
+
+
+def _profile_edges(gray, valid, P0, P1, tc, step, psf_sigma):
+    """Sub-pixel edges (px from ``P0`` along ``P0 -> P1``) by fitting each profile near its candidate
+    ``tc`` with the blurred model ``I = c0 + c1 min(x, 0) + c2 H(x) + c3 S(x) + c4 Q(x)`` of the depth
+    ``x = e - t`` (px inside the edge ``e``): background level and slope, the ball's level at the limb,
+    its square-root rise (``mu ~ sqrt(depth)`` at an occluding contour) and a linear term, all blurred
+    by the sampling kernel and ``psf_sigma``. ``e`` is the least-squares best over a grid of offsets,
+    refined by a parabola; nan where the fit fails."""
+    sig = math.sqrt(_KERNEL_VAR + psf_sigma ** 2)
+    xt, Ht, St, Qt = _tables(sig)
+    half = max(4.0, 3.0 * sig + 2.0)
+    tt = np.arange(-7.0, half + 1e-9, 0.5)                       # samples around the candidate, px
+    L = np.linalg.norm(P1 - P0, axis=1)
+    u = (P1 - P0) / np.maximum(L, 1e-12)[:, None]
+    T = tc[:, None] + tt[None, :]
+    X = (P0[:, None, 0] + T * u[:, None, 0]).astype(np.float32)
+    Y = (P0[:, None, 1] + T * u[:, None, 1]).astype(np.float32)
+    H, W = valid.shape
+    if callable(gray):
+        x0 = int(max(0, math.floor(float(X.min())) - 1))
+        y0 = int(max(0, math.floor(float(Y.min())) - 1))
+        x1 = int(min(W, math.ceil(float(X.max())) + 2))
+        y1 = int(min(H, math.ceil(float(Y.max())) + 2))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return np.full(len(tc), np.nan)
+        prof = cv2.remap(gray(x0, y0, x1, y1), X - x0, Y - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=np.nan).astype(np.float64)
+    else:
+        prof = cv2.remap(gray, X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=np.nan).astype(np.float64)
+    iu = np.clip(np.rint(X).astype(np.intp), 0, W - 1)
+    iv = np.clip(np.rint(Y).astype(np.intp), 0, H - 1)
+    good = valid[iv, iu] & np.isfinite(prof)
+    prof = np.where(good, prof, 0.0)
+    wgt = good.astype(np.float64)
+    off = _PROFILE_OFFSETS
+    x = off[None, :, None] - tt[None, None, :]                   # depth of each sample for each offset (1, o, K)
+    x = np.broadcast_to(x, (len(tc),) + x.shape[1:])
+    Hb, Sb, Qb = np.interp(x, xt, Ht), np.interp(x, xt, St), np.interp(x, xt, Qt)
+    A = np.stack([np.ones_like(x), np.minimum(x, 0.0), Hb, Sb, Qb], -1)     # (n, o, K, 5)
+    Aw = A * wgt[:, None, :, None]
+    M = np.einsum("nokp,nokq->nopq", Aw, A)
+    M += 1e-9 * np.eye(5)
+    b = np.einsum("nokp,nk->nop", Aw, prof)
+    try:
+        c = np.linalg.solve(M, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return np.full(len(tc), np.nan)
+    res = np.einsum("nokp,nop->nok", A, c) - prof[:, None, :]
+    sse = np.einsum("nok,nok,nk->no", res, res, wgt)
+    k = np.argmin(sse, 1)
+    kk = np.clip(k, 1, len(off) - 2)
+    r = np.arange(len(tc))
+    s0, s1, s2 = sse[r, kk - 1], sse[r, kk], sse[r, kk + 1]
+    den = s0 - 2 * s1 + s2
+    dk = np.where(den > 0, 0.5 * (s0 - s2) / np.where(den > 0, den, 1.0), 0.0)
+    e = tc + off[kk] + np.clip(dk, -1.0, 1.0) * (off[1] - off[0])
+    bad = (k == 0) | (k == len(off) - 1) | (wgt.sum(1) < 0.7 * len(tt))
+    return np.where(bad, np.nan, e)
