@@ -72,6 +72,9 @@ class LimbFit:
         around it: 1).
     span : float
         Angle spanned around the limb by the inlier segments, rad (2 pi: all around).
+    grouped : float
+        Share of the segments without an inlier that lie in the two largest gaps (an occluder or
+        the image border hides one or two arcs: close to 1; scattered misses: less).
     """
 
     s: np.ndarray | None
@@ -83,6 +86,7 @@ class LimbFit:
     contrast: float = 0.0
     falling: float = 0.0
     span: float = 0.0
+    grouped: float = 1.0
 
 
 def s_to_plane(s):
@@ -259,7 +263,8 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
     # exact lifting of the candidates near the hypothesis, then M-estimation and a narrow re-search
     P = P0[ray] + (tc / np.maximum(L[ri], 1e-12))[:, None] * (P1[ray] - P0[ray])
     Xe = None
-    for it, tol in enumerate((max(inlier_px, refine_px), refine_px, inlier_px)):
+    passes = (max(inlier_px, refine_px), refine_px, inlier_px) if hypotheses else (refine_px, inlier_px)
+    for it, tol in enumerate(passes):
         res = (np.arccos(np.clip(X @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale
         near = np.abs(res) < tol
         if near.sum() < 5:
@@ -278,7 +283,7 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
             Xe[need] = lift_points(camera, P[need])
         Xi = Xe[idx]
         w = None
-        for _ in range(3):                                         # Huber IRLS
+        for _ in range(3 if hypotheses else 2):                    # Huber IRLS
             n, d = _plane_fit(Xi, w)
             r = (np.arccos(np.clip(Xi @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale[idx]
             a = np.abs(r)
@@ -321,16 +326,19 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
     used = ray[idx][inl]
     gaps = np.diff(np.concatenate([np.sort(used), [np.min(used) + n_rays]]))
     span = 2 * np.pi * (1.0 - (float(gaps.max()) - 1.0) / n_rays)
+    miss = np.sort(gaps - 1.0)[::-1]
+    grouped = float(miss[:2].sum() / miss.sum()) if miss.sum() > 0 else 1.0
     return LimbFit(plane_to_s(n, d), P[idx][inl], float(inl.sum()) / n_rays, visible,
                    float(np.sqrt(np.mean(r * r))), runner, float(np.median(strength[idx][inl])),
-                   float(np.mean(sgn[idx][inl] < 0)), span)
+                   float(np.mean(sgn[idx][inl] < 0)), span, grouped)
 
 
 def _ransac(X, ray, scale, strength, n_rays, inlier_px, hypotheses, rng, os0, spread):
     """Best plane through three candidates of different segments ``(n, d, runner-up support)``."""
     g = np.random.default_rng(rng)
     N = len(X)
-    wgt = strength / strength.sum()
+    wgt = strength * strength
+    wgt = wgt / wgt.sum()
     idx = g.choice(N, size=(hypotheses * 2, 3), p=wgt)
     r = ray[idx]
     # three different segments, well apart around the limb
@@ -431,23 +439,13 @@ def _profile_edges(gray, valid, P0, P1, tc, step, psf_sigma):
     iu = np.clip(np.rint(X).astype(np.intp), 0, W - 1)
     iv = np.clip(np.rint(Y).astype(np.intp), 0, H - 1)
     good = valid[iv, iu] & np.isfinite(prof)
+    full = good.all(1)                                           # (profiles that reach invalid pixels: none)
     prof = np.where(good, prof, 0.0)
-    wgt = good.astype(np.float64)
     off = _PROFILE_OFFSETS
-    x = off[None, :, None] - tt[None, None, :]                   # depth of each sample for each offset (1, o, K)
-    x = np.broadcast_to(x, (len(tc),) + x.shape[1:])
-    Hb, Sb, Qb = np.interp(x, xt, Ht), np.interp(x, xt, St), np.interp(x, xt, Qt)
-    A = np.stack([np.ones_like(x), np.minimum(x, 0.0), Hb, Sb, Qb], -1)     # (n, o, K, 5)
-    Aw = A * wgt[:, None, :, None]
-    M = np.einsum("nokp,nokq->nopq", Aw, A)
-    M += 1e-9 * np.eye(5)
-    b = np.einsum("nokp,nk->nop", Aw, prof)
-    try:
-        c = np.linalg.solve(M, b[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        return np.full(len(tc), np.nan)
-    res = np.einsum("nokp,nop->nok", A, c) - prof[:, None, :]
-    sse = np.einsum("nok,nok,nk->no", res, res, wgt)
+    Q = _projectors(sig, tt)                                     # (K, o*5): orthonormal bases per offset
+    # residual of the least-squares fit at each offset: |p|^2 - |Q_o^T p|^2 (the same design for all rays)
+    proj = (prof @ Q).reshape(len(tc), len(off), 5)
+    sse = np.einsum("nk,nk->n", prof, prof)[:, None] - np.einsum("nop,nop->no", proj, proj)
     k = np.argmin(sse, 1)
     kk = np.clip(k, 1, len(off) - 2)
     r = np.arange(len(tc))
@@ -455,5 +453,27 @@ def _profile_edges(gray, valid, P0, P1, tc, step, psf_sigma):
     den = s0 - 2 * s1 + s2
     dk = np.where(den > 0, 0.5 * (s0 - s2) / np.where(den > 0, den, 1.0), 0.0)
     e = tc + off[kk] + np.clip(dk, -1.0, 1.0) * (off[1] - off[0])
-    bad = (k == 0) | (k == len(off) - 1) | (wgt.sum(1) < 0.7 * len(tt))
+    bad = (k == 0) | (k == len(off) - 1) | ~full
     return np.where(bad, np.nan, e)
+
+
+_PROJ = {}
+
+
+def _projectors(sig, tt):
+    """Orthonormal bases ``(K, o * 5)`` of the profile model's design at each offset (cached per blur)."""
+    key = (round(float(sig), 4), len(tt), float(tt[0]))
+    hit = _PROJ.get(key)
+    if hit is not None:
+        return hit
+    xt, Ht, St, Qt = _tables(sig)
+    cols = []
+    for o in _PROFILE_OFFSETS:
+        x = o - tt
+        A = np.stack([np.ones_like(x), np.minimum(x, 0.0), np.interp(x, xt, Ht), np.interp(x, xt, St),
+                      np.interp(x, xt, Qt)], -1)
+        q, _ = np.linalg.qr(A)
+        cols.append(q)
+    out = np.ascontiguousarray(np.concatenate(cols, 1))
+    _PROJ[key] = out
+    return out

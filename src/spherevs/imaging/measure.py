@@ -174,7 +174,7 @@ class MeasureOptions:
     refine_tol: float = 3e-4
     mark_on_surface: tuple | None = None
     limb: bool = True
-    limb_rays: int = 96
+    limb_rays: int = 64
     min_limb: float = 0.55
     clear_limb: float = 0.85
     limb_agree_px: float = 0.4
@@ -1347,11 +1347,13 @@ def _agree(f_s, s, camera):
     return float(np.linalg.norm(f_s - s) / np.linalg.norm(s)) * rpx
 
 
-def _agrees(f_s, s, camera, opt):
+def _agrees(f_s, s, camera, opt, rpx=None):
     """The region route's ``s`` stands next to a limb fit ``f_s``: limbs within ``limb_agree_px`` and
     ``s`` within 5e-3 (relative; the limb fit itself is within about 0.1 px / radius px)."""
-    return (float(np.linalg.norm(f_s - s) / np.linalg.norm(s)) <= 5e-3
-            and _agree(f_s, s, camera) <= opt.limb_agree_px)
+    rel = float(np.linalg.norm(f_s - s) / np.linalg.norm(s))
+    if rpx is None:
+        rpx = _px_scale(camera, s)[1]
+    return rel <= 5e-3 and rel * rpx <= opt.limb_agree_px
 
 
 def _limb_result(f, camera, radius, opt, r0=None):
@@ -1366,18 +1368,18 @@ def _limb_result(f, camera, radius, opt, r0=None):
 def _limb_ok(f, opt):
     """An acceptable limb fit: enough of the limb, all around enough, small residuals, and mostly
     brighter inside than outside (the working grey image is brighter on the ball)."""
-    return (f.s is not None and f.used >= opt.min_limb and f.rms <= 0.4 and f.span >= opt.min_arc
-            and f.falling >= 0.6 and float(f.s @ f.s) > 1.0)
+    return (f.s is not None and f.used >= opt.min_limb and f.rms <= 0.35 and f.span >= opt.min_arc
+            and f.falling >= 0.8 and (f.used >= opt.clear_limb or f.grouped >= 0.7) and float(f.s @ f.s) > 1.0)
 
 
 def _verify(r, img, camera, tab, opt):
-    """Limb fit around an ``ok`` region result: the fit, or None."""
+    """Limb fit around an ``ok`` region result: ``(fit, limb radius px)``, or None."""
     sc, rpx = _px_scale(camera, r.s)
     if not math.isfinite(sc):
         return None
-    w = 4.0 * sc
+    w = 3.0 * sc
     return fit_limb(_window_fn(img), camera, tab.valid, r.s, w, w, n_rays=opt.limb_rays, hypotheses=0,
-                    refine_px=2.0, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+                    refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma), rpx
 
 
 def _seeds(image, img, camera, tab, opt):
@@ -1404,7 +1406,7 @@ def _seeds(image, img, camera, tab, opt):
     for thr in (t8, 0.5 * (t8 + 255.0)):                          # Otsu's threshold, and one above it
         binary = (s8 > thr).view(np.uint8)
         d = cv2.distanceTransform(np.pad(binary, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
-        for _ in range(5):                                        # the largest inscribed discs, greedily
+        for _ in range(8):                                        # the largest inscribed discs, greedily
             _, mx, _, (x, y) = cv2.minMaxLoc(d)
             if mx < rmin:
                 break
@@ -1431,7 +1433,7 @@ def _search(seeds, img, camera, tab, opt):
     for k, s0 in enumerate(seeds):
         a0 = math.asin(1.0 / math.sqrt(float(s0 @ s0)))
         f = fit_limb(_window_fn(img), camera, tab.valid, s0, 0.6 * a0, 1.0 * a0, n_rays=opt.limb_rays,
-                     hypotheses=128, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+                     hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
         if not _limb_ok(f, opt):
             continue
         if any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
@@ -1450,8 +1452,10 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
     """Check an ``ok`` result against the limb; else search the limb (module doc, item 7)."""
     img = _Image(image, opt)
     if r0.ok or r0.reason == "mark_missing":
-        f = _verify(r0, img, camera, tab, opt)
-        if f is not None and _limb_ok(f, opt) and f.used >= opt.clear_limb and _agrees(f.s, r0.s, camera, opt):
+        v = _verify(r0, img, camera, tab, opt)
+        f = None if v is None else v[0]
+        if f is not None and _limb_ok(f, opt) and f.used >= opt.clear_limb and _agrees(f.s, r0.s, camera, opt,
+                                                                                       v[1]):
             r0.limb_fraction = f.used
             return r0
     seeds = ([r0.s] if r0.s is not None else []) + _seeds(image, img, camera, tab, opt)

@@ -11,7 +11,7 @@ fraction of its limb hidden by objects in front of it. Three renderers:
   ``out = gamma C + (1 - gamma) out``. Objects are anti-aliased OpenCV polygons and Gaussian blobs.
 * ``"raycast"``: an independent, differently written ray-caster (:func:`raycast`): a perspective
   camera, a textured back wall, boxes and vertical cylinders and the ball, Lambert shading with a
-  directional light, ambient term and cast shadows; one ray per pixel centre, then 8 x 8 rays on
+  directional light, ambient term and cast shadows; one ray per pixel centre, then 16 x 16 rays on
   every pixel whose neighbourhood sees more than one surface or texture cell.
 * ``"mujoco"`` (optional, ``pip install mujoco``; ``MUJOCO_GL=egl``): MuJoCo's offscreen renderer
   of a lit room with boxes, cylinders and shadows; sphere drawn with 256 x 128 slices; fovy camera,
@@ -156,7 +156,7 @@ def _colour(rng, rgb, lo=0.05, hi=0.95):
 
 def _clutter_objects(shape, rng, c, r, n, rgb, keep_out=4.0):
     """``n`` objects (coverage, colour) away from the disc ``(c, r + keep_out)``: rectangles, bars,
-    discs, some brighter than the ball."""
+    elongated ellipses, some brighter than the ball."""
     H, W = shape
     objs = []
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
@@ -171,9 +171,10 @@ def _clutter_objects(shape, rng, c, r, n, rgb, keep_out=4.0):
         elif kind == 1:
             m = _poly_mask((H, W), _rect(p, rng.normal(size=2), rng.uniform(40, 200), rng.uniform(1.5, 4)))
         else:
-            m = np.zeros((H, W), np.uint8)
-            cv2.circle(m, tuple(int(round(v * 16)) for v in p), int(rng.uniform(5, 30) * 16), 255, -1,
-                       cv2.LINE_AA, shift=4)
+            m = np.zeros((H, W), np.uint8)                      # an elongated ellipse (a flat disc seen
+            a = rng.uniform(5, 30)                               # face-on would be a ball look-alike)
+            cv2.ellipse(m, tuple(int(round(v * 16)) for v in p), (int(a * 16), int(a * rng.uniform(0.25, 0.6) * 16)),
+                        float(rng.uniform(0, 180)), 0, 360, 255, -1, cv2.LINE_AA, shift=4)
             m = m.astype(np.float32) / 255.0
         if np.any(m[dist < r + keep_out] > 0):
             continue
@@ -302,7 +303,7 @@ def _hit_cylinder(o, d, c, r, y0, y1):
     return np.where((disc > 0) & (a > 0) & (t > 1e-9) & (y >= y0) & (y <= y1), t, np.inf)
 
 
-def raycast(camera, world, size=None, light=(0.4, -0.8, -0.6), ambient=0.35, edge_samples=8):
+def raycast(camera, world, light=(0.4, -0.8, -0.6), ambient=0.35, edge_samples=16):
     """Render ``world`` with an independent ray-caster (perspective camera at the origin looking down +z,
     y down, as the camera frame).
 
@@ -311,7 +312,8 @@ def raycast(camera, world, size=None, light=(0.4, -0.8, -0.6), ambient=0.35, edg
     camera : PerspectiveCamera
     world : dict
         ``ball``: (centre (3,), radius, albedo (3,)); ``boxes``: list of (lo (3,), hi (3,), albedo (3,));
-        ``cylinders``: list of ((x, z), radius, y0, y1, albedo (3,)); ``wall``: z of the textured back wall.
+        ``cylinders``: list of ((x, z), radius, y0, y1, albedo (3,)); ``wall``: z of the textured back wall
+        (``wall_albedo``: a plain wall of this albedo instead).
     light : tuple
         Direction towards the distant light (camera frame).
     ambient : float
@@ -352,6 +354,9 @@ def raycast(camera, world, size=None, light=(0.4, -0.8, -0.6), ambient=0.35, edg
         tex = 0.5 + 0.25 * np.sin(P[wall, 0] * 90) * np.cos(P[wall, 1] * 70)
         chk = (np.floor(P[wall, 0] / 0.03) + np.floor(P[wall, 1] / 0.03)) % 2
         alb[wall] = (np.where(chk, 0.25, 0.12) * (0.6 + 0.8 * tex))[:, None] * np.array([0.9, 1.0, 0.8])
+        if "wall_albedo" in world:                               # a plain wall
+            alb[wall] = world["wall_albedo"]
+            chk[:] = 0
         cell[wall] = 10 + chk.astype(np.int64)
         ball = k == 1
         N[ball] = (P[ball] - np.asarray(bc)) / br
@@ -398,7 +403,7 @@ def raycast(camera, world, size=None, light=(0.4, -0.8, -0.6), ambient=0.35, edg
     col, cell = shade(np.stack([u.ravel(), v.ravel()], 1))
     img = col.reshape(H, W, 3)
     cell = cell.reshape(H, W).astype(np.float32)
-    edge = (cv2.dilate(cell, np.ones((3, 3), np.uint8)) != cv2.erode(cell, np.ones((3, 3), np.uint8)))
+    edge = (cv2.dilate(cell, np.ones((5, 5), np.uint8)) != cv2.erode(cell, np.ones((5, 5), np.uint8)))
     ey, ex = np.nonzero(edge)
     n = edge_samples
     off = (np.arange(n) + 0.5) / n - 0.5

@@ -1,0 +1,144 @@
+"""Detection in cluttered scenes (spherevs.imaging.scenes) and the robust limb fit (spherevs.imaging.limb)."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from spherevs.cameras import PerspectiveCamera
+from spherevs.imaging.accuracy import ACCURACY_CAMERAS
+from spherevs.imaging.bench import bench_pose
+from spherevs.imaging.limb import fit_limb, limb_directions, plane_to_s, s_to_plane
+from spherevs.imaging.measure import MeasureOptions, measure
+from spherevs.imaging.rays import tables
+from spherevs.imaging.render import RenderOptions, render
+from spherevs.imaging.scenes import RAYCAST_TYPES, SCENE_TYPES, evaluate, make_scene, raycast
+
+R = 0.02
+
+
+def rel(a, b):
+    return float(np.linalg.norm(np.asarray(a) - b) / np.linalg.norm(b))
+
+
+@given(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(0.1, 2.0), st.floats(1.05, 40.0))
+@settings(max_examples=60, deadline=None)
+def test_plane_of_the_limb_circle_gives_s(x, y, z, norm):
+    """s -> plane -> s, and the plane written independently: the limb's unit vectors x satisfy
+    x . os = cos(alpha) with sin(alpha) = R/|O| = 1/|s| (derivations §2, eqs 5-7)."""
+    s = np.array([x, y, z])
+    s = s / np.linalg.norm(s) * norm
+    n, d = s_to_plane(s)
+    np.testing.assert_allclose(plane_to_s(n, d), s, rtol=1e-12)
+    X = limb_directions(s, 37)
+    alpha = math.asin(1.0 / norm)
+    np.testing.assert_allclose(X @ (s / norm), math.cos(alpha), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(X, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(d, math.cos(alpha), atol=1e-12)
+
+
+@pytest.mark.parametrize("name", list(ACCURACY_CAMERAS))
+def test_limb_fit_on_clean_renders(name):
+    """From a seed 5 % off, the RANSAC + profile-model fit lands within 1.5e-3 of the truth on balls
+    50-160 px across, the whole limb used, for every camera model."""
+    cam = ACCURACY_CAMERAS[name]
+    tab = tables(cam)
+    for diam, px in ((50, (250, 300)), (160, (420, 200))):
+        M = bench_pose(cam, px, diam, radius=R, facing=False)
+        s = M[:3, 3] / R
+        img = render(cam, M, R).astype(np.float32)
+        s0 = s * 1.05
+        a0 = math.asin(1 / np.linalg.norm(s0))
+        f = fit_limb(img, cam, tab.valid, s0, 0.4 * a0, 0.6 * a0)
+        assert f.s is not None and rel(f.s, s) < 1.5e-3, (name, diam, f)
+        assert f.used > 0.85 and f.rms < 0.3 and f.falling > 0.95
+
+
+@pytest.mark.parametrize("blur", [0.0, 1.0, 2.0])
+def test_limb_fit_profile_model_under_blur_and_shading(blur):
+    """The profile model absorbs a known blur and the limb's shading: within 5e-3 (50 px ball,
+    ambient 0.3, sigma 2) where the gradient peak alone is off by more than 1e-2."""
+    cam = PerspectiveCamera(600.0, 600.0, 320.0, 240.0)
+    tab = tables(cam)
+    M = bench_pose(cam, (300, 220), 50, radius=R, facing=False)
+    s = M[:3, 3] / R
+    img = render(cam, M, R, RenderOptions(blur_sigma=blur, ambient=0.3)).astype(np.float32)
+    a = math.asin(1 / np.linalg.norm(s))
+    f = fit_limb(img, cam, tab.valid, s, 0.1 * a, 0.1 * a, psf_sigma=blur)
+    assert rel(f.s, s) < 5e-3
+    if blur == 2.0:
+        g = fit_limb(img, cam, tab.valid, s, 0.1 * a, 0.1 * a, model=False)
+        assert rel(g.s, s) > 1e-2
+
+
+def test_raycaster_agrees_with_the_project_renderer():
+    """The independent ray-caster's silhouette matches render()'s exact cone coverage: a white,
+    unshaded ball on a black wall; the edge pixels within 1.5 grey levels on average (16 x 16 edge
+    rays: coverage steps of 1/256), the inside equal, the covered area within 0.1 %."""
+    cam = PerspectiveCamera(300.0, 300.0, 160.0, 120.0, width=320, height=240)
+    M = bench_pose(cam, (140, 110), 70, radius=R, facing=False)
+    ref = render(cam, M, R, RenderOptions(colour=(1.0, 1.0, 1.0), ambient=1.0,
+                                          background_colour=(0.0, 0.0, 0.0))).astype(float)
+    world = {"ball": (M[:3, 3], R, np.ones(3)), "wall": 10.0, "wall_albedo": 0.0}
+    img = raycast(cam, world, light=(0.0, 0.0, -1.0), ambient=1.0)[..., 0].astype(float)
+    edge = (ref > 0) & (ref < 255)
+    assert edge.sum() > 100
+    assert np.abs(ref[edge] - img[edge]).mean() < 1.5
+    assert np.abs(img[ref == 255] - 255).max() < 1e-3 and img[ref == 0].max() < 255 / 32
+    assert abs(img.sum() / ref.sum() - 1) < 1e-3
+
+
+@pytest.mark.parametrize("kind", SCENE_TYPES)
+def test_detection_rate_and_accuracy_per_scene_type(kind):
+    """Two seeded scenes of each type (the project's renderer composed with clutter): both found
+    (rate 1, except two types at 1/2), never ``ok`` with an error above 1e-2, median error below 3e-3."""
+    tab = evaluate(make_scene(kind, sd) for sd in range(2))
+    row = tab[("render", kind)]
+    assert row["bad_ok"] == 0, [(r.route, r.occlusion, rel(r.s, sc.s)) for sc, r in row["results"] if r.ok]
+    assert row["rate"] >= (0.5 if kind in ("coloured", "blur") else 1.0), [r.reason for _, r in row["results"]]
+    assert row["median"] < 3e-3
+    if kind == "occluded":
+        for sc, r in row["results"]:
+            assert r.occlusion == "partly_occluded"
+            assert abs(r.limb_fraction - (1 - sc.hidden)) < 0.2
+
+
+@pytest.mark.parametrize("kind", RAYCAST_TYPES)
+def test_detection_on_the_independent_raycaster(kind):
+    """The same on the ray-caster's scenes (boxes, cylinders, shadows): never ok above 1e-2."""
+    tab = evaluate(make_scene(kind, sd, "raycast") for sd in range(2))
+    row = tab[("raycast", kind)]
+    assert row["bad_ok"] == 0
+    assert row["rate"] >= 0.5
+    assert row["median"] < 3e-3
+
+
+def test_tracking_mode_follows_the_ball_and_falls_back():
+    """With the previous frame's s as prediction the limb is searched near it; a prediction 40 px
+    off is not followed (the full search takes over)."""
+    cam = PerspectiveCamera(600.0, 600.0, 320.0, 240.0)
+    prev = None
+    for k, u in enumerate((300.0, 304.0, 309.0)):
+        M = bench_pose(cam, (u, 240.0), 100, radius=R, facing=False)
+        img = render(cam, M, R, RenderOptions(noise_sigma=1.0, noise_seed=k))
+        r = measure(img, cam, R, prediction=prev)
+        assert r.ok and rel(r.s, M[:3, 3] / R) < 1.5e-3, (k, r.reason)
+        if prev is not None:
+            assert r.route == "limb"
+        prev = r.s
+    far = prev + np.array([1.0, 0.0, 0.0]) * 0.07 * np.linalg.norm(prev)
+    r = measure(img, cam, R, prediction=far)
+    assert r.ok and rel(r.s, M[:3, 3] / R) < 1e-3 and r.route == "moments"
+
+
+def test_bad_prediction_and_limb_options_raise():
+    cam = PerspectiveCamera(600.0, 600.0, 320.0, 240.0)
+    img = np.zeros((480, 640), np.uint8)
+    for bad in ([1.0, 2.0], [0.0, 0.0, 0.5], [np.nan, 0, 3]):
+        with pytest.raises(ValueError, match="prediction"):
+            measure(img, cam, R, prediction=bad)
+    with pytest.raises(ValueError, match="limb_rays"):
+        measure(img, cam, R, MeasureOptions(limb_rays=3))
+    with pytest.raises(ValueError, match="min_limb"):
+        measure(img, cam, R, MeasureOptions(min_limb=0.0))
