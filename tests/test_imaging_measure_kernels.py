@@ -59,7 +59,8 @@ def test_pixel_moments_do_not_depend_on_the_calibration(name, path):
             continue
         for noise in (0.0, 2.0):
             img = render(cam, M, R, RenderOptions(noise_sigma=noise, noise_seed=k))
-            rt, rb = measure(img, cam, R), measure(img, bad, R)
+            # (the limb check is off for the wrong camera: lifted with it, the limb is no small circle)
+            rt, rb = measure(img, cam, R), measure(img, bad, R, MeasureOptions(limb=False))
             if not rt.ok:                                          # e.g. near the dead zone
                 continue
             if not rb.ok:                                          # the wrong dead zone may clip it
@@ -82,7 +83,7 @@ def test_wrong_calibration_changes_only_the_step_to_s():
     cam = CAMS["perspective"]
     bad = cam.with_errors(**FIG10)
     M = pose(cam, PIXELS[4], 120)
-    rb = measure(render(cam, M, R), bad, R)
+    rb = measure(render(cam, M, R), bad, R, MeasureOptions(limb=False))
     s = s_from_moments(moments_to_normalised(rb.moments, bad.ax, bad.ay, bad.u0, bad.v0), bad.xi)
     np.testing.assert_allclose(rb.s, s, rtol=1e-12)
 

@@ -57,6 +57,21 @@ Pipeline (:func:`measure`):
    Marks are told apart by size (target order = decreasing area: mark 0 is the largest, as the
    renderer's default sizes) or by colour (``mark_colours``, RGB images).
 
+7. **Limb check and search** (``limb=True``, the default; :mod:`spherevs.imaging.limb`): an ``ok``
+   region result is checked by a limb fit within 3 px of its limb (sub-pixel edges on ``limb_rays``
+   segments, lifted with the camera, plane ``n . x = d`` on the unit sphere, ``s = n / sqrt(1 - d^2)``,
+   derivations §2, eqs 5-7); it stands when the fit uses at least ``clear_limb`` of the limb and
+   agrees within ``limb_agree_px`` and 5e-3. Otherwise (clutter merged with the ball, a touching
+   object, an occluder, a clipped ball, a region result that disagrees) seeds from the bright blobs'
+   largest inscribed discs (two thresholds) start RANSAC limb fits over a wide search; acceptable
+   fits (``min_limb`` of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of
+   the points, misses in one or two arcs) are ranked largest first (``ambiguous`` when the second is
+   as large within ``ambiguity``); the region route is run again in a window around the best fit and
+   kept when it agrees, else the fit itself is the result (``route="limb"``). ``occlusion`` is
+   ``"clear"`` (at least ``clear_limb`` of the limb used) or ``"partly_occluded"``, ``limb_fraction``
+   the fraction used. Tracking (``prediction=``): a limb fit within ``track_px`` of the predicted
+   limb, the full search when it fails.
+
 Accuracy (see ``tests/test_imaging_measure.py``): better than 3e-4 relative on ``s`` for balls 40-200 px
 across on noise-free renders (camera-mounted light) for every camera model; about 1e-3 at worst with
 sigma = 2 grey-level noise (rms 3e-4). Speed: the compiled kernels of
@@ -78,7 +93,7 @@ from ..cameras import UnifiedCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
 from . import _measure_kernels as _K
-from .limb import fit_limb
+from .limb import fit_limb, limb_directions
 from .rays import check_camera, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
@@ -266,6 +281,10 @@ class BallMeasurement:
         Mean grey levels around the edge.
     message : str
         Human-readable detail.
+    occlusion : {"clear", "partly_occluded"}
+        The whole limb was seen, or only part of it (see the module doc, item 7).
+    limb_fraction : float
+        Fraction of the limb found by the limb fit (nan: not checked).
     """
 
     status: str
@@ -1356,8 +1375,17 @@ def _agrees(f_s, s, camera, opt, rpx=None):
     return rel <= 5e-3 and rel * rpx <= opt.limb_agree_px
 
 
-def _limb_result(f, camera, radius, opt, r0=None):
+def _limb_result(f, camera, radius, opt, r0=None, tab=None):
     clipped = f.visible < 0.999
+    if tab is not None and not clipped:                             # the limb near invalid pixels
+        with np.errstate(all="ignore"):
+            p = np.asarray(camera.project(limb_directions(f.s, 64)), float)
+        H, W = tab.valid.shape
+        ok = np.all(np.isfinite(p), 1)
+        iu = np.clip(np.rint(p[ok, 0]).astype(int), 0, W - 1)
+        iv = np.clip(np.rint(p[ok, 1]).astype(int), 0, H - 1)
+        out = (~ok).any() or np.any((p[ok] < -0.5).any(1) | (p[ok, 0] > W - 0.5) | (p[ok, 1] > H - 0.5))
+        clipped = bool(out or np.any(tab.edge_distance[iv, iu] <= opt.clip_margin))
     occl = "clear" if f.used >= opt.clear_limb else "partly_occluded"
     return BallMeasurement("ok", None, s=f.s, O=None if radius is None else radius * f.s, contour=f.points,
                            route="limb", clipped=clipped, occlusion=occl, limb_fraction=f.used,
@@ -1451,6 +1479,7 @@ def _size(s):
 def _limb_stage(r0, image, camera, tab, radius, opt):
     """Check an ``ok`` result against the limb; else search the limb (module doc, item 7)."""
     img = _Image(image, opt)
+    v = None
     if r0.ok or r0.reason == "mark_missing":
         v = _verify(r0, img, camera, tab, opt)
         f = None if v is None else v[0]
@@ -1461,6 +1490,10 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
     seeds = ([r0.s] if r0.s is not None else []) + _seeds(image, img, camera, tab, opt)
     fits = _search(seeds, img, camera, tab, opt)
     if not fits:
+        if r0.ok and v is not None and v[0].used >= opt.clear_limb:   # edges all along the region's limb,
+            r0.limb_fraction = v[0].used                            # not on a small circle of the camera
+            r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
+            return r0
         if r0.ok:                                                   # the region result is not confirmed
             return _lost("no_ball", "the region's limb is not confirmed by the edges", bbox=r0.bbox)
         return r0
@@ -1478,7 +1511,7 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
                      s=best.s, O=None if radius is None else radius * best.s, contour=best.points, route="limb",
                      occlusion="clear" if best.used >= opt.clear_limb else "partly_occluded",
                      limb_fraction=best.used)
-    return _limb_result(best, camera, radius, opt)
+    return _limb_result(best, camera, radius, opt, tab=tab)
 
 
 def _region_at(f, img, image, camera, tab, radius, opt):
@@ -1529,4 +1562,4 @@ def _track(image, camera, tab, radius, opt, prediction):
                  min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
     if not _limb_ok(f, opt) or opt.marks:
         return None
-    return _limb_result(f, camera, radius, opt)
+    return _limb_result(f, camera, radius, opt, tab=tab)

@@ -35,7 +35,7 @@ from .limb import limb_directions
 from .measure import MeasureOptions, measure
 from .render import RenderOptions, render
 
-__all__ = ["SCENE_TYPES", "RAYCAST_TYPES", "RENDERERS", "TestScene", "make_scene", "raycast", "evaluate",
+__all__ = ["limb_timings", "SCENE_TYPES", "RAYCAST_TYPES", "RENDERERS", "TestScene", "make_scene", "raycast", "evaluate",
            "detection_table", "scene_set", "relative",
            "scene_cameras"]
 
@@ -485,9 +485,90 @@ def _make_raycast(kind, seed):
 
 
 # --------------------------------------------------------------------------------------------------
+_MJ_RENDERER = {}
+
+
 def _make_mujoco(kind, seed):
-    from . import _scenes_mujoco
-    return _scenes_mujoco.make(kind, seed)
+    """A MuJoCo scene: camera at the origin with MuJoCo's axes ``xyaxes = (1 0 0, 0 -1 0)`` (it looks
+    down its -z, i.e. our +z; rows top-down), fovy from ``f``, principal point ``((W-1)/2, (H-1)/2)``;
+    a room (back wall, floor), boxes and cylinders, the ball drawn with 256 x 128 slices, a
+    directional light with shadows and the headlight."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import mujoco
+    rng = np.random.default_rng(9000 + SCENE_TYPES.index(kind) * 7919 + seed)
+    W, H, f = 640, 480, 600.0
+    camera = PerspectiveCamera(f, f, (W - 1) / 2.0, (H - 1) / 2.0)
+    M = _pose(camera, rng)
+    O = M[:3, 3]
+    s = O / R
+    rgb = kind == "coloured"
+    col = tuple(rng.uniform(0.3, 1.0, 3)) if rgb else (0.85, 0.85, 0.85)
+    fovy = math.degrees(2 * math.atan(0.5 * H / f))
+    wall = O[2] + rng.uniform(0.1, 0.25)
+    geoms = [f'<geom type="plane" size="3 3 0.1" pos="0 0 {wall:.4f}" xyaxes="1 0 0 0 -1 0" rgba="0.3 0.32 0.28 1"/>',
+             f'<geom type="sphere" size="{R}" pos="{O[0]:.6f} {O[1]:.6f} {O[2]:.6f}" '
+             f'rgba="{col[0]:.3f} {col[1]:.3f} {col[2]:.3f} 1"/>']
+    ang = math.asin(R / np.linalg.norm(O))
+    for _ in range(int(rng.integers(3, 7))):
+        for _ in range(20):
+            z = rng.uniform(O[2] + 2 * R, wall - 0.02)
+            x, y = rng.uniform(-0.5, 0.5) * z, rng.uniform(-0.4, 0.4) * z
+            half = rng.uniform(0.005, 0.025, 3)
+            d = np.array([x, y, z]) / np.linalg.norm([x, y, z])
+            if math.acos(min(1.0, float(d @ O) / np.linalg.norm(O))) > 1.2 * ang + np.linalg.norm(half) / z:
+                c = rng.uniform(0.1, 1.0, 3) if rgb else np.full(3, rng.uniform(0.1, 1.0))
+                kindg = "box" if rng.random() < 0.6 else "cylinder"
+                size = f"{half[0]:.4f} {half[1]:.4f} {half[2]:.4f}" if kindg == "box" else f"{half[0]:.4f} {half[1]:.4f}"
+                geoms.append(f'<geom type="{kindg}" size="{size}" pos="{x:.4f} {y:.4f} {z:.4f}" '   # upright
+                             f'xyaxes="1 0 0 0 0 1" rgba="{c[0]:.3f} {c[1]:.3f} {c[2]:.3f} 1"/>')
+                break
+    hidden_box = None
+    if kind == "touching":                                       # a vertical cylinder just behind, beside it
+        side = 1.0 if rng.random() < 0.5 else -1.0
+        zc = O[2] + R * rng.uniform(1.5, 3.0)
+        rc = R * rng.uniform(0.3, 0.6)
+        xc = (O[0] / O[2] + side * ang) * zc + side * rc * 0.9
+        geoms.append(f'<geom type="cylinder" size="{rc:.4f} 0.3" pos="{xc:.4f} {O[1]:.4f} {zc:.4f}" '
+                     f'xyaxes="1 0 0 0 0 1" rgba="0.8 0.8 0.8 1"/>')
+    if kind == "occluded":                                       # a box in front hiding 20-40 % of the limb
+        frac = rng.uniform(0.2, 0.4)
+        q = int(rng.integers(4))
+        u = np.array([[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]][q], float)
+        zf = O[2] * rng.uniform(0.5, 0.8)
+        e = (O + R * math.cos(math.pi * frac) * u) * zf / O[2]
+        big = 0.5 * zf / O[2]
+        lo = np.where(u > 0, e, e - big)
+        hi = np.where(u < 0, e, e + big)
+        lo[2], hi[2] = zf - 0.01, zf + 0.01
+        c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        g = rng.uniform(0.05, 0.5)
+        geoms.append(f'<geom type="box" size="{h[0]:.4f} {h[1]:.4f} {h[2]:.4f}" pos="{c[0]:.4f} {c[1]:.4f} '
+                     f'{c[2]:.4f}" rgba="{g:.3f} {g:.3f} {g:.3f} 1"/>')
+        hidden_box = (lo, hi)
+    lx, ly = rng.uniform(-0.6, 0.6, 2)
+    if kind == "uneven_light":
+        lx, ly = rng.uniform(-1.5, 1.5, 2)
+    xml = (f'<mujoco><visual><quality numslices="256" numstacks="128" shadowsize="2048"/>'
+           f'<global offwidth="{W}" offheight="{H}"/><headlight ambient="0.25 0.25 0.25" diffuse="0.3 0.3 0.3"/>'
+           f'</visual><worldbody><light directional="true" castshadow="true" pos="0 0 -1" '
+           f'dir="{lx:.3f} {ly:.3f} 1" diffuse="0.6 0.6 0.6"/>'
+           f'<camera name="c" pos="0 0 0" xyaxes="1 0 0 0 -1 0" fovy="{fovy:.6f}"/>' + "".join(geoms) +
+           '</worldbody></mujoco>')
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    ren = mujoco.Renderer(model, H, W)
+    try:
+        ren.update_scene(data, camera="c")
+        img = ren.render().astype(np.float32)
+    finally:
+        ren.close()
+    hidden = 0.0
+    if hidden_box is not None:
+        d = camera.lift(camera.project(limb_directions(s, 256)))
+        hidden = float(np.mean(np.isfinite(_hit_box(np.zeros_like(d), d, *hidden_box))))
+    out = _finish_image(img if rgb else img @ np.array([0.299, 0.587, 0.114], np.float32), rng)
+    return TestScene(kind, "mujoco", out, camera, s, hidden, MeasureOptions(), seed)
 
 
 def make_scene(kind, seed=0, renderer="render"):
@@ -565,8 +646,38 @@ def _mujoco_available():
         return False
 
 
+def limb_timings(number=50, file=None):
+    """Time :func:`measure` on a 640 x 480 frame of a 100 px ball (perspective): the region route alone
+    (``limb=False``), with the limb check (default) and in tracking mode; best of 5, wall and CPU ms."""
+    import time
+
+    from .bench import bench_pose
+    cam = scene_cameras()["perspective"]
+    M = bench_pose(cam, (400.0, 200.0), 100.0, radius=R, facing=False)
+    img = render(cam, M, R, RenderOptions(noise_sigma=1.0))
+    pred = M[:3, 3] / R * 1.002
+    cases = {"region only": dict(options=MeasureOptions(limb=False)), "with limb check": {},
+             "tracking": dict(prediction=pred)}
+    out = {}
+    for name, kw in cases.items():
+        measure(img, cam, R, **kw)
+        wall, cpu = math.inf, math.inf
+        for _ in range(5):
+            t0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(number):
+                measure(img, cam, R, **kw)
+            wall = min(wall, (time.perf_counter() - t0) / number * 1e3)
+            cpu = min(cpu, (time.process_time() - c0) / number * 1e3)
+        out[name] = (wall, cpu)
+        print(f"{name:16s} {wall:7.3f} ms wall {cpu:7.3f} ms cpu", file=file)
+    return out
+
+
 if __name__ == "__main__":
     import sys
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 8
-    rds = ("render", "raycast") + (("mujoco",) if _mujoco_available() else ())
-    detection_table(range(n), rds)
+    if "--timing" in sys.argv:
+        limb_timings()
+    else:
+        n = int(sys.argv[1]) if len(sys.argv) > 1 else 8
+        rds = ("render", "raycast") + (("mujoco",) if _mujoco_available() else ())
+        detection_table(range(n), rds)
