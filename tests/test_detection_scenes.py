@@ -11,6 +11,8 @@ from spherevs.imaging.accuracy import ACCURACY_CAMERAS
 from spherevs.imaging.bench import bench_pose
 from spherevs.imaging.limb import fit_limb, limb_directions, plane_to_s, s_to_plane
 from spherevs.imaging.measure import MeasureOptions, measure
+
+LIMB = MeasureOptions(limb=True)      # the robust limb detector (opt-in)
 from spherevs.imaging.rays import tables
 from spherevs.imaging.render import RenderOptions, render
 from spherevs.imaging.scenes import RAYCAST_TYPES, SCENE_TYPES, evaluate, make_scene, raycast
@@ -122,13 +124,13 @@ def test_tracking_mode_follows_the_ball_and_falls_back():
     for k, u in enumerate((300.0, 304.0, 309.0)):
         M = bench_pose(cam, (u, 240.0), 100, radius=R, facing=False)
         img = render(cam, M, R, RenderOptions(noise_sigma=1.0, noise_seed=k))
-        r = measure(img, cam, R, prediction=prev)
+        r = measure(img, cam, R, LIMB, prediction=prev)
         assert r.ok and rel(r.s, M[:3, 3] / R) < 1.5e-3, (k, r.reason)
         if prev is not None:
             assert r.route == "limb"
         prev = r.s
     far = prev + np.array([1.0, 0.0, 0.0]) * 0.07 * np.linalg.norm(prev)
-    r = measure(img, cam, R, prediction=far)
+    r = measure(img, cam, R, LIMB, prediction=far)
     assert r.ok and rel(r.s, M[:3, 3] / R) < 1e-3 and r.route == "moments"
 
 
@@ -137,8 +139,8 @@ def test_bad_prediction_and_limb_options_raise():
     img = np.zeros((480, 640), np.uint8)
     for bad in ([1.0, 2.0], [0.0, 0.0, 0.5], [np.nan, 0, 3]):
         with pytest.raises(ValueError, match="prediction"):
-            measure(img, cam, R, prediction=bad)
+            measure(img, cam, R, LIMB, prediction=bad)
     with pytest.raises(ValueError, match="limb_rays"):
-        measure(img, cam, R, MeasureOptions(limb_rays=3))
+        measure(img, cam, R, MeasureOptions(limb=True, limb_rays=3))
     with pytest.raises(ValueError, match="min_limb"):
-        measure(img, cam, R, MeasureOptions(min_limb=0.0))
+        measure(img, cam, R, MeasureOptions(limb=True, min_limb=0.0))

@@ -122,7 +122,7 @@ def test_lost_reasons_on_hand_made_cases():
     r = measure(render(cam, M, R), cam, R, MeasureOptions(limb=False))
     assert r.status == "lost" and r.reason == "ball_clipped" and r.s is None
     # ... the limb fit uses the visible part of the limb (about 75 % here)
-    r = measure(render(cam, M, R), cam, R)
+    r = measure(render(cam, M, R), cam, R, MeasureOptions(limb=True))
     assert r.ok and r.route == "limb" and r.clipped and 0.55 < r.limb_fraction < 0.85
     assert r.occlusion == "partly_occluded" and rel_err(r, M) < 3e-3
     # the contour route uses the visible arc only
@@ -134,7 +134,7 @@ def test_lost_reasons_on_hand_made_cases():
     Mp = pose(para, (365, 240), 60)
     r = measure(render(para, Mp, R), para, R, MeasureOptions(limb=False))
     assert r.reason == "ball_clipped"
-    r = measure(render(para, Mp, R), para, R)
+    r = measure(render(para, Mp, R), para, R, MeasureOptions(limb=True))
     assert (r.ok and r.clipped and rel_err(r, Mp) < 1e-2) or r.reason == "ball_clipped"
     # a missing mark: a plain ball, or the CC target turned away
     Mf = pose(cam, (320, 240), 120, facing=True)

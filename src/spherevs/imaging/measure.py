@@ -24,13 +24,13 @@ Pipeline (:func:`measure`):
    (Lambertian) ball under ambient and distant or camera-mounted light, and the generic first terms
    of any shading that depends on the normal. The edge geometry is **model-free** for a ball that is
    not clipped: its edge is the ellipse of the region's own pixel moments (for a camera without
-   distortion the image of a sphere is a conic, eq 12; SPEC 4: ``(x - g)^T N^-1 (x - g) = 4``), each
+   distortion the image of a sphere is a conic, eq 12; derivations §4: ``(x - g)^T N^-1 (x - g) = 4``), each
    pixel's depth is its distance to that ellipse and ``q = 1 - depth / r`` with ``r`` the local
    radius, i.e. the orthographic view of a sphere (the difference from the true ``mu(depth)`` is
    smooth and is absorbed by b, c). So the pixel moments are a property of the image alone: the same
    numbers whatever the camera given, and only eq (20) and eqs (13)-(16) use the calibration. For a
    clipped ball, a distorted camera or the fisheye (not a conic), the final passes take the exact
-   silhouette cone of the current ``s`` from the camera's ray table (SPEC 2: angular depth inside the
+   silhouette cone of the current ``s`` from the camera's ray table (derivations §2: angular depth inside the
    cone, ``q = |s| sin(theta)``); for an unclipped ball, only when the contour after the image-mode
    passes is farther than ``ELLIPSE_PX`` from their ellipse (then ``refine - 1`` more passes, at least
    one). Outside the band alpha = 0, inside 1.
@@ -43,7 +43,7 @@ Pipeline (:func:`measure`):
    **Contour route** (always for the fisheye and for distorted cameras, on request for all): one
    sub-pixel edge point per row where the edge is closer to vertical (per column elsewhere), from the
    sum of alpha across the edge (exact for a straight edge at any angle), lifted with the camera
-   (exact) and fitted by :func:`spherevs.features.s_from_directions` (SPEC 12.2).
+   (exact) and fitted by :func:`spherevs.features.s_from_directions` (derivations §12.2).
 5. **Clipping**: a ball whose edge band comes within ``clip_margin`` px of the image border or of a
    pixel that sees nothing (dead zone, beyond the fisheye's field) is ``clipped``. The moment route
    then returns ``lost`` / ``ball_clipped``; the contour route keeps only the contour points away from
@@ -57,7 +57,8 @@ Pipeline (:func:`measure`):
    Marks are told apart by size (target order = decreasing area: mark 0 is the largest, as the
    renderer's default sizes) or by colour (``mark_colours``, RGB images).
 
-7. **Limb check and search** (``limb=True``, the default; :mod:`spherevs.imaging.limb`): an ``ok``
+7. **Limb check and search** (``limb=True``, opt-in: off by default until it meets the 1 ms frame budget
+   and the image loops are checked with it; :mod:`spherevs.imaging.limb`): an ``ok``
    region result is checked by a limb fit within 3 px of its limb (sub-pixel edges on ``limb_rays``
    segments, lifted with the camera, plane ``n . x = d`` on the unit sphere, ``s = n / sqrt(1 - d^2)``,
    derivations §2, eqs 5-7); it stands when the fit uses at least ``clear_limb`` of the limb and
@@ -117,7 +118,7 @@ class MeasureOptions:
     marks : int
         Number of marks to find (0: none). Fewer found gives ``lost`` / ``mark_missing``.
     route : {"moments", "contour"}
-        Moment route (eqs 13-16) or contour plane fit (SPEC 12.2); the fisheye and distorted
+        Moment route (eqs 13-16) or contour plane fit (derivations §12.2); the fisheye and distorted
         cameras always use the contour route.
     h2 : {"paper", "lambda_min"}
         The h2 formula of the moment route (see :func:`spherevs.features.s_from_moments`).
@@ -157,7 +158,8 @@ class MeasureOptions:
     limb : bool
         Check the result against a robust fit of the limb (:mod:`spherevs.imaging.limb`) and, when
         the region route fails or disagrees (clutter, occlusion), search the limb from region seeds
-        (module doc, item 7).
+        (module doc, item 7). Off by default (about 3 ms per 640 x 480 frame today, against 0.8 ms
+        without it).
     limb_rays : int
         Number of search segments around the limb.
     min_limb : float
@@ -188,7 +190,7 @@ class MeasureOptions:
     refine: int = 2
     refine_tol: float = 3e-4
     mark_on_surface: tuple | None = None
-    limb: bool = True
+    limb: bool = False
     limb_rays: int = 64
     min_limb: float = 0.55
     clear_limb: float = 0.85
@@ -514,7 +516,7 @@ def _valid_contour_points(reg, tab, margin):
 
 
 # --------------------------------------------------------------------------------------------------
-# sub-pixel coverage (SPEC 4 moments of a box-filtered region) and the two routes
+# sub-pixel coverage (derivations §4 moments of a box-filtered region) and the two routes
 @dataclass
 class _Zone:
     """The pixel sets of a region's window (see :mod:`spherevs.imaging._measure_kernels`)."""
@@ -605,7 +607,7 @@ def _frame(os_):
 def _ellipse_par(mom, reg):
     """Image-mode geometry ``(gu, gv, q11, q12, q22)``: the region's edge is the ellipse
     ``(x - g)^T Q (x - g) = 1``, ``Q = N^-1 / 4``, of its pixel moments ``mom`` (image coordinates;
-    the result in the window's of ``reg``, SPEC 4: semi-axes ``2 sqrt(eig(N))``); None if N is not
+    the result in the window's of ``reg``, derivations §4: semi-axes ``2 sqrt(eig(N))``); None if N is not
     positive definite."""
     gu, gv, n20, n11, n02 = mom.tolist()
     gu, gv = gu - reg.x0, gv - reg.y0
@@ -631,7 +633,7 @@ def _ellipse_deviation(pts, par):
 
 def _cone_par(s):
     """Camera-mode geometry ``(os, e1, e2, |s|, alpha, sin alpha, cos alpha)`` of the silhouette cone
-    of ``s``, half-angle ``alpha = asin(1/|s|)`` (SPEC 2)."""
+    of ``s``, half-angle ``alpha = asin(1/|s|)`` (derivations §2)."""
     n = math.sqrt(float(s @ s))
     os_ = s / n
     e1, e2 = _frame(os_)
@@ -648,7 +650,7 @@ def _radial_np(mode, d, k, qs):
 def _geometry_np(mode, par, tab, reg, iy, ix):
     """NumPy :func:`_measure_kernels._geom` at window pixels ``(iy, ix)``: depth inside the edge (px),
     the scale of :func:`_radial_np`, the unit normal towards the inside, the azimuth's cosine and sine."""
-    if mode == _K.MODE_IMAGE:                                        # edge = ellipse of the moments (SPEC 4)
+    if mode == _K.MODE_IMAGE:                                        # edge = ellipse of the moments (derivations §4)
         gu, gv, q11, q12, q22 = par
         px_, py_ = ix - gu, iy - gv
         qx, qy = q11 * px_ + q12 * py_, q12 * px_ + q22 * py_
@@ -656,7 +658,7 @@ def _geometry_np(mode, par, tab, reg, iy, ix):
         qn = np.maximum(np.sqrt(qx * qx + qy * qy), 1e-30)
         ux, uy = qx / qn, qy / qn                                    # outward normal; its angle is the azimuth
         return (1.0 - h) * h / qn, qn / h, -ux, -uy, ux, uy        # depth = (1 - h) / |grad h|
-    os_, e1, e2 = par[0:3], par[3:6], par[6:9]                       # silhouette cone of s (SPEC 2)
+    os_, e1, e2 = par[0:3], par[3:6], par[6:9]                       # silhouette cone of s (derivations §2)
     Ht, Wt = tab.valid.shape
     gy, gx = iy + reg.y0, ix + reg.x0
     flat = tab.rays_t.reshape(3, -1)
@@ -1222,7 +1224,7 @@ def _finish(reg, img, camera, tab, radius, opt):
     # image alone. Otherwise (distortion, fisheye) the image-mode passes are tentative: the final
     # contour tells how far the edge is from the ellipse of the moments: closer than ELLIPSE_PX, they
     # stand; else (and for a clipped ball) the edge is the silhouette cone of the current s, from the
-    # camera (SPEC 2), for refine - 1 more passes (at least one).
+    # camera (derivations §2), for refine - 1 more passes (at least one).
     exact_image = exact_camera and not clipped
     tentative = not exact_image and not clipped and opt.refine > 1
     image_mode = exact_image or tentative
@@ -1297,7 +1299,7 @@ def _finish(reg, img, camera, tab, radius, opt):
 
 
 def _contour_estimate(ab, z, reg, camera, tab, clipped, opt, epar=None):
-    """Contour route (SPEC 12.2): ``(s, contour px, deviation)`` from the band's coverage ``ab``, or
+    """Contour route (derivations §12.2): ``(s, contour px, deviation)`` from the band's coverage ``ab``, or
     ``(reason, message)``; the deviation is that of the contour from the ellipse ``epar`` (window
     coordinates, see :func:`_ellipse_deviation`), nan without it."""
     lp = _lift_params(camera) if _K.available() else None
@@ -1323,7 +1325,7 @@ def _contour_estimate(ab, z, reg, camera, tab, clipped, opt, epar=None):
     ms = _K.lift(camera, pts) if _K.available() else None
     if ms is None:
         ms = lift_points(camera, pts)
-    s = _K.plane_s(ms) if _K.available() else s_from_directions(ms)                    # SPEC 12.2
+    s = _K.plane_s(ms) if _K.available() else s_from_directions(ms)                    # derivations §12.2
     if not np.all(np.isfinite(s)):
         return "no_ball", "degenerate contour"
     if clipped and _arc_span(ms, s) < opt.min_arc:

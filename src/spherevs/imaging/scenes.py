@@ -223,7 +223,7 @@ def _make_render(kind, seed):
     c, lim, r = _ball_geometry(camera, s)
     out = full.copy()
     hidden = 0.0
-    opts = MeasureOptions()
+    opts = MeasureOptions(limb=True)
     n_obj = 0 if kind == "textured" else int(rng.integers(4, 9))
     for m, col in _clutter_objects((H, W), rng, c, r, n_obj, rgb):
         _behind(out, full, ball, alpha, m, col)
@@ -259,7 +259,7 @@ def _make_render(kind, seed):
     blur = 0.0
     if kind == "blur":
         blur = float(rng.uniform(1.0, 2.0))
-        opts = MeasureOptions(psf_sigma=blur)
+        opts = MeasureOptions(limb=True, psf_sigma=blur)
     img = _finish_image(out, rng, blur)
     if not (isinstance(camera, PerspectiveCamera)) and kind in ("fisheye", "catadioptric"):
         from .rays import tables
@@ -481,7 +481,7 @@ def _make_raycast(kind, seed):
     if kind == "uneven_light":
         img *= _gain(img.shape[:2], rng)[..., None]
     out = _finish_image(img if rgb else img @ np.array([0.299, 0.587, 0.114], np.float32), rng)
-    return TestScene(kind, "raycast", out, camera, s, hidden, MeasureOptions(), seed)
+    return TestScene(kind, "raycast", out, camera, s, hidden, MeasureOptions(limb=True), seed)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -568,7 +568,7 @@ def _make_mujoco(kind, seed):
         d = camera.lift(camera.project(limb_directions(s, 256)))
         hidden = float(np.mean(np.isfinite(_hit_box(np.zeros_like(d), d, *hidden_box))))
     out = _finish_image(img if rgb else img @ np.array([0.299, 0.587, 0.114], np.float32), rng)
-    return TestScene(kind, "mujoco", out, camera, s, hidden, MeasureOptions(), seed)
+    return TestScene(kind, "mujoco", out, camera, s, hidden, MeasureOptions(limb=True), seed)
 
 
 def make_scene(kind, seed=0, renderer="render"):
@@ -656,8 +656,8 @@ def limb_timings(number=50, file=None):
     M = bench_pose(cam, (400.0, 200.0), 100.0, radius=R, facing=False)
     img = render(cam, M, R, RenderOptions(noise_sigma=1.0))
     pred = M[:3, 3] / R * 1.002
-    cases = {"region only": dict(options=MeasureOptions(limb=False)), "with limb check": {},
-             "tracking": dict(prediction=pred)}
+    cases = {"region only": dict(options=MeasureOptions(limb=False)), "with limb check": dict(options=MeasureOptions(limb=True)),
+             "tracking": dict(options=MeasureOptions(limb=True), prediction=pred)}
     out = {}
     for name, kw in cases.items():
         measure(img, cam, R, **kw)
