@@ -212,3 +212,12 @@ def test_missing_opencv_is_one_line(monkeypatch, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and "spherevs[opencv]" in err and "\n" not in err
+
+
+def test_simulate_images_logs_progress_lines(tmp_path):
+    sc = tmp_path / "s.toml"
+    sc.write_text((ROOT / "examples" / "fig7.toml").read_text().replace("iterations = 1500", "iterations = 3"))
+    r = CliRunner().invoke(cli.app, ["simulate", str(sc), "--images", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if "image loop" in ln]
+    assert lines and lines[0].endswith("image loop: step 0 of at most 3") and lines[0].startswith("[")

@@ -1,5 +1,5 @@
 """Tests of spherevs.cameras: unified / perspective / Kannala-Brandt models against OpenCV, lifting,
-configuration validation and calibration errors (SPEC sections 3 and 12.1)."""
+configuration validation and calibration errors (derivations §3 and 12.1)."""
 from __future__ import annotations
 
 import dataclasses

@@ -1,5 +1,5 @@
 """Tests of spherevs.control: the law (19), ViSP's velocity saturation and adaptive gain, and the
-closed-loop eigenvalues under a radius error (SPEC section 7)."""
+closed-loop eigenvalues under a radius error (derivations §7)."""
 from __future__ import annotations
 
 import math
@@ -251,7 +251,7 @@ def test_control_law_adaptive_gain_batch():
 
 
 # ------------------------------------------------------------------------------------------------
-# closed-loop eigenvalues with a radius error (SPEC 7.2)
+# closed-loop eigenvalues with a radius error (derivations §7.2)
 # ------------------------------------------------------------------------------------------------
 def expected_eigs(s, R, R_hat):
     r2 = 1.0 / (s @ s)
@@ -290,7 +290,7 @@ def test_closed_loop_eigenvalues(ratio, pinv):
                                                    (0.1, (0.1, 0.00254 / 0.02504), 0.1014),
                                                    (1.0, (1.0, 1.0), 1.0)])
 def test_closed_loop_eigenvalues_spec_example(ratio, values, printed):
-    """SPEC 7.2: R = 0.02 m, Z* = 0.4 m (r* = 0.05): {10, 1.529 (x2)} and {0.1, 0.1014 (x2)}."""
+    """derivations §7.2: R = 0.02 m, Z* = 0.4 m (r* = 0.05): {10, 1.529 (x2)} and {0.1, 0.1014 (x2)}."""
     assert round(values[1], len(str(printed).split(".")[1])) == printed
     R = 0.02
     s = np.array([0.0, 0.0, 0.4 / R])

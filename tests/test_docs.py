@@ -78,3 +78,16 @@ def test_every_citation_in_the_code_resolves(folder):
             unparsed[str(p.relative_to(ROOT))] = odd
     assert not missing, f"citations with no heading in docs/derivations.md: {missing}"
     assert not unparsed, f"mentions that are not a citation of a section: {unparsed}"
+
+
+@pytest.mark.parametrize("folder", ["src", "tests", "examples"])
+def test_the_code_cites_only_the_document_it_ships(folder):
+    """No citation of the rebuilt specification (SPEC.md, not shipped) is left: only derivations §N."""
+    left = {}
+    for p in sorted((ROOT / folder).rglob("*")):
+        if p.suffix not in (".py", ".toml", ".ipynb") or p.name == "test_docs.py" or "__pycache__" in p.parts:
+            continue
+        hits = [m.start() for m in re.finditer(r"\bSPEC\b(?!IAL)", p.read_text(encoding="utf-8"))]
+        if hits:
+            left[str(p.relative_to(ROOT))] = len(hits)
+    assert not left, f"citations of a document the project does not ship: {left}"

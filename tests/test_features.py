@@ -1,5 +1,5 @@
 """Tests of spherevs.features: s and sp (eqs 7, 13-18, 21), the baselines (ellipse moments, sr) and
-the FeatureSet registry, checked through the full image pipeline (SPEC sections 3-6, 9, 12).
+the FeatureSet registry, checked through the full image pipeline (derivations §3-6, 9, 12).
 """
 from __future__ import annotations
 
@@ -35,7 +35,7 @@ def pose_from(d, r, beta, az):
 
 
 def visible_beta_max(xi, r, margin):
-    """Largest beta with cos(beta + alpha) >= -xi + margin (SPEC section 3, visibility)."""
+    """Largest beta with cos(beta + alpha) >= -xi + margin (derivations §3, visibility)."""
     return np.arccos(min(1.0, -xi + margin)) - np.arcsin(r)
 
 
@@ -217,7 +217,7 @@ def test_s_from_moments_batch_shape():
 
 
 # ------------------------------------------------------------------------------------------------
-# s from lifted contour points (plane fit, SPEC 12.2)
+# s from lifted contour points (plane fit, derivations §12.2)
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("xi", XIS)
 def test_s_from_directions_unified(xi):
@@ -425,7 +425,7 @@ def test_pinv_closed_forms_batch():
 
 
 def test_lsp_is_tp_times_ls():
-    """Lsp = (d sp / d s) Ls (SPEC section 6)."""
+    """Lsp = (d sp / d s) Ls (derivations §6)."""
     s, R = np.array([0.7, -1.3, 9.0]), 0.04
     rho, th = np.hypot(s[0], s[1]), np.arctan2(s[1], s[0])
     Tp = np.array([[np.cos(th), np.sin(th), 0], [-np.sin(th) / rho, np.cos(th) / rho, 0], [0, 0, 1]])

@@ -1,4 +1,4 @@
-"""Tests of spherevs.geometry (SPEC section 1: twists, exp_SE3, theta-u, poses)."""
+"""Tests of spherevs.geometry (derivations §1: twists, exp_SE3, theta-u, poses)."""
 from __future__ import annotations
 
 import math
@@ -132,7 +132,7 @@ twist_strategy = st.tuples(vec3, vec3, st.floats(0.0, 3.0), st.floats(0.0, 2.0),
 @settings(max_examples=15, deadline=None)
 @given(twist_strategy, vec3)
 def test_exp_se3_is_exact_solution_of_point_motion(tw, X):
-    """apply_twist_to_point equals RK4 integration of Xdot = -v - w x X over T (SPEC section 1)."""
+    """apply_twist_to_point equals RK4 integration of Xdot = -v - w x X over T (derivations §1)."""
     vdir, wdir, wnorm, vnorm, T = tw
     v = _unit_vector(vdir) * vnorm
     w = _unit_vector(wdir) * wnorm / T          # |T w| up to 3 rad
@@ -158,7 +158,7 @@ def test_exp_se3_matches_matrix_exponential(tw):
     R = D[:3, :3]
     np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
     np.testing.assert_allclose(R, g.exp_so3(w * T), atol=1e-15)
-    # V(p) formula of SPEC section 1
+    # V(p) formula of derivations §1
     p = w * T
     th = np.linalg.norm(p)
     if th > 1e-6:

@@ -49,7 +49,7 @@ def path(request, monkeypatch):
 def test_pixel_moments_do_not_depend_on_the_calibration(name, path):
     """The pixel moments of the ball region are a property of the image: measured with the Fig 10
     calibration errors they equal those measured with the true camera (to 1e-4 relative; they are in
-    fact the same numbers) and the analytic pixel moments of the true camera (SPEC 4)."""
+    fact the same numbers) and the analytic pixel moments of the true camera (derivations §4)."""
     cam = CAMS[name]
     bad = cam.with_errors(**FIG10)
     worst_true, worst_bad, n = 0.0, 0.0, 0

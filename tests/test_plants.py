@@ -37,7 +37,7 @@ def dh_flange(q):
 
 
 def log_se3(M):
-    """Twist (v, w) with exp_se3(twist) = M (inverse of the SPEC-1 exponential)."""
+    """Twist (v, w) with exp_se3(twist) = M (inverse of the derivations §1 exponential)."""
     w = thetau(M[:3, :3])
     t = np.linalg.norm(w)
     K = skew(w)

@@ -1,5 +1,5 @@
 """Tests of spherevs.projection (dome-hat contour, image conic eq 12, analytic moments) and of
-spherevs.measurement (visibility reason codes, image_sphere). SPEC sections 2-4 and 12."""
+spherevs.measurement (visibility reason codes, image_sphere). derivations §2-4 and 12."""
 from __future__ import annotations
 
 import math
@@ -53,7 +53,7 @@ def conic_residual(C, pts):
 
 
 def pixel_conic(k, cam):
-    """C_p = A^T C_m A (SPEC section 3)."""
+    """C_p = A^T C_m A (derivations §3)."""
     A = np.array([[1 / cam.ax, 0, -cam.u0 / cam.ax], [0, 1 / cam.ay, -cam.v0 / cam.ay], [0, 0, 1.0]])
     return A.T @ conic_matrix(k) @ A
 
@@ -179,7 +179,7 @@ def test_projected_contour_lies_on_conic(xi, params, dphi):
     ms = pj.contour_on_sphere(O, R, n=64)
     m = cam.project_normalised(ms)
     assert np.all(conic_residual(conic_matrix(k), m) < 1e-10)
-    # the conic is an ellipse (SPEC section 3 visibility) and h1 = sz + xi q > 0
+    # the conic is an ellipse (derivations §3 visibility) and h1 = sz + xi q > 0
     assert k[0] * k[1] - k[2] ** 2 > 0
     s = O / R
     assert s[2] + xi * math.sqrt(s @ s - 1) > 0
@@ -254,7 +254,7 @@ def test_perspective_on_axis_disc(Z, R):
 
 
 # --------------------------------------------------------------------------------------------------
-# moments from a conic (SPEC section 4)
+# moments from a conic (derivations §4)
 # --------------------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("gx, gy, a, b, ang", [(0.0, 0.0, 1.0, 1.0, 0.0), (2.0, -1.0, 3.0, 0.5, 0.7),
@@ -338,7 +338,7 @@ def test_analytic_moments_match_rasterised_ellipse(xi, O, R):
     k, mp, rm, rarea = _raster_case(cam, O, R, use_cv2=(xi == 0.8))
     assert min(mp[2], mp[4]) > 50          # semi-axes > 14 px: the raster resolves the region
     assert_moments_close(rm, mp, 1e-3, "pixel")
-    # stricter than the requested 1e-3: the 0.2 px raster is accurate to a few 1e-4 (SPEC 4)
+    # stricter than the requested 1e-3: the 0.2 px raster is accurate to a few 1e-4 (derivations §4)
     assert_moments_close(rm, mp, 5e-4, "pixel")
     # converted to normalised coordinates by eq (20) they match the normalised analytic moments
     rn = pj.moments_to_normalised(rm, cam.ax, cam.ay, cam.u0, cam.v0)

@@ -29,7 +29,7 @@ def test_step_is_vpsimulatorcamera():
 
 
 def test_ideal_iteration_count_matches_spec():
-    # SPEC 7.3: O0 = (0.12, -0.08, 0.8), Z* = 0.4, T = 0.04: 114 / 228 / 342 iterations (1e-1, 1e-2, 1e-3)
+    # derivations §7.3: O0 = (0.12, -0.08, 0.8), Z* = 0.4, T = 0.04: 114 / 228 / 342 iterations (1e-1, 1e-2, 1e-3)
     sc = scenario_from_dict(scenario_dict(start=(0.12, -0.08, 0.8), goal=(0, 0, 0.4), iterations=400))
     res = Simulation(sc).run()
     assert [res.iterations_to(e) for e in (1e-1, 1e-2, 1e-3)] == [114, 228, 342]

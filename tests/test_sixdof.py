@@ -1,4 +1,4 @@
-"""Tests of the six-DOF features (SPEC sections 1, 8, 9, 10): cRo from the image of a marked sphere,
+"""Tests of the six-DOF features (derivations §1, 8, 9, 10): cRo from the image of a marked sphere,
 sn = (s, theta u), st = (s* - c*Rc s, theta u) and scc = (r, os, zeta) with their interaction
 matrices, checked through the image pipeline (pixel moments -> s, marks -> pixels -> unit sphere),
 and the marked targets' validation and visibility.
@@ -54,7 +54,7 @@ def tilt(rng, a, angle):
 
 
 def object_frame(marks, R, kind):
-    """The fixed object-frame convention of SPEC 8.1, in target coordinates (origin = centre O):
+    """The fixed object-frame convention of derivations §8.1, in target coordinates (origin = centre O):
     ``r3 = (O - P1)/R``, ``r2 = unit(Phi_r3 (P2 - P1))`` (special) or ``unit(P3 - P1)`` (cc), ``r1 = r2 x r3``."""
     P1, P2 = marks
     r3 = -P1 / R
@@ -163,7 +163,7 @@ def fd_through_images(fset, cam, cMo, cdMo, R, marks, kind, h=1e-5):
 
 
 # ------------------------------------------------------------------------------------------------
-# 1. cRo from the image (SPEC 8.1-8.2), |P1|/R = K1/r
+# 1. cRo from the image (derivations §8.1-8.2), |P1|/R = K1/r
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("xi", XIS)
@@ -308,7 +308,7 @@ def test_six_dof_sets_batch_equals_single(name, kind):
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_st_is_camera_position_in_desired_frame(kind):
-    """st = s* - c*Rc s = c*tc / R (SPEC 10), and st* = 0."""
+    """st = s* - c*Rc s = c*tc / R (derivations §10), and st* = 0."""
     rng = np.random.default_rng(31 + (kind == "cc"))
     cam = camera(0.5)
     cMo, R, marks = random_scene(rng, cam, kind)
@@ -363,7 +363,7 @@ def test_interaction_scc_finite_differences(kind, xi):
 
 
 def test_scc_printed_row_with_alpha_beta_at_zeta_zero():
-    """SPEC 9: at zeta = 0 the printed row -(1/(R beta))(alpha v1 v3^T - v2 v3^T + v3 v2^T), -I3 with
+    """derivations §9: at zeta = 0 the printed row -(1/(R beta))(alpha v1 v3^T - v2 v3^T + v3 v2^T), -I3 with
     beta = K1/r and alpha = (v2^T os)/sqrt(r^2 - sin^2 phi1) is the zeta rows of the FD matrix."""
     rng = np.random.default_rng(41)
     cam = camera(0.5)
@@ -385,7 +385,7 @@ def test_scc_printed_row_with_alpha_beta_at_zeta_zero():
 
 
 # ------------------------------------------------------------------------------------------------
-# 3. omega_translation against SPEC 9's closed form (CC target)
+# 3. omega_translation against derivations §9's closed form (CC target)
 # ------------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("xi", XIS)
 def test_omega_translation_cc_closed_form(xi):
@@ -402,14 +402,14 @@ def test_omega_translation_cc_closed_form(xi):
         v3 = np.cross(v1, v2)
         sin2 = 1 - (os @ v1) ** 2
         alpha_p = -(v2 @ os) / np.sqrt(r * r - sin2)
-        # the three expressions of alpha' in SPEC 9 agree
+        # the three expressions of alpha' in derivations §9 agree
         r3 = (O - P1) / R
         assert alpha_p == pytest.approx((v1 @ a13) / np.linalg.norm(a13 - (v1 @ a13) * v1), rel=1e-9, abs=1e-12)
         assert alpha_p == pytest.approx(-(v2 @ r3) / (v1 @ r3), rel=1e-9, abs=1e-12)
         closed = (np.outer(alpha_p * v1, v3) + np.outer(v2, v3) - np.outer(v3, v2)) / np.linalg.norm(P1)
         got = sd.omega_translation(P1, P3)                    # metres in -> 1/m out
         np.testing.assert_allclose(got, closed, rtol=0, atol=1e-10 * np.max(np.abs(closed)))
-        # P/R inputs give R Omega_v (the unit of SPEC 9's 1/(R beta))
+        # P/R inputs give R Omega_v (the unit of derivations §9's 1/(R beta))
         np.testing.assert_allclose(sd.omega_translation(P1 / R, P3 / R), R * closed, rtol=0,
                                    atol=1e-10 * R * np.max(np.abs(closed)))
         # and from the image alone (through the pipeline)
@@ -438,7 +438,7 @@ def test_omega_translation_batch_and_rate_of_V():
 
 
 # ------------------------------------------------------------------------------------------------
-# 4. L_omega and J_l^-1 (eq 28, SPEC 8.4 and 9)
+# 4. L_omega and J_l^-1 (eq 28, derivations §8.4 and 9)
 # ------------------------------------------------------------------------------------------------
 def c_reference(t):
     """(1 - sinc(t)/sinc^2(t/2)) / t^2 = (1 - (t/2) cot(t/2)) / t^2, series for small t."""
@@ -502,7 +502,7 @@ def test_L_omega_finite_differences(theta, seed):
 @given(theta=hst.one_of(hst.floats(1e-3, 3.0), hst.just(3.0), hst.just(1e-6)),
        seed=hst.integers(0, 2**32 - 1))
 def test_J_l_inv_finite_differences(theta, seed):
-    """d/dt thetau(exp([Omega]x t) M) = J_l^-1(thetau(M)) Omega (left rate, SPEC 9)."""
+    """d/dt thetau(exp([Omega]x t) M) = J_l^-1(thetau(M)) Omega (left rate, derivations §9)."""
     rng = np.random.default_rng(seed)
     tu = theta * unit(rng.normal(size=3))
     Om = rng.normal(size=3)

@@ -38,7 +38,7 @@ def step_3dof(mp, cam_hat, s_star, R_hat, gain, fs=None):
 def step_6dof(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain):
     """One 6-DOF step with the library's NumPy functions: moments and two mark pixels -> twist.
 
-    Eqs 20, 13-16, 29-37, then sn (27, 40), st (38-40) or scc (25-26, SPEC 9) and the law (19) with
+    Eqs 20, 13-16, 29-37, then sn (27, 40), st (38-40) or scc (25-26, derivations §9) and the law (19) with
     L^ at the current features; ``fs`` is the feature set (the benchmark's: sn, special sphere).
     The compiled step is :func:`spherevs.fast6.step_6dof`.
     """
@@ -404,10 +404,11 @@ def bench(quick=False, out_dir=None):
 
 
 def _plot_scaling(tp, out):
-    import matplotlib.pyplot as plt            # the backend is the CLI's (Agg) or the user's
-    out.mkdir(parents=True, exist_ok=True)
+    from .fileio import savefig_atomic
+    from .plotting import new_figure           # outside pyplot: no backend chosen
     N = np.array(sorted(tp))
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    fig = new_figure((9, 3.5))
+    ax = fig.subplots(1, 2)
     ax[0].loglog(N, [tp[n]["seconds"] / tp[n]["steps"] for n in N], "o-")
     ax[0].set_xlabel("runs N")
     ax[0].set_ylabel("time per step (s)")
@@ -416,5 +417,4 @@ def _plot_scaling(tp, out):
     ax[1].set_ylabel("peak memory (MB)")
     fig.suptitle("batched engine: time and memory against N")
     fig.tight_layout()
-    fig.savefig(out / "bench_scaling.png", dpi=90)
-    plt.close(fig)
+    savefig_atomic(fig, out / "bench_scaling.png", dpi=90)

@@ -5,7 +5,7 @@ Each camera maps a 3-D direction (any non-zero point, camera frame, metres) to p
 pixels back to the unit sphere. Pixel coordinates are OpenCV's: u the column, v the row, pixel
 centres at integer coordinates.
 
-Unified model (SPEC section 3): ``ms = X/|X|``, ``m = (msx, msy)/(msz + xi)`` (eq 10),
+Unified model (derivations §3): ``ms = X/|X|``, ``m = (msx, msy)/(msz + xi)`` (eq 10),
 ``u = u0 + px (phi - xi) mx``, ``v = v0 + py (phi - xi) my`` (inverse of eq 20). ``xi = 0, phi = 1``
 is the perspective camera, ``xi = 1`` the paracatadioptric one. It equals OpenCV's
 ``cv2.omnidir`` model with focal lengths ``px (phi - xi)``, ``py (phi - xi)``. Optional radial-tangential
@@ -15,7 +15,7 @@ on ``m`` between eq (10) and eq (20), as in ``cv2.omnidir`` (``k1, k2, p1, p2``)
 model (``k1, k2, p1, p2, k3``). With distortion the image of a sphere is no longer a conic: only the
 contour (plane-fit) route applies, and ``lift`` undistorts iteratively.
 
-Fisheye (SPEC section 12.1): OpenCV's ``cv2.fisheye`` (Kannala-Brandt)
+Fisheye (derivations §12.1): OpenCV's ``cv2.fisheye`` (Kannala-Brandt)
 ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, ``u = u0 + px theta_d cos(ph)``.
 
 Double sphere (Usenko, Demmel, Cremers 2018, parameters ``xi, alpha``) and extended unified (Khomutenko,
@@ -364,7 +364,7 @@ class ContourCamera:
 
 @dataclass(frozen=True)
 class FisheyeCamera(ContourCamera):
-    """Kannala-Brandt fisheye as OpenCV's ``cv2.fisheye`` (SPEC section 12.1).
+    """Kannala-Brandt fisheye as OpenCV's ``cv2.fisheye`` (derivations §12.1).
 
     Parameters
     ----------

@@ -72,6 +72,21 @@ def _one_line(msg):
     return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(msg))
 
 
+def _step_log(what, every_s=5.0):
+    """``progress(k, K)`` for a long loop: plain, timestamped lines on stderr (a log file or a
+    terminal alike) at the first step and then at most every ``every_s`` seconds."""
+    import time
+    t0 = time.monotonic()
+    last = [None]
+
+    def progress(k, K):
+        now = time.monotonic()
+        if last[0] is None or now - last[0] >= every_s:
+            last[0] = now
+            print(f"[{now - t0:7.1f} s] {what}: step {k} of at most {K}", file=sys.stderr, flush=True)
+    return progress
+
+
 def _fail(msg):
     typer.echo(f"error: {_one_line(msg)}", err=True)
     raise typer.Exit(2)
@@ -135,7 +150,7 @@ def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML fi
         sc = sc.replace(images_config={})
     try:
         check_budgets(sc, images=images or video is not None or sc.images_config is not None)
-        res = Simulation(sc).run()
+        res = Simulation(sc).run(progress=_step_log("image loop") if sc.images_config is not None else None)
     except ScenarioError as exc:            # e.g. a target that only the image loop can image
         _fail(f"{scenario}: {exc}")
     try:

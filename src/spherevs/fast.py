@@ -200,7 +200,7 @@ def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
     k3 = Ox * (c * Oz - xi * D)
     k4 = Oy * (c * Oz - xi * D)
     k5 = D2 + c * Oz * Oz - 2 * xi * Oz * D
-    det = k0 * k1 - k2 * k2                                         # SPEC 4
+    det = k0 * k1 - k2 * k2                                         # derivations §4
     gx = -(k1 * k3 - k2 * k4) / det
     gy = -(k0 * k4 - k2 * k3) / det
     kappa = k0 * gx * gx + 2 * k2 * gx * gy + k1 * gy * gy - k5

@@ -1,7 +1,7 @@
 """Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched six-DOF loop.
 
 It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF feature sets ``sn``,
-``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, SPEC 9) on a CC target or a special sphere:
+``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, derivations §9) on a CC target or a special sphere:
 
 * the analytic image of the sphere by the unified model (eqs 12, 20) and the pixels of the two
   marks, with the visibility of the sphere and of each mark exactly as ``spherevs.measurement``
@@ -140,7 +140,7 @@ def _thetau(Rm):
 
 def _jac_into(t0, t1, t2, sign, K, KK, out):
     """``out = I3 + sign (1/2) [tu]x + c [tu]x^2``, ``c = (1 - (theta/2) cot(theta/2))/theta^2``:
-    L_omega (sign +1, eq 28) or J_l^-1 (sign -1, SPEC 9)."""
+    L_omega (sign +1, eq 28) or J_l^-1 (sign -1, derivations §9)."""
     t = math.sqrt(_edot(t0, t1, t2, t0, t1, t2))
     c = 1 / 12 + t * t / 720 if t < 1e-4 else (1 - 0.5 * t / math.tan(0.5 * t)) / (t * t)
     _skew_into(t0, t1, t2, K)
@@ -248,7 +248,7 @@ def _omega_translation(P1, P2, Q, out):
 
 def _interaction(fsid, f, R, P1, P2, L, Q):
     """Interaction matrix at ``f`` for radius ``R`` into ``L`` ``(>=n, 6)``: Lsn (eq 27), Lst (eq 39)
-    or the exact Lscc (SPEC 9, with the marks' P1, P2 over R)."""
+    or the exact Lscc (derivations §9, with the marks' P1, P2 over R)."""
     for r in range(L.shape[0]):
         for q in range(6):
             L[r, q] = 0.0
@@ -316,7 +316,7 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
         if not ok2:
             return 1, math.nan
         P2[0], P2[1], P2[2] = d2 * c0, d2 * c1, d2 * c2
-    else:                                       # CC: P3 on the tangent through P1 (SPEC 8.2)
+    else:                                       # CC: P3 on the tangent through P1 (derivations §8.2)
         r0, r1, r2 = s0 - P1[0], s1 - P1[1], s2 - P1[2]
         mu = _edot(P1[0], P1[1], P1[2], r0, r1, r2) / _edot(c0, c1, c2, r0, r1, r2)
         P2[0], P2[1], P2[2] = mu * c0, mu * c1, mu * c2
@@ -670,7 +670,7 @@ def step_6dof(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, vmax=None, in
     """One six-DOF step, compiled: pixel moments ``(5,)`` and the marks' pixels ``(2, 2)`` -> twist ``(6,)``.
 
     The kernel's own step, the same as :func:`spherevs.bench.step_6dof` (``control_law`` on the
-    features of ``fs``): eqs 20, 13-16, 29-37, then sn/st (27-28, 38-40) or scc (25-26, SPEC 9) and
+    features of ``fs``): eqs 20, 13-16, 29-37, then sn/st (27-28, 38-40) or scc (25-26, derivations §9) and
     the law (19).
 
     Parameters

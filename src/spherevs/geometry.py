@@ -2,7 +2,7 @@
 
 Every function accepts arrays with any number of leading batch dimensions: a vector is ``(..., 3)``,
 a rotation ``(..., 3, 3)``, a homogeneous pose ``(..., 4, 4)`` and a twist ``(..., 6)`` ordered
-``(v, w)`` in the current camera frame (SPEC section 1).
+``(v, w)`` in the current camera frame (derivations §1).
 """
 from __future__ import annotations
 
@@ -115,7 +115,7 @@ def exp_parts(twist, dt):
 
 
 def exp_se3(twist, dt=1.0):
-    """SE(3) exponential of a twist held constant for ``dt`` seconds (SPEC section 1).
+    """SE(3) exponential of a twist held constant for ``dt`` seconds (derivations §1).
 
     ``(Rd, td) = exp_SE3(dt v, dt w)``, ``Rd = exp([dt w]x)``, ``td = V(dt w) dt v`` with
     ``V(p) = I + (1-cos|p|)/|p|^2 [p]x + (|p|-sin|p|)/|p|^3 [p]x^2`` -- identical to ViSP's
@@ -242,7 +242,7 @@ def check_pose(M, name="pose", tol=1e-6):
 def apply_twist_to_point(X, twist, dt):
     """Point fixed in the world seen from the camera after it applied ``twist`` for ``dt``.
 
-    ``X' = Rd^T (X - td)`` (SPEC section 1). Shapes ``(..., 3)``, ``(..., 6)``.
+    ``X' = Rd^T (X - td)`` (derivations §1). Shapes ``(..., 3)``, ``(..., 6)``.
     """
     D = exp_se3(twist, dt)
     Rd, td = D[..., :3, :3], D[..., :3, 3]

@@ -158,7 +158,7 @@ def controller_measurement(image, camera_hat, route="moments", h2="paper"):
 
     Moments route (unified cameras): eq (20) with the estimated intrinsics, then eqs (13)-(16) with
     the estimated xi. Contour route (fisheye, or on request): lift the contour with the estimated
-    model and fit the plane (SPEC section 12.2).
+    model and fit the plane (derivations §12.2).
 
     Returns
     -------
@@ -171,4 +171,4 @@ def controller_measurement(image, camera_hat, route="moments", h2="paper"):
         mn = moments_to_normalised(image.moments, _flat(c.ax), _flat(c.ay), _flat(c.u0), _flat(c.v0))  # (20)
         if route == "moments":
             return s_from_moments(mn, _flat(c.xi), h2), mn                    # (13)-(16)
-    return s_from_directions(camera_hat.lift(image.contour)), mn               # SPEC 12.2
+    return s_from_directions(camera_hat.lift(image.contour)), mn               # derivations §12.2

@@ -2,7 +2,7 @@
 
 Two plants share one small interface (:class:`Plant`): a state ``x``, the camera pose
 ``camera_pose(x) -> wMc`` and one control period ``step(x, v, T) -> (x_next, status)``, with ``v``
-the camera twist ``(v, w)`` in the current camera frame (SPEC section 1) and ``T`` the period, s.
+the camera twist ``(v, w)`` in the current camera frame (derivations §1) and ``T`` the period, s.
 
 * :class:`FreeCamera` -- the free-flying camera of :mod:`spherevs.simulation` (ViSP's
   ``vpSimulatorCamera``): the state is the pose itself and ``wMc(k+1) = wMc(k) exp_SE3(v T)``.
@@ -109,7 +109,7 @@ class Plant(Protocol):
 
 
 class FreeCamera:
-    """Free-flying camera: ``wMc(k+1) = wMc(k) exp_SE3(v T)`` (SPEC section 1, ViSP's ``vpSimulatorCamera``).
+    """Free-flying camera: ``wMc(k+1) = wMc(k) exp_SE3(v T)`` (derivations §1, ViSP's ``vpSimulatorCamera``).
 
     The state is the camera pose itself. Batch-first: ``x`` ``(..., 4, 4)``, ``v`` ``(..., 6)``.
 

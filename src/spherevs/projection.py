@@ -2,7 +2,7 @@
 
 All functions are batch-first: ``O`` is ``(..., 3)`` (sphere centre, camera frame, m), ``R`` a
 scalar or ``(...)`` (radius, m). Moments are ``(gx, gy, n20, n11, n02)`` with ``n_ij = mu_ij / area``
-(SPEC section 4), in normalised coordinates or in pixels.
+(derivations §4), in normalised coordinates or in pixels.
 """
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def _orthonormal_basis(os):
 
 
 def contour_on_sphere(O, R, n=64):
-    """Points of the dome-hat contour delta on the unit sphere (eq 6, SPEC section 2).
+    """Points of the dome-hat contour delta on the unit sphere (eq 6, derivations §2).
 
     ``ms(t) = sqrt(1 - r^2) os + r (cos t e1 + sin t e2)``, ``t = 2 pi j / n``.
 
@@ -48,7 +48,7 @@ def contour_on_sphere(O, R, n=64):
 def min_msz_on_contour(O, R):
     """Smallest ``msz`` over the dome-hat cap (on delta unless the cap holds -z), ``cos(min(beta + alpha, pi))``.
 
-    SPEC section 3 (visibility); shape ``(...)``.
+    derivations §3 (visibility); shape ``(...)``.
 
     The image is a bounded ellipse iff this exceeds ``-xi``.
     """
@@ -85,7 +85,7 @@ def ellipse_coefficients(O, R, xi=0.0):
 
 
 def moments_from_conic(k):
-    """Centre, normalised centred moments and area of the region bounded by a conic (SPEC section 4).
+    """Centre, normalised centred moments and area of the region bounded by a conic (derivations §4).
 
     ``g = -M^-1 b``, ``kappa = g^T M g - k5``, ``N = (kappa/4) M^-1``, ``a = pi |kappa| / sqrt(det M)``.
 
@@ -131,7 +131,7 @@ def moments_to_normalised(mp, ax, ay, u0, v0):
 
 def polygon_moments(pts):
     """Moments ``(gx, gy, n20, n11, n02)`` (``n_ij = mu_ij / area``) of polygons ``(..., n, 2)``,
-    exact, by Green's theorem (SPEC 4)."""
+    exact, by Green's theorem (derivations §4)."""
     x, y = pts[..., 0], pts[..., 1]
     x1, y1 = np.roll(x, -1, -1), np.roll(y, -1, -1)
     c = x * y1 - x1 * y

@@ -33,7 +33,7 @@ def observe(scenario, cMo, with_marks=None, noise_px=None, rng=None):
 
     With ``noise_px`` ``(N,)`` (Gaussian pixel noise, px), the contour is sampled, each of its points
     and each mark is perturbed, and the moments become those of the noisy polygon (Green's theorem),
-    as in SPEC 12.4.
+    as in derivations §12.4.
     """
     c, tg = scenario.control, scenario.target
     if not getattr(tg, "analytic_image", True):      # the ellipsoid: only the image loop can image it
@@ -227,7 +227,7 @@ class BatchResult:
     valid: np.ndarray | None = None      # (K+1, N) bool
 
 
-def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_000, compiled=None):
+def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_000, compiled=None, progress=None):
     """Run N closed loops together (the same step functions as one run).
 
     Finished, lost or diverged runs leave the batch; the others go on. In summary mode, more than
@@ -247,6 +247,9 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         ``False`` forces the NumPy path; otherwise the numba kernels of :mod:`spherevs.fast` (feature
         set s) and :mod:`spherevs.fast6` (sn, st, scc) run the batch, summary or trace, when they
         apply (see ``fast.applies``, ``fast6.applies``).
+    progress : callable, optional
+        ``progress(k, K)`` before step ``k`` of at most ``K`` on the NumPy path (the image loop runs
+        there); the compiled kernels do not call it.
 
     Returns
     -------
@@ -313,6 +316,8 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     qp = c.law == "qp"
     images = scenario.images_config is not None
     for k in range(K + 1):
+        if progress is not None:
+            progress(k, K)
         if images:
             img = observe_images(scenario, cMo, frame=k)
             img.lost = np.where(norm(cMo[:, :3, 3]) <= scenario.target.bounding_radius, 1,
@@ -661,8 +666,10 @@ class Simulation:
         self.scenario = scenario
         self.history = None
 
-    def run(self):
-        self.history = result_of(run_batch(self.scenario), self.scenario)
+    def run(self, progress=None):
+        """Run the loop; ``progress(k, K)`` is called before each step of the NumPy path (e.g. the
+        image loop). Returns the :class:`RunResult` (also kept as ``history``)."""
+        self.history = result_of(run_batch(self.scenario, progress=progress), self.scenario)
         return self.history
 
     def _need(self):

@@ -1,10 +1,10 @@
-"""Six-DOF features from a marked sphere (Section V; SPEC sections 8-10).
+"""Six-DOF features from a marked sphere (Section V; derivations §8-10).
 
 * cRo from the image of s and the marks: special sphere (two points on the surface, eqs 29-37 with
   the sign of eq 36 corrected, sigma = -1) and CC target (a point and a tangent vector);
 * ``sn = (s, theta u)`` of ``c*Rc`` (eqs 27-28), ``st = (s* - c*Rc s, theta u)`` (eqs 38-39);
 * ``scc = (r, os, zeta)`` of Cowan & Chang (eqs 25-26), ``zeta = theta u (V V*^T)``, with the exact
-  interaction matrix (SPEC 9: the left factor ``J_l^-1(zeta)`` that the printed row omits).
+  interaction matrix (derivations §9: the left factor ``J_l^-1(zeta)`` that the printed row omits).
 
 Marks are unit vectors ``p`` ``(..., 3)`` of their image points lifted to the sphere. All functions
 are batch-first.
@@ -63,7 +63,7 @@ def points_over_R(s, p1, p2, kind):
     ``kind = "special"`` (or ``"ellipsoid"``, modelled as a special sphere): both on the sphere,
     ``P_i/R = (K_i/r) p_i`` (eqs 32, 34).
     ``kind = "cc"``: P1 on the sphere, P3 off it on the tangent through P1:
-    ``mu = ((P1/R)^T r3) / (p3^T r3)``, ``P3/R = mu p3`` with ``r3 = s - P1/R`` (SPEC 8.2).
+    ``mu = ((P1/R)^T r3) / (p3^T r3)``, ``P3/R = mu p3`` with ``r3 = s - P1/R`` (derivations §8.2).
     """
     d1, ok1 = mark_depths(s, p1)
     P1 = d1[..., None] * p1
@@ -76,7 +76,7 @@ def points_over_R(s, p1, p2, kind):
 
 
 def cRo_from_marks(s, p1, p2, kind):
-    """Object orientation ``cRo = [r1 r2 r3]`` from s and the marks (eqs 29-37; SPEC 8.1-8.2).
+    """Object orientation ``cRo = [r1 r2 r3]`` from s and the marks (eqs 29-37; derivations §8.1-8.2).
 
     ``r3 = (O - P1)/R``; special sphere ``r2 = unit(Phi_r3 a12)`` with ``a12 = P2 - P1`` (eq 36 with
     the corrected sign, T10); CC target ``r2 = unit(P3 - P1)``; ``r1 = r2 x r3``.
@@ -126,7 +126,7 @@ def L_omega(tu):
 
 def J_l_inv(tu):
     """``J_l^-1(theta u) = I3 - (theta/2)[u]x + (1 - sinc/sinc^2)[u]x^2``: ``d(zeta)/dt = J_l^-1 Omega``
-    for a rotation ``exp([zeta]x)`` whose rate is ``[Omega]x`` on the left (SPEC 9)."""
+    for a rotation ``exp([zeta]x)`` whose rate is ``[Omega]x`` on the left (derivations §9)."""
     K, c = _sinc_coeff(tu)
     return np.eye(3) - 0.5 * K + c * (K @ K)
 
@@ -157,7 +157,7 @@ def omega_translation(P1, P2):
     ``d/dt V = [Omega]x V``. With ``v1 = P1/|P1|`` and ``u = Phi_v1 P2``:
     ``v1' = D1 v``, ``D1 = -Phi_v1/|P1|``; ``u' = U v``, ``U = -I3 - (v1^T P2) D1 - v1 P2^T D1 + v1 v1^T``;
     ``v2' = D2 v``, ``D2 = Phi_v2 U / |u|``; ``v3' = (-[v2]x D1 + [v1]x D2) v``;
-    ``Omega_v = (1/2) sum_i [v_i]x D_i``. For the CC target it equals SPEC 9's
+    ``Omega_v = (1/2) sum_i [v_i]x D_i``. For the CC target it equals derivations §9's
     ``(1/|P1|)(alpha' v1 v3^T + v2 v3^T - v3 v2^T)``. Divide by the length unit (R) for P/R inputs.
     """
     P1 = np.asarray(P1, float)
@@ -179,7 +179,7 @@ def omega_translation(P1, P2):
 
 
 def interaction_scc(scc, R, P1, P2):
-    """Exact interaction matrix of ``scc = (r, os, zeta)`` (SPEC 9), ``(..., 7, 6)``.
+    """Exact interaction matrix of ``scc = (r, os, zeta)`` (derivations §9), ``(..., 7, 6)``.
 
     Parameters
     ----------

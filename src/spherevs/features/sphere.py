@@ -24,7 +24,7 @@ def s_from_moments(mn, xi=0.0, h2="paper"):
     h2 : {"paper", "lambda_min"}
         ``"paper"``: eq (13), ``(gx^2 + gy^2) / (4 n20 gy^2 + 4 n02 gx^2 - 8 n11 gx gy)``, with the
         isotropic limit ``1 / (2 (n20 + n02))`` at g = 0 (as ViSP does); ``"lambda_min"``:
-        ``1 / (4 lambda_min(N))`` (exact, SPEC section 5).
+        ``1 / (4 lambda_min(N))`` (exact, derivations §5).
 
     Returns
     -------
@@ -38,7 +38,7 @@ def s_from_moments(mn, xi=0.0, h2="paper"):
         H2 = (num + c / (2 * (n20 + n02))) / (den + c)                             # (13)
     elif h2 == "lambda_min":
         lmin = 0.5 * (n20 + n02) - np.sqrt(0.25 * (n20 - n02) ** 2 + n11 * n11)
-        H2 = 1.0 / (4 * lmin)                                                    # SPEC section 5
+        H2 = 1.0 / (4 * lmin)                                                    # derivations §5
     else:
         raise ValueError(f"h2: expected 'paper' or 'lambda_min', got {h2!r}")
     h1 = np.sqrt(H2 + 1 - xi * xi)                                               # (13), T1
@@ -50,7 +50,7 @@ def s_from_moments(mn, xi=0.0, h2="paper"):
 
 
 def s_from_directions(ms):
-    """Feature ``s`` from contour points lifted to the unit sphere, by a plane fit (SPEC section 12.2).
+    """Feature ``s`` from contour points lifted to the unit sphere, by a plane fit (derivations §12.2).
 
     Total least squares plane ``n^T ms = d`` (``d > 0``); ``os = n``, ``r = sqrt(1 - d^2)``,
     ``s = n / sqrt(1 - d^2)``. Valid for any central camera.
@@ -147,7 +147,7 @@ def interaction_sp(sp, R):
 
 def pinv_sp_times(sp, R, e):
     """``Lsp(sp, R)^+ e`` in closed form: ``Lsp = Tp Ls`` with ``Tp = d sp / d s`` invertible, so
-    ``Lsp^+ = Ls^+ Tp^-1`` (SPEC section 6) and eq (21) applies. Returns ``(..., 6)``."""
+    ``Lsp^+ = Ls^+ Tp^-1`` (derivations §6) and eq (21) applies. Returns ``(..., 6)``."""
     sp = np.asarray(sp, float)
     e = np.asarray(e, float)
     rho, th = sp[..., 0], sp[..., 1]

@@ -1,4 +1,4 @@
-"""Baseline: ``sr = (r, os)`` of Cowan & Chang, ``r = R/|O|``, ``os = O/|O|`` (SPEC section 9)."""
+"""Baseline: ``sr = (r, os)`` of Cowan & Chang, ``r = R/|O|``, ``os = O/|O|`` (derivations §9)."""
 from __future__ import annotations
 
 import numpy as np

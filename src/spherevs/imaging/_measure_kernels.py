@@ -13,7 +13,7 @@ numba is installed and :data:`ENABLED` is true; compiled on first use and cached
   item 3): per-pixel edge geometry, the fits of the ball's brightness next to the limb and of the
   background, the coverage of each band pixel and the band's moment sums.
 * :func:`contour_points`, :func:`lift`, :func:`plane_s` — the contour route: sub-pixel edge points,
-  their rays, the plane fit (SPEC 12.2). :func:`contour_fit` does the three (and the coverage map and the
+  their rays, the plane fit (derivations §12.2). :func:`contour_fit` does the three (and the coverage map and the
   contour's deviation from an ellipse) in one call for a ball that is not clipped.
 
 Compile time: every helper has one specialisation (int64 counters and indices, no literal
@@ -574,7 +574,7 @@ def _atan2(y, x):
 def _radial(mode, d, k, qs):
     """``q``, the sine of the angle between the surface normal and the ray at depth ``d`` px (1 at
     the limb; image mode: the ellipse's normalised radius ``1 - d k``; camera mode:
-    ``|s| sin(asin(1/|s|) - d k) = cos(d k) - q_s sin(d k)``, ``q_s = sqrt(|s|^2 - 1)``, SPEC 2),
+    ``|s| sin(asin(1/|s|) - d k) = cos(d k) - q_s sin(d k)``, ``q_s = sqrt(|s|^2 - 1)``, derivations §2),
     clipped to [0, 1], and ``mu = sqrt(1 - q^2)``."""
     if mode == 0:
         q = 1.0 - d * k
@@ -827,7 +827,7 @@ def _shade(L, clamp):
 def _geom(mode, par, rays, tx0, ty0, y, x):
     """Edge geometry at window pixel ``(y, x)``: depth inside the edge (px), the scale of
     :func:`_radial`, the unit normal towards the inside and the azimuth's cosine and sine."""
-    if mode == 0:                                              # edge = ellipse of the moments (SPEC 4)
+    if mode == 0:                                              # edge = ellipse of the moments (derivations §4)
         px_, py_ = x - par[0], y - par[1]
         qx = par[2] * px_ + par[3] * py_
         qy = par[3] * px_ + par[4] * py_
@@ -836,7 +836,7 @@ def _geom(mode, par, rays, tx0, ty0, y, x):
         iq = 1.0 / qn
         ux, uy = qx * iq, qy * iq                              # outward normal; its angle is the azimuth
         return (1.0 - hh) * hh * iq, qn / hh, -ux, -uy, ux, uy
-    Ht, Wt = rays.shape[1], rays.shape[2]                      # silhouette cone of s (SPEC 2)
+    Ht, Wt = rays.shape[1], rays.shape[2]                      # silhouette cone of s (derivations §2)
     o0, o1, o2 = par[0], par[1], par[2]
     gy, gx = ty0 + y, tx0 + x
     r0, r1, r2 = float(rays[0, gy, gx]), float(rays[1, gy, gx]), float(rays[2, gy, gx])
@@ -1107,8 +1107,8 @@ def _contour_list(alpha, L, nn):
 
 def _lift(u, v, kind, p):
     """Exact unit rays of pixel points (``rays.lift_points``): ``kind`` 0, the unified model without
-    distortion, ``p = (ax, ay, u0, v0, xi)`` (inverse of eqs 10, 20, SPEC 3); 1, Kannala-Brandt,
-    ``p = (px, py, u0, v0, k1, k2, k3, k4, theta_max)`` (Newton on ``theta_d(theta) = r``, SPEC 12.1)."""
+    distortion, ``p = (ax, ay, u0, v0, xi)`` (inverse of eqs 10, 20, derivations §3); 1, Kannala-Brandt,
+    ``p = (px, py, u0, v0, k1, k2, k3, k4, theta_max)`` (Newton on ``theta_d(theta) = r``, derivations §12.1)."""
     n = len(u)
     out = np.empty((n, 3))
     prev, prev_rr = 0.0, 0.0
@@ -1141,7 +1141,7 @@ def _lift(u, v, kind, p):
 
 def _plane_s(ms):
     """``s`` from unit vectors on the contour: total-least-squares plane ``n^T ms = d`` (the scatter's
-    eigenvector of the smallest eigenvalue, by Jacobi rotations), ``s = n / sqrt(1 - d^2)`` (SPEC 12.2)."""
+    eigenvector of the smallest eigenvalue, by Jacobi rotations), ``s = n / sqrt(1 - d^2)`` (derivations §12.2)."""
     n = ms.shape[0]
     c0, c1, c2 = 0.0, 0.0, 0.0
     for i in range(n):

@@ -203,7 +203,7 @@ def lift_uv(camera, u, v):
     if xi == 0.0:
         w = 1.0 / np.sqrt(1.0 + rho2)
     else:
-        w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)   # inverse of eq (10), SPEC 3
+        w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)   # inverse of eq (10), derivations §3
     np.multiply(w, mx, out=out[0])
     np.multiply(w, my, out=out[1])
     np.subtract(w, xi, out=out[2])

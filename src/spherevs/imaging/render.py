@@ -662,7 +662,7 @@ def _silhouette_pixels(camera, ball, u, v, light, ambient, lut, centre_shade, ex
 
     The exact float64 rays at the pixel and its 8 neighbours (the padded table of :func:`_rays64`)
     give second-order Taylor models of the
-    ray field and of the cone function ``g = d . O/|O| - cos(alpha)`` (> 0 inside; SPEC 2:
+    ray field and of the cone function ``g = d . O/|O| - cos(alpha)`` (> 0 inside; derivations §2:
     ``sin(alpha) = R/|O|``) over the pixel. The coverage integrates the model of ``g`` with ``slices``
     slices across the steeper axis, each solved for its crossing (about 1e-4 px); the colour is the
     mean over the covered part, by a quadrature in depth along the normal through the centre
