@@ -351,3 +351,24 @@ def test_campaign_summary_shows_itself_in_a_notebook(tmp_path):
     html = s._repr_html_()
     assert "<table>" in html and "features.s.success_rate" in html and "0.5" in html
     assert s["runs"] == 3 and s.folder == tmp_path
+
+
+def test_summary_tells_slow_runs_from_failures():
+    from spherevs.campaign import campaign_from_dict, summarise
+    cfg = campaign_from_dict({"campaign": {"runs": 4, "seed": 0},
+                              "scenario": {"camera": {"model": "perspective", "px": 800.0, "py": 800.0,
+                                                      "u0": 320.0, "v0": 240.0},
+                                           "target": {"kind": "sphere", "radius": 0.02},
+                                           "control": {"gain": 0.5, "radius_estimate": 0.02},
+                                           "start": {"cMo": [[1, 0, 0, 0.05], [0, 1, 0, 0], [0, 0, 1, 0.5],
+                                                             [0, 0, 0, 1]]},
+                                           "goal": {"cMo": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.4],
+                                                            [0, 0, 0, 1]]}}})
+    base = {"chunk": 0, "features": "s", "start_x": 0.0, "start_y": 0.0, "start_z": 0.0, "iterations": 10,
+            "path_length_m": 0.1, "reason": ""}
+    rows = [dict(base, run=0, status="converged", success=1), dict(base, run=1, status="max_iterations", success=0),
+            dict(base, run=2, status="max_iterations", success=0),
+            dict(base, run=3, status="target_lost", success=0, reason="sphere outside the image at k=3")]
+    d = summarise(cfg, rows)["features"]["s"]
+    assert (d["failures"], d["slow"], d["failed"]) == (3, 2, 1)
+    assert d["statuses"] == {"converged": 1, "max_iterations": 2, "target_lost": 1}

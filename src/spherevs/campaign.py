@@ -899,6 +899,7 @@ class _Columns:
                                     "start_y", "start_z", "run")}
         self.feat = []
         self.reasons = {f: {} for f in cfg.features}
+        self.statuses = {f: {} for f in cfg.features}
         self.code = {f: i for i, f in enumerate(cfg.features)}
 
     def add(self, rows):
@@ -907,6 +908,8 @@ class _Columns:
             self.num[k].append(np.array([float(r[k]) for r in rows]))
         self.feat.append(np.array([self.code.get(r["features"], -1) for r in rows], np.int16))
         for r in rows:
+            s = self.statuses.setdefault(r["features"], {})
+            s[r["status"]] = s.get(r["status"], 0) + 1
             if not int(r["success"]):
                 key = r["reason"].split(" at k=")[0] if r["reason"] else r["status"]
                 d = self.reasons.setdefault(r["features"], {})
@@ -917,6 +920,7 @@ class _Columns:
         d = {k: (np.concatenate(v) if v else np.zeros(0)) for k, v in self.num.items()}
         d["features"] = np.concatenate(self.feat) if self.feat else np.zeros(0, np.int16)
         d["reasons"] = self.reasons
+        d["statuses"] = self.statuses
         return d
 
 
@@ -957,6 +961,11 @@ def _summarise_columns(cfg, col):
              "mean_iterations_to_converge": float(it[ok].mean()) if ok.any() else None,
              "mean_path_length_m": float(L[ok].mean()) if ok.any() else None,
              "failure_reasons": dict(col["reasons"].get(feats, {})), "axes": {}}
+        st = dict(col.get("statuses", {}).get(feats, {}))
+        # a run still converging at the iteration cap is slow, not a failure of the law
+        d["statuses"] = st
+        d["slow"] = int(st.get("max_iterations", 0))
+        d["failed"] = int(sum(v for k, v in st.items() if k not in ("converged", "max_iterations")))
         for name in cfg.sweep:
             x = col[name][m_f]
             if np.ptp(x) == 0:
@@ -976,13 +985,15 @@ def _summarise_columns(cfg, col):
 
 def summary_markdown(summary):
     lines = [f"# Campaign: {summary['runs']} runs, seed {summary['seed']}", "",
-             "| features | runs | success rate | failures | mean iterations | mean path (m) | failure reasons |",
-             "|---|---|---|---|---|---|---|"]
+             "| features | runs | success rate | not converged | of which slow (at the iteration cap) | "
+             "of which failed (lost, diverged, arm) | mean iterations | mean path (m) | failure reasons |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for f, d in summary["features"].items():
         it = "-" if d["mean_iterations_to_converge"] is None else f"{d['mean_iterations_to_converge']:.1f}"
         L = "-" if d["mean_path_length_m"] is None else f"{d['mean_path_length_m']:.3f}"
         why = ", ".join(f"{k}: {v}" for k, v in d["failure_reasons"].items()) or "-"
-        lines.append(f"| {f} | {d['runs']} | {d['success_rate']:.3f} | {d['failures']} | {it} | {L} | {why} |")
+        lines.append(f"| {f} | {d['runs']} | {d['success_rate']:.3f} | {d['failures']} | {d.get('slow', '-')} | "
+                     f"{d.get('failed', '-')} | {it} | {L} | {why} |")
     for f, d in summary["features"].items():
         for name, bins in d["axes"].items():
             lines += ["", f"## {f}: {name}", "", "| value | runs | success rate | mean iterations |",

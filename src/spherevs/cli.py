@@ -405,7 +405,8 @@ def campaign(name: str = typer.Argument(..., help="A campaign TOML file, or 'tab
     except (ScenarioError, FileError) as exc:
         _fail(str(exc))
     for f, d in summary["features"].items():
-        typer.echo(f"{f}: success rate {d['success_rate']:.3f} ({d['failures']} failures of {d['runs']})")
+        typer.echo(f"{f}: success rate {d['success_rate']:.3f} ({d['failures']} of {d['runs']} not converged: "
+                   f"{d['slow']} slow, still converging at the iteration cap; {d['failed']} failed)")
     typer.echo(f"wrote {out}/runs.csv, {out}/summary.json, {out}/summary.md" + (" and plots" if plots else ""))
 
 
