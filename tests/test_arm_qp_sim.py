@@ -28,7 +28,7 @@ def test_arm_scenario_from_the_command_line(tmp_path):
     r = runner.invoke(app, ["simulate", EXAMPLE, "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["status"] == "max_iterations" and s["final_error_norm"] < 1e-4
+    assert s["status"] == "converged" and s["final_error_norm"] <= 1e-4       # the example stops at 1e-4
     data = np.loadtxt(tmp_path / "trace.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(data[-1, -3:], [0, 0, 0.4], atol=1e-5)
 
