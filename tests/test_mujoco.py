@@ -174,3 +174,19 @@ def test_report_setups_are_valid_and_measured():
     poses = np.stack([sc6.start_cMo, sc6.goal_cMo])
     ok, total, worst, why = detection_along(sc6, poses, "textured", every=1)
     assert (ok, total, why) == (2, 2, {}) and worst < 2e-3
+
+
+def test_report_row_has_the_claims_fields(tmp_path):
+    """A MuJoCo row of the reproduction (cut to a few steps: the verdict says it did not converge)
+    carries the claims-as-data fields."""
+    import copy
+
+    from spherevs.experiments import mujoco_loop
+    d = copy.deepcopy(mujoco_loop.fig7_mujoco())
+    d["control"]["iterations"] = 3
+    sc, r = mujoco_loop.run(d)
+    row = mujoco_loop._row("fig7_mujoco", "Fig 7", "s converges", sc, r, tmp_path, False).public()
+    for k in ("id", "section", "figure", "paper", "measured", "criterion", "verdict", "holds", "why", "figure_file"):
+        assert k in row, k
+    assert row["verdict"] == "not reproduced" and not row["holds"] and row["measured"]["iterations"] == 3
+    assert (tmp_path / row["figure_file"]).exists()

@@ -29,7 +29,7 @@ import numpy as np
 
 from ..geometry import thetau
 from . import setups
-from .claims import Claim
+from .claims import claim
 from .table1 import Table1Config, table1_scenario_dict
 
 __all__ = ["claims_mujoco", "fig7_mujoco", "sixdof_mujoco", "detection_along", "load", "run", "DETECTION_EVERY"]
@@ -176,16 +176,20 @@ def _row(key, title, paper, sc, r, out, six_dof):
         lost = (", lost: " + ", ".join(f"{k} x{v}" for k, v in sorted(why.items()))) if why else ""
         stats.append(f"{room} room {ok}/{tot} measured ok{w}{lost}")
     # the position of the ball in the camera frame (s); six DOF: the rotation too (3 features do not fix it)
-    holds = r.status == "converged" and pos < 5e-3 and (not six_dof or rot < 0.5)
-    verdict = "reproduced" if holds else "not reproduced"
-    measured = (f"{verdict} on MuJoCo images: {r.status} after {len(en) - 1} iterations, |e| {en[0]:.3g} -> "
-                f"{en[-1]:.2e}; ball position error in the camera frame at the end {pos * 1e3:.2f} mm"
-                + (f", rotation error {rot:.3f} deg" if six_dof else "") + f"; detection in the loop "
-                f"{ok_frames}/{n_frames} frames measured ok; re-rendered every {DETECTION_EVERY}th pose: "
-                + "; ".join(stats))
-    return Claim(key, f"{title} closed through MuJoCo images (a renderer spherevs did not write; lit room, "
-                      f"shadows), measured from pixels. Paper: {paper}", measured, holds,
-                 _figure(out, f"{key}.png", [(title, sc, r)]))
+    meas = {"status": r.status, "iterations": int(len(en) - 1), "error_start": float(en[0]),
+            "error_end": float(en[-1]), "ball_position_error_m": pos,
+            "frames_measured_ok": int(ok_frames), "frames": int(n_frames),
+            "detection_every_pose": int(DETECTION_EVERY), "detection_rooms": "; ".join(stats)}
+    crit = [{"of": "status", "equals": "converged"}, {"of": "ball_position_error_m", "high": 5e-3}]
+    if six_dof:
+        meas["rotation_error_deg"] = rot
+        crit.append({"of": "rotation_error_deg", "high": 0.5})
+    fig = _figure(out, f"{key}.png", [(title, sc, r)])
+    return claim(key, "VI (images)", "Fig 7" if not six_dof else "Table I", f"{title} closed through MuJoCo "
+                 "images (a renderer spherevs did not write; lit room, shadows), measured from pixels",
+                 paper, meas, crit, partly_if_fails=False,
+                 why=None if r.status == "converged" else "the loop from MuJoCo's images did not converge",
+                 figure_file=fig)
 
 
 def claims_mujoco(out, quick=False):
