@@ -388,6 +388,13 @@ def bench(quick=False, out_dir=None):
         res["imaging"] = bench_imaging(quick=quick)
     except ImportError:
         res["imaging"] = None
+    try:                              # the streaming servo: one 640 x 480 frame -> command
+        from .servo import servo_latency_us
+        n = 20 if quick else 200
+        res["servo_latency_us"] = {"ball_s": servo_latency_us(number=n),
+                                   "marks_sn": servo_latency_us(number=n, marks=True)}
+    except ImportError:
+        res["servo_latency_us"] = None
     sizes = (1, 100, 10_000, 100_000)
     if quick:
         res["throughput_steps_per_s"] = {str(n): None for n in sizes}

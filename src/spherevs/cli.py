@@ -473,6 +473,11 @@ def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
             ms = im["measure_ms"][name]
             typer.echo(f"  {name:<18}{r['ball']:>12.3f}{r['cc_noise']:>16.3f}"
                        f"{ms['ball']:>14.3f}{ms['marks']:>15.3f}")
+    sl = res.get("servo_latency_us")
+    if sl:
+        typer.echo("servo (spherevs.Servo.step: measure + control, 640x480 frame, perspective): "
+                   + "; ".join(f"{k} {v['step_us'] / 1e3:.3f} ms (measure {v['measure_us'] / 1e3:.3f} ms, "
+                               f"control {v['control_us'] / 1e3:.3f} ms)" for k, v in sl.items()))
     if res["throughput_steps_per_s"]["1"] is not None:
         for n, v in res["throughput_steps_per_s"].items():
             typer.echo(f"batched N = {n}: {v:.3g} run-steps/s, peak {res['peak_memory_mb'][n]:.1f} MB")
