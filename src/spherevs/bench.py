@@ -114,7 +114,7 @@ def _visp(build_dir=None):
     hint = "install Debian's libvisp-dev (apt-get install libvisp-dev) and a C++ compiler"
     src = pathlib.Path(__file__).resolve().parents[2] / "bench" / "visp_step.cpp"
     if not src.exists():
-        return None, f"bench/visp_step.cpp is not in this installation (run from a source checkout)"
+        return None, "bench/visp_step.cpp is not in this installation (run from a source checkout)"
     if shutil.which("g++") is None:
         return None, f"no g++ on PATH; {hint}"
     if shutil.which("pkg-config") is None:

@@ -454,14 +454,14 @@ def solve_qp(H, g, A=None, b=None, lb=None, ub=None, warm_start=None, tol=1e-12,
         if not (np.isfinite(H).all() and np.isfinite(g).all() and np.isfinite(A).all()
                 and not np.isnan(b).any()):
             raise ValueError("solve_qp: H, g, A must be finite and b not NaN")
-    nb_up = nb_lo = 0
+    nb_up = 0
     up_idx = lo_idx = np.zeros(0, np.int64)
     if lb is not None or ub is not None:
         ubv = np.full(n, np.inf) if ub is None else np.broadcast_to(np.asarray(ub, float), (n,))
         lbv = np.full(n, -np.inf) if lb is None else np.broadcast_to(np.asarray(lb, float), (n,))
         up_idx = np.nonzero(np.isfinite(ubv))[0]
         lo_idx = np.nonzero(np.isfinite(lbv))[0]
-        nb_up, nb_lo = up_idx.size, lo_idx.size
+        nb_up = up_idx.size
         eye = np.eye(n)
         A = np.concatenate([A, eye[up_idx], -eye[lo_idx]])
         b = np.concatenate([b, ubv[up_idx], -lbv[lo_idx]])
@@ -476,7 +476,6 @@ def solve_qp(H, g, A=None, b=None, lb=None, ub=None, warm_start=None, tol=1e-12,
     else:
         keep = None
         A2, b2 = A, b
-    m = b2.shape[0]
     if warm_start is None or len(warm_start) == 0:
         warm = np.zeros(0, np.int64)
     else:

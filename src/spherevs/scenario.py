@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import fileio
-from .cameras import CameraError, ContourCamera, FisheyeCamera, camera_from_config
+from .cameras import CameraError, ContourCamera, camera_from_config
 from .control import AdaptiveGain
 from .features import INTERACTION_MODES, get_feature_set
 from .geometry import check_pose

@@ -61,11 +61,13 @@ def observe_images(scenario, cMo, frame=0):
     and measure it (``spherevs.imaging.measure``, with the controller's camera, as a user would):
     a :class:`SphereImage` of the measured pixel moments or contour and marks, whose lost codes are
     the measurement's (``no_ball``, ``ball_clipped``, ``mark_missing``, ``ambiguous``)."""
-    from .imaging import MeasureOptions, RenderOptions, measure, render
+    from .imaging import MeasureOptions, RenderOptions, measure
     from .measurement import SphereImage
     cfg = dict(scenario.images_config or {})
     if cfg.pop("renderer", "spherevs") == "mujoco":     # [images] renderer = "mujoco": MuJoCo's images
         from .imaging.mujoco_render import render_mujoco as render
+    else:
+        from .imaging import render
     ro, mo = split_image_options(cfg, RenderOptions, MeasureOptions)
     fs = feature_set_of(scenario)
     m = len(scenario.target.mark_names) if fs.needs_marks else 0

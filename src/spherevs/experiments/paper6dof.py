@@ -15,7 +15,7 @@ from ..simulation import CONVERGED, MAX_ITERATIONS, result_of, run_batch
 from ..starts import visible_starts
 from .claims import binomial_interval, claim, figure, run
 from .setups import PERSPECTIVE
-from .table1 import Table1Config, draw_starts, run_table1, table1_scenario, table1_scenario_dict
+from .table1 import Table1Config, draw_starts, run_table1, table1_scenario_dict
 from .views import camera_views, image_tracks_figure
 
 __all__ = ["claims_sixdof", "claims_table1", "fig18", "failure_mechanism", "TABLE1_SEEDS", "table1_note"]

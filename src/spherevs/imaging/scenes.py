@@ -488,6 +488,11 @@ def _make_raycast(kind, seed):
 _MJ_RENDERER = {}
 
 
+def _mujoco_renders():
+    from .mujoco_render import mujoco_available       # the one check: MuJoCo imports and draws offscreen
+    return mujoco_available()[0]
+
+
 def _make_mujoco(kind, seed):
     """A MuJoCo scene: camera at the origin with MuJoCo's axes ``xyaxes = (1 0 0, 0 -1 0)`` (it looks
     down its -z, i.e. our +z; rows top-down), fovy from ``f``, principal point ``((W-1)/2, (H-1)/2)``;
@@ -637,15 +642,6 @@ def detection_table(seeds=range(8), renderers=("render", "raycast"), file=None):
     return tab
 
 
-def _mujoco_available():
-    try:
-        os.environ.setdefault("MUJOCO_GL", "egl")
-        import mujoco  # noqa: F401
-        return True
-    except Exception:
-        return False
-
-
 def limb_timings(number=50, file=None):
     """Time :func:`measure` on a 640 x 480 frame of a 100 px ball (perspective): the region route alone
     (``limb=False``), with the limb check (default) and in tracking mode; best of 5, wall and CPU ms."""
@@ -679,5 +675,5 @@ if __name__ == "__main__":
         limb_timings()
     else:
         n = int(sys.argv[1]) if len(sys.argv) > 1 else 8
-        rds = ("render", "raycast") + (("mujoco",) if _mujoco_available() else ())
+        rds = ("render", "raycast") + (("mujoco",) if _mujoco_renders() else ())
         detection_table(range(n), rds)
