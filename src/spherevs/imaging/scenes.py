@@ -318,7 +318,8 @@ def raycast(camera, world, light=(0.4, -0.8, -0.6), ambient=0.35, edge_samples=1
         Direction towards the distant light (camera frame).
     ambient : float
     edge_samples : int
-        ``n``: the ``n x n`` rays of the pixels near a surface or texture boundary.
+        ``n``: the ``n x n`` rays of the pixels near the ball's silhouette (``ceil(n/4)`` squared near
+        the other surface or texture boundaries).
 
     Returns
     -------
@@ -403,14 +404,22 @@ def raycast(camera, world, light=(0.4, -0.8, -0.6), ambient=0.35, edge_samples=1
     col, cell = shade(np.stack([u.ravel(), v.ravel()], 1))
     img = col.reshape(H, W, 3)
     cell = cell.reshape(H, W).astype(np.float32)
-    edge = (cv2.dilate(cell, np.ones((5, 5), np.uint8)) != cv2.erode(cell, np.ones((5, 5), np.uint8)))
-    ey, ex = np.nonzero(edge)
-    n = edge_samples
-    off = (np.arange(n) + 0.5) / n - 0.5
-    ou, ov = np.meshgrid(off, off)
-    uv = np.stack([(ex[:, None] + ou.ravel()[None, :]).ravel(), (ey[:, None] + ov.ravel()[None, :]).ravel()], 1)
-    c2, _ = shade(uv)
-    img[ey, ex] = c2.reshape(len(ey), n * n, 3).mean(1)
+    box = np.ones((5, 5), np.uint8)
+    edge = cv2.dilate(cell, box) != cv2.erode(cell, box)
+    ball = (cell == 1).astype(np.uint8)
+    limb = cv2.dilate(ball, box) != cv2.erode(ball, box)        # the ball's silhouette: the truth's edge
+    # n x n rays on the ball's limb; the other boundaries (clutter, the wall's texture) need only
+    # anti-aliasing, with ceil(n / 4) x ceil(n / 4) rays
+    for sel, n in ((limb, edge_samples), (edge & ~limb, max(1, -(-edge_samples // 4)))):
+        ey, ex = np.nonzero(sel)
+        if len(ey) == 0:
+            continue
+        off = (np.arange(n) + 0.5) / n - 0.5
+        ou, ov = np.meshgrid(off, off)
+        uv = np.stack([(ex[:, None] + ou.ravel()[None, :]).ravel(),
+                       (ey[:, None] + ov.ravel()[None, :]).ravel()], 1)
+        c2, _ = shade(uv)
+        img[ey, ex] = c2.reshape(len(ey), n * n, 3).mean(1)
     return img.astype(np.float32)
 
 
