@@ -309,15 +309,23 @@ class PerspectiveCamera(UnifiedCamera):
         return d
 
 
+@dataclass(frozen=True)
 class ContourCamera:
     """Base of the central cameras whose image of a sphere is not a conic (fisheye, double sphere,
     extended unified): the simulator and the image pipeline measure them by lifting the image contour
     to the unit sphere and fitting its plane (derivations §12.2).
 
-    Subclasses are frozen dataclasses with the fields ``px, py, u0, v0, width, height`` and define
+    It holds the pinhole fields ``px, py, u0, v0`` (px) and the image size ``width, height`` (px);
+    subclasses are frozen dataclasses that add their model's parameters after these and define
     ``project``, ``lift``, ``validate``, :attr:`theta_max` and :meth:`valid_pixels`.
     """
 
+    px: float
+    py: float
+    u0: float
+    v0: float
+    width: int = 640
+    height: int = 480
     model = ""
 
     def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
@@ -381,12 +389,6 @@ class FisheyeCamera(ContourCamera):
         the angle where ``theta_d(theta)`` stops increasing.
     """
 
-    px: float
-    py: float
-    u0: float
-    v0: float
-    width: int = 640
-    height: int = 480
     k1: float = 0.0
     k2: float = 0.0
     k3: float = 0.0
@@ -525,12 +527,6 @@ class DoubleSphereCamera(ContourCamera):
         In [0, 1].
     """
 
-    px: float
-    py: float
-    u0: float
-    v0: float
-    width: int = 640
-    height: int = 480
     xi: float = 0.0
     alpha: float = 0.5
     model = "double_sphere"
@@ -633,12 +629,6 @@ class EUCMCamera(ContourCamera):
         > 0.
     """
 
-    px: float
-    py: float
-    u0: float
-    v0: float
-    width: int = 640
-    height: int = 480
     alpha: float = 0.5
     beta: float = 1.0
     model = "eucm"
