@@ -256,17 +256,6 @@ def test_options_distractors_noise_blur_rgb():
     assert img[v, u] != base[v, u]
 
 
-def test_render_is_fast():
-    import time
-    cam = camera_from_config(PERSPECTIVE)
-    tg = _ellipsoid()
-    render(cam, _pose(0), tg)
-    t0 = time.perf_counter()
-    for i in range(5):
-        render(cam, _pose(i), tg)
-    assert (time.perf_counter() - t0) / 5 < 0.1
-
-
 # --------------------------------------------------------------------------------------------------
 # scenarios and the loop
 def _scenario(start=None, images=None, **control):

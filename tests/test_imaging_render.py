@@ -1,7 +1,6 @@
 """The ray-casting renderer (spherevs.imaging.render), its compiled kernels and the per-camera ray tables."""
 import importlib
 import sys
-import time
 
 import cv2
 import numpy as np
@@ -192,19 +191,6 @@ def test_ball_out_of_view_and_camera_inside():
     assert np.ptp(render(cam, M, R)) == 0
     M[:3, 3] = [0, 0, 0.01]                                       # the camera inside the ball
     assert render(cam, M, R).min() > 100
-
-
-def test_render_time_is_reported():
-    cam = CAMS["perspective"]
-    M = facing_pose(cam, (320, 240), 100)
-    render(cam, M, CC)
-    ts = []
-    for _ in range(15):
-        t0 = time.perf_counter()
-        render(cam, M, CC)
-        ts.append(time.perf_counter() - t0)
-    print(f"\nrender 640x480, CC target 100 px: {1e3 * min(ts):.2f} ms (best of 15)")
-    assert min(ts) < 0.05                                         # a loose bound; the budget is in bench
 
 
 # --------------------------------------------------------------------------------------------------
