@@ -91,12 +91,12 @@ def _copy(reference, tmp_path):
 
 def _count_runs(monkeypatch):
     calls = []
-    real = campaign_mod.run_chunk
+    real = campaign_mod.chunk_columns
 
     def counting(cfg, c):
         calls.append(c)
         return real(cfg, c)
-    monkeypatch.setattr(campaign_mod, "run_chunk", counting)
+    monkeypatch.setattr(campaign_mod, "chunk_columns", counting)
     return calls
 
 
@@ -162,7 +162,7 @@ def test_failed_run_keeps_the_previous_runs_csv(reference, tmp_path, monkeypatch
 
     def broken(cfg, c):
         raise RuntimeError("disk on fire")
-    monkeypatch.setattr(campaign_mod, "run_chunk", broken)
+    monkeypatch.setattr(campaign_mod, "chunk_columns", broken)
     with pytest.raises(RuntimeError):
         run_campaign(campaign_from_dict(tiny()), out, resume=True, plots=False)
     assert (out / "runs.csv").read_bytes() == reference[1]       # untouched until everything is valid

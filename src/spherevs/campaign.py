@@ -41,6 +41,7 @@ the PID) keeps a second campaign out of the same folder; the lock of a dead proc
 """
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import contextlib
 import csv
@@ -67,6 +68,7 @@ from .starts import BOX_START, TABLE1_START, draw_starts
 
 __all__ = ["CampaignConfig", "load_campaign", "campaign_from_dict", "run_campaign", "run_chunk",
            "chunk_draws", "read_rows", "summarise", "load", "campaign_figures", "plot_campaign", "fingerprint", "AXES", "COLUMNS",
+           "chunk_columns",
            "MAX_ROWS", "MAX_CHUNKS", "MAX_CHUNK", "CampaignSummary"]
 
 #: sweepable axes
@@ -447,40 +449,52 @@ def chunk_draws(cfg, chunk):
     return runs, starts, _draw_axes(cfg, rng, runs), int(rng.integers(2**63))
 
 
-def run_chunk(cfg, chunk):
-    """Run chunk ``chunk`` of a campaign: one row (dict) per run and feature set."""
+def chunk_columns(cfg, chunk):
+    """Run chunk ``chunk`` of a campaign: its columns (``_columns(cfg)`` order), one entry per run and
+    feature set, as Python lists (floats, ints, strings)."""
     runs, starts, axes, noise_seed = chunk_draws(cfg, chunk)
     C0 = inv_pose(starts)[:, :3, 3]
-    rows = []
+    parts = {k: [] for k in _columns(cfg)}
+    n = len(runs)
     for feats in cfg.features:
         sc = cfg.scenario(feats)
-        b = run_batch(sc, starts, _params(sc, axes, len(runs), noise_seed), record="summary")
+        b = run_batch(sc, starts, _params(sc, axes, n, noise_seed), record="summary")
         G = sc.goal_cMo
         dpos = np.linalg.norm(b.final_cMo[:, :3, 3] - G[:3, 3], axis=1)
         Rrel = b.final_cMo[:, :3, :3] @ G[:3, :3].T
         drot = np.degrees(np.arccos(np.clip((np.trace(Rrel, axis1=1, axis2=2) - 1) / 2, -1, 1)))
-        for j, i in enumerate(runs):
-            row = {name: float(axes[name][j]) for name in cfg.sweep}
-            row.update(run=int(i), chunk=chunk, features=feats, start_x=C0[j, 0], start_y=C0[j, 1],
-                       start_z=C0[j, 2], status=STATUSES[b.status[j]], reason=b.reason[j],
-                       success=int(b.status[j] == CONVERGED), iterations=int(b.iterations[j]),
-                       initial_error=b.initial_error_norm[j], final_error=b.final_error_norm[j],
-                       path_length_m=b.path_length[j], final_position_error_m=dpos[j],
-                       final_rotation_error_deg=drot[j])
-            rows.append(row)
-    return rows
+        col = {name: np.asarray(axes[name], float) for name in cfg.sweep}
+        col.update(run=runs.astype(int), chunk=np.full(n, chunk), features=[feats] * n, start_x=C0[:, 0],
+                   start_y=C0[:, 1], start_z=C0[:, 2], status=[STATUSES[k] for k in b.status],
+                   reason=list(b.reason), success=(b.status == CONVERGED).astype(int),
+                   iterations=np.asarray(b.iterations, int), initial_error=b.initial_error_norm,
+                   final_error=b.final_error_norm, path_length_m=b.path_length,
+                   final_position_error_m=dpos, final_rotation_error_deg=drot)
+        for k, v in col.items():
+            parts[k] += v.tolist() if isinstance(v, np.ndarray) else v
+    return parts
+
+
+def run_chunk(cfg, chunk):
+    """Run chunk ``chunk`` of a campaign: one row (dict) per run and feature set."""
+    cols = chunk_columns(cfg, chunk)
+    names = list(cols)
+    return [dict(zip(names, vals)) for vals in zip(*cols.values())]
 
 
 def _columns(cfg):
     return list(cfg.sweep) + list(COLUMNS)
 
 
-def _csv_text(rows, cols):
+def _csv_text(columns, cols):
+    """CSV text (header, then one line per entry) of ``columns`` (name -> list), floats written
+    with ``repr`` (the shortest text that reads back to the same double)."""
+    text = [list(map(repr, v)) if v and isinstance(v[0], float) else list(map(str, v))
+            for v in (columns[c] for c in cols)]
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: (f"{v:.17g}" if isinstance(v, (float, np.floating)) else v) for k, v in r.items()})
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    w.writerows(zip(*text))
     return buf.getvalue()
 
 
@@ -488,11 +502,12 @@ def chunk_path(out, chunk):
     return pathlib.Path(out) / "chunks" / f"chunk_{chunk:06d}.csv"
 
 
-def chunk_text(cfg, chunk, rows, fp=None):
-    """The text of a chunk file: the CSV, then the trailer line (chunk, rows, SHA-256 of the CSV text,
-    campaign fingerprint)."""
-    body = _csv_text(rows, _columns(cfg))
-    meta = {"chunk": chunk, "rows": len(rows), "sha256": hashlib.sha256(body.encode()).hexdigest(),
+def chunk_text(cfg, chunk, columns, fp=None):
+    """The text of a chunk file: the CSV of ``columns`` (:func:`chunk_columns`), then the trailer line
+    (chunk, rows, SHA-256 of the CSV text, campaign fingerprint)."""
+    cols = _columns(cfg)
+    body = _csv_text(columns, cols)
+    meta = {"chunk": chunk, "rows": len(columns[cols[0]]), "sha256": hashlib.sha256(body.encode()).hexdigest(),
             "campaign": fp or fingerprint(cfg)}
     return body + TRAILER + json.dumps(meta, sort_keys=True) + "\n"
 
@@ -673,8 +688,8 @@ def _run_locked(cfg, out, resume, scheduler, workers, progress, notice, security
                         notice(f"{p}: {exc}; recomputed")
             yield c
 
-    def store(c, rows):
-        write_atomic(chunk_path(out, c), chunk_text(cfg, c, rows, fp))
+    def store(c, columns):
+        write_atomic(chunk_path(out, c), chunk_text(cfg, c, columns, fp))
         state["done"] += 1
         if progress:
             progress(state["done"], n)
@@ -687,7 +702,7 @@ def _run_locked(cfg, out, resume, scheduler, workers, progress, notice, security
         _run_pool(cfg, pending(), store, workers)
     else:
         for c in pending():
-            store(c, run_chunk(cfg, c))
+            store(c, chunk_columns(cfg, c))
     if progress:
         progress(n, n)
     cols_data = _assemble(cfg, out, cols, fp)
@@ -728,7 +743,7 @@ def _assemble(cfg, out, cols, fp):
                     raise ScenarioError(f"{chunk_path(out, c)}: {exc}") from None
                 rest = body.partition("\n")[2]
                 fh.write(rest)
-                acc.add(csv.DictReader(io.StringIO(body)))
+                acc.add_csv(body)
     try:
         _write_parquet(out / "runs.csv", pq)
     except ImportError:
@@ -742,7 +757,7 @@ def _run_pool(cfg, todo, store, workers):
     import multiprocessing
     ex = concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
     try:
-        _windowed(lambda c: ex.submit(run_chunk, cfg, c), todo, store, 2 * workers,
+        _windowed(lambda c: ex.submit(chunk_columns, cfg, c), todo, store, 2 * workers,
                   lambda fs: concurrent.futures.wait(fs, return_when=concurrent.futures.FIRST_COMPLETED)[0])
     except BaseException:
         ex.shutdown(wait=False, cancel_futures=True)
@@ -823,7 +838,7 @@ def _run_dask(cfg, todo, store, scheduler, security=None):
         quiet.setLevel(level)
     try:
         n = sum(client.nthreads().values()) or 1
-        _windowed(lambda c: client.submit(run_chunk, cfg, c, pure=False), todo, store, 2 * n,
+        _windowed(lambda c: client.submit(chunk_columns, cfg, c, pure=False), todo, store, 2 * n,
                   lambda fs: wait(fs, return_when="FIRST_COMPLETED").done)
     finally:
         client.close()
@@ -903,17 +918,32 @@ class _Columns:
         self.code = {f: i for i, f in enumerate(cfg.features)}
 
     def add(self, rows):
+        """Add rows (dicts, as :func:`read_rows` or :func:`run_chunk` give)."""
         rows = list(rows)
+        return self.add_columns({k: [r[k] for r in rows] for k in (*self.num, "features", "status",
+                                                                    "reason")})
+
+    def add_csv(self, body):
+        """Add the rows of a chunk's CSV text (header first), column by column."""
+        it = csv.reader(io.StringIO(body))
+        header = next(it)
+        cols = list(zip(*it)) or [()] * len(header)
+        return self.add_columns(dict(zip(header, cols)))
+
+    def add_columns(self, col):
         for k in self.num:
-            self.num[k].append(np.array([float(r[k]) for r in rows]))
-        self.feat.append(np.array([self.code.get(r["features"], -1) for r in rows], np.int16))
-        for r in rows:
-            s = self.statuses.setdefault(r["features"], {})
-            s[r["status"]] = s.get(r["status"], 0) + 1
-            if not int(r["success"]):
-                key = r["reason"].split(" at k=")[0] if r["reason"] else r["status"]
-                d = self.reasons.setdefault(r["features"], {})
-                d[key] = d.get(key, 0) + 1
+            self.num[k].append(np.array(col[k], dtype=float))
+        feats, status, reason = col["features"], col["status"], col["reason"]
+        self.feat.append(np.array([self.code.get(f, -1) for f in feats], np.int16))
+        for (f, st), m in collections.Counter(zip(feats, status)).items():
+            d = self.statuses.setdefault(f, {})
+            d[st] = d.get(st, 0) + m
+        ok = np.array(col["success"], dtype=float) != 0
+        fails = [(f, (r.split(" at k=")[0] if r else st))
+                 for f, st, r, good in zip(feats, status, reason, ok) if not good]
+        for (f, key), m in collections.Counter(fails).items():
+            d = self.reasons.setdefault(f, {})
+            d[key] = d.get(key, 0) + m
         return self
 
     def arrays(self):
