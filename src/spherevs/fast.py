@@ -19,10 +19,8 @@ from .control import adaptive_gain as _adaptive      # vpAdaptiveGain: one descr
 
 try:
     import numba
-    prange = numba.prange
 except ImportError:           # the NumPy path serves everywhere
     numba = None
-    prange = range
 
 #: interaction modes of the kernels (their integer codes are the indices)
 MODES = ("current", "desired", "mean")
@@ -126,10 +124,12 @@ def _law_s(sx, sy, sz, s0, s1, s2, mode, R_, lam, ag, vmax, v):
     return math.sqrt(ex * ex + ey * ey + ez * ez)
 
 
-def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, R_, lam, vmax, v):
-    """One control step from pixel moments: :func:`_s_of` then :func:`_law_s`; writes v (6,), returns |e|."""
+def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, mode, R_, lam, ag, vmax, v):
+    """One control step from pixel moments: :func:`_s_of` then :func:`_law_s`; writes v (6,), returns |e|.
+    (Every argument comes from the caller: a module-level array read inside compiled code would be a
+    read-only constant, another signature and another compile of :func:`_law_s`.)"""
     sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-    return _law_s(sx, sy, sz, s0, s1, s2, 0, R_, lam, _NO_ADAPT, vmax, v)
+    return _law_s(sx, sy, sz, s0, s1, s2, mode, R_, lam, ag, vmax, v)
 
 
 def _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, n, v, going):
@@ -214,15 +214,14 @@ def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
     return 0, gu, gv, m20, m11, m02
 
 
-def _kernel(cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor,
+def _kernel(lo, hi, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor,
             status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
-    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch; with
-    ``trace``, the rows of each run go into the buffers of :func:`trace_arrays`."""
+    """In place over runs ``lo:hi`` of N: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch;
+    with ``trace``, the rows of each run go into the buffers of :func:`trace_arrays`."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
-    N = cMo.shape[0]
-    for i in prange(N):                # runs are independent: one per thread
+    for i in range(lo, hi):            # runs are independent (threads take slices: run_chunks)
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         fv = np.empty(3)
@@ -284,15 +283,37 @@ def _kernel(cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, 
 _compiled = {}
 
 
+#: the options of every compiled function of both kernels (one set: a helper shared by the two
+#: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
+JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+#: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
+SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_record", "_sphere_image", "_verdict")
+
+
 def _get():
+    """The compiled 3-DOF kernel (compiled on first use, cached on disk by numba); jits the shared helpers."""
     if "k" not in _compiled:
         g = globals()
-        for name in ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_s", "_control", "_record", "_sphere_image",
-                     "_verdict"):
-            # (a helper shared with fast6.py may be jitted there already)
-            g[name] = numba.njit(cache=True, nogil=True)(getattr(g[name], "py_func", g[name]))
-        _compiled["k"] = numba.njit(cache=True, nogil=True, parallel=True)(_kernel)
+        for name in SHARED + ("_law_s", "_control"):
+            g[name] = numba.njit(**JIT_OPTIONS)(getattr(g[name], "py_func", g[name]))
+        # serial (a parfor costs as much compile time as the rest); run_chunks spreads runs on threads
+        _compiled["k"] = numba.njit(**JIT_OPTIONS)(_kernel)
     return _compiled["k"]
+
+
+def run_chunks(kernel, N, *args):
+    """``kernel(lo, hi, *args)`` over runs ``0:N`` in slices on a pool of threads (the kernels release
+    the GIL), one slice per thread and a few more to even out runs that end early."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+    workers = min(os.cpu_count() or 1, int(numba.config.NUMBA_NUM_THREADS), max(1, N // 16))
+    if workers <= 1:
+        kernel(0, N, *args)
+        return
+    bounds = np.linspace(0, N, 4 * workers + 1).astype(np.int64)
+    with ThreadPoolExecutor(workers) as pool:
+        for f in [pool.submit(kernel, int(a), int(b), *args) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
+            f.result()
 
 
 def gain_args(gain, N):
@@ -326,7 +347,7 @@ def run_s(scenario, cMo, params, s_star, record="summary"):
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 3)
     gain, ag = gain_args(params.gain, N)
-    _get()(M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
+    run_chunks(_get(), N, M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
            np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
            MODES.index(c.interaction), gain, ag, vmax, int(c.iterations),
            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
@@ -346,7 +367,7 @@ def step_s(mp, cam_hat, s_star, R_hat, gain, vmax=None):
     _get()
     v = np.empty(6)
     _control(mp[0], mp[1], mp[2], mp[3], mp[4], cam_hat.u0, cam_hat.v0, cam_hat.ax, cam_hat.ay, cam_hat.xi,
-             s_star[0], s_star[1], s_star[2], R_hat, gain, _NO_BOUND if vmax is None else vmax, v)
+             s_star[0], s_star[1], s_star[2], 0, R_hat, gain, _NO_ADAPT, _NO_BOUND if vmax is None else vmax, v)
     return v
 
 

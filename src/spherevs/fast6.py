@@ -34,14 +34,12 @@ import numpy as np
 
 try:
     import numba
-    prange = numba.prange
 except ImportError:           # the NumPy path serves everywhere
     numba = None
-    prange = range
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _gain_of, _record, _s_of, _sphere_image, _verdict, common_case, gain_args, trace_arrays,
-                   trace_of)
+from .fast import (MODES, _gain_of, _record, _s_of, _sphere_image, _verdict, common_case, gain_args, run_chunks,
+                   trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
@@ -479,16 +477,15 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, ag, vmax, K,
+def _kernel(lo, hi, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, ag, vmax, K,
             T, stop_tol, stop_rel, div_factor, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG,
             TOK):
-    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch; with
-    ``trace``, the rows of each run go into the buffers of ``fast.trace_arrays``."""
+    """In place over runs ``lo:hi`` of N: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch;
+    with ``trace``, the rows of each run go into the buffers of ``fast.trace_arrays``."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
-    N = cMo.shape[0]
-    for i in prange(N):                # runs are independent: one per thread
+    for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         f, e, L, L2, A, b, Q, v = _scratch()
         mk = np.zeros((2, 2))
         P = np.zeros(3)
@@ -543,19 +540,19 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
             path[i] += _move(M, v, T)  # vpSimulatorCamera: wMc <- wMc exp(v T)
 
 
-def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax):
-    """One step, allocating its scratch: the twist (6,) (nan if a root is invalid)."""
+def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag, vmax):
+    """One step, allocating its scratch: the twist (6,) (nan if a root is invalid). (Every array comes
+    from the caller: a module-level one would be a read-only constant, another compile of _control6.)"""
     f, e, L, L2, A, b, Q, v = _scratch()
     bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
-                       ref, sref, fst, ast, R_, lam, _NO_ADAPT, vmax, f, e, L, L2, A, b, Q, v)
+                       ref, sref, fst, ast, R_, lam, ag, vmax, f, e, L, L2, A, b, Q, v)
     if bad >= 0:
         v[:] = math.nan
     return v
 
 
-_HELPERS = ("_sphere_image", "_verdict", "_record", "_gain_of", "_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3",
-            "_thetau", "_jac_into", "_exp_so3_into", "_solve",
-            "_lift", "_depth", "_omega_translation", "_interaction", "_s_of", "_control6", "_mark_code",
+_HELPERS = ("_edot", "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
+            "_lift", "_depth", "_omega_translation", "_interaction", "_control6", "_mark_code",
             "_move", "_scratch")
 _compiled = {}
 
@@ -579,13 +576,19 @@ def _get():
     """The compiled kernel and step (compiled once, cached on disk by numba)."""
     if not _compiled:
         from . import fast
-        fast._get()                     # the helpers shared with fast.py, with theirs (_adaptive)
+        fast._get()                     # the helpers shared with fast.py, compiled there once
         g = globals()
+        for name in fast.SHARED:
+            g[name if name != "_coeffs" else "_so3_coeffs"] = getattr(fast, name)
         g["_fma"] = _fma_llvm
-        opts = {"cache": True, "nogil": True, "error_model": "numpy"}   # NumPy's inf/nan, no Python exceptions
-        for name in _HELPERS:           # (a helper shared with fast.py may be jitted there already)
-            g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
-        _compiled["kernel"] = numba.njit(parallel=True, **opts)(_kernel)
+        opts = fast.JIT_OPTIONS
+        for name in _HELPERS:
+            if name == "_solve":        # one signature: n is 3 or 6, not a literal compiled twice
+                g[name] = numba.njit("void(float64[:, ::1], float64[::1], int64)", **opts)(
+                    getattr(g[name], "py_func", g[name]))
+            else:
+                g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
+        _compiled["kernel"] = numba.njit(**opts)(_kernel)      # serial: fast.run_chunks threads it
         _compiled["step"] = numba.njit(**opts)(_step)
     return _compiled
 
@@ -648,7 +651,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 7 if fsid == SCC else 6)
-    _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
+    run_chunks(_get()["kernel"], N, M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
                      np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
                      _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
                      *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
@@ -700,5 +703,5 @@ def step_6dof(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, vmax=None, in
     cdRo, s_ref = ref if fsid == ST else (ref, _NO_S)
     return _get()["step"](mp, marks_px, cam_hat.u0, cam_hat.v0, cam_hat.ax, cam_hat.ay, cam_hat.xi, fsid,
                           KINDS.index(fs.kind), MODES.index(interaction), cdRo, s_ref, f_star,
-                          _NO_AUX if aux_star is None else np.array(aux_star, float), R_hat, gain,
+                          _NO_AUX if aux_star is None else np.array(aux_star, float), R_hat, gain, _NO_ADAPT,
                           _NO_BOUND if vmax is None else vmax)
