@@ -94,6 +94,39 @@ def test_compiled_interaction_modes_and_adaptive_gain_equal_numpy(interaction, a
     _assert_same_summary(a, c)
 
 
+@pytest.mark.parametrize("camera,control", [(UNIFIED, dict(stop_relative=1e-3)),
+                                            (None, dict(stop_tolerance=1e-4, max_linear_velocity=0.05))])
+def test_compiled_pixel_noise_equals_numpy(camera, control):
+    # pixel noise (some runs without): the kernel draws nothing itself; fast.run_steps draws what
+    # simulation.observe draws, step by step for the runs still going, and the kernel moves the
+    # sampled contour's points by them and takes the polygon's moments in NumPy's order
+    sc, starts, prm = _batch_case(camera, control, N=60)
+    prm.noise_px = np.where(np.arange(60) % 7 == 0, 0.0, np.random.default_rng(1).uniform(0.05, 0.6, 60))
+    prm.seed = 11
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2 and not a.valid.all()
+    _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+    # the noise moved the image: not the noise-free runs
+    c = run_batch(sc, starts, dataclasses.replace(prm, noise_px=None), record="trace")
+    assert np.nanmax(np.abs(c.centre[1:] - b.centre[1:])) > 1e-3
+    # chunked summaries (the noise of chunk j seeded by (seed, j)): the same pixels, the same outcomes
+    a = run_batch(sc, starts, prm, record="summary", chunk=25, compiled=False)
+    b = run_batch(sc, starts, prm, record="summary", chunk=25)
+    _assert_same_summary(a, b)
+
+
+@pytest.mark.parametrize("n", [1, 5, 8, 9, 64, 127, 128, 129, 200, 1000, 4100])
+def test_pairwise_sum_is_numpys(n):
+    from spherevs import fast
+    fast._get()
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        x = rng.standard_normal(n) * 10.0 ** rng.uniform(-4, 4, n)
+        assert fast._pairwise_sum(x, n, np.empty((64, 4))) == x.sum()
+
+
 def test_kernel_does_not_apply_outside_its_case():
     from spherevs import fast
     sc = scenario_from_dict(scenario_dict(features="sp"))

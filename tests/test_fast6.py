@@ -116,6 +116,31 @@ def test_compiled_trace_equals_numpy(kind, features, camera, control, adaptive):
         np.testing.assert_allclose(got, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True)
 
 
+@pytest.mark.parametrize("kind,features,camera,control", [
+    ("cc", "sn", None, {}),
+    ("special", "st", None, {"max_angular_velocity": 0.3}),
+    ("special", "scc", None, {"interaction": "mean"}),
+])
+def test_compiled_pixel_noise_equals_numpy(kind, features, camera, control):
+    # noisy contour and marks, from the draws simulation.observe makes (fast.run_steps): the first
+    # step is NumPy's to the last bit; afterwards the solves' rounding (LU here, LAPACK there, 1e-14
+    # on the twist) is carried by the noisy loop to 1e-11 on the poses, hence 1e-10, outcomes exactly
+    sc, starts, prm = _case(kind, features, camera, N=30, **control)
+    prm.noise_px = np.random.default_rng(1).uniform(0.05, 0.5, 30)
+    prm.seed = 5
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    _assert_same(a, b, tol=1e-10)
+    np.testing.assert_array_equal(b.valid, a.valid)
+    np.testing.assert_array_equal(b.f[0], a.f[0])
+    np.testing.assert_array_equal(b.centre[0], a.centre[0])
+    for k in ("f", "e", "v", "cMo", "centre"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_array_equal(np.isnan(y), np.isnan(x))
+        np.testing.assert_allclose(y, x, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
+
+
 def test_lost_sphere_and_marks_give_the_numpy_reasons():
     # wide starts: the ball and the marks leave the image, marks hide behind the ball, roots fail
     seen = set()
@@ -186,7 +211,7 @@ def test_kernel_does_not_apply_outside_its_case():
     assert fast6.applies(sc, prm, "trace")
     assert not fast6.applies(sc.replace(control={"law": "qp"}), prm, "summary")
     noisy = RunParams(prm.radius_estimate, prm.gain, prm.camera_hat, noise_px=np.ones(1))
-    assert not fast6.applies(sc, noisy, "summary")
+    assert fast6.applies(sc, noisy, "summary")
     assert not fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")
 
 

@@ -1,13 +1,18 @@
 """Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched 3-DOF loop.
 
 It runs the same step as :func:`spherevs.simulation.run_batch` — analytic image of the sphere by the
-unified model (eqs 12, 20), visibility, s from the moments (eqs 13-16, the paper's h2), the law
-(19) with the closed-form ``Ls^+`` (21) at the current s, at s* or at their mean, a constant,
-per-run or adaptive (``vpAdaptiveGain``) gain, optional ViSP saturation, and the SE(3) update of
-``vpSimulatorCamera`` — for the case that campaigns run by the million: feature set ``s``, a
-unified or perspective camera without dead zone, the classical law, a free camera, no noise,
-summary or trace recording. ``run_batch`` uses it automatically when numba is installed and the
-scenario fits (:func:`applies`); tests check it against the NumPy path to 1e-12.
+unified model (eqs 12, 20), visibility, optional pixel noise (the contour sampled, each point moved
+by the NumPy path's own draws, the polygon's moments: derivations §12.4), s from the moments (eqs
+13-16, the paper's h2), the law (19) with the closed-form ``Ls^+`` (21) at the current s, at s* or at
+their mean, a constant, per-run or adaptive (``vpAdaptiveGain``) gain, optional ViSP saturation, and
+the SE(3) update of ``vpSimulatorCamera`` — for feature set ``s``, a unified or perspective camera
+without dead zone, the classical law, a free camera, summary or trace recording. ``run_batch`` uses
+it automatically when numba is installed and the scenario fits (:func:`applies`); tests check it
+against the NumPy path to 1e-12.
+
+The kernels are serial over a slice of runs (a numba parfor doubles the first-use compile time);
+:func:`run_chunks` spreads the slices on threads. With pixel noise, :func:`run_steps` calls them one
+step at a time and draws the noise between the steps exactly as ``simulation.observe`` does.
 """
 from __future__ import annotations
 
@@ -41,16 +46,15 @@ def applies(scenario, params, record):
 def common_case(scenario, params, record):
     """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
     the classical law on the moment route with the paper's h2, undistorted unified (or perspective)
-    true and estimated cameras without dead zone, a free camera, no images, no noise (a constant,
-    per-run or adaptive gain)."""
+    true and estimated cameras without dead zone, a free camera, no images (a constant, per-run or
+    adaptive gain; pixel noise or none)."""
     from .cameras import UnifiedCamera
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
     return (numba is not None and record in ("summary", "trace")
             and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
             and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
-            and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None
-            and (params.noise_px is None or not np.any(params.noise_px > 0)))
+            and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
 
 
 def _coeffs(theta):
@@ -214,14 +218,123 @@ def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
     return 0, gu, gv, m20, m11, m02
 
 
-def _kernel(lo, hi, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor,
-            status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
-    """In place over runs ``lo:hi`` of N: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch;
-    with ``trace``, the rows of each run go into the buffers of :func:`trace_arrays`."""
+def _edot(a0, a1, a2, b0, b1, b2):
+    """``a . b`` in the order of NumPy's ``einsum("...i,...i")`` over 3 (its two SIMD lanes: 0 + 2, then 1),
+    which ``geometry.norm`` and ``features.sixdof._dot`` use."""
+    return (a0 * b0 + a2 * b2) + a1 * b1
+
+
+def _pairwise_block(a, lo, n):
+    """``a[lo:lo + n].sum()`` for ``n <= 128`` in NumPy's order (8 partial sums, then the rest)."""
+    if n < 8:
+        res = 0.0
+        for j in range(lo, lo + n):
+            res += a[j]
+        return res
+    r0, r1, r2, r3, r4, r5, r6, r7 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3], a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        j = lo + i
+        r0, r1, r2, r3 = r0 + a[j], r1 + a[j + 1], r2 + a[j + 2], r3 + a[j + 3]
+        r4, r5, r6, r7 = r4 + a[j + 4], r5 + a[j + 5], r6 + a[j + 6], r7 + a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+def _pairwise_sum(a, n, stack):
+    """``a[:n].sum()`` in NumPy's order: its pairwise summation (blocks of up to 128 as
+    :func:`_pairwise_block`, longer pieces halved at a multiple of 8, left + right), the halving
+    walked with ``stack`` ``(64, 4)`` rows ``(start, length, stage, left sum)`` (compiled code: no recursion)."""
+    if n <= 128:
+        return _pairwise_block(a, 0, n)
+    sp, val = 0, 0.0
+    stack[0, 0], stack[0, 1], stack[0, 2] = 0.0, n, 0.0
+    while sp >= 0:
+        lo, m, stage = int(stack[sp, 0]), int(stack[sp, 1]), stack[sp, 2]
+        h = m // 2
+        h -= h % 8
+        if m <= 128 or stage == 2.0:
+            val = _pairwise_block(a, lo, m) if m <= 128 else stack[sp, 3] + val
+            sp -= 1
+            if sp >= 0:
+                if stack[sp, 2] == 0.0:             # a left half is done: keep it, go right
+                    stack[sp, 2], stack[sp, 3] = 1.0, val
+                else:                               # a right half is done: add it next
+                    stack[sp, 2] = 2.0
+            continue
+        if stage == 1.0:                            # left half kept in stack[sp, 3]: do the right one
+            sp += 1
+            stack[sp, 0], stack[sp, 1], stack[sp, 2] = lo + h, m - h, 0.0
+        else:
+            sp += 1
+            stack[sp, 0], stack[sp, 1], stack[sp, 2] = lo, h, 0.0
+    return val
+
+
+def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
+    """Pixel moments ``(gu, gv, m20, m11, m02)`` of the noisy contour polygon, as ``simulation.observe``
+    with pixel noise: the dome-hat contour sampled at ``cs = (cos t_j, sin t_j)`` (2, n)
+    (``projection.contour_on_sphere``, eq 6), projected by the unified model (eq 10, then eq 20),
+    each point moved by ``sig Z[row, j]`` px, then the polygon's moments by Green's theorem
+    (``projection.polygon_moments``, derivations §4, §12.4), in NumPy's order of operations.
+    ``d`` is ``|O|``; ``W`` (6, n) and ``S`` (64, 4) are scratch."""
+    n = cs.shape[1]
+    o0, o1, o2 = Ox / d, Oy / d, Oz / d
+    r = R / d
+    a0, a1 = (1.0, 0.0) if abs(o0) < 0.9 else (0.0, 1.0)
+    e0, e1, e2 = o1 * 0.0 - o2 * a1, o2 * a0 - o0 * 0.0, o0 * a1 - o1 * a0        # os x a
+    ne = math.sqrt(_edot(e0, e1, e2, e0, e1, e2))
+    e0, e1, e2 = e0 / ne, e1 / ne, e2 / ne
+    f0, f1, f2 = o1 * e2 - o2 * e1, o2 * e0 - o0 * e2, o0 * e1 - o1 * e0          # os x e1
+    q = math.sqrt(1 - r * r)
+    b0, b1, b2 = q * o0, q * o1, q * o2
+    for j in range(n):
+        c, s = cs[0, j], cs[1, j]
+        X0 = b0 + r * (c * e0 + s * f0)
+        X1 = b1 + r * (c * e1 + s * f1)
+        X2 = b2 + r * (c * e2 + s * f2)
+        nx = math.sqrt((X0 * X0 + X1 * X1) + X2 * X2)
+        m0, m1, m2 = X0 / nx, X1 / nx, X2 / nx
+        W[0, j] = (u0 + ax * (m0 / (m2 + xi))) + sig * Z[row, j, 0]
+        W[1, j] = (v0 + ay * (m1 / (m2 + xi))) + sig * Z[row, j, 1]
+    for j in range(n):                      # the terms of projection.polygon_moments
+        x, y = W[0, j], W[1, j]
+        x1, y1 = W[0, (j + 1) % n], W[1, (j + 1) % n]
+        c = x * y1 - x1 * y
+        W[2, j] = c
+        W[3, j] = (x + x1) * c
+        W[4, j] = (y + y1) * c
+        W[5, j] = ((x * x + x * x1) + x1 * x1) * c
+    area = 0.5 * _pairwise_sum(W[2], n, S)
+    gx = _pairwise_sum(W[3], n, S) / (6 * area)
+    gy = _pairwise_sum(W[4], n, S) / (6 * area)
+    m20 = _pairwise_sum(W[5], n, S) / (12 * area)
+    for j in range(n):
+        x, y = W[0, j], W[1, j]
+        x1, y1 = W[0, (j + 1) % n], W[1, (j + 1) % n]
+        W[3, j] = ((y * y + y * y1) + y1 * y1) * W[2, j]
+        W[4, j] = (((x * y1 + 2 * x * y) + 2 * x1 * y1) + x1 * y) * W[2, j]
+    m02 = _pairwise_sum(W[3], n, S) / (12 * area)
+    m11 = _pairwise_sum(W[4], n, S) / (24 * area)
+    return gx, gy, m20 - gx * gx, m11 - gx * gy, m02 - gy * gy
+
+
+def _kernel(lo, hi, k0, k1, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel,
+            div_factor, noise, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
+    """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
+    ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
+    the buffers of :func:`trace_arrays`; ``noise`` as :func:`noise_args` gives (pixel noise on)."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
+    noisy, sig, cs, Zc, Zm, rows = noise
     for i in range(lo, hi):            # runs are independent (threads take slices: run_chunks)
+        if status[i] != 0:
+            continue
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         fv = np.empty(3)
@@ -229,8 +342,11 @@ def _kernel(lo, hi, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, st
         v = np.empty(6)
         Rd = np.empty((3, 3))
         Mr = np.empty((3, 3))
-        e0[i] = 0.0                    # as the NumPy path, where a view lost at k = 0 has e = 0
-        for k in range(K + 1):
+        Wn = np.empty((6, cs.shape[1]))
+        Sn = np.empty((64, 4))
+        if k0 == 0:
+            e0[i] = 0.0                # as the NumPy path, where a view lost at k = 0 has e = 0
+        for k in range(k0, k1):
             Ox, Oy, Oz = cMo[i, 0, 3], cMo[i, 1, 3], cMo[i, 2, 3]
             dd = Ox * Ox + Oy * Oy + Oz * Oz
             code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, math.sqrt(dd), R, xi, c, ax, ay, u0, v0, W, H)
@@ -238,6 +354,9 @@ def _kernel(lo, hi, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, st
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
+            if noisy:                       # the moments of the noisy contour polygon (observe)
+                gu, gv, m20, m11, m02 = _noisy_moments(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs,
+                                                       sig[i], Zc, rows[i], Wn, Sn)
             sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
             en = _law_s(sx, sy, sz, s_star[i, 0], s_star[i, 1], s_star[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
             if k == 0:
@@ -257,19 +376,19 @@ def _kernel(lo, hi, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, st
             # SE(3) update: cMo <- [Rd^T R, Rd^T (t - td)] (geometry.exp_parts, apply_inverse_twist)
             p0, p1, p2 = v[3] * T, v[4] * T, v[5] * T
             w0, w1, w2 = v[0] * T, v[1] * T, v[2] * T
-            t2 = p0 * p0 + p1 * p1 + p2 * p2
+            t2 = _edot(p0, p1, p2, p0, p1, p2)            # einsum's order, as geometry.exp_parts
             ca, cb, cc3 = _coeffs(math.sqrt(t2))
             Pm = ((p0, p1, p2))
             Kx = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
             for r in range(3):
                 for q in range(3):
                     Rd[r, q] = (1 - cb * t2) * (1.0 if r == q else 0.0) + ca * Kx[r][q] + cb * Pm[r] * Pm[q]
-            pv = p0 * w0 + p1 * w1 + p2 * w2
+            pv = _edot(p0, p1, p2, w0, w1, w2)
             cx0, cx1, cx2 = p1 * w2 - p2 * w1, p2 * w0 - p0 * w2, p0 * w1 - p1 * w0
             td0 = w0 + cb * cx0 + cc3 * (p0 * pv - t2 * w0)
             td1 = w1 + cb * cx1 + cc3 * (p1 * pv - t2 * w1)
             td2 = w2 + cb * cx2 + cc3 * (p2 * pv - t2 * w2)
-            path[i] += math.sqrt(td0 * td0 + td1 * td1 + td2 * td2)
+            path[i] += math.sqrt(_edot(td0, td1, td2, td0, td1, td2))     # geometry.norm's order
             for r in range(3):
                 for q in range(3):
                     Mr[r, q] = Rd[0, r] * cMo[i, 0, q] + Rd[1, r] * cMo[i, 1, q] + Rd[2, r] * cMo[i, 2, q]
@@ -287,7 +406,8 @@ _compiled = {}
 #: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
-SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_record", "_sphere_image", "_verdict")
+SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_record", "_sphere_image", "_verdict", "_edot",
+          "_pairwise_block", "_pairwise_sum", "_noisy_moments")
 
 
 def _get():
@@ -301,19 +421,57 @@ def _get():
     return _compiled["k"]
 
 
+_pool = []
+
+
 def run_chunks(kernel, N, *args):
     """``kernel(lo, hi, *args)`` over runs ``0:N`` in slices on a pool of threads (the kernels release
-    the GIL), one slice per thread and a few more to even out runs that end early."""
+    the GIL; one pool for the process), one slice per thread and a few more to even out runs that end early."""
     import os
-    from concurrent.futures import ThreadPoolExecutor
     workers = min(os.cpu_count() or 1, int(numba.config.NUMBA_NUM_THREADS), max(1, N // 16))
     if workers <= 1:
         kernel(0, N, *args)
         return
+    if not _pool:
+        from concurrent.futures import ThreadPoolExecutor
+        _pool.append(ThreadPoolExecutor(min(os.cpu_count() or 1, int(numba.config.NUMBA_NUM_THREADS))))
     bounds = np.linspace(0, N, 4 * workers + 1).astype(np.int64)
-    with ThreadPoolExecutor(workers) as pool:
-        for f in [pool.submit(kernel, int(a), int(b), *args) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
-            f.result()
+    for f in [_pool[0].submit(kernel, int(a), int(b), *args) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
+        f.result()
+
+
+def noise_args(scenario, N, m=0, noise_px=None):
+    """The kernels' noise argument ``(noisy, sig (N,), cs (2, n), Zc (rows, n, 2), Zm (rows, m, 2),
+    rows (N,))``: off (no rows) unless ``noise_px`` has a positive entry; :func:`run_noisy` fills the
+    draws of each step."""
+    n = int(scenario.control.n_contour)
+    noisy = noise_px is not None and bool(np.any(np.asarray(noise_px) > 0))
+    t = 2 * np.pi * np.arange(n) / n                      # projection.contour_on_sphere's angles
+    sig = np.array(np.broadcast_to(np.asarray(0.0 if noise_px is None else noise_px, float), (N,)), float)
+    return (noisy, sig, np.ascontiguousarray(np.stack([np.cos(t), np.sin(t)])), np.zeros((0, n, 2)),
+            np.zeros((0, m, 2)), np.zeros(N, np.int64))
+
+
+def run_steps(kernel, N, K, noise, seed, head, tail):
+    """``kernel(lo, hi, k0, k1, *head, noise, *tail)`` over all steps ``0..K``: in one call without
+    noise; with noise, one step at a time, drawing the noise of the runs still going as
+    ``simulation.observe`` does (``rng.standard_normal`` of the contour points, then of the marks, in
+    run order, from ``default_rng(seed)``), so that the compiled and NumPy runs see the same pixels."""
+    noisy, sig, cs, _, _, rows = noise
+    status = tail[0]
+    if not noisy:
+        run_chunks(kernel, N, 0, K + 1, *head, noise, *tail)
+        return
+    rng = np.random.default_rng(seed)
+    n, m = cs.shape[1], noise[4].shape[1]
+    for k in range(K + 1):
+        alive = np.nonzero(status == 0)[0]
+        if alive.size == 0:
+            break
+        rows[alive] = np.arange(alive.size)
+        Zc = rng.standard_normal((alive.size, n, 2))
+        Zm = rng.standard_normal((alive.size, m, 2)) if m else noise[4]
+        run_chunks(kernel, N, k, k + 1, *head, (True, sig, cs, Zc, Zm, rows), *tail)
 
 
 def gain_args(gain, N):
@@ -347,12 +505,13 @@ def run_s(scenario, cMo, params, s_star, record="summary"):
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 3)
     gain, ag = gain_args(params.gain, N)
-    run_chunks(_get(), N, M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
-           np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
-           MODES.index(c.interaction), gain, ag, vmax, int(c.iterations),
-           float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
-           -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
-           status, why, iterations, final, e0, path, record == "trace", *buffers)
+    head = (M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
+            np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
+            MODES.index(c.interaction), gain, ag, vmax, int(c.iterations),
+            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
+            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
+    run_steps(_get(), N, int(c.iterations), noise_args(scenario, N, 0, params.noise_px), params.seed, head,
+              (status, why, iterations, final, e0, path, record == "trace", *buffers))
     tr = trace_of(buffers, iterations) if record == "trace" else None
     return status, why, iterations, final, e0, path, M, tr
 

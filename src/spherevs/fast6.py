@@ -15,7 +15,8 @@ It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF f
 * the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
 
 Covered: summary or trace recording, a unified or perspective camera without dead zone or distortion, the
-classical law, a free camera, no noise, a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
+classical law, a free camera, pixel noise on the contour and the marks (the NumPy path's draws,
+``fast.run_steps``), a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
 when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
 checks it against the NumPy path to 1e-12.
 
@@ -38,8 +39,8 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _gain_of, _record, _s_of, _sphere_image, _verdict, common_case, gain_args, run_chunks,
-                   trace_arrays, trace_of)
+from .fast import (MODES, _edot, _gain_of, _noisy_moments, _record, _s_of, _sphere_image, _verdict, common_case,
+                   gain_args, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
@@ -78,12 +79,6 @@ def applies(scenario, params, record):
 def _fma(a, b, c):
     """``a b + c`` (rounded once where compiled: ``llvm.fma``, as OpenBLAS's kernels behind NumPy's ``@``)."""
     return a * b + c
-
-
-def _edot(a0, a1, a2, b0, b1, b2):
-    """``a . b`` in the order of NumPy's ``einsum("...i,...i")`` over 3 (its two SIMD lanes: 0 + 2, then 1),
-    which ``geometry.norm`` and ``features.sixdof._dot`` use."""
-    return (a0 * b0 + a2 * b2) + a1 * b1
 
 
 def _skew_into(a0, a1, a2, out):
@@ -477,15 +472,21 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(lo, hi, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, ag, vmax, K,
-            T, stop_tol, stop_rel, div_factor, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG,
-            TOK):
-    """In place over runs ``lo:hi`` of N: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch;
-    with ``trace``, the rows of each run go into the buffers of ``fast.trace_arrays``."""
+def _kernel(lo, hi, k0, k1, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain,
+            ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path, trace,
+            TF, TE, TV, TP, TG, TOK):
+    """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
+    ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
+    the buffers of ``fast.trace_arrays``; ``noise`` as ``fast.noise_args`` gives (pixel noise on)."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
+    noisy, sig, cs, Zc, Zm, rows = noise
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
+        if status[i] != 0:
+            continue
+        Wn = np.empty((6, cs.shape[1]))
+        Sn = np.empty((64, 4))
         f, e, L, L2, A, b, Q, v = _scratch()
         mk = np.zeros((2, 2))
         P = np.zeros(3)
@@ -495,11 +496,12 @@ def _kernel(lo, hi, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sre
         M = cMo[i]
         # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
         # image whose root is invalid with this run's intrinsics)
-        z = 0.0
-        for j in range(7 if fsid == SCC else 6):
-            z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
-        e0[i] = math.sqrt(z)
-        for k in range(K + 1):
+        if k0 == 0:
+            z = 0.0
+            for j in range(7 if fsid == SCC else 6):
+                z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
+            e0[i] = math.sqrt(z)
+        for k in range(k0, k1):
             Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
             # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
             dd = (Ox * Ox + Oy * Oy) + Oz * Oz
@@ -519,6 +521,12 @@ def _kernel(lo, hi, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sre
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
                 break
+            if noisy:                   # the noisy contour polygon's moments and noisy marks (observe)
+                gu, gv, m20, m11, m02 = _noisy_moments(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs,
+                                                       sig[i], Zc, rows[i], Wn, Sn)
+                for j in range(2):
+                    mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
+                    mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
             bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
                                 sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
@@ -551,7 +559,7 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
     return v
 
 
-_HELPERS = ("_edot", "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
+_HELPERS = ("_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
             "_lift", "_depth", "_omega_translation", "_interaction", "_control6", "_mark_code",
             "_move", "_scratch")
 _compiled = {}
@@ -651,13 +659,14 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 7 if fsid == SCC else 6)
-    run_chunks(_get()["kernel"], N, M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
-                     np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
-                     _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
-                     *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
-                     -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
-                     -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
-                     status, why, iterations, final, e0, path, record == "trace", *buffers)
+    head = (M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
+            np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
+            _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
+            *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
+            -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
+            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
+    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, len(tg.marks), params.noise_px), params.seed, head,
+              (status, why, iterations, final, e0, path, record == "trace", *buffers))
     tr = trace_of(buffers, iterations) if record == "trace" else None
     return status, why, iterations, final, e0, path, M, tr
 
