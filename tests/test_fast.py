@@ -117,6 +117,46 @@ def test_compiled_pixel_noise_equals_numpy(camera, control):
     _assert_same_summary(a, b)
 
 
+@pytest.mark.parametrize("noise", [False, True])
+def test_compiled_dead_zone_equals_numpy(noise):
+    # a paracatadioptric-like camera whose central disc sees nothing: runs whose image crosses the
+    # image centre are lost there ("dead_zone"), as measurement.visibility decides
+    cam = dict(UNIFIED, dead_zone_radius=25.0)
+    d = scenario_dict(camera=cam, iterations=300, goal=(0.09, 0.06, 0.35), stop_relative=1e-3)
+    d["calibration_error"] = {"px": 0.1}
+    sc = scenario_from_dict(d)
+    N = 80
+    rng = np.random.default_rng(6)
+    starts = make_pose(exp_so3(rng.normal(size=(N, 3)) * 0.1),
+                       np.stack([rng.uniform(-0.12, 0.12, N), rng.uniform(-0.1, 0.1, N), rng.uniform(0.25, 0.6, N)], 1))
+    prm = RunParams(0.02 * np.exp(rng.uniform(-1, 1, N)), rng.uniform(0.2, 0.9, N), sc.camera_hat,
+                    noise_px=np.full(N, 0.3) if noise else None, seed=3)
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert any(r.startswith("sphere dead_zone") for r in a.reason) and (a.status == 1).any()
+    _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+
+
+@pytest.mark.parametrize("dz", [0.0, 30.0])
+def test_compiled_sphere_visibility_equals_measurement(dz):
+    from spherevs import fast
+    from spherevs.cameras import camera_from_config
+    from spherevs.measurement import visibility
+    cam = camera_from_config(dict(UNIFIED, dead_zone_radius=dz))
+    fast._get()
+    camv, csd = fast.camera_args(cam)
+    rng = np.random.default_rng(3)
+    n, R = 3000, 0.02
+    O = np.stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.2, 0.6, n)], 1)
+    O[:20] *= 0.015 / np.linalg.norm(O[:20], axis=1, keepdims=True)         # the camera inside the sphere
+    want = visibility(cam, O, R)
+    got = np.array([fast._sphere_image(*o, o @ o, np.sqrt(o @ o), R, cam.xi, cam.xi ** 2 - 1, cam.ax, cam.ay,
+                                       cam.u0, cam.v0, 640.0, 480.0, dz, csd)[0] for o in O])
+    assert set(want.tolist()) >= ({0, 1, 2, 3, 4} if dz else {0, 1, 2, 3})
+    np.testing.assert_array_equal(got, want)
+
+
 @pytest.mark.parametrize("n", [1, 5, 8, 9, 64, 127, 128, 129, 200, 1000, 4100])
 def test_pairwise_sum_is_numpys(n):
     from spherevs import fast

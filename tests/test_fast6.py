@@ -21,11 +21,11 @@ UNIFIED = {"model": "unified", "xi": 0.8, "phi": 1.6, "px": 300.0, "py": 300.0, 
            "width": 640, "height": 480}
 
 
-def _case(kind, features, camera, N=40, seed=3, spread=0.35, **control):
-    d = scenario_dict(camera=camera, features=features, goal=(0.0, 0.0, 0.35), iterations=300,
+def _case(kind, features, camera, N=40, seed=3, spread=0.35, goal=(0.0, 0.0, 0.35), **control):
+    d = scenario_dict(camera=camera, features=features, goal=goal, iterations=300,
                       stop_relative=1e-4, **control)
     d["target"] = {"kind": kind, "radius": 0.02}
-    d["start"]["cMo"] = make_pose(exp_so3([0.3, -0.2, 0.4]), [0.03, -0.02, 0.4]).tolist()
+    d["start"]["cMo"] = make_pose(exp_so3([0.3, -0.2, 0.4]), [0.03 + goal[0], -0.02 + goal[1], 0.4]).tolist()
     d["calibration_error"] = {"px": 0.1, "v0": -0.05}
     sc = scenario_from_dict(d)
     rng = np.random.default_rng(seed)
@@ -141,6 +141,18 @@ def test_compiled_pixel_noise_equals_numpy(kind, features, camera, control):
         np.testing.assert_allclose(y, x, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
 
 
+@pytest.mark.parametrize("features", ["sn", "scc"])
+def test_compiled_dead_zone_equals_numpy(features):
+    # the sphere or a mark in the central disc that sees nothing: lost as the NumPy path decides
+    cam = dict(UNIFIED, dead_zone_radius=15.0)
+    sc, starts, prm = _case("special", features, cam, N=60, goal=(0.1, 0.07, 0.35), spread=0.6)
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert any(r.startswith("sphere dead_zone") for r in a.reason), set(a.reason)
+    _assert_same(a, b, tol=1e-10)
+    np.testing.assert_array_equal(b.valid, a.valid)
+
+
 def test_lost_sphere_and_marks_give_the_numpy_reasons():
     # wide starts: the ball and the marks leave the image, marks hide behind the ball, roots fail
     seen = set()
@@ -158,7 +170,7 @@ def test_lost_sphere_and_marks_give_the_numpy_reasons():
             "mark P1: invalid eq-32 root (r^2 <= sin^2 phi)"} <= seen, seen
 
 
-@pytest.mark.parametrize("camera", [None, UNIFIED])
+@pytest.mark.parametrize("camera", [None, UNIFIED, dict(UNIFIED, dead_zone_radius=60.0)])
 def test_compiled_mark_visibility_equals_numpy(camera):
     from helpers import PERSPECTIVE
 
@@ -178,7 +190,9 @@ def test_compiled_mark_visibility_equals_numpy(camera):
     want = np.array([mark_visibility(cam, O[i], R, P[i][None], [bool(on[i])])[0] for i in range(n)])
     uv = np.zeros(2)
     got = np.array([fast6._mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), cam.u0, cam.v0, cam.xi,
-                                     cam.ax, cam.ay, float(cam.width), float(cam.height), uv) for i in range(n)])
+                                     cam.ax, cam.ay, float(cam.width), float(cam.height),
+                                     float(cam.dead_zone_radius), uv)
+                    for i in range(n)])
     assert set(want.tolist()) == {0, 1, 2}
     np.testing.assert_array_equal(got, want)
 

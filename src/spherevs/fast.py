@@ -6,7 +6,7 @@ by the NumPy path's own draws, the polygon's moments: derivations §12.4), s fro
 13-16, the paper's h2), the law (19) with the closed-form ``Ls^+`` (21) at the current s, at s* or at
 their mean, a constant, per-run or adaptive (``vpAdaptiveGain``) gain, optional ViSP saturation, and
 the SE(3) update of ``vpSimulatorCamera`` — for feature set ``s``, a unified or perspective camera
-without dead zone, the classical law, a free camera, summary or trace recording. ``run_batch`` uses
+with or without a dead zone, the classical law, a free camera, summary or trace recording. ``run_batch`` uses
 it automatically when numba is installed and the scenario fits (:func:`applies`); tests check it
 against the NumPy path to 1e-12.
 
@@ -46,13 +46,13 @@ def applies(scenario, params, record):
 def common_case(scenario, params, record):
     """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
     the classical law on the moment route with the paper's h2, undistorted unified (or perspective)
-    true and estimated cameras without dead zone, a free camera, no images (a constant, per-run or
+    true and estimated cameras (a dead zone or none), a free camera, no images (a constant, per-run or
     adaptive gain; pixel noise or none)."""
     from .cameras import UnifiedCamera
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
     return (numba is not None and record in ("summary", "trace")
             and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
-            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
+            and isinstance(cam, UnifiedCamera) and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
 
@@ -183,12 +183,14 @@ def _verdict(en, v, e0, k, K, stop_tol, stop_rel, div_factor):
     return 2 if k == K else 0
 
 
-def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
+def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz, csd):
     """Visibility and pixel moments of the sphere image (shared by the 3-DOF and six-DOF kernels).
 
-    ``dd`` is ``|O|^2`` and ``dc`` ``|O|`` as the caller's NumPy path sums them; ``c = xi^2 - 1``.
+    ``dd`` is ``|O|^2`` and ``dc`` ``|O|`` as the caller's NumPy path sums them; ``c = xi^2 - 1``;
+    ``dz`` the dead zone's radius (px, 0 for none) and ``csd`` (2, n) the cosines and sines of the
+    ellipse points ``measurement.visibility`` tests against it.
     Returns ``(code, gu, gv, m20, m11, m02)``: code 0 (in view) or the ``measurement.visibility``
-    code (1 inside the sphere, 2 behind, msz + xi <= 0, 3 outside the image)."""
+    code (1 inside the sphere, 2 behind, msz + xi <= 0, 3 outside the image, 4 dead zone)."""
     if math.sqrt(dd) <= R:
         return 1, 0.0, 0.0, 0.0, 0.0, 0.0
     beta = math.acos(min(1.0, max(-1.0, Oz / dc)))
@@ -215,7 +217,27 @@ def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H):
     hu, hv = 2 * math.sqrt(m20), 2 * math.sqrt(m02)
     if not (gu - hu >= 0 and gu + hu <= W and gv - hv >= 0 and gv + hv <= H):
         return 3, gu, gv, m20, m11, m02
+    if dz > 0 and _in_dead_zone(gu, gv, m20, m11, m02, u0, v0, dz, csd):
+        return 4, gu, gv, m20, m11, m02
     return 0, gu, gv, m20, m11, m02
+
+
+def _in_dead_zone(gu, gv, m20, m11, m02, u0, v0, dz, csd):
+    """Whether the image ellipse (pixel moments) touches the dead zone (the disc of radius ``dz``
+    around ``(u0, v0)``) as ``measurement.visibility`` decides it: one of its points
+    (``projection.ellipse_points`` at ``csd``, the Cholesky factor of ``4 N``) within ``dz`` of the
+    centre, or the centre inside the ellipse."""
+    a11 = math.sqrt(4 * m20)
+    a21 = 4 * m11 / a11
+    a22 = math.sqrt(max(4 * m02 - a21 * a21, 0.0))
+    near = math.inf
+    for j in range(csd.shape[1]):
+        x = gu + a11 * csd[0, j]
+        y = (gv + a21 * csd[0, j]) + a22 * csd[1, j]
+        near = min(near, math.hypot(x - u0, y - v0))
+    du, dv = u0 - gu, v0 - gv
+    q = (m02 * du * du - 2 * m11 * du * dv + m20 * dv * dv) / (4 * (m20 * m02 - m11 * m11))   # < 1: centre inside
+    return near <= dz or q < 1
 
 
 def _edot(a0, a1, a2, b0, b1, b2):
@@ -323,12 +345,13 @@ def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
     return gx, gy, m20 - gx * gx, m11 - gx * gy, m02 - gy * gy
 
 
-def _kernel(lo, hi, k0, k1, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel,
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel,
             div_factor, noise, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
     """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
     ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
     the buffers of :func:`trace_arrays`; ``noise`` as :func:`noise_args` gives (pixel noise on)."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    dz = cam[8]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
     noisy, sig, cs, Zc, Zm, rows = noise
@@ -349,7 +372,8 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, hat, s_star, Rh, mode, gain, ag, vmax, 
         for k in range(k0, k1):
             Ox, Oy, Oz = cMo[i, 0, 3], cMo[i, 1, 3], cMo[i, 2, 3]
             dd = Ox * Ox + Oy * Oy + Oz * Oz
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, math.sqrt(dd), R, xi, c, ax, ay, u0, v0, W, H)
+            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, math.sqrt(dd), R, xi, c, ax, ay, u0, v0, W, H,
+                                                        dz, csd)
             if code != 0:                   # visibility (measurement.visibility)
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
@@ -407,7 +431,7 @@ _compiled = {}
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
 SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_record", "_sphere_image", "_verdict", "_edot",
-          "_pairwise_block", "_pairwise_sum", "_noisy_moments")
+          "_pairwise_block", "_pairwise_sum", "_noisy_moments", "_in_dead_zone")
 
 
 def _get():
@@ -474,6 +498,15 @@ def run_steps(kernel, N, K, noise, seed, head, tail):
         run_chunks(kernel, N, k, k + 1, *head, (True, sig, cs, Zc, Zm, rows), *tail)
 
 
+def camera_args(cam):
+    """The kernels' true-camera arguments: ``(px, py, u0, v0, xi, phi, width, height, dead zone radius)``
+    and the cosines and sines (2, 128) of the ellipse points the dead zone is tested at
+    (``measurement.visibility``)."""
+    t = 2 * np.pi * np.arange(128) / 128
+    return (np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height, cam.dead_zone_radius],
+                     float), np.ascontiguousarray(np.stack([np.cos(t), np.sin(t)])))
+
+
 def gain_args(gain, N):
     """The kernels' gain arguments: per-run lambda ``(N,)`` and ``ag = (adaptive, l0, linf, l0')`` (4,)."""
     from .control import AdaptiveGain
@@ -492,7 +525,7 @@ def run_s(scenario, cMo, params, s_star, record="summary"):
     H = np.empty((N, 6))
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
         H[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
-    camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
+    camv, csd = camera_args(cam)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
@@ -505,7 +538,7 @@ def run_s(scenario, cMo, params, s_star, record="summary"):
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 3)
     gain, ag = gain_args(params.gain, N)
-    head = (M, float(scenario.target.radius), camv, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
+    head = (M, float(scenario.target.radius), camv, csd, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
             np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
             MODES.index(c.interaction), gain, ag, vmax, int(c.iterations),
             float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),

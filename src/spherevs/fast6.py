@@ -14,7 +14,7 @@ It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF f
   6x6 LU solve of ``L`` (n = 6) or of the normal equations ``L^T L`` (scc, n = 7));
 * the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
 
-Covered: summary or trace recording, a unified or perspective camera without dead zone or distortion, the
+Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone or none), the
 classical law, a free camera, pixel noise on the contour and the marks (the NumPy path's draws,
 ``fast.run_steps``), a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
 when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
@@ -39,8 +39,8 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _edot, _gain_of, _noisy_moments, _record, _s_of, _sphere_image, _verdict, common_case,
-                   gain_args, noise_args, run_steps, trace_arrays, trace_of)
+from .fast import (MODES, _edot, _gain_of, _noisy_moments, _record, _s_of, _sphere_image, _verdict, camera_args,
+                   common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
@@ -416,9 +416,10 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
     return -1, math.sqrt(lane0 + lane1)
 
 
-def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, uv):
+def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, dz, uv):
     """Reason code of a mark at ``P`` (camera frame) as ``measurement.mark_visibility``: 1 hidden by
-    the sphere, 2 outside the image, else 0; writes its pixel (eq 10, inverse of eq 20) into ``uv``."""
+    the sphere, 2 outside the image (or in the dead zone of radius ``dz`` px), else 0; writes its
+    pixel (eq 10, inverse of eq 20) into ``uv``."""
     PO = (P[0] * O0 + P[1] * O1) + P[2] * O2                                  # O: a strided view in NumPy
     PP = _edot(P[0], P[1], P[2], P[0], P[1], P[2])
     nP = math.sqrt((P[0] * P[0] + P[1] * P[1]) + P[2] * P[2])                 # np.linalg.norm
@@ -433,7 +434,8 @@ def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, uv):
         hidden = not (disc <= 0 or t1 >= 1 or t1 <= 0)
     if hidden:
         return 1
-    sees = (ms2 + xi > 0 and uv[0] >= 0 and uv[0] <= W and uv[1] >= 0 and uv[1] <= H)
+    sees = (ms2 + xi > 0 and uv[0] >= 0 and uv[0] <= W and uv[1] >= 0 and uv[1] <= H
+            and (dz <= 0 or math.hypot(uv[0] - u0, uv[1] - v0) > dz))
     return 0 if sees else 2
 
 
@@ -472,13 +474,14 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(lo, hi, k0, k1, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain,
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain,
             ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path, trace,
             TF, TE, TV, TP, TG, TOK):
     """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
     ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
     the buffers of ``fast.trace_arrays``; ``noise`` as ``fast.noise_args`` gives (pixel noise on)."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    dz = cam[8]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
     noisy, sig, cs, Zc, Zm, rows = noise
@@ -506,7 +509,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, 
             # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
             dd = (Ox * Ox + Oy * Oy) + Oz * Oz
             dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H)
+            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz, csd)
             if code != 0:               # visibility of the sphere (measurement.visibility)
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
@@ -515,7 +518,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, 
             for j in range(2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, mk[j])
+                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
             if codes[0] != 0 or codes[1] != 0:
                 m = 0 if codes[0] != 0 else 1
                 status[i] = 3
@@ -641,7 +644,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     Hh = np.empty((N, 6))
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
         Hh[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
-    camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
+    camv, csd = camera_args(cam)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
@@ -659,7 +662,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 7 if fsid == SCC else 6)
-    head = (M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
+    head = (M, float(tg.radius), camv, csd, np.ascontiguousarray(tg.marks, float),
             np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
             _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
             *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
