@@ -14,8 +14,9 @@ It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF f
   6x6 LU solve of ``L`` (n = 6) or of the normal equations ``L^T L`` (scc, n = 7));
 * the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
 
-Covered: summary or trace recording, a unified or perspective camera without dead zone or distortion, the
-classical law, a free camera, no noise, a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
+Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone or none), the
+classical law, a free camera, pixel noise on the contour and the marks (the NumPy path's draws,
+``fast.run_steps``), a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
 when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
 checks it against the NumPy path to 1e-12.
 
@@ -34,14 +35,12 @@ import numpy as np
 
 try:
     import numba
-    prange = numba.prange
 except ImportError:           # the NumPy path serves everywhere
     numba = None
-    prange = range
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _gain_of, _record, _s_of, _sphere_image, _verdict, common_case, gain_args, trace_arrays,
-                   trace_of)
+from .fast import (MODES, _edot, _gain_of, _noisy_moments, _record, _s_of, _sphere_image, _verdict, camera_args,
+                   common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
@@ -80,12 +79,6 @@ def applies(scenario, params, record):
 def _fma(a, b, c):
     """``a b + c`` (rounded once where compiled: ``llvm.fma``, as OpenBLAS's kernels behind NumPy's ``@``)."""
     return a * b + c
-
-
-def _edot(a0, a1, a2, b0, b1, b2):
-    """``a . b`` in the order of NumPy's ``einsum("...i,...i")`` over 3 (its two SIMD lanes: 0 + 2, then 1),
-    which ``geometry.norm`` and ``features.sixdof._dot`` use."""
-    return (a0 * b0 + a2 * b2) + a1 * b1
 
 
 def _skew_into(a0, a1, a2, out):
@@ -423,9 +416,10 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
     return -1, math.sqrt(lane0 + lane1)
 
 
-def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, uv):
+def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, dz, uv):
     """Reason code of a mark at ``P`` (camera frame) as ``measurement.mark_visibility``: 1 hidden by
-    the sphere, 2 outside the image, else 0; writes its pixel (eq 10, inverse of eq 20) into ``uv``."""
+    the sphere, 2 outside the image (or in the dead zone of radius ``dz`` px), else 0; writes its
+    pixel (eq 10, inverse of eq 20) into ``uv``."""
     PO = (P[0] * O0 + P[1] * O1) + P[2] * O2                                  # O: a strided view in NumPy
     PP = _edot(P[0], P[1], P[2], P[0], P[1], P[2])
     nP = math.sqrt((P[0] * P[0] + P[1] * P[1]) + P[2] * P[2])                 # np.linalg.norm
@@ -440,7 +434,8 @@ def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, uv):
         hidden = not (disc <= 0 or t1 >= 1 or t1 <= 0)
     if hidden:
         return 1
-    sees = (ms2 + xi > 0 and uv[0] >= 0 and uv[0] <= W and uv[1] >= 0 and uv[1] <= H)
+    sees = (ms2 + xi > 0 and uv[0] >= 0 and uv[0] <= W and uv[1] >= 0 and uv[1] <= H
+            and (dz <= 0 or math.hypot(uv[0] - u0, uv[1] - v0) > dz))
     return 0 if sees else 2
 
 
@@ -479,16 +474,22 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, ag, vmax, K,
-            T, stop_tol, stop_rel, div_factor, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG,
-            TOK):
-    """In place over N runs: cMo (N,4,4) ends as the final pose; why (N,3) as in run_batch; with
-    ``trace``, the rows of each run go into the buffers of ``fast.trace_arrays``."""
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain,
+            ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path, trace,
+            TF, TE, TV, TP, TG, TOK):
+    """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
+    ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
+    the buffers of ``fast.trace_arrays``; ``noise`` as ``fast.noise_args`` gives (pixel noise on)."""
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    dz = cam[8]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
-    N = cMo.shape[0]
-    for i in prange(N):                # runs are independent: one per thread
+    noisy, sig, cs, Zc, Zm, rows = noise
+    for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
+        if status[i] != 0:
+            continue
+        Wn = np.empty((6, cs.shape[1]))
+        Sn = np.empty((64, 4))
         f, e, L, L2, A, b, Q, v = _scratch()
         mk = np.zeros((2, 2))
         P = np.zeros(3)
@@ -498,16 +499,17 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
         M = cMo[i]
         # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
         # image whose root is invalid with this run's intrinsics)
-        z = 0.0
-        for j in range(7 if fsid == SCC else 6):
-            z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
-        e0[i] = math.sqrt(z)
-        for k in range(K + 1):
+        if k0 == 0:
+            z = 0.0
+            for j in range(7 if fsid == SCC else 6):
+                z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
+            e0[i] = math.sqrt(z)
+        for k in range(k0, k1):
             Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
             # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
             dd = (Ox * Ox + Oy * Oy) + Oz * Oz
             dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H)
+            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz, csd)
             if code != 0:               # visibility of the sphere (measurement.visibility)
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
@@ -516,12 +518,18 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
             for j in range(2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, mk[j])
+                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
             if codes[0] != 0 or codes[1] != 0:
                 m = 0 if codes[0] != 0 else 1
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
                 break
+            if noisy:                   # the noisy contour polygon's moments and noisy marks (observe)
+                gu, gv, m20, m11, m02 = _noisy_moments(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs,
+                                                       sig[i], Zc, rows[i], Wn, Sn)
+                for j in range(2):
+                    mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
+                    mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
             bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
                                 sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
@@ -543,19 +551,19 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar
             path[i] += _move(M, v, T)  # vpSimulatorCamera: wMc <- wMc exp(v T)
 
 
-def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax):
-    """One step, allocating its scratch: the twist (6,) (nan if a root is invalid)."""
+def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag, vmax):
+    """One step, allocating its scratch: the twist (6,) (nan if a root is invalid). (Every array comes
+    from the caller: a module-level one would be a read-only constant, another compile of _control6.)"""
     f, e, L, L2, A, b, Q, v = _scratch()
     bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
-                       ref, sref, fst, ast, R_, lam, _NO_ADAPT, vmax, f, e, L, L2, A, b, Q, v)
+                       ref, sref, fst, ast, R_, lam, ag, vmax, f, e, L, L2, A, b, Q, v)
     if bad >= 0:
         v[:] = math.nan
     return v
 
 
-_HELPERS = ("_sphere_image", "_verdict", "_record", "_gain_of", "_edot", "_so3_coeffs", "_skew_into", "_mm3", "_mmt3",
-            "_thetau", "_jac_into", "_exp_so3_into", "_solve",
-            "_lift", "_depth", "_omega_translation", "_interaction", "_s_of", "_control6", "_mark_code",
+_HELPERS = ("_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
+            "_lift", "_depth", "_omega_translation", "_interaction", "_control6", "_mark_code",
             "_move", "_scratch")
 _compiled = {}
 
@@ -579,13 +587,19 @@ def _get():
     """The compiled kernel and step (compiled once, cached on disk by numba)."""
     if not _compiled:
         from . import fast
-        fast._get()                     # the helpers shared with fast.py, with theirs (_adaptive)
+        fast._get()                     # the helpers shared with fast.py, compiled there once
         g = globals()
+        for name in fast.SHARED:
+            g[name if name != "_coeffs" else "_so3_coeffs"] = getattr(fast, name)
         g["_fma"] = _fma_llvm
-        opts = {"cache": True, "nogil": True, "error_model": "numpy"}   # NumPy's inf/nan, no Python exceptions
-        for name in _HELPERS:           # (a helper shared with fast.py may be jitted there already)
-            g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
-        _compiled["kernel"] = numba.njit(parallel=True, **opts)(_kernel)
+        opts = fast.JIT_OPTIONS
+        for name in _HELPERS:
+            if name == "_solve":        # one signature: n is 3 or 6, not a literal compiled twice
+                g[name] = numba.njit("void(float64[:, ::1], float64[::1], int64)", **opts)(
+                    getattr(g[name], "py_func", g[name]))
+            else:
+                g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
+        _compiled["kernel"] = numba.njit(**opts)(_kernel)      # serial: fast.run_chunks threads it
         _compiled["step"] = numba.njit(**opts)(_step)
     return _compiled
 
@@ -630,7 +644,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     Hh = np.empty((N, 6))
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
         Hh[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
-    camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
+    camv, csd = camera_args(cam)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
@@ -648,13 +662,14 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
     buffers = trace_arrays(record, int(c.iterations), N, 7 if fsid == SCC else 6)
-    _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
-                     np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
-                     _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
-                     *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
-                     -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
-                     -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
-                     status, why, iterations, final, e0, path, record == "trace", *buffers)
+    head = (M, float(tg.radius), camv, csd, np.ascontiguousarray(tg.marks, float),
+            np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
+            _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
+            *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
+            -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
+            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
+    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, len(tg.marks), params.noise_px), params.seed, head,
+              (status, why, iterations, final, e0, path, record == "trace", *buffers))
     tr = trace_of(buffers, iterations) if record == "trace" else None
     return status, why, iterations, final, e0, path, M, tr
 
@@ -700,5 +715,5 @@ def step_6dof(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, vmax=None, in
     cdRo, s_ref = ref if fsid == ST else (ref, _NO_S)
     return _get()["step"](mp, marks_px, cam_hat.u0, cam_hat.v0, cam_hat.ax, cam_hat.ay, cam_hat.xi, fsid,
                           KINDS.index(fs.kind), MODES.index(interaction), cdRo, s_ref, f_star,
-                          _NO_AUX if aux_star is None else np.array(aux_star, float), R_hat, gain,
+                          _NO_AUX if aux_star is None else np.array(aux_star, float), R_hat, gain, _NO_ADAPT,
                           _NO_BOUND if vmax is None else vmax)
