@@ -48,11 +48,28 @@ Rule of :meth:`ArmPlant.joint_velocities` (exactly this, in this order):
 for revolute joints) with the ``q_dot`` of this rule for the same ``T``, then clips to the position
 limits (a guard against rounding only: the rule already keeps the joints inside).
 
-Units: metres, radians, seconds. Arm plants work on one run at a time (no batch axis).
+Units: metres, radians, seconds. The methods above work on one run (pinocchio, the reference).
+
+Batched kinematics (:meth:`ArmPlant.kinematics`, :meth:`ArmPlant.resolution_matrices`,
+:meth:`ArmPlant.joint_limit_terms`, :meth:`ArmPlant.step_batch`): the same quantities for ``N``
+configurations at once, from the chain read once out of the pinocchio model (:meth:`ArmPlant.chain`:
+each joint's placement in its parent ``pMi``, its unit axis ``a_i`` and whether it is revolute or
+prismatic). Forward kinematics ``oMi = oM_parent(i) pMi X_i(q_i)`` with ``X_i = (exp([a_i]x q_i), 0)``
+(revolute) or ``(I, a_i q_i)`` (prismatic), the camera ``oMc = oM_j jMc`` (``j`` the joint carrying
+the camera frame), and the ``LOCAL`` camera Jacobian of (P1), column by column for each joint ``i`` on
+the path to ``j`` (``R_c``, ``p_c`` the camera's rotation and origin, ``w_i = R_i a_i``, ``p_i`` the
+joint origin, all in the base frame):
+
+    J_i = (R_c^T (w_i x (p_c - p_i)), R_c^T w_i)  (revolute),    J_i = (R_c^T w_i, 0)  (prismatic)   (P4)
+
+The per-configuration core (:func:`arm_kinematics`) is written with explicit loops: numba compiles it
+into the compiled QP loop (:mod:`spherevs.fastqp`) and for :meth:`ArmPlant.kinematics` when it is
+installed; the same function runs in the interpreter otherwise.
 """
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from importlib import resources
 from typing import Protocol
@@ -62,7 +79,16 @@ import numpy as np
 from .geometry import check_pose, exp_se3
 from .fileio import read_text
 
-__all__ = ["Plant", "FreeCamera", "ArmPlant", "PLANT_STATUSES", "ur5_urdf_path"]
+try:                                                            # optional: spherevs[fast]
+    import numba
+    from numba.extending import register_jitable as _jitable
+except ImportError:                                             # pragma: no cover - depends on extras
+    numba = None
+
+    def _jitable(f):
+        return f
+
+__all__ = ["Plant", "FreeCamera", "ArmPlant", "PLANT_STATUSES", "ur5_urdf_path", "arm_kinematics"]
 
 #: statuses a plant's step reports: the twist was followed, a joint limit stopped or slowed it,
 #: the arm is at (or too near) a singular configuration
@@ -139,6 +165,113 @@ class FreeCamera:
     def step(self, x, v_camera, T):
         """``(wMc exp_SE3(v T), "ok")``; ``x`` ``(..., 4, 4)``, ``v_camera`` ``(..., 6)`` (m/s, rad/s), ``T`` s."""
         return np.asarray(x, float) @ exp_se3(v_camera, T), "ok"
+
+
+@_jitable
+def arm_kinematics(q, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base, pose, J, oM):
+    """Camera pose ``wMc`` and LOCAL camera Jacobian (P1) of one configuration, by (P4).
+
+    Parameters
+    ----------
+    q : (n,) float array, joint positions (rad or m), indexed by ``cols``.
+    parents : (nj,) int array, parent joint of each joint (-1 for the base), parents first.
+    placements : (nj, 4, 4) float array, ``pMi``: joint frame in its parent's at q = 0.
+    axes : (nj, 3) float array, unit joint axes in the joint frames.
+    prismatic : (nj,) bool array.
+    cols : (nj,) int array, index of each joint's velocity in ``q`` and the Jacobian's columns.
+    frame_joint : int, joint carrying the camera frame.
+    frame_placement : (4, 4) float array, the camera frame in that joint's frame.
+    base : (4, 4) float array, ``wMb``.
+    pose : (4, 4) float array, out: ``wMc``.
+    J : (6, n) float array, out: the Jacobian (m/s and rad/s per unit joint velocity).
+    oM : (nj + 2, 4, 4) float array, scratch (the joints' poses in the base frame, then the camera's).
+    """
+    nj = parents.shape[0]
+    X = oM[nj + 1]
+    for i in range(nj):
+        a = axes[i]
+        x = q[cols[i]]
+        for r in range(4):
+            for k in range(4):
+                X[r, k] = 1.0 if r == k else 0.0
+        if prismatic[i]:
+            X[0, 3], X[1, 3], X[2, 3] = a[0] * x, a[1] * x, a[2] * x
+        else:                           # Rodrigues: I + sin [a]x + (1 - cos) [a]x^2, [a]x^2 = a a^T - I
+            s, c = math.sin(x), math.cos(x)
+            X[0, 1], X[0, 2], X[1, 2] = -s * a[2], s * a[1], -s * a[0]
+            X[1, 0], X[2, 0], X[2, 1] = s * a[2], -s * a[1], s * a[0]
+            for r in range(3):
+                for k in range(3):
+                    X[r, k] += (1.0 - c) * (a[r] * a[k] - (1.0 if r == k else 0.0))
+        P = placements[i]
+        p = parents[i]
+        for r in range(4):                                      # oM_i = oM_parent pMi X
+            for k in range(4):
+                acc = 0.0
+                for t in range(4):
+                    acc += P[r, t] * X[t, k]
+                oM[nj, r, k] = acc
+        for r in range(4):
+            for k in range(4):
+                if p < 0:
+                    oM[i, r, k] = oM[nj, r, k]
+                else:
+                    acc = 0.0
+                    for t in range(4):
+                        acc += oM[p, r, t] * oM[nj, t, k]
+                    oM[i, r, k] = acc
+    C = oM[nj]                                                  # the camera in the base frame
+    for r in range(4):
+        for k in range(4):
+            acc = 0.0
+            for t in range(4):
+                acc += oM[frame_joint, r, t] * frame_placement[t, k]
+            C[r, k] = acc
+    for r in range(4):
+        for k in range(4):
+            acc = 0.0
+            for t in range(4):
+                acc += base[r, t] * C[t, k]
+            pose[r, k] = acc
+    for r in range(6):
+        for k in range(J.shape[1]):
+            J[r, k] = 0.0
+    i = frame_joint
+    while i >= 0:                                               # the joints on the path to the camera
+        R = oM[i]
+        w0 = R[0, 0] * axes[i, 0] + R[0, 1] * axes[i, 1] + R[0, 2] * axes[i, 2]
+        w1 = R[1, 0] * axes[i, 0] + R[1, 1] * axes[i, 1] + R[1, 2] * axes[i, 2]
+        w2 = R[2, 0] * axes[i, 0] + R[2, 1] * axes[i, 1] + R[2, 2] * axes[i, 2]
+        if prismatic[i]:
+            l0, l1, l2, g0, g1, g2 = w0, w1, w2, 0.0, 0.0, 0.0
+        else:
+            d0, d1, d2 = C[0, 3] - R[0, 3], C[1, 3] - R[1, 3], C[2, 3] - R[2, 3]
+            l0, l1, l2 = w1 * d2 - w2 * d1, w2 * d0 - w0 * d2, w0 * d1 - w1 * d0
+            g0, g1, g2 = w0, w1, w2
+        j = cols[i]
+        for r in range(3):                                      # R_c^T (.)
+            J[r, j] = C[0, r] * l0 + C[1, r] * l1 + C[2, r] * l2
+            J[3 + r, j] = C[0, r] * g0 + C[1, r] * g1 + C[2, r] * g2
+        i = parents[i]
+
+
+def _kinematics_loop(Q, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base, poses, Js):
+    oM = np.zeros((parents.shape[0] + 2, 4, 4))
+    for k in range(Q.shape[0]):
+        arm_kinematics(Q[k], parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base,
+                       poses[k], Js[k], oM)
+
+
+_compiled_loops = {}
+
+
+def _kinematics_core():
+    """The batched loop of :func:`arm_kinematics`, compiled (cached on disk) when numba is installed."""
+    if numba is None:
+        return _kinematics_loop
+    if "kin" not in _compiled_loops:
+        _compiled_loops["kin"] = numba.njit(cache=True, nogil=True)(_kinematics_loop)
+    return _compiled_loops["kin"]
 
 
 def _as_vector(value, n, name):
@@ -306,6 +439,94 @@ class ArmPlant:
     def resolution_matrix(self, q):
         """``M(q)`` ``(n, 6)`` with ``q_dot_raw = M v``: ``J^+`` (P2) or the DLS inverse (P3)."""
         return self._resolution(self.camera_jacobian(q))[0]
+
+    # -- batched kinematics (module docstring, (P4)) ------------------------------------------------
+    def chain(self):
+        """The kinematic chain read from the pinocchio model, for :func:`arm_kinematics`: a tuple
+        ``(parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base)`` (see there),
+        or None when a joint is neither revolute nor prismatic about a fixed axis."""
+        if "_chain" not in self.__dict__:
+            self._chain = self._read_chain()
+        return self._chain
+
+    def _read_chain(self):
+        pin, model = self._pin, self.model
+        data = model.createData()
+        pin.forwardKinematics(model, data, pin.neutral(model))
+        nj = model.njoints - 1
+        parents = np.array([model.parents[i] - 1 for i in range(1, nj + 1)], np.int64)
+        placements = np.array([model.jointPlacements[i].homogeneous for i in range(1, nj + 1)], float)
+        axes, prismatic = np.zeros((nj, 3)), np.zeros(nj, np.bool_)
+        for i in range(1, nj + 1):
+            S = np.asarray(data.joints[i].S, float).reshape(6, -1)          # motion subspace (v; w)
+            if S.shape[1] != 1:
+                return None
+            lin, ang = S[:3, 0], S[3:, 0]
+            if np.allclose(lin, 0.0, atol=1e-14) and abs(np.linalg.norm(ang) - 1.0) < 1e-12:
+                axes[i - 1] = ang
+            elif np.allclose(ang, 0.0, atol=1e-14) and abs(np.linalg.norm(lin) - 1.0) < 1e-12:
+                axes[i - 1], prismatic[i - 1] = lin, True
+            else:
+                return None
+        cols = np.array([model.joints[i].idx_v for i in range(1, nj + 1)], np.int64)
+        frame = model.frames[self.camera_frame]
+        return (parents, placements, axes, prismatic, cols, int(frame.parentJoint) - 1,
+                np.array(frame.placement.homogeneous, float), np.array(self.base_pose, float))
+
+    def kinematics(self, Q):
+        """Camera poses ``wMc`` ``(N, 4, 4)`` and Jacobians ``J`` ``(N, 6, n)`` of (P1) for joint vectors
+        ``Q`` ``(N, n)``, by (P4) (compiled when numba is installed; pinocchio run by run when the chain
+        has other joints). The same as :meth:`camera_pose` and :meth:`camera_jacobian`, batched."""
+        Q = np.ascontiguousarray(np.asarray(Q, float).reshape(-1, self.n))
+        ch = self.chain()
+        if ch is None:
+            return (np.stack([self.camera_pose(q) for q in Q]).reshape(-1, 4, 4),
+                    np.stack([self.camera_jacobian(q) for q in Q]).reshape(-1, 6, self.n))
+        poses, Js = np.zeros((Q.shape[0], 4, 4)), np.zeros((Q.shape[0], 6, self.n))
+        _kinematics_core()(Q, *ch, poses, Js)
+        return poses, Js
+
+    def resolution_matrices(self, J):
+        """``M`` ``(N, n, 6)`` of (P2) or (P3) and the singular values ``(N, min(6, n))`` of ``J`` ``(N, 6, n)``."""
+        U, S, Vt = np.linalg.svd(np.asarray(J, float), full_matrices=False)
+        if self.method == "pinv":
+            keep = S > self.pinv_rtol * S[..., :1]
+            inv = np.where(keep, 1.0 / np.where(keep, S, 1.0), 0.0)
+        else:
+            inv = S / (S * S + self.damping ** 2)
+        return np.swapaxes(Vt, -1, -2) * inv[..., None, :] @ np.swapaxes(U, -1, -2), S
+
+    def joint_limit_terms(self, Q, T, margin=0.0, gamma=1.0):
+        """Bounds ``(lo, hi)`` ``(N, n)`` (rad/s) on ``q_dot = M v`` over one period ``T`` (s) for joint
+        vectors ``Q`` ``(N, n)``: ``hi = min(q_dot_max, max(0, gamma (q_max - margin - q) / T))``,
+        ``lo = max(-q_dot_max, min(0, gamma (q_min + margin - q) / T))`` (the joint-limit rows (C4) of
+        :mod:`spherevs.control_qp`)."""
+        Q = np.asarray(Q, float)
+        vmax = self.velocity_limits
+        hi = np.minimum(vmax, np.maximum(0.0, gamma * (self.upper - margin - Q) / T))
+        lo = np.maximum(-vmax, np.minimum(0.0, gamma * (self.lower + margin - Q) / T))
+        return lo, hi
+
+    def step_batch(self, Q, V, T):
+        """:meth:`step` for ``N`` runs: ``Q`` ``(N, n)``, camera twists ``V`` ``(N, 6)``; returns
+        ``Q_next`` ``(N, n)`` and the status codes ``(N,)`` (indices into :data:`PLANT_STATUSES`)."""
+        Q = np.asarray(Q, float).reshape(-1, self.n)
+        V = np.asarray(V, float).reshape(-1, 6)
+        M, S = self.resolution_matrices(self.kinematics(Q)[1])
+        raw = np.einsum("nij,nj->ni", M, V)
+        a = np.abs(raw)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(a > 0, self.velocity_limits / a, np.inf)
+            if T > 0:
+                room = np.where(raw > 0, self.upper - Q, self.lower - Q)
+                ratio = np.minimum(ratio, np.where(a > 0, np.maximum(room / (raw * T), 0.0), np.inf))
+        alpha = np.minimum(1.0, ratio.min(-1))
+        finite = np.isfinite(raw).all(-1)
+        q_dot = np.where(finite[:, None], alpha[:, None] * raw, 0.0)
+        smin = S[:, -1] if S.shape[-1] >= min(6, self.n) else np.zeros(len(Q))
+        status = np.where(~finite | (smin < self.singular_threshold), 2,
+                          np.where(alpha < 1.0 - self.limit_tolerance, 1, 0)).astype(np.int8)
+        return np.clip(Q + q_dot * T, self.lower, self.upper), status
 
     # -- control ----------------------------------------------------------------------------------
     def limit_scale(self, q, q_dot, T=None):

@@ -281,12 +281,14 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     ref, star = goal_view(scenario, params.camera_hat, N)
     f_star, aux_star = star.f, star.aux
     if compiled is not False:
-        from . import fast, fast6
+        from . import fast, fast6, fastqp
         out = None
         if fast.applies(scenario, params, record):      # the same step, compiled (spherevs[fast])
             out = fast.run_s(scenario, cMo, params, f_star, record)
         elif fast6.applies(scenario, params, record):   # the six-DOF sets sn, st, scc
             out = fast6.run(scenario, cMo, params, ref, f_star, aux_star, record)
+        elif fastqp.applies(scenario, params, record):  # the QP law (sn, st, scc; free camera or arm)
+            out = fastqp.run(scenario, cMo, params, ref, f_star, aux_star, record)
         if out is not None:
             st, why, its, fin, e0, path, fM, tr = out
             res = BatchResult(st, [_reason(w, names, c.divergence_factor) if w[0] else "" for w in why],

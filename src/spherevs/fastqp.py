@@ -1,0 +1,784 @@
+r"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched loop under the QP law.
+
+It runs the same loop as :func:`spherevs.simulation.run_batch` with ``law = "qp"`` for the six-DOF
+feature sets ``sn``, ``st``, ``scc`` on a CC target or a special sphere, with a free camera or an arm
+(:class:`spherevs.plants.ArmPlant` whose joints are revolute or prismatic), summary or trace recording:
+
+* the image, the marks, the features, ``L^`` and the classical twist of one step are those of the
+  compiled six-DOF kernel (:mod:`spherevs.fast6`'s ``_sphere_image``, ``_mark_code``, ``_control6``,
+  ``_interaction``), the move of the free camera its ``_move``;
+* the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (derivations
+  §13; the module docstring of :mod:`spherevs.control_qp`): the sphere's four image extremes (C2) (exact
+  for a perspective estimated camera, sampled on the contour and refined by a parabola for a unified
+  one) and each mark's pixel inside the margin box through the pixel interaction of a point (a), the
+  surface marks on the visible dome hat (C3), the twist bounds, and for an arm the joint rows (C4) over
+  the plant's resolution ``M = J^+`` or the DLS inverse, ``J`` from :func:`spherevs.plants.arm_kinematics`
+  (P4);
+* the law (Q1)-(Q2) exactly as :func:`spherevs.control_qp.solve_velocity_qp` with the built-in solver:
+  the classical twist when it keeps every row (to ``tol``), else (Q1) in the variables where the task
+  Hessian is the identity (an SVD of ``L^``), solved by :mod:`spherevs.qp_solver`'s Goldfarb-Idnani
+  core, else the elastic (Q2), else the zero twist. The core may be warm-started from the previous
+  step's active rows (``warm=True``): that changes the work, not the solution (to rounding);
+* the arm's step is :meth:`spherevs.plants.ArmPlant.step` (joint velocities ``M v``, the common scale
+  ``alpha`` keeping the velocity and position limits, the statuses), the camera pose from the new
+  joints, the path from the camera centres.
+
+``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_control_qp.py`` checks it
+against the NumPy path (``compiled=False``) to 1e-9.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    import numba
+    prange = numba.prange
+except ImportError:           # the NumPy path serves everywhere
+    numba = None
+    prange = range
+
+from . import fast6, qp_solver
+from .fast import _gain_of, _record, _s_of, _sphere_image, _verdict, gain_args, trace_arrays, trace_of
+from .fast6 import _control6, _edot, _interaction, _mark_code, _move, _scratch
+from .plants import arm_kinematics
+
+__all__ = ["applies", "available", "run", "qp_step"]
+
+TOL, REGULARISATION, RELAX_PENALTY = 1e-9, 1e-10, 1e6     # control_qp.qp_velocity's defaults
+#: extra exit codes of the kernel's ``err`` (the NumPy path raises ValueError there)
+ERR_CONE, ERR_INSIDE = 1, 2
+_ERRORS = {ERR_CONE: "image_constraints: the sphere's tangent cone is not in front of the camera: its image "
+                     "is unbounded",
+           ERR_INSIDE: "image_constraints: the camera is inside the sphere"}
+
+
+def available():
+    """Whether numba is installed (the kernel can run at all)."""
+    return numba is not None
+
+
+def applies(scenario, params, record):
+    """Whether this kernel runs the batch exactly as the NumPy path: numba, ``law = "qp"``, summary or
+    trace, a six-DOF set (sn, st, scc) on a CC target or a special sphere, the moment route with the
+    paper's h2, undistorted unified (or perspective) cameras without dead zone, no noise, no images, a
+    free camera or an arm whose chain :meth:`~spherevs.plants.ArmPlant.chain` can read."""
+    from .cameras import UnifiedCamera
+    c, cam, hat = scenario.control, scenario.camera, params.camera_hat
+    if not (numba is not None and c.law == "qp" and record in ("summary", "trace")
+            and c.features in fast6.FEATURES and getattr(scenario.target, "kind", None) in fast6.KINDS
+            and c.interaction in fast6.MODES and c.route == "moments" and c.h2 == "paper"
+            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
+            and isinstance(hat, UnifiedCamera) and not hat.distorted
+            and scenario.images_config is None and (params.noise_px is None or not np.any(params.noise_px > 0))):
+        return False
+    kind = scenario.plant_config.get("kind", "free")
+    return kind == "free" or (kind == "arm" and scenario.plant.chain() is not None)
+
+
+# -- the constraint rows (control_qp, module docstring (a)-(d)) ------------------------------------------------
+def _pixel_row(X0, X1, X2, coord, u0, v0, ax, ay, xi, out):
+    """Row ``coord`` (0: u, 1: v) of the pixel interaction of the fixed point X (control_qp (a)) into ``out`` (6,)."""
+    if xi == 0.0:                                               # the classical L_x, times ax / ay
+        iz = 1.0 / X2
+        x, y = X0 * iz, X1 * iz
+        if coord == 0:
+            out[0], out[1], out[2], out[3], out[4], out[5] = -iz, 0.0, x * iz, x * y, -(1 + x * x), y
+            for q in range(6):
+                out[q] *= ax
+        else:
+            out[0], out[1], out[2], out[3], out[4], out[5] = 0.0, -iz, y * iz, 1 + y * y, -x * y, -x
+            for q in range(6):
+                out[q] *= ay
+        return
+    rho = math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
+    D = X2 + xi * rho
+    g0, g1, g2 = xi * X0 / rho, xi * X1 / rho, 1.0 + xi * X2 / rho
+    num, scale = (X0, ax) if coord == 0 else (X1, ay)
+    d0 = ((1.0 / D if coord == 0 else 0.0) - num * g0 / (D * D)) * scale     # dm/dX row
+    d1 = ((1.0 / D if coord == 1 else 0.0) - num * g1 / (D * D)) * scale
+    d2 = (0.0 - num * g2 / (D * D)) * scale
+    out[0], out[1], out[2] = -d0, -d1, -d2                                   # [-I3, [X]x]
+    out[3] = d1 * X2 - d2 * X1
+    out[4] = -d0 * X2 + d2 * X0
+    out[5] = d0 * X1 - d1 * X0
+
+
+def _project(X0, X1, X2, u0, v0, ax, ay, xi):
+    """Pixel of a camera-frame point (eq 10, inverse of eq 20)."""
+    n = math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
+    m0, m1, m2 = X0 / n, X1 / n, X2 / n
+    return u0 + ax * (m0 / (m2 + xi)), v0 + ay * (m1 / (m2 + xi))
+
+
+def _contour_point(t, d, r, os, e1, e2, out):
+    """Tangent point ``K_O ms(t)`` of the contour generator (eq 6), camera frame."""
+    k = d * math.sqrt(1 - r * r)
+    ct, st = math.cos(t), math.sin(t)
+    for p in range(3):
+        out[p] = k * (math.sqrt(1 - r * r) * os[p] + r * (ct * e1[p] + st * e2[p]))
+
+
+def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X, ws):
+    """``(u_min, u_max, v_min, v_max)`` into ``ext`` (4,) and their tangent points into ``X`` (4, 3), as
+    ``control_qp.sphere_image_extremes``; returns 0 or an ``ERR_*`` code. ``ws`` scratch (>= 2 n + 12,)."""
+    if xi == 0.0:                                               # (C2), exact
+        Oz = O[2]
+        a = Oz * Oz - R * R
+        if not a > 0 or not Oz > 0:
+            return ERR_CONE
+        for k in range(4):
+            c = O[0] if k < 2 else O[1]
+            sg = -1.0 if k % 2 == 0 else 1.0
+            x = (c * Oz + sg * R * math.sqrt(c * c + a)) / a
+            nn = math.sqrt(1.0 + x * x)
+            n0, n1, n2 = (1.0 / nn if k < 2 else 0.0), (0.0 if k < 2 else 1.0 / nn), -x / nn
+            dot = n0 * O[0] + n1 * O[1] + n2 * O[2]
+            X[k, 0], X[k, 1], X[k, 2] = O[0] - dot * n0, O[1] - dot * n1, O[2] - dot * n2
+            ext[k] = (u0 + ax * x) if k < 2 else (v0 + ay * x)
+        return 0
+    d = math.sqrt(O[0] * O[0] + O[1] * O[1] + O[2] * O[2])
+    if not d > R:
+        return ERR_INSIDE
+    os = ws[0:3]
+    e1 = ws[3:6]
+    e2 = ws[6:9]
+    P = ws[9:12]
+    for p in range(3):
+        os[p] = O[p] / d
+    r = R / d
+    a0, a1 = (1.0, 0.0) if abs(os[0]) < 0.9 else (0.0, 1.0)     # projection._orthonormal_basis
+    e1[0], e1[1], e1[2] = os[1] * 0.0 - os[2] * a1, os[2] * a0 - os[0] * 0.0, os[0] * a1 - os[1] * a0
+    ne = math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+    for p in range(3):
+        e1[p] /= ne
+    e2[0], e2[1], e2[2] = os[1] * e1[2] - os[2] * e1[1], os[2] * e1[0] - os[0] * e1[2], os[0] * e1[1] - os[1] * e1[0]
+    n = n_contour
+    U = ws[12:12 + n]
+    V = ws[12 + n:12 + 2 * n]
+    for j in range(n):
+        _contour_point(2 * math.pi * j / n, d, r, os, e1, e2, P)
+        U[j], V[j] = _project(P[0], P[1], P[2], u0, v0, ax, ay, xi)
+    for k in range(4):
+        col = U if k < 2 else V
+        sg = -1.0 if k % 2 == 0 else 1.0
+        j = 0
+        for jj in range(1, n):                                  # argmax (the first of equal values)
+            if sg * col[jj] > sg * col[j]:
+                j = jj
+        fm, f0, fp = sg * col[j - 1 if j > 0 else n - 1], sg * col[j], sg * col[(j + 1) % n]
+        curv = fm - 2 * f0 + fp
+        delta = 0.5 * (fm - fp) / curv if curv < 0 else 0.0    # parabolic refinement
+        best = 2 * math.pi * j / n + min(1.0, max(-1.0, delta)) * (2 * math.pi / n)
+        _contour_point(best, d, r, os, e1, e2, P)
+        uu, vv = _project(P[0], P[1], P[2], u0, v0, ax, ay, xi)
+        ext[k] = uu if k < 2 else vv
+        for p in range(3):
+            X[k, p] = P[p]
+    return 0
+
+
+def _rows(O, R, Pm, surf, u0, v0, ax, ay, xi, W, H, margin_px, sin_margin, T, gamma, n_contour, vlin, vang,
+          Mres, hi, lo, nj, A, b, hard, ws):
+    """The rows ``A v <= b`` of one step in ``control_qp``'s order (image: sphere, marks; mark visibility;
+    twist bounds; joint limits (``nj`` joints, ``Mres`` ``(nj, 6)``)); returns their number, or ``-code``."""
+    ext = ws[0:4]
+    X = ws[4:16].reshape(4, 3)
+    code = _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X, ws[16:])
+    if code != 0:
+        return -code
+    m = 0
+    for pt in range(4 + 4 * Pm.shape[0]):                       # (a), (b), (C1): 4 rows per point
+        k = pt % 4
+        if pt < 4:
+            X0, X1, X2, val = X[k, 0], X[k, 1], X[k, 2], ext[k]
+        else:
+            mk = (pt - 4) // 4
+            X0, X1, X2 = Pm[mk, 0], Pm[mk, 1], Pm[mk, 2]
+            uu, vv = _project(X0, X1, X2, u0, v0, ax, ay, xi)
+            val = uu if k < 2 else vv
+        coord = 0 if k < 2 else 1
+        side = -1.0 if k % 2 == 0 else 1.0
+        _pixel_row(X0, X1, X2, coord, u0, v0, ax, ay, xi, A[m])
+        for q in range(6):
+            A[m, q] = T * side * A[m, q]
+        size = W if coord == 0 else H
+        b[m] = gamma * (val - margin_px) if side < 0 else gamma * (size - margin_px - val)
+        hard[m] = False
+        m += 1
+    for mk in range(Pm.shape[0]):                               # (C3), the surface marks
+        if not surf[mk]:
+            continue
+        a0, a1, a2 = Pm[mk, 0] - O[0], Pm[mk, 1] - O[1], Pm[mk, 2] - O[2]
+        Rm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        rho = math.sqrt(Pm[mk, 0] * Pm[mk, 0] + Pm[mk, 1] * Pm[mk, 1] + Pm[mk, 2] * Pm[mk, 2])
+        p0, p1, p2 = Pm[mk, 0] / rho, Pm[mk, 1] / rho, Pm[mk, 2] / rho
+        c = -(a0 * Pm[mk, 0] + a1 * Pm[mk, 1] + a2 * Pm[mk, 2]) / (Rm * rho)
+        ap = a0 * p0 + a1 * p1 + a2 * p2
+        A[m, 0] = -T * ((a0 - ap * p0) / (Rm * rho))
+        A[m, 1] = -T * ((a1 - ap * p1) / (Rm * rho))
+        A[m, 2] = -T * ((a2 - ap * p2) / (Rm * rho))
+        A[m, 3], A[m, 4], A[m, 5] = 0.0, 0.0, 0.0
+        b[m] = gamma * (c - sin_margin)
+        hard[m] = False
+        m += 1
+    for off in range(2):                                        # twist bounds (hard)
+        lim = vlin if off == 0 else vang
+        if not lim < math.inf:
+            continue
+        for i in range(3):
+            for sg in (1.0, -1.0):
+                for q in range(6):
+                    A[m, q] = 0.0
+                A[m, 3 * off + i] = sg
+                b[m] = lim
+                hard[m] = True
+                m += 1
+    for sg in (1.0, -1.0):                                      # (C4), hard
+        for i in range(nj):
+            for q in range(6):
+                A[m, q] = sg * Mres[i, q]
+            b[m] = hi[i] if sg > 0 else -lo[i]
+            hard[m] = True
+            m += 1
+    return m
+
+
+# -- the law (Q1)-(Q2) (control_qp.solve_velocity_qp) -----------------------------------------------------------
+def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
+    """The twist of the QP law into ``v`` (6,), from ``L^`` ``L[:nf]``, ``e[:nf]``, the classical twist
+    ``v0`` and the rows ``A[:m] v <= b[:m]`` (normalised in place); returns 0 unconstrained, 1 (Q1),
+    2 (Q2, relaxed), 3 failed (zero twist). ``warm[:nwarm[0]]`` holds the rows of the last (Q1) active
+    set and is updated (``nwarm[0] = -1``: no warm start). ``ws`` (m, 6 + 3) scratch."""
+    tol = TOL
+    mk = 0
+    for r in range(m):                                          # unit rows; zero rows dropped
+        nr = math.sqrt(A[r, 0] * A[r, 0] + A[r, 1] * A[r, 1] + A[r, 2] * A[r, 2]
+                       + A[r, 3] * A[r, 3] + A[r, 4] * A[r, 4] + A[r, 5] * A[r, 5])
+        if nr > 1e-12:
+            for q in range(6):
+                A[mk, q] = A[r, q] / nr
+            b[mk] = b[r] / nr
+            hard[mk] = hard[r]
+            mk += 1
+    ok = True
+    for r in range(mk):
+        s = -b[r]
+        for q in range(6):
+            s += A[r, q] * v0[q]
+        if not s <= tol:
+            ok = False
+            break
+    if ok:
+        for q in range(6):
+            v[q] = v0[q]
+        return 0
+    U, sig, Vt = np.linalg.svd(L[:nf], full_matrices=False)
+    sig6 = np.zeros(6)
+    for q in range(sig.shape[0]):
+        sig6[q] = sig[q]
+    rank = 0
+    for q in range(6):
+        if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
+            rank += 1
+    Uew = np.zeros(6)
+    for q in range(min(nf, 6)):
+        s = 0.0
+        for j in range(nf):
+            s += U[j, q] * e[j]
+        Uew[q] = s
+    if ag[0] != 0:                                              # adaptive gain at |(L^)^+ e|_inf
+        u = np.zeros(6)
+        for p in range(6):
+            s = 0.0
+            for q in range(rank):
+                s += Vt[q, p] * (Uew[q] / sig6[q])
+            u[p] = s
+        lam = _gain_of(u, 6, lam, ag)
+    eps = REGULARISATION * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    Tm = np.empty((6, 6))                                       # v = Tm x
+    cx = np.empty(6)
+    for q in range(6):
+        dq = 1.0 / math.sqrt(sig6[q] ** 2 + eps)
+        cx[q] = lam * dq * sig6[q] * Uew[q]
+        for p in range(6):
+            Tm[p, q] = Vt[q, p] * dq
+    Ax = ws[:mk, :6]
+    bx = ws[:mk, 6]
+    nx = ws[:mk, 7]
+    hq = ws[:mk, 8].copy()
+    bmax = 0.0
+    for r in range(mk):
+        s2 = 0.0
+        for q in range(6):
+            s = 0.0
+            for p in range(6):
+                s += A[r, p] * Tm[p, q]
+            Ax[r, q] = s
+            s2 += s * s
+        nr = math.sqrt(s2)
+        nx[r] = nr if nr > 0 else 1.0
+        for q in range(6):
+            Ax[r, q] /= nx[r]
+        bx[r] = b[r] / nx[r]
+        hq[r] = bx[r] - tol
+        bmax = max(bmax, abs(bx[r]))
+    Axc = np.ascontiguousarray(Ax)
+    x = np.empty(6)
+    mult = np.empty(mk)
+    act = np.zeros(6, np.int64)
+    info = np.zeros(3, np.int64)
+    wv = warm[:max(nwarm[0], 0)].copy()
+    _gi(np.eye(6), cx, Axc, hq, wv, 1e-12, 1e-10, 10 * (mk + 6) + 20, x, mult, act, info)
+    if nwarm[0] >= 0:
+        nwarm[0] = info[1] if info[0] == 0 else 0
+        for j in range(info[1]):
+            warm[j] = act[j]
+    fin = True
+    for q in range(6):
+        fin = fin and math.isfinite(x[q])
+    if info[0] == 0 and fin:
+        worst = -math.inf if mk else 0.0
+        for r in range(mk):
+            s = -bx[r]
+            for q in range(6):
+                s += Axc[r, q] * x[q]
+            worst = max(worst, s)
+        if worst <= 10 * tol * max(1.0, bmax):
+            for p in range(6):
+                s = 0.0
+                for q in range(6):
+                    s += Tm[p, q] * x[q]
+                v[p] = s
+            return 1
+    ms = 0                                                      # (Q2): slacks on the soft rows
+    for r in range(mk):
+        if not hard[r]:
+            ms += 1
+    nv = 6 + ms
+    P2 = np.eye(nv)
+    for j in range(6, nv):
+        P2[j, j] *= RELAX_PENALTY
+    c2 = np.zeros(nv)
+    c2[:6] = cx
+    G2 = np.zeros((mk + ms, nv))
+    h2 = np.zeros(mk + ms)
+    j = 0
+    for r in range(mk):
+        for q in range(6):
+            G2[r, q] = Axc[r, q]
+        h2[r] = bx[r] - tol
+        if not hard[r]:
+            G2[r, 6 + j] = -1.0 / nx[r]
+            j += 1
+    for j in range(ms):
+        G2[mk + j, 6 + j] = -1.0
+    z = np.empty(nv)
+    mult2 = np.empty(mk + ms)
+    act2 = np.zeros(nv, np.int64)
+    _gi(P2, c2, G2, h2, wv[:0], 1e-12, 1e-10, 10 * (mk + ms + nv) + 20, z, mult2, act2, info)
+    fin = True
+    for q in range(nv):
+        fin = fin and math.isfinite(z[q])
+    if info[0] == 0 and fin:
+        for p in range(6):
+            s = 0.0
+            for q in range(6):
+                s += Tm[p, q] * z[q]
+            v[p] = s
+        return 2
+    for p in range(6):
+        v[p] = 0.0
+    return 3
+
+
+def _resolution(J, method, pinv_rtol, damping, Mres):
+    """``M`` (P2) or (P3) of ``J`` ``(6, n)`` into ``Mres`` ``(n, 6)``; returns ``sigma_min``."""
+    U, S, Vt = np.linalg.svd(J, full_matrices=False)
+    k = S.shape[0]
+    n = J.shape[1]
+    for i in range(n):
+        for q in range(6):
+            acc = 0.0
+            for j in range(k):
+                if method == 0:
+                    inv = 1.0 / S[j] if S[j] > pinv_rtol * S[0] else 0.0
+                else:
+                    inv = S[j] / (S[j] * S[j] + damping * damping)
+                acc += Vt[j, i] * inv * U[q, j]
+            Mres[i, q] = acc
+    return S[k - 1] if k >= min(6, n) else 0.0
+
+
+def _arm_step(q, v, T, Mres, smin, lower, upper, vlim, singular_threshold, limit_tolerance, q_next):
+    """:meth:`ArmPlant.step` with the resolution ``Mres`` at ``q``: ``q_next`` and the status (0 ok,
+    1 joint_limit, 2 singular)."""
+    n = q.shape[0]
+    raw = np.empty(n)
+    finite = True
+    for i in range(n):
+        s = 0.0
+        for p in range(6):
+            s += Mres[i, p] * v[p]
+        raw[i] = s
+        finite = finite and math.isfinite(s)
+    if not finite:
+        for i in range(n):
+            q_next[i] = min(max(q[i], lower[i]), upper[i])
+        return 2
+    alpha = 1.0
+    for i in range(n):
+        a = abs(raw[i])
+        if a > 0:
+            ratio = vlim[i] / a
+            if T > 0:
+                room = upper[i] - q[i] if raw[i] > 0 else lower[i] - q[i]
+                ratio = min(ratio, max(room / (raw[i] * T), 0.0))
+            alpha = min(alpha, ratio)
+    for i in range(n):
+        q_next[i] = min(max(q[i] + alpha * raw[i] * T, lower[i]), upper[i])
+    if smin < singular_threshold:
+        return 2
+    if alpha < 1.0 - limit_tolerance:
+        return 1
+    return 0
+
+
+def _inv_times(C, W, out):
+    """``out = C^-1 W`` for poses ``C``, ``W`` (4, 4)."""
+    for r in range(3):
+        for k in range(4):
+            acc = 0.0
+            for t in range(3):
+                acc += C[t, r] * W[t, k]
+            if k == 3:
+                for t in range(3):
+                    acc -= C[t, r] * C[t, 3]
+            out[r, k] = acc
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+def _centre(M):
+    """Norm-ready camera centre ``-R^T t`` of a pose (target frame)."""
+    return (-(M[0, 0] * M[0, 3] + M[1, 0] * M[1, 3] + M[2, 0] * M[2, 3]),
+            -(M[0, 1] * M[0, 3] + M[1, 1] * M[1, 3] + M[2, 1] * M[2, 3]),
+            -(M[0, 2] * M[0, 3] + M[1, 2] * M[1, 3] + M[2, 2] * M[2, 3]))
+
+
+def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, ag, vmax,
+            K, T, stop_tol, stop_rel, div_factor, qpp, n_contour, warm_start, arm, chain_i, placements, axes,
+            prismatic, frame_placement, base, q0, lower, upper, vlim, armp, status, why, iterations, final, e0,
+            path, err, trace, TF, TE, TV, TP, TG, TOK):
+    """In place over N runs (as ``fast6._kernel``), under the QP law; ``arm`` selects the arm plant."""
+    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    ax, ay = px * (phi - xi), py * (phi - xi)
+    c = xi * xi - 1.0
+    margin_px, sin_margin, gamma = qpp[0], qpp[1], qpp[2]
+    N = cMo.shape[0]
+    nj = q0.shape[0] if arm else 0
+    parents, cols, frame_joint = chain_i[0], chain_i[1], chain_i[2, 0]
+    method = int(armp[0])
+    nf = 7 if fsid == 2 else 6
+    mmax = 4 + 4 * 2 + 2 + 12 + 2 * nj
+    for i in prange(N):
+        f, e, L, L2, A6, b6, Q, v = _scratch()
+        vq = np.zeros(6)
+        mk = np.zeros((2, 2))
+        P = np.zeros(3)
+        codes = np.zeros(2, np.int64)
+        Ar = np.zeros((mmax, 6))
+        br = np.zeros(mmax)
+        hard = np.zeros(mmax, np.bool_)
+        ws = np.zeros((mmax, 9))
+        wsr = np.zeros(16 + 12 + 2 * n_contour + 4)
+        O = np.zeros(3)
+        Pm = np.zeros((2, 3))
+        warm = np.zeros(6, np.int64)
+        nwarm = np.zeros(1, np.int64)
+        nwarm[0] = 0 if warm_start else -1
+        Mres = np.zeros((max(nj, 1), 6))
+        hi, lo = np.zeros(max(nj, 1)), np.zeros(max(nj, 1))
+        qc, qn = q0.copy(), q0.copy()
+        Jc = np.zeros((6, max(nj, 1)))
+        wMc, wMo = np.zeros((4, 4)), np.zeros((4, 4))
+        oM = np.zeros((max(nj, 1) + 2, 4, 4))
+        smin = 0.0
+        hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
+        hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
+        M = cMo[i]
+        if arm:                                 # the target at wMo = wMc(q0) cMo(0); M at q0
+            arm_kinematics(qc, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base,
+                           wMc, Jc, oM)
+            smin = _resolution(Jc, method, armp[1], armp[2], Mres)
+            for r in range(4):
+                for k2 in range(4):
+                    acc = 0.0
+                    for t in range(4):
+                        acc += wMc[r, t] * M[t, k2]
+                    wMo[r, k2] = acc
+        z = 0.0
+        for j in range(nf):
+            z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
+        e0[i] = math.sqrt(z)
+        for k in range(K + 1):
+            Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
+            dd = (Ox * Ox + Oy * Oy) + Oz * Oz
+            dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
+            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H)
+            if code != 0:
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 1, code, k
+                break
+            for j in range(2):
+                for r in range(3):
+                    P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
+                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, mk[j])
+            if codes[0] != 0 or codes[1] != 0:
+                m = 0 if codes[0] != 0 else 1
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
+                break
+            bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
+                                      sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A6, b6,
+                                      Q, v)
+            if bad >= 0:
+                status[i] = 3
+                why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
+                break
+            if k == 0:
+                e0[i] = en
+            final[i] = en
+            verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
+            going = verdict == 0
+            if going:                           # the QP law (simulation._qp_step)
+                s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+                O[0], O[1], O[2] = Rh[i] * s0, Rh[i] * s1, Rh[i] * s2
+                for j in range(2):
+                    for r in range(3):
+                        Pm[j, r] = Rh[i] * Q[14][j, r]
+                if mode == 1:
+                    _interaction(fsid, fstar[i], Rh[i], astar[i][0], astar[i][1], L, Q)
+                else:
+                    _interaction(fsid, f, Rh[i], Q[14][0], Q[14][1], L, Q)
+                    if mode == 2:
+                        _interaction(fsid, fstar[i], Rh[i], astar[i][0], astar[i][1], L2, Q)
+                        for p in range(nf):
+                            for q in range(6):
+                                L[p, q] = 0.5 * (L[p, q] + L2[p, q])
+                if arm:
+                    for j in range(nj):         # (C4) with margin 0, gamma 1
+                        hi[j] = min(vlim[j], max(0.0, (upper[j] - qc[j]) / T))
+                        lo[j] = max(-vlim[j], min(0.0, (lower[j] - qc[j]) / T))
+                m = _rows(O, Rh[i], Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], margin_px, sin_margin,
+                          T, gamma, n_contour, vmax[0], vmax[3], Mres, hi, lo, nj, Ar, br, hard, wsr)
+                if m < 0:
+                    err[i] = -m
+                    break
+                _qp_twist(L, nf, e, v, Ar, br, hard, m, gain[i], ag, warm, nwarm, vq, ws)
+                for j in range(6):
+                    v[j] = vq[j]
+                if arm:
+                    st = _arm_step(qc, v, T, Mres, smin, lower, upper, vlim, armp[3], armp[4], qn)
+                    if st != 0:
+                        status[i] = 5 if st == 1 else 6
+                        why[i, 0], why[i, 1], why[i, 2] = 5, status[i], k
+                        going = False
+            if trace:
+                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, going)
+            if verdict != 0:
+                status[i] = verdict
+                if verdict == 4:
+                    why[i, 0], why[i, 2] = 4, k
+                break
+            if not going:
+                break
+            iterations[i] += 1
+            if arm:
+                c00, c01, c02 = _centre(M)
+                for j in range(nj):
+                    qc[j] = qn[j]
+                arm_kinematics(qc, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base,
+                               wMc, Jc, oM)
+                smin = _resolution(Jc, method, armp[1], armp[2], Mres)
+                _inv_times(wMc, wMo, M)
+                c10, c11, c12 = _centre(M)
+                d0, d1, d2 = c10 - c00, c11 - c01, c12 - c02
+                path[i] += math.sqrt(_edot(d0, d1, d2, d0, d1, d2))
+            else:
+                path[i] += _move(M, v, T)
+
+
+def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax, qpp, n_contour, on_surf, v):
+    """One free-camera QP-law step from the pixel moments ``mp`` (5,) and the marks' pixels ``mk`` (2, 2):
+    the twist into ``v`` (6,); returns the law's status (0-3) or -1 (an invalid root), -2 (rows error)."""
+    f, e, L, L2, A6, b6, Q, v0 = _scratch()
+    hu0, hv0, hax, hay, hxi = hat[0], hat[1], hat[2], hat[3], hat[4]
+    bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
+                             ref, sref, fst, ast, R_, lam, _NO_ADAPT, vmax, f, e, L, L2, A6, b6, Q, v0)
+    if bad >= 0:
+        return -1
+    nf = 7 if fsid == 2 else 6
+    s0, s1, s2 = _s_of(mp[0], mp[1], mp[2], mp[3], mp[4], hu0, hv0, hax, hay, hxi)
+    O = np.array([R_ * s0, R_ * s1, R_ * s2])
+    Pm = np.empty((2, 3))
+    for j in range(2):
+        for r in range(3):
+            Pm[j, r] = R_ * Q[14][j, r]
+    if mode == 1:
+        _interaction(fsid, fst, R_, ast[0], ast[1], L, Q)
+    else:
+        _interaction(fsid, f, R_, Q[14][0], Q[14][1], L, Q)
+        if mode == 2:
+            _interaction(fsid, fst, R_, ast[0], ast[1], L2, Q)
+            for p in range(nf):
+                for q in range(6):
+                    L[p, q] = 0.5 * (L[p, q] + L2[p, q])
+    mmax = 4 + 4 * 2 + 2 + 12
+    Ar = np.zeros((mmax, 6))
+    br = np.zeros(mmax)
+    hard = np.zeros(mmax, np.bool_)
+    empty = np.zeros((1, 6))
+    z1 = np.zeros(1)
+    m = _rows(O, R_, Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], qpp[0], qpp[1], 0.0 + qpp[3],
+              qpp[2], n_contour, vmax[0], vmax[3], empty, z1, z1, 0, Ar, br, hard,
+              np.zeros(16 + 12 + 2 * n_contour + 4))
+    if m < 0:
+        return -2
+    nwarm = np.full(1, -1, np.int64)
+    return _qp_twist(L, nf, e, v0, Ar, br, hard, m, lam, _NO_ADAPT, np.zeros(6, np.int64), nwarm, v,
+                     np.zeros((m, 9)))
+
+
+_NO_ADAPT = np.zeros(4)
+_HELPERS = ("_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
+            "_arm_step", "_inv_times", "_centre")
+_compiled = {}
+
+
+#: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
+_SHARED = ("_gain_of", "_record", "_s_of", "_sphere_image", "_verdict", "_control6", "_edot", "_interaction",
+           "_mark_code", "_move", "_scratch")
+
+
+def _get():
+    """The compiled kernel and step (compiled once, cached on disk by numba)."""
+    if not _compiled:
+        g = globals()
+        fast6._get()
+        for name in _SHARED:
+            g[name] = getattr(fast6, name)
+        g["_gi"] = qp_solver.compiled()
+        g["arm_kinematics"] = numba.njit(cache=True, nogil=True)(arm_kinematics)
+        opts = {"cache": True, "nogil": True, "error_model": "numpy"}
+        for name in _HELPERS:
+            g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
+        _compiled["kernel"] = numba.njit(parallel=True, **opts)(_kernel)
+        _compiled["step"] = numba.njit(**opts)(_step)
+    return _compiled
+
+
+_gi = qp_solver._gi_solve
+
+
+def _qp_args(scenario):
+    c = scenario.control
+    return np.array([c.margin_px, math.sin(np.radians(c.mark_margin_deg)), c.qp_gamma, c.period], float)
+
+
+def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", warm=True):
+    """N runs of the QP law computed by the compiled kernel (arguments and result as :func:`spherevs.fast6.run`).
+
+    ``warm`` warm-starts each (Q1) from the previous step's active rows (the same twists, to rounding).
+
+    Raises
+    ------
+    ValueError
+        As the NumPy path: the sphere's tangent cone behind the estimated camera, or the estimated
+        camera inside the sphere, when the rows are built.
+    """
+    c, cam, tg = scenario.control, scenario.camera, scenario.target
+    N = cMo.shape[0]
+    fsid, kind, mode = fast6.FEATURES.index(c.features), fast6.KINDS.index(tg.kind), fast6.MODES.index(c.interaction)
+    hat = params.camera_hat
+    Hh = np.empty((N, 6))
+    for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
+        Hh[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))
+    hatwh = np.array([float(hat.width), float(hat.height)])
+    camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
+    vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
+    va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
+    vmax = np.array([vl] * 3 + [va] * 3, float)
+    cdRo, s_ref = ref if fsid == fast6.ST else (ref, np.zeros(3))
+    nf = 7 if fsid == fast6.SCC else 6
+    fst = np.zeros((N, 7))
+    fst[:, :np.shape(f_star)[-1]] = f_star
+    ast = np.zeros((N, 2, 3))
+    if aux_star is not None:
+        ast[:, 0], ast[:, 1] = aux_star
+    arm = scenario.plant
+    if arm is not None:
+        parents, placements, axes, prismatic, cols, fj, fpl, base = arm.chain()
+        nj = len(parents)
+        chain_i = np.zeros((3, nj), np.int64)
+        chain_i[0], chain_i[1], chain_i[2, 0] = parents, cols, fj
+        q0, lower, upper, vlim = (np.array(x, float) for x in (arm.q0, arm.lower, arm.upper, arm.velocity_limits))
+        armp = np.array([0.0 if arm.method == "pinv" else 1.0, arm.pinv_rtol, arm.damping, arm.singular_threshold,
+                         arm.limit_tolerance])
+    else:
+        chain_i = np.zeros((3, 1), np.int64)
+        placements, axes, prismatic = np.zeros((1, 4, 4)), np.zeros((1, 3)), np.zeros(1, np.bool_)
+        fpl, base = np.eye(4), np.eye(4)
+        q0 = lower = upper = vlim = np.zeros(0)
+        armp = np.zeros(5)
+    M = np.array(cMo, float, copy=True)
+    status = np.zeros(N, np.int8)
+    why = np.zeros((N, 3), np.int64)
+    iterations = np.zeros(N, np.int64)
+    final = np.full(N, np.nan)
+    e0 = np.full(N, np.nan)
+    path = np.zeros(N)
+    err = np.zeros(N, np.int64)
+    buffers = trace_arrays(record, int(c.iterations), N, nf)
+    _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
+                     np.array(tg.on_surface, np.bool_), Hh, hatwh, fsid, kind, mode, fast6._per_run(cdRo, (N, 3, 3)),
+                     fast6._per_run(s_ref, (N, 3)), fst, ast, fast6._per_run(params.radius_estimate, (N,)),
+                     *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
+                     -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
+                     -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
+                     _qp_args(scenario), int(c.n_contour), bool(warm), arm is not None, chain_i,
+                     np.ascontiguousarray(placements, float), np.ascontiguousarray(axes, float),
+                     np.ascontiguousarray(prismatic, np.bool_), np.ascontiguousarray(fpl, float),
+                     np.ascontiguousarray(base, float), q0, lower, upper, vlim, armp,
+                     status, why, iterations, final, e0, path, err, record == "trace", *buffers)
+    if err.any():
+        raise ValueError(_ERRORS[int(err[np.nonzero(err)[0][0]])])
+    tr = trace_of(buffers, iterations) if record == "trace" else None
+    return status, why, iterations, final, e0, path, M, tr
+
+
+def qp_step(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, control, target_on_surface, vmax=None,
+            interaction="current", aux_star=None):
+    """One free-camera QP-law step, compiled: pixel moments ``(5,)`` and the marks' pixels ``(2, 2)`` ->
+    ``(twist (6,), law status)`` (status 0 unconstrained, 1 (Q1), 2 relaxed (Q2), 3 failed; NaN twist
+    when a mark's eq-32 root is invalid). ``control`` is the scenario's ``ControlConfig`` (margins, gamma,
+    period, contour samples); the rest as :func:`spherevs.fast6.step_6dof`."""
+    fsid = fast6.FEATURES.index(fs.name)
+    cdRo, s_ref = ref if fsid == fast6.ST else (ref, np.zeros(3))
+    hat = np.array([cam_hat.u0, cam_hat.v0, cam_hat.ax, cam_hat.ay, cam_hat.xi], float)
+    qpp = np.array([control.margin_px, math.sin(np.radians(control.mark_margin_deg)), control.qp_gamma,
+                    control.period], float)
+    fst = np.zeros(7)
+    fst[:len(f_star)] = f_star
+    v = np.zeros(6)
+    code = _get()["step"](np.asarray(mp, float), np.asarray(marks_px, float), hat,
+                          np.array([float(cam_hat.width), float(cam_hat.height)]), fsid, fast6.KINDS.index(fs.kind),
+                          fast6.MODES.index(interaction), np.asarray(cdRo, float), np.asarray(s_ref, float), fst,
+                          np.zeros((2, 3)) if aux_star is None else np.array(aux_star, float), float(R_hat),
+                          float(gain), np.full(6, np.inf) if vmax is None else np.asarray(vmax, float), qpp,
+                          int(control.n_contour), np.array(target_on_surface, np.bool_), v)
+    if code == -1:
+        v[:] = np.nan
+    elif code == -2:
+        raise ValueError("qp_step: the sphere's image is unbounded in the estimated camera")
+    return v, int(code)
