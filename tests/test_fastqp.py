@@ -1,0 +1,117 @@
+"""The compiled QP-law loop (spherevs.fastqp) against the NumPy path (run_batch(compiled=False)), which
+builds the rows with spherevs.control_qp and solves each step with solve_velocity_qp."""
+import numpy as np
+import pytest
+
+from spherevs import fastqp
+from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
+from spherevs.geometry import exp_so3, make_pose
+from spherevs.scenario import load_scenario, scenario_from_dict
+from spherevs.simulation import RunParams, run_batch
+
+pytestmark = pytest.mark.skipif(not fastqp.available(), reason="numba (spherevs[fast]) is not installed")
+
+CFG = Table1Config(runs=6, iterations=120)
+STARTS = draw_starts(Table1Config(runs=6))
+
+
+def _same(a, b, tol=1e-9):
+    """Two BatchResults with the same outcome and the same numbers to ``tol`` (relative to 1)."""
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.iterations, b.iterations)
+    assert a.reason == b.reason
+    for name in ("final_error_norm", "initial_error_norm", "path_length", "final_cMo"):
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        np.testing.assert_array_equal(np.isnan(x), np.isnan(y), err_msg=name)
+        ok = ~np.isnan(y)
+        assert np.max(np.abs(x[ok] - y[ok]) / np.maximum(1.0, np.abs(y[ok])), initial=0.0) <= tol, name
+    if b.v is not None:
+        np.testing.assert_array_equal(a.valid, b.valid)
+        for name in ("f", "e", "v", "cMo", "centre"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x.shape == y.shape, name
+            ok = np.isfinite(y)
+            np.testing.assert_array_equal(np.isfinite(x), ok, err_msg=name)
+            scale = np.maximum(1.0, np.abs(y[ok]))
+            assert np.max(np.abs(x[ok] - y[ok]) / scale, initial=0.0) <= tol, name
+
+
+def _constrained_share(scenario, starts):
+    """Fraction of the steps where the classical twist broke a row (the QP was solved), NumPy path."""
+    from spherevs import control_qp as cq
+    real, seen = cq.solve_velocity_qp, []
+
+    def spy(*a, **kw):
+        sol = real(*a, **kw)
+        seen.append(sol.status != "unconstrained")
+        return sol
+    cq.solve_velocity_qp = spy
+    try:
+        res = run_batch(scenario, starts, record="trace", compiled=False)
+    finally:
+        cq.solve_velocity_qp = real
+    return res, float(np.mean(seen))
+
+
+@pytest.mark.parametrize("features,margin,gain", [("scc", 60.0, 0.1), ("sn", 200.0, 0.5)])
+def test_table1_qp_runs_equal_the_numpy_path(features, margin, gain):
+    sc = table1_scenario(CFG.replace(law="qp", gain=gain), features)
+    sc = sc.replace(control={"margin_px": margin, "mark_margin_deg": 20.0})    # rows active on many steps
+    ref, share = _constrained_share(sc, STARTS)
+    assert share > 0.1                                                     # the QP is really solved
+    assert fastqp.applies(sc, RunParams.of(sc, len(STARTS)), "trace")
+    _same(run_batch(sc, STARTS, record="trace"), ref)
+    _same(run_batch(sc, STARTS, record="summary"), run_batch(sc, STARTS, record="summary", compiled=False))
+
+
+@pytest.mark.parametrize("features,interaction", [("st", "current"), ("sn", "desired"), ("scc", "mean")])
+def test_special_sphere_unified_camera_bounds_and_modes(features, interaction):
+    R = 0.03
+    d = {"camera": {"model": "unified", "px": 300.0, "py": 310.0, "u0": 320.0, "v0": 240.0, "xi": 0.6, "phi": 1.1},
+         "target": {"kind": "special", "radius": R},
+         "control": {"features": features, "gain": 0.6, "radius_estimate": 0.9 * R, "iterations": 80,
+                     "interaction": interaction, "law": "qp", "margin_px": 150.0, "mark_margin_deg": 45.0,
+                     "max_linear_velocity": 0.05, "max_angular_velocity": 0.4, "qp_gamma": 0.7},
+         "calibration_error": {"px": 0.05, "u0": -0.03, "xi": 0.1},
+         "start": {"cMo": make_pose(exp_so3([0.2, -0.3, 0.4]), [0.06, -0.04, 0.5]).tolist()},
+         "goal": {"cMo": make_pose(np.eye(3), [0.0, 0.0, 0.4]).tolist()}}
+    sc = scenario_from_dict(d)
+    rng = np.random.default_rng(3)
+    starts = np.stack([make_pose(exp_so3(rng.normal(0, 0.3, 3)), [*rng.uniform(-0.05, 0.05, 2), rng.uniform(0.4, 0.6)])
+                       for _ in range(4)])
+    ref, share = _constrained_share(sc, starts)
+    assert share > 0.2
+    # relaxed steps (the elastic (Q2), penalty 1e6) amplify rounding by up to ~1e6 over a run: the
+    # twists agree to 1e-12 for most steps, to ~1e-8 after a few relaxed ones (one step: test_one_step_...)
+    _same(run_batch(sc, starts, record="trace"), ref, tol=1e-7)
+
+
+def test_warm_start_changes_the_work_not_the_twists():
+    sc = table1_scenario(CFG.replace(law="qp"), "sn").replace(control={"margin_px": 60.0})
+    from spherevs.simulation import goal_view
+    prm = RunParams.of(sc, len(STARTS))
+    ref, star = goal_view(sc, prm.camera_hat, len(STARTS))
+    a = fastqp.run(sc, STARTS, prm, ref, star.f, star.aux, "trace", warm=True)
+    b = fastqp.run(sc, STARTS, prm, ref, star.f, star.aux, "trace", warm=False)
+    np.testing.assert_array_equal(a[2], b[2])
+    np.testing.assert_allclose(a[7][2], b[7][2], rtol=0, atol=1e-12)
+
+
+pin = pytest.importorskip("pinocchio")
+
+
+@pytest.mark.parametrize("control,plant", [
+    ({"margin_px": 200.0}, {}),                                                   # image rows bind
+    ({}, {"joint_velocity_limits": 0.1, "method": "dls"}),                        # joint velocity rows bind
+    ({}, {"joint_position_limits": "tight"})])                                    # joint position rows bind
+def test_arm_qp_runs_equal_the_numpy_path(control, plant):
+    sc = load_scenario("examples/arm_ur5.toml")
+    q0 = np.array(sc.plant_config["q0"])
+    if plant.get("joint_position_limits") == "tight":
+        plant = {"joint_position_limits": [(q0 - 0.05).tolist(), (q0 + 0.05).tolist()]}
+    sc = sc.replace(control={"iterations": 60, **control}, plant_config={**sc.plant_config, **plant})
+    starts = np.stack([sc.start_cMo, make_pose(exp_so3([0.1, 0.2, -0.1]), [0.05, 0.02, 0.5])])
+    assert fastqp.applies(sc, RunParams.of(sc, 2), "trace")
+    ref, share = _constrained_share(sc, starts)
+    assert share > 0.5
+    _same(run_batch(sc, starts, record="trace"), ref)
