@@ -245,6 +245,62 @@ def _rows(O, R, Pm, surf, u0, v0, ax, ay, xi, W, H, margin_px, sin_margin, T, ga
     return m
 
 
+# -- a small SVD -------------------------------------------------------------------------------------------------
+def _svd(A, m, n, U, S, V):
+    """Thin SVD ``A[:m, :n] = U S V^T`` (``m >= n``; ``U`` (m, n), ``S`` (n,) decreasing, ``V`` (n, n)) by
+    one-sided Jacobi rotations (Hestenes): columns rotated pairwise until orthogonal to 1e-15 relative;
+    the singular values are their norms. Zero singular values get zero ``U`` columns."""
+    for i in range(m):
+        for j in range(n):
+            U[i, j] = A[i, j]
+    for i in range(n):
+        for j in range(n):
+            V[i, j] = 1.0 if i == j else 0.0
+    for _ in range(60):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                alpha, beta, gamma = 0.0, 0.0, 0.0
+                for i in range(m):
+                    alpha += U[i, p] * U[i, p]
+                    beta += U[i, q] * U[i, q]
+                    gamma += U[i, p] * U[i, q]
+                if gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                sn = c * t
+                for i in range(m):
+                    up, uq = U[i, p], U[i, q]
+                    U[i, p], U[i, q] = c * up - sn * uq, sn * up + c * uq
+                for i in range(n):
+                    vp, vq = V[i, p], V[i, q]
+                    V[i, p], V[i, q] = c * vp - sn * vq, sn * vp + c * vq
+        if not rotated:
+            break
+    for j in range(n):
+        nr = 0.0
+        for i in range(m):
+            nr += U[i, j] * U[i, j]
+        S[j] = math.sqrt(nr)
+    for j in range(n):                                          # decreasing order (selection sort)
+        k = j
+        for jj in range(j + 1, n):
+            if S[jj] > S[k]:
+                k = jj
+        if k != j:
+            S[j], S[k] = S[k], S[j]
+            for i in range(m):
+                U[i, j], U[i, k] = U[i, k], U[i, j]
+            for i in range(n):
+                V[i, j], V[i, k] = V[i, k], V[i, j]
+    for j in range(n):
+        for i in range(m):
+            U[i, j] = U[i, j] / S[j] if S[j] > 0 else 0.0
+
+
 # -- the law (Q1)-(Q2) (control_qp.solve_velocity_qp) -----------------------------------------------------------
 def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
     """The twist of the QP law into ``v`` (6,), from ``L^`` ``L[:nf]``, ``e[:nf]``, the classical twist
@@ -274,10 +330,10 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
         for q in range(6):
             v[q] = v0[q]
         return 0
-    U, sig, Vt = np.linalg.svd(L[:nf], full_matrices=False)
-    sig6 = np.zeros(6)
-    for q in range(sig.shape[0]):
-        sig6[q] = sig[q]
+    U = np.empty((nf, 6))
+    sig6 = np.empty(6)
+    Vm = np.empty((6, 6))
+    _svd(L, nf, 6, U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
     rank = 0
     for q in range(6):
         if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
@@ -293,7 +349,7 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
         for p in range(6):
             s = 0.0
             for q in range(rank):
-                s += Vt[q, p] * (Uew[q] / sig6[q])
+                s += Vm[p, q] * (Uew[q] / sig6[q])
             u[p] = s
         lam = _gain_of(u, 6, lam, ag)
     eps = REGULARISATION * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
@@ -303,7 +359,7 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
         dq = 1.0 / math.sqrt(sig6[q] ** 2 + eps)
         cx[q] = lam * dq * sig6[q] * Uew[q]
         for p in range(6):
-            Tm[p, q] = Vt[q, p] * dq
+            Tm[p, q] = Vm[p, q] * dq
     Ax = ws[:mk, :6]
     bx = ws[:mk, 6]
     nx = ws[:mk, 7]
@@ -352,7 +408,14 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
                     s += Tm[p, q] * x[q]
                 v[p] = s
             return 1
-    ms = 0                                                      # (Q2): slacks on the soft rows
+    if _elastic(cx, Axc, hq, nx, hard, mk, x) == 0:             # (Q2) on 6 unknowns
+        for p in range(6):
+            s = 0.0
+            for q in range(6):
+                s += Tm[p, q] * x[q]
+            v[p] = s
+        return 2
+    ms = 0                                                      # (Q2) as written: slacks on the soft rows
     for r in range(mk):
         if not hard[r]:
             ms += 1
@@ -393,11 +456,86 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
     return 3
 
 
+def _elastic(cx, Ax, h, nx, hard, m, x):
+    """The elastic problem (Q2) without its slacks: at the optimum ``t_i = nx_i max(0, Ax_i x - h_i)``, so
+    (Q2) is ``min (1/2)|x|^2 + cx^T x + (rho/2) sum_soft nx_i^2 max(0, Ax_i x - h_i)^2`` s.t. the hard rows.
+    On a guess ``S`` of the soft rows that are violated the penalty is the quadratic
+    ``(rho/2) sum_S nx_i^2 (Ax_i x - h_i)^2``: solve that QP on the hard rows (6 unknowns), take ``S`` anew
+    from its solution, and stop when ``S`` repeats -- then the KKT conditions of (Q2) hold (the
+    multiplier of soft row ``i`` is ``rho nx_i t_i``). Into ``x`` (6,); returns 0, or 1 when ``S`` did not
+    settle in 30 rounds or a QP failed (the caller then solves (Q2) as written)."""
+    rho = RELAX_PENALTY
+    mh = 0
+    for r in range(m):
+        if hard[r]:
+            mh += 1
+    Ah = np.empty((mh, 6))
+    bh = np.empty(mh)
+    j = 0
+    for r in range(m):
+        if hard[r]:
+            for q in range(6):
+                Ah[j, q] = Ax[r, q]
+            bh[j] = h[r]
+            j += 1
+    inS = np.zeros(m, np.bool_)
+    for r in range(m):                                          # first guess: violated at -cx
+        s = -h[r]
+        for q in range(6):
+            s -= Ax[r, q] * cx[q]
+        inS[r] = (not hard[r]) and s > 0
+    Hs = np.empty((6, 6))
+    gs = np.empty(6)
+    mult = np.empty(mh)
+    act = np.zeros(6, np.int64)
+    info = np.zeros(3, np.int64)
+    no_warm = np.zeros(0, np.int64)
+    for _ in range(30):
+        for p in range(6):
+            gs[p] = cx[p]
+            for q in range(6):
+                Hs[p, q] = 1.0 if p == q else 0.0
+        for r in range(m):
+            if inS[r]:
+                w = rho * nx[r] * nx[r]
+                for p in range(6):
+                    gs[p] -= w * h[r] * Ax[r, p]
+                    for q in range(6):
+                        Hs[p, q] += w * Ax[r, p] * Ax[r, q]
+        _gi(Hs, gs, Ah, bh, no_warm, 1e-12, 1e-10, 10 * (mh + 6) + 20, x, mult, act, info)
+        if info[0] != 0:
+            return 1
+        same = True
+        for r in range(m):
+            if hard[r]:
+                continue
+            s = -h[r]
+            for q in range(6):
+                s += Ax[r, q] * x[q]
+            tol = 1e-12 * (1.0 + abs(h[r]))
+            if (inS[r] and s < -tol) or (not inS[r] and s > tol):
+                same = False
+                inS[r] = not inS[r]
+        if same:
+            return 0
+    return 1
+
+
 def _resolution(J, method, pinv_rtol, damping, Mres):
-    """``M`` (P2) or (P3) of ``J`` ``(6, n)`` into ``Mres`` ``(n, 6)``; returns ``sigma_min``."""
-    U, S, Vt = np.linalg.svd(J, full_matrices=False)
-    k = S.shape[0]
+    """``M`` (P2) or (P3) of ``J`` ``(6, n)`` into ``Mres`` ``(n, 6)``; returns ``sigma_min`` (the
+    ``min(6, n)``-th singular value)."""
     n = J.shape[1]
+    k = min(6, n)
+    S = np.empty(k)
+    if n <= 6:                                                  # J = U S V^T, U (6, n), V (n, n)
+        U = np.empty((6, n))
+        V = np.empty((n, n))
+        _svd(J, 6, n, U, S, V)
+    else:                                                       # J^T = V S U^T
+        Jt = np.ascontiguousarray(J.T)
+        U = np.empty((6, 6))
+        V = np.empty((n, 6))
+        _svd(Jt, n, 6, V, S, U)
     for i in range(n):
         for q in range(6):
             acc = 0.0
@@ -406,9 +544,9 @@ def _resolution(J, method, pinv_rtol, damping, Mres):
                     inv = 1.0 / S[j] if S[j] > pinv_rtol * S[0] else 0.0
                 else:
                     inv = S[j] / (S[j] * S[j] + damping * damping)
-                acc += Vt[j, i] * inv * U[q, j]
+                acc += V[i, j] * inv * U[q, j]
             Mres[i, q] = acc
-    return S[k - 1] if k >= min(6, n) else 0.0
+    return S[k - 1]
 
 
 def _arm_step(q, v, T, Mres, smin, lower, upper, vlim, singular_threshold, limit_tolerance, q_next):
@@ -651,7 +789,7 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 
 
 _NO_ADAPT = np.zeros(4)
-_HELPERS = ("_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
+_HELPERS = ("_svd", "_elastic", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
             "_arm_step", "_inv_times", "_centre")
 _compiled = {}
 
@@ -686,10 +824,11 @@ def _qp_args(scenario):
     return np.array([c.margin_px, math.sin(np.radians(c.mark_margin_deg)), c.qp_gamma, c.period], float)
 
 
-def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", warm=True):
+def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", warm=False):
     """N runs of the QP law computed by the compiled kernel (arguments and result as :func:`spherevs.fast6.run`).
 
-    ``warm`` warm-starts each (Q1) from the previous step's active rows (the same twists, to rounding).
+    ``warm`` warm-starts each (Q1) from the previous step's active rows (the same twists, to rounding;
+    off by default: measured on Table I starts it saves nothing, the problems being tiny).
 
     Raises
     ------
