@@ -46,6 +46,7 @@ from .plants import arm_kinematics
 
 __all__ = ["applies", "available", "run", "qp_step"]
 
+PARALLEL = False    # parfor compiles slowly; runs are few under the QP law
 TOL, REGULARISATION, RELAX_PENALTY = 1e-9, 1e-10, 1e6     # control_qp.qp_velocity's defaults
 #: extra exit codes of the kernel's ``err`` (the NumPy path raises ValueError there)
 ERR_CONE, ERR_INSIDE = 1, 2
@@ -120,9 +121,9 @@ def _contour_point(t, d, r, os, e1, e2, out):
         out[p] = k * (math.sqrt(1 - r * r) * os[p] + r * (ct * e1[p] + st * e2[p]))
 
 
-def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X, ws):
+def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X):
     """``(u_min, u_max, v_min, v_max)`` into ``ext`` (4,) and their tangent points into ``X`` (4, 3), as
-    ``control_qp.sphere_image_extremes``; returns 0 or an ``ERR_*`` code. ``ws`` scratch (>= 2 n + 12,)."""
+    ``control_qp.sphere_image_extremes``; returns 0 or an ``ERR_*`` code."""
     if xi == 0.0:                                               # (C2), exact
         Oz = O[2]
         a = Oz * Oz - R * R
@@ -141,10 +142,10 @@ def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X, ws):
     d = math.sqrt(O[0] * O[0] + O[1] * O[1] + O[2] * O[2])
     if not d > R:
         return ERR_INSIDE
-    os = ws[0:3]
-    e1 = ws[3:6]
-    e2 = ws[6:9]
-    P = ws[9:12]
+    os = np.empty(3)
+    e1 = np.empty(3)
+    e2 = np.empty(3)
+    P = np.empty(3)
     for p in range(3):
         os[p] = O[p] / d
     r = R / d
@@ -155,8 +156,8 @@ def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X, ws):
         e1[p] /= ne
     e2[0], e2[1], e2[2] = os[1] * e1[2] - os[2] * e1[1], os[2] * e1[0] - os[0] * e1[2], os[0] * e1[1] - os[1] * e1[0]
     n = n_contour
-    U = ws[12:12 + n]
-    V = ws[12 + n:12 + 2 * n]
+    U = np.empty(n)
+    V = np.empty(n)
     for j in range(n):
         _contour_point(2 * math.pi * j / n, d, r, os, e1, e2, P)
         U[j], V[j] = _project(P[0], P[1], P[2], u0, v0, ax, ay, xi)
@@ -180,12 +181,12 @@ def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X, ws):
 
 
 def _rows(O, R, Pm, surf, u0, v0, ax, ay, xi, W, H, margin_px, sin_margin, T, gamma, n_contour, vlin, vang,
-          Mres, hi, lo, nj, A, b, hard, ws):
+          Mres, hi, lo, nj, A, b, hard):
     """The rows ``A v <= b`` of one step in ``control_qp``'s order (image: sphere, marks; mark visibility;
     twist bounds; joint limits (``nj`` joints, ``Mres`` ``(nj, 6)``)); returns their number, or ``-code``."""
-    ext = ws[0:4]
-    X = ws[4:16].reshape(4, 3)
-    code = _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X, ws[16:])
+    ext = np.empty(4)
+    X = np.empty((4, 3))
+    code = _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X)
     if code != 0:
         return -code
     m = 0
@@ -302,11 +303,11 @@ def _svd(A, m, n, U, S, V):
 
 
 # -- the law (Q1)-(Q2) (control_qp.solve_velocity_qp) -----------------------------------------------------------
-def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
+def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
     """The twist of the QP law into ``v`` (6,), from ``L^`` ``L[:nf]``, ``e[:nf]``, the classical twist
     ``v0`` and the rows ``A[:m] v <= b[:m]`` (normalised in place); returns 0 unconstrained, 1 (Q1),
     2 (Q2, relaxed), 3 failed (zero twist). ``warm[:nwarm[0]]`` holds the rows of the last (Q1) active
-    set and is updated (``nwarm[0] = -1``: no warm start). ``ws`` (m, 6 + 3) scratch."""
+    set and is updated (``nwarm[0] = -1``: no warm start)."""
     tol = TOL
     mk = 0
     for r in range(m):                                          # unit rows; zero rows dropped
@@ -360,10 +361,10 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
         cx[q] = lam * dq * sig6[q] * Uew[q]
         for p in range(6):
             Tm[p, q] = Vm[p, q] * dq
-    Ax = ws[:mk, :6]
-    bx = ws[:mk, 6]
-    nx = ws[:mk, 7]
-    hq = ws[:mk, 8].copy()
+    Ax = np.empty((mk, 6))
+    bx = np.empty(mk)
+    nx = np.empty(mk)
+    hq = np.empty(mk)
     bmax = 0.0
     for r in range(mk):
         s2 = 0.0
@@ -380,13 +381,18 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
         bx[r] = b[r] / nx[r]
         hq[r] = bx[r] - tol
         bmax = max(bmax, abs(bx[r]))
-    Axc = np.ascontiguousarray(Ax)
+    Axc = Ax
     x = np.empty(6)
     mult = np.empty(mk)
     act = np.zeros(6, np.int64)
     info = np.zeros(3, np.int64)
-    wv = warm[:max(nwarm[0], 0)].copy()
-    _gi(np.eye(6), cx, Axc, hq, wv, 1e-12, 1e-10, 10 * (mk + 6) + 20, x, mult, act, info)
+    wv = np.empty(max(nwarm[0], 0), np.int64)
+    for j in range(wv.shape[0]):
+        wv[j] = warm[j]
+    I6 = np.zeros((6, 6))
+    for j in range(6):
+        I6[j, j] = 1.0
+    _gi(I6, cx, Axc, hq, wv, 1e-12, 1e-10, 10 * (mk + 6) + 20, x, mult, act, info)
     if nwarm[0] >= 0:
         nwarm[0] = info[1] if info[0] == 0 else 0
         for j in range(info[1]):
@@ -420,9 +426,9 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
         if not hard[r]:
             ms += 1
     nv = 6 + ms
-    P2 = np.eye(nv)
-    for j in range(6, nv):
-        P2[j, j] *= RELAX_PENALTY
+    P2 = np.zeros((nv, nv))
+    for j in range(nv):
+        P2[j, j] = 1.0 if j < 6 else RELAX_PENALTY
     c2 = np.zeros(nv)
     c2[:6] = cx
     G2 = np.zeros((mk + ms, nv))
@@ -440,7 +446,7 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v, ws):
     z = np.empty(nv)
     mult2 = np.empty(mk + ms)
     act2 = np.zeros(nv, np.int64)
-    _gi(P2, c2, G2, h2, wv[:0], 1e-12, 1e-10, 10 * (mk + ms + nv) + 20, z, mult2, act2, info)
+    _gi(P2, c2, G2, h2, np.zeros(0, np.int64), 1e-12, 1e-10, 10 * (mk + ms + nv) + 20, z, mult2, act2, info)
     fin = True
     for q in range(nv):
         fin = fin and math.isfinite(z[q])
@@ -532,7 +538,10 @@ def _resolution(J, method, pinv_rtol, damping, Mres):
         V = np.empty((n, n))
         _svd(J, 6, n, U, S, V)
     else:                                                       # J^T = V S U^T
-        Jt = np.ascontiguousarray(J.T)
+        Jt = np.empty((n, 6))
+        for i in range(n):
+            for q in range(6):
+                Jt[i, q] = J[q, i]
         U = np.empty((6, 6))
         V = np.empty((n, 6))
         _svd(Jt, n, 6, V, S, U)
@@ -628,8 +637,6 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
         Ar = np.zeros((mmax, 6))
         br = np.zeros(mmax)
         hard = np.zeros(mmax, np.bool_)
-        ws = np.zeros((mmax, 9))
-        wsr = np.zeros(16 + 12 + 2 * n_contour + 4)
         O = np.zeros(3)
         Pm = np.zeros((2, 3))
         warm = np.zeros(6, np.int64)
@@ -709,11 +716,11 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
                         hi[j] = min(vlim[j], max(0.0, (upper[j] - qc[j]) / T))
                         lo[j] = max(-vlim[j], min(0.0, (lower[j] - qc[j]) / T))
                 m = _rows(O, Rh[i], Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], margin_px, sin_margin,
-                          T, gamma, n_contour, vmax[0], vmax[3], Mres, hi, lo, nj, Ar, br, hard, wsr)
+                          T, gamma, n_contour, vmax[0], vmax[3], Mres, hi, lo, nj, Ar, br, hard)
                 if m < 0:
                     err[i] = -m
                     break
-                _qp_twist(L, nf, e, v, Ar, br, hard, m, gain[i], ag, warm, nwarm, vq, ws)
+                _qp_twist(L, nf, e, v, Ar, br, hard, m, gain[i], ag, warm, nwarm, vq)
                 for j in range(6):
                     v[j] = vq[j]
                 if arm:
@@ -779,13 +786,12 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
     empty = np.zeros((1, 6))
     z1 = np.zeros(1)
     m = _rows(O, R_, Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], qpp[0], qpp[1], 0.0 + qpp[3],
-              qpp[2], n_contour, vmax[0], vmax[3], empty, z1, z1, 0, Ar, br, hard,
-              np.zeros(16 + 12 + 2 * n_contour + 4))
+              qpp[2], n_contour, vmax[0], vmax[3], empty, z1, z1, 0, Ar, br, hard)
     if m < 0:
         return -2
-    nwarm = np.full(1, -1, np.int64)
-    return _qp_twist(L, nf, e, v0, Ar, br, hard, m, lam, _NO_ADAPT, np.zeros(6, np.int64), nwarm, v,
-                     np.zeros((m, 9)))
+    nwarm = np.zeros(1, np.int64)
+    nwarm[0] = -1
+    return _qp_twist(L, nf, e, v0, Ar, br, hard, m, lam, _NO_ADAPT, np.zeros(6, np.int64), nwarm, v)
 
 
 _NO_ADAPT = np.zeros(4)
@@ -811,7 +817,7 @@ def _get():
         opts = {"cache": True, "nogil": True, "error_model": "numpy"}
         for name in _HELPERS:
             g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
-        _compiled["kernel"] = numba.njit(parallel=True, **opts)(_kernel)
+        _compiled["kernel"] = numba.njit(parallel=PARALLEL, **opts)(_kernel)
         _compiled["step"] = numba.njit(**opts)(_step)
     return _compiled
 
