@@ -215,3 +215,59 @@ def test_invalid_inputs_name_the_field():
         ArmPlant.ur5(method="jt")
     with pytest.raises(ValueError, match="flange_frame"):
         ArmPlant.ur5(flange_frame="nope")
+
+
+@needs_pin
+@pytest.mark.parametrize("method", ["pinv", "dls"])
+def test_batched_kinematics_and_limit_terms_equal_pinocchio(method):
+    """ArmPlant.kinematics / resolution_matrices / joint_limit_terms / step_batch (the chain read once,
+    (P4)) against the per-run pinocchio methods, the reference."""
+    from spherevs.control_qp import joint_limit_constraints
+    arm = ArmPlant.ur5(eMc=EMC, q0=HOME, method=method, joint_velocity_limits=1.5,
+                       base_pose=make_pose(exp_so3([0.3, -0.1, 0.2]), [0.1, -0.2, 0.3]))
+    rng = np.random.default_rng(7)
+    Q = rng.uniform(arm.lower, arm.upper, (40, arm.n))
+    Q[0, 4] = 1e-4                                                    # at the wrist singularity
+    Q[1, 2] = arm.upper[2]                                            # at a position limit
+    poses, J = arm.kinematics(Q)
+    assert poses.shape == (40, 4, 4) and J.shape == (40, 6, 6)
+    M, S = arm.resolution_matrices(J)
+    lo, hi = arm.joint_limit_terms(Q, 0.04, margin=0.01, gamma=0.5)
+    V = rng.normal(0, 0.3, (40, 6))
+    Qn, st = arm.step_batch(Q, V, 0.04)
+    for k, q in enumerate(Q):
+        np.testing.assert_allclose(poses[k], arm.camera_pose(q), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(J[k], arm.camera_jacobian(q), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(S[k], arm.singular_values(q), rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(M[k], arm.resolution_matrix(q), rtol=0, atol=1e-9 * np.abs(M[k]).max())
+        rows = joint_limit_constraints(arm, q, 0.04, margin=0.01, gamma=0.5)
+        np.testing.assert_allclose(rows.b, np.concatenate([hi[k], -lo[k]]), rtol=0, atol=1e-12)
+        q_next, status = arm.step(q, V[k], 0.04)
+        np.testing.assert_allclose(Qn[k], q_next, rtol=0, atol=1e-9)
+        assert PLANT_STATUSES[st[k]] == status
+    assert {PLANT_STATUSES[s] for s in st} >= {"ok", "joint_limit", "singular"}
+
+
+@needs_pin
+def test_kinematics_of_a_prismatic_chain_equal_pinocchio(tmp_path):
+    """A chain with a prismatic joint and unaligned axes (P4's other case), against pinocchio."""
+    urdf = tmp_path / "rp.urdf"
+    urdf.write_text("""<robot name="rp">
+  <link name="base"/><link name="l1"/><link name="l2"/><link name="tool0"/>
+  <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>
+    <origin xyz="0.1 0 0.2" rpy="0.1 0.2 0.3"/><axis xyz="0.6 0 0.8"/>
+    <limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+  <joint name="j2" type="prismatic"><parent link="l1"/><child link="l2"/>
+    <origin xyz="0 0.3 0" rpy="-0.2 0 0.4"/><axis xyz="0 1 0"/>
+    <limit lower="-0.5" upper="0.5" velocity="1" effort="1"/></joint>
+  <joint name="j3" type="revolute"><parent link="l2"/><child link="tool0"/>
+    <origin xyz="0 0 0.1" rpy="0 0.3 0"/><axis xyz="1 0 0"/>
+    <limit lower="-3" upper="3" velocity="2" effort="1"/></joint>
+</robot>""")
+    arm = ArmPlant(str(urdf), eMc=EMC)
+    assert arm.chain() is not None and arm.chain()[3].tolist() == [False, True, False]
+    Q = np.random.default_rng(2).uniform(arm.lower, arm.upper, (10, 3))
+    poses, J = arm.kinematics(Q)
+    for k, q in enumerate(Q):
+        np.testing.assert_allclose(poses[k], arm.camera_pose(q), rtol=0, atol=1e-13)
+        np.testing.assert_allclose(J[k], arm.camera_jacobian(q), rtol=0, atol=1e-13)
