@@ -115,3 +115,80 @@ def test_arm_qp_runs_equal_the_numpy_path(control, plant):
     ref, share = _constrained_share(sc, starts)
     assert share > 0.5
     _same(run_batch(sc, starts, record="trace"), ref)
+
+
+def _numpy_step(sc, cMo, solver=None):
+    """The NumPy path's QP step at pose cMo: (twist, status) through simulation._qp_step's rows."""
+    from spherevs import control_qp as cq
+    from spherevs.control import control_law
+    from spherevs.scenario import feature_set_of
+    from spherevs.simulation import _qp_step, goal_view, observe, view_of
+    fs = feature_set_of(sc)
+    prm = RunParams.of(sc, 1)
+    ref, star = goal_view(sc, prm.camera_hat, 1)
+    img = observe(sc, cMo[None], True)
+    view = view_of(sc, img, prm.camera_hat, ref)
+    v, e = control_law(fs, view.f, star.f, prm.radius_estimate, prm.gain)
+    seen = {}
+    real = cq.qp_velocity
+
+    def spy(*a, **kw):
+        seen["status"] = cq.solve_velocity_qp(*a, **kw).status
+        if solver:
+            kw["solver"] = solver
+        return real(*a, **kw)
+    cq.qp_velocity = spy
+    try:
+        w = _qp_step(sc, fs, view, 0, view.f, star.f, e, v[0], prm, star.aux, view.aux, None)
+    finally:
+        cq.qp_velocity = real
+    return w, seen["status"], img, ref[0], star.f[0]
+
+
+def test_one_step_equals_the_numpy_step_and_proxsuite():
+    """fastqp.qp_step (features, rows, law, twist) against the NumPy step on random poses, every status."""
+    from spherevs.measurement import LOST_REASONS  # noqa: F401
+    from spherevs.projection import pixel_moments
+    from spherevs.scenario import feature_set_of
+    try:
+        import qpsolvers
+        prox = "proxqp" in qpsolvers.available_solvers
+    except ImportError:
+        prox = False
+    rng = np.random.default_rng(11)
+    base = table1_scenario(CFG.replace(law="qp", gain=0.5), "sn")
+    seen = set()
+    for trial in range(40):
+        margin = [10.0, 150.0, 200.0, 260.0][trial % 4]
+        sc = base.replace(control={"margin_px": margin, "max_linear_velocity": 0.2 if trial % 3 == 0 else None})
+        cMo = make_pose(exp_so3(rng.normal(0, 0.25, 3)), [*rng.uniform(-0.06, 0.06, 2), rng.uniform(0.4, 0.7)])
+        w, status, img, ref, fst = _numpy_step(sc, cMo)
+        if img.lost[0] or img.marks_lost[0].any() or not np.isfinite(w).all():
+            continue
+        fs = feature_set_of(sc)
+        c = sc.control
+        v, code = fastqp.qp_step(pixel_moments(cMo[:3, 3], sc.target.radius, sc.camera), img.marks[0],
+                                 sc.camera_hat, fs, ref, fst, c.radius_estimate, c.gain_law, c,
+                                 sc.target.on_surface, np.array([c.max_linear_velocity or np.inf] * 3 + [np.inf] * 3))
+        assert ("unconstrained", "constrained", "relaxed", "failed")[code] == status
+        seen.add(status)
+        np.testing.assert_allclose(v, w, rtol=0, atol=1e-9 * max(1.0, np.abs(w).max()))
+        if prox and status == "constrained":                              # the same law, another solver
+            wp = _numpy_step(sc, cMo, solver="proxsuite")[0]
+            np.testing.assert_allclose(v, wp, rtol=0, atol=1e-6 * max(1.0, np.abs(w).max()))
+    assert seen >= {"unconstrained", "constrained", "relaxed"}
+
+
+def test_small_svd_equals_lapack():
+    from spherevs.fastqp import _svd
+    rng = np.random.default_rng(5)
+    for m, n in ((6, 6), (7, 6), (9, 6), (6, 3)):
+        for rank in (n, n - 2):
+            A = rng.normal(size=(m, rank)) @ rng.normal(size=(rank, n)) * rng.uniform(0.01, 50, n)
+            U, S, V = np.empty((m, n)), np.empty(n), np.empty((n, n))
+            _svd(A, m, n, U, S, V)
+            np.testing.assert_allclose(S, np.linalg.svd(A, compute_uv=False), rtol=1e-12, atol=1e-12 * S[0])
+            np.testing.assert_allclose((U * S) @ V.T, A, rtol=0, atol=1e-12 * S[0])
+            np.testing.assert_allclose(V.T @ V, np.eye(n), atol=1e-12)
+            keep = S > 1e-9 * S[0]
+            np.testing.assert_allclose(U[:, keep].T @ U[:, keep], np.eye(keep.sum()), atol=1e-10)
