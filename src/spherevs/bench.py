@@ -190,14 +190,19 @@ def _short_batches_us(fn, number):
 
 
 def qp_step_us(number=300):
-    """Time (us) of one QP-law step (6 DOF, sn, special sphere: constraints built from the image and
-    solved; unconstrained and constrained cases) next to the classical law's step on the same view.
+    """Time (us) of one QP-law step (6 DOF, sn, special sphere: constraint rows built from the image and
+    solved; unconstrained, constrained and relaxed cases) next to the classical law's step on the same view.
 
-    Keys: ``classical``; ``qp_unconstrained`` / ``qp_constrained``: the whole step of the simulation
-    (constraint rows built from the image + the law with the default built-in solver; margin 300 px
-    for the constrained one, where the soft rows are infeasible and the law is relaxed); and two dicts,
-    ``constrained`` (margin 200 px, (Q1) solved) and ``relaxed`` (300 px, (Q1) then (Q2)), each with
-    ``law`` / ``law_proxsuite``: the law alone (:func:`spherevs.control_qp.solve_velocity_qp` on the
+    Keys: ``classical``; ``qp_unconstrained`` / ``qp_constrained`` / ``qp_relaxed``: the whole step
+    (features, constraint rows, the law, the twist) compiled (:func:`spherevs.fastqp`'s step, its
+    arguments built once) with margin 10 px (no row active), 200 px ((Q1) solved, two image rows active)
+    and 300 px (the soft rows infeasible: (Q1) tried, then the elastic (Q2)); the NumPy step's where numba
+    is missing. ``numpy``: the same three through ``simulation._qp_step`` (the NumPy path's rows and
+    :func:`spherevs.control_qp.qp_velocity`). ``loop``: time per run-step of the compiled batch loop
+    (:mod:`spherevs.fastqp`, summary mode, including the image, the marks and the move) on 20 Table I starts
+    with sn and gain 0.5, margins 10 / 200 / 240 px: every step unconstrained / (Q1) / relaxed (None
+    without numba). Two dicts, ``constrained`` (margin 200 px, (Q1) solved) and ``relaxed`` (300 px, (Q1)
+    then (Q2)), each with ``law`` / ``law_proxsuite``: the law alone (:func:`spherevs.control_qp.solve_velocity_qp` on the
     step's rows) with the built-in solver / with proxsuite (None without the ``qp`` extra); ``solve``:
     the last QP alone through :func:`spherevs.qp_solver.solve_qp` (``solve_warm``: warm-started from
     its own active set; ``solve_prepared``: through ``solve_prepared``, as the law calls it;
@@ -219,11 +224,22 @@ def qp_step_us(number=300):
     fst = np.broadcast_to(f_star, (1, fs.size))
     v, e = control_law(fs, view.f, fst, prm.radius_estimate, prm.gain)
     out = {"classical": _best_us(lambda: control_law(fs, view.f, fst, prm.radius_estimate, prm.gain), number=number)}
-    out["qp_unconstrained"] = _best_us(lambda: _qp_step(sc, fs, view, 0, view.f, fst, e, v[0], prm, None, None, None),
-                                       number=number)
-    tight = sc.replace(control={"margin_px": 300.0})      # soft rows infeasible: (Q1) tried, (Q2) solved
-    out["qp_constrained"] = _best_us(lambda: _qp_step(tight, fs, view, 0, view.f, fst, e, v[0], prm, None, None,
-                                                      None), number=max(50, number // 3))
+    margins = {"unconstrained": 10.0, "constrained": 200.0, "relaxed": 300.0}
+    out["numpy"] = {}
+    for key, margin in margins.items():
+        scm = sc.replace(control={"margin_px": margin})
+        out["numpy"][key] = _best_us(lambda: _qp_step(scm, fs, view, 0, view.f, fst, e, v[0], prm, None, None, None),
+                                     number=max(50, number // 3))
+    from . import fastqp
+    if fastqp.available():
+        for key, margin in margins.items():
+            run = _compiled_qp_step(sc.replace(control={"margin_px": margin}), fs, ref, f_star, mp, px)
+            out["qp_" + key] = _best_us(run, number=10 * number)
+        out["loop"] = _qp_loop_us(iterations=50 if number < 100 else 200)
+    else:
+        for key in margins:
+            out["qp_" + key] = out["numpy"][key]
+        out["loop"] = None
     # the law alone and the solve alone, on the rows of that step: margin 200 px (two image rows
     # active, (Q1) solved) and 300 px (infeasible soft rows: (Q1) tried, then the elastic (Q2))
     n_law = max(50, number // 3)
@@ -268,6 +284,55 @@ def qp_step_us(number=300):
                                        number=number)
         out[key] = d
     return out
+
+
+def _compiled_qp_step(sc, fs, ref, f_star, mp, px):
+    """A no-argument call of the compiled QP-law step (spherevs.fastqp) on this view, its arguments built once."""
+    import math
+    from . import fast6, fastqp
+    c, hat = sc.control, sc.camera_hat
+    fsid = fast6.FEATURES.index(fs.name)
+    fst = np.zeros(7)
+    fst[:fs.size] = f_star
+    args = (np.asarray(mp, float), np.asarray(px, float), np.array([hat.u0, hat.v0, hat.ax, hat.ay, hat.xi]),
+            np.array([float(hat.width), float(hat.height)]), fsid, fast6.KINDS.index(fs.kind),
+            fast6.MODES.index(c.interaction), np.asarray(ref, float), np.zeros(3), fst, np.zeros((2, 3)),
+            float(c.radius_estimate), float(c.gain_law), np.full(6, np.inf),
+            np.array([c.margin_px, math.sin(math.radians(c.mark_margin_deg)), c.qp_gamma, c.period]),
+            int(c.n_contour), np.array(sc.target.on_surface, np.bool_), np.zeros(6))
+    step = fastqp._get()["step"]
+    step(*args)
+    return lambda: step(*args)
+
+
+def _qp_loop_us(runs=20, iterations=200):
+    """Per run-step time (us) of the compiled QP loop on Table I starts (sn, gain 0.5), margins 10 / 200 /
+    240 px: ``{"unconstrained", "constrained", "relaxed"}`` (each step of each run in that case)."""
+    from .experiments.table1 import Table1Config, draw_starts, table1_scenario
+    from .simulation import run_batch
+    cfg = Table1Config(runs=runs, iterations=iterations, gain=0.5, law="qp")
+    starts = draw_starts(cfg)
+    out = {}
+    for key, margin in (("unconstrained", 10.0), ("constrained", 200.0), ("relaxed", 240.0)):
+        sc = table1_scenario(cfg, "sn").replace(control={"margin_px": margin})
+        run_batch(sc, starts[:1], record="summary")
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            res = run_batch(sc, starts, record="summary")
+            best = min(best, time.perf_counter() - t0)
+        out[key] = best / max(1, int(res.iterations.sum())) * 1e6
+    return out
+
+
+def _table1_qp_s(runs=100):
+    """Wall time (s) of ``spherevs campaign table1 --law qp --runs 100`` (files in a temporary folder)."""
+    import tempfile
+    from .experiments.table1 import Table1Config, run_table1
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        run_table1(Table1Config(runs=runs, law="qp"), tmp)
+        return time.perf_counter() - t0
 
 
 def throughput(sizes=(1, 100, 10_000, 100_000), steps=None, features="s"):
@@ -398,13 +463,14 @@ def bench(quick=False, out_dir=None):
     sizes = (1, 100, 10_000, 100_000)
     if quick:
         res["throughput_steps_per_s"] = {str(n): None for n in sizes}
-        res["campaign_1e5_s"] = res["table1_s"] = None
+        res["campaign_1e5_s"] = res["table1_s"] = res["table1_qp_s"] = None
         return res
     tp = throughput(sizes)
     res["throughput_steps_per_s"] = {str(n): tp[n]["steps_per_s"] for n in sizes}
     res["peak_memory_mb"] = {str(n): tp[n]["peak_mb"] for n in sizes}
     res["campaign_1e5_s"] = _campaign_1e5()
     res["table1_s"] = _table1_s()
+    res["table1_qp_s"] = _table1_qp_s()
     if out_dir is not None:
         _plot_scaling(tp, pathlib.Path(out_dir))
     return res
