@@ -147,7 +147,6 @@ def _numpy_step(sc, cMo, solver=None):
 
 def test_one_step_equals_the_numpy_step_and_proxsuite():
     """fastqp.qp_step (features, rows, law, twist) against the NumPy step on random poses, every status."""
-    from spherevs.measurement import LOST_REASONS  # noqa: F401
     from spherevs.projection import pixel_moments
     from spherevs.scenario import feature_set_of
     try:

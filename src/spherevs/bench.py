@@ -299,7 +299,7 @@ def _compiled_qp_step(sc, fs, ref, f_star, mp, px):
             fast6.MODES.index(c.interaction), np.asarray(ref, float), np.zeros(3), fst, np.zeros((2, 3)),
             float(c.radius_estimate), float(c.gain_law), np.full(6, np.inf),
             np.array([c.margin_px, math.sin(math.radians(c.mark_margin_deg)), c.qp_gamma, c.period]),
-            int(c.n_contour), np.array(sc.target.on_surface, np.bool_), np.zeros(6))
+            int(c.n_contour), np.array(sc.target.on_surface, np.int64), np.zeros(6))
     step = fastqp._get()["step"]
     step(*args)
     return lambda: step(*args)

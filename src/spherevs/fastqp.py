@@ -334,7 +334,7 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
     U = np.empty((nf, 6))
     sig6 = np.empty(6)
     Vm = np.empty((6, 6))
-    _svd(L, nf, 6, U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
+    _svd(L, nf, L.shape[1], U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
     rank = 0
     for q in range(6):
         if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
@@ -414,7 +414,7 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
                     s += Tm[p, q] * x[q]
                 v[p] = s
             return 1
-    if _elastic(cx, Axc, hq, nx, hard, mk, x) == 0:             # (Q2) on 6 unknowns
+    if _elastic(cx, Axc, hq, nx, hard, Axc.shape[0], x) == 0:   # (Q2) on 6 unknowns
         for p in range(6):
             s = 0.0
             for q in range(6):
@@ -536,7 +536,7 @@ def _resolution(J, method, pinv_rtol, damping, Mres):
     if n <= 6:                                                  # J = U S V^T, U (6, n), V (n, n)
         U = np.empty((6, n))
         V = np.empty((n, n))
-        _svd(J, 6, n, U, S, V)
+        _svd(J, J.shape[0], n, U, S, V)
     else:                                                       # J^T = V S U^T
         Jt = np.empty((n, 6))
         for i in range(n):
@@ -544,7 +544,7 @@ def _resolution(J, method, pinv_rtol, damping, Mres):
                 Jt[i, q] = J[q, i]
         U = np.empty((6, 6))
         V = np.empty((n, 6))
-        _svd(Jt, n, 6, V, S, U)
+        _svd(Jt, n, J.shape[0], V, S, U)
     for i in range(n):
         for q in range(6):
             acc = 0.0
@@ -621,7 +621,6 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
     px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
-    margin_px, sin_margin, gamma = qpp[0], qpp[1], qpp[2]
     N = cMo.shape[0]
     nj = q0.shape[0] if arm else 0
     parents, cols, frame_joint = chain_i[0], chain_i[1], chain_i[2, 0]
@@ -630,15 +629,12 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
     mmax = 4 + 4 * 2 + 2 + 12 + 2 * nj
     for i in prange(N):
         f, e, L, L2, A6, b6, Q, v = _scratch()
-        vq = np.zeros(6)
         mk = np.zeros((2, 2))
         P = np.zeros(3)
         codes = np.zeros(2, np.int64)
         Ar = np.zeros((mmax, 6))
         br = np.zeros(mmax)
         hard = np.zeros(mmax, np.bool_)
-        O = np.zeros(3)
-        Pm = np.zeros((2, 3))
         warm = np.zeros(6, np.int64)
         nwarm = np.zeros(1, np.int64)
         nwarm[0] = 0 if warm_start else -1
@@ -697,32 +693,16 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
             going = verdict == 0
             if going:                           # the QP law (simulation._qp_step)
-                s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-                O[0], O[1], O[2] = Rh[i] * s0, Rh[i] * s1, Rh[i] * s2
-                for j in range(2):
-                    for r in range(3):
-                        Pm[j, r] = Rh[i] * Q[14][j, r]
-                if mode == 1:
-                    _interaction(fsid, fstar[i], Rh[i], astar[i][0], astar[i][1], L, Q)
-                else:
-                    _interaction(fsid, f, Rh[i], Q[14][0], Q[14][1], L, Q)
-                    if mode == 2:
-                        _interaction(fsid, fstar[i], Rh[i], astar[i][0], astar[i][1], L2, Q)
-                        for p in range(nf):
-                            for q in range(6):
-                                L[p, q] = 0.5 * (L[p, q] + L2[p, q])
                 if arm:
                     for j in range(nj):         # (C4) with margin 0, gamma 1
                         hi[j] = min(vlim[j], max(0.0, (upper[j] - qc[j]) / T))
                         lo[j] = max(-vlim[j], min(0.0, (lower[j] - qc[j]) / T))
-                m = _rows(O, Rh[i], Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], margin_px, sin_margin,
-                          T, gamma, n_contour, vmax[0], vmax[3], Mres, hi, lo, nj, Ar, br, hard)
+                m = _law(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fstar[i], astar[i],
+                         Rh[i], gain[i], ag, vmax, qpp, n_contour, on_surf, L, L2, Q, Mres, hi, lo, nj, Ar, br, hard,
+                         warm, nwarm, v)
                 if m < 0:
                     err[i] = -m
                     break
-                _qp_twist(L, nf, e, v, Ar, br, hard, m, gain[i], ag, warm, nwarm, vq)
-                for j in range(6):
-                    v[j] = vq[j]
                 if arm:
                     st = _arm_step(qc, v, T, Mres, smin, lower, upper, vlim, armp[3], armp[4], qn)
                     if st != 0:
@@ -754,48 +734,64 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
                 path[i] += _move(M, v, T)
 
 
+def _law(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
+         n_contour, on_surf, L, L2, Q, Mres, hi, lo, nj, Ar, br, hard, warm, nwarm, v):
+    """The QP law after ``_control6`` (as ``simulation._qp_step``): ``O^ = R^ s`` (s from the moments),
+    ``P^ = R^ (P/R)`` (``Q[14]``, left there by ``_control6``), ``L^`` at the current or desired features
+    or their mean, the rows (the arm's joint rows from ``Mres``, ``lo``, ``hi``; ``nj = 0``: none) and the
+    law. ``v`` holds the classical twist on entry, the QP law's on exit; returns the law's code (0-3) or
+    ``-ERR_*`` when the rows cannot be built. ``qpp`` = (margin px, sin(mark margin), gamma, T)."""
+    nf = 7 if fsid == 2 else 6
+    s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+    O = np.empty(3)
+    O[0], O[1], O[2] = Rh * s0, Rh * s1, Rh * s2
+    Pm = np.empty((2, 3))
+    for j in range(2):
+        for r in range(3):
+            Pm[j, r] = Rh * Q[14][j, r]
+    if mode == 1:
+        _interaction(fsid, fst, Rh, ast[0], ast[1], L, Q)
+    else:
+        _interaction(fsid, f, Rh, Q[14][0], Q[14][1], L, Q)
+        if mode == 2:
+            _interaction(fsid, fst, Rh, ast[0], ast[1], L2, Q)
+            for p in range(nf):
+                for q in range(6):
+                    L[p, q] = 0.5 * (L[p, q] + L2[p, q])
+    m = _rows(O, Rh, Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], qpp[0], qpp[1], qpp[3], qpp[2],
+              n_contour, vmax[0], vmax[3], Mres, hi, lo, nj, Ar, br, hard)
+    if m < 0:
+        return m
+    v0 = np.empty(6)
+    for j in range(6):
+        v0[j] = v[j]
+    return _qp_twist(L, nf, e, v0, Ar, br, hard, m, lam, ag, warm, nwarm, v)
+
+
 def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax, qpp, n_contour, on_surf, v):
     """One free-camera QP-law step from the pixel moments ``mp`` (5,) and the marks' pixels ``mk`` (2, 2):
     the twist into ``v`` (6,); returns the law's status (0-3) or -1 (an invalid root), -2 (rows error)."""
     f, e, L, L2, A6, b6, Q, v0 = _scratch()
     hu0, hv0, hax, hay, hxi = hat[0], hat[1], hat[2], hat[3], hat[4]
     bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
-                             ref, sref, fst, ast, R_, lam, _NO_ADAPT, vmax, f, e, L, L2, A6, b6, Q, v0)
+                       ref, sref, fst, ast, R_, lam, _NO_ADAPT, vmax, f, e, L, L2, A6, b6, Q, v0)
     if bad >= 0:
         return -1
-    nf = 7 if fsid == 2 else 6
-    s0, s1, s2 = _s_of(mp[0], mp[1], mp[2], mp[3], mp[4], hu0, hv0, hax, hay, hxi)
-    O = np.array([R_ * s0, R_ * s1, R_ * s2])
-    Pm = np.empty((2, 3))
-    for j in range(2):
-        for r in range(3):
-            Pm[j, r] = R_ * Q[14][j, r]
-    if mode == 1:
-        _interaction(fsid, fst, R_, ast[0], ast[1], L, Q)
-    else:
-        _interaction(fsid, f, R_, Q[14][0], Q[14][1], L, Q)
-        if mode == 2:
-            _interaction(fsid, fst, R_, ast[0], ast[1], L2, Q)
-            for p in range(nf):
-                for q in range(6):
-                    L[p, q] = 0.5 * (L[p, q] + L2[p, q])
     mmax = 4 + 4 * 2 + 2 + 12
-    Ar = np.zeros((mmax, 6))
-    br = np.zeros(mmax)
-    hard = np.zeros(mmax, np.bool_)
-    empty = np.zeros((1, 6))
-    z1 = np.zeros(1)
-    m = _rows(O, R_, Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], qpp[0], qpp[1], 0.0 + qpp[3],
-              qpp[2], n_contour, vmax[0], vmax[3], empty, z1, z1, 0, Ar, br, hard)
-    if m < 0:
-        return -2
     nwarm = np.zeros(1, np.int64)
     nwarm[0] = -1
-    return _qp_twist(L, nf, e, v0, Ar, br, hard, m, lam, _NO_ADAPT, np.zeros(6, np.int64), nwarm, v)
+    z1 = np.zeros(1)
+    none = np.zeros((1, 6))                  # no joint rows (a non-literal 0: the kernel's compiled _law)
+    code = _law(mp[0], mp[1], mp[2], mp[3], mp[4], hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, R_,
+                lam, _NO_ADAPT, vmax, qpp, n_contour, on_surf, L, L2, Q, none, z1, z1, none.shape[0] - 1,
+                np.zeros((mmax, 6)), np.zeros(mmax), np.zeros(mmax, np.bool_), np.zeros(6, np.int64), nwarm, v0)
+    for j in range(6):
+        v[j] = v0[j]
+    return -2 if code < 0 else code
 
 
 _NO_ADAPT = np.zeros(4)
-_HELPERS = ("_svd", "_elastic", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
+_HELPERS = ("_svd", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
             "_arm_step", "_inv_times", "_centre")
 _compiled = {}
 
@@ -886,7 +882,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
     err = np.zeros(N, np.int64)
     buffers = trace_arrays(record, int(c.iterations), N, nf)
     _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
-                     np.array(tg.on_surface, np.bool_), Hh, hatwh, fsid, kind, mode, fast6._per_run(cdRo, (N, 3, 3)),
+                     np.array(tg.on_surface, np.int64), Hh, hatwh, fsid, kind, mode, fast6._per_run(cdRo, (N, 3, 3)),
                      fast6._per_run(s_ref, (N, 3)), fst, ast, fast6._per_run(params.radius_estimate, (N,)),
                      *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
                      -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
@@ -921,7 +917,7 @@ def qp_step(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, control, target
                           fast6.MODES.index(interaction), np.asarray(cdRo, float), np.asarray(s_ref, float), fst,
                           np.zeros((2, 3)) if aux_star is None else np.array(aux_star, float), float(R_hat),
                           float(gain), np.full(6, np.inf) if vmax is None else np.asarray(vmax, float), qpp,
-                          int(control.n_contour), np.array(target_on_surface, np.bool_), v)
+                          int(control.n_contour), np.array(target_on_surface, np.int64), v)
     if code == -1:
         v[:] = np.nan
     elif code == -2:
