@@ -273,6 +273,73 @@ def test_servo_command_jsonl_stdout_and_video(folder):
     assert r.exit_code == 0 and len((t / "m.csv").read_text().splitlines()) == 3
 
 
+def _bag(folder, frames):
+    """A rosbag2 (mcap) folder of mono8 sensor_msgs/Image messages, written with rosbags itself."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    w = Writer(folder, version=9, storage_plugin=StoragePlugin.MCAP)
+    w.open()
+    c = w.add_connection("/cam/image_raw", "sensor_msgs/msg/Image", typestore=ts)
+    for k, img in enumerate(frames):
+        ns = 1_700_000_000_000_000_000 + k * 50_000_000                    # 20 Hz
+        hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                                       frame_id="cam")
+        msg = T["sensor_msgs/msg/Image"](header=hdr, height=img.shape[0], width=img.shape[1], encoding="mono8",
+                                         is_bigendian=0, step=img.shape[1], data=np.ascontiguousarray(img).ravel())
+        w.write(c, ns, ts.serialize_cdr(msg, "sensor_msgs/msg/Image"))
+    w.close()
+    return folder
+
+
+@pytest.mark.parametrize("kind", ["video", "bag"])
+def test_track_and_servo_share_one_frame_reader(folder, kind):
+    """track reads every source servo reads (here a video and a ROS 2 bag): the same frames, so the same
+    rows; the frames' content is checked against the measurement of the images written."""
+    t = folder
+    imgs = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in sorted((t / "frames").glob("*.png"))]
+    if kind == "video":
+        src = t / "v.avi"
+        vw = cv2.VideoWriter(str(src), cv2.VideoWriter_fourcc(*"FFV1"), 25, (640, 480), False)   # lossless
+        assert vw.isOpened()
+        for im in imgs:
+            vw.write(im)
+        vw.release()
+    else:
+        pytest.importorskip("rosbags")
+        src = _bag(t / "bag", imgs)
+    assert commands.track_command(src, t / "cam.toml", R, t / "goal.toml", t / "track.csv") == 0
+    r = runner.invoke(app, ["servo", str(src), "--camera", str(t / "cam.toml"), "--radius", str(R),
+                            "--goal", str(t / "goal.toml"), "--out", str(t / "servo.csv")])
+    assert r.exit_code == 0, r.output
+    track = list(csv.reader((t / "track.csv").open()))
+    servo = list(csv.reader((t / "servo.csv").open()))
+    assert len(track) == 1 + len(imgs) and [row[:len(track[0])] for row in servo] == track
+    assert commands.track_command(t / "frames", t / "cam.toml", R, t / "goal.toml", t / "ref.csv") == 0
+    ref = list(csv.reader((t / "ref.csv").open()))
+    # the folder's rows (frame names aside: the video's and the bag's frames are named by index); a
+    # video decoded to BGR is measured through its luma, which rounds differently: 1e-6 relative
+    assert track[0] == ref[0] and [row[2:4] for row in track] == [row[2:4] for row in ref]
+    for a, b in zip(track[1:], ref[1:]):
+        assert [float(x) if x else math.nan for x in a[4:]] == pytest.approx(
+            [float(x) if x else math.nan for x in b[4:]], rel=1e-6, abs=1e-9, nan_ok=True)
+    if kind == "bag":                                                  # the bag's stamps, 50 ms apart
+        assert [float(row[-2]) for row in servo[2:]] == pytest.approx([1.7e9 + 0.05 * k for k in range(1, 5)])
+
+
+def test_track_bad_sources_exit_2_with_one_line(folder, capsys):
+    t = folder
+    (t / "empty").mkdir()
+    (t / "bad.mp4").write_bytes(b"\x00" * 100)
+    for src, match in (("97", "camera device"), (t / "nope", "no such"), (t / "empty", "no image files"),
+                       (t / "bad.mp4", "bad.mp4")):
+        assert commands.track_command(src, t / "cam.toml", R, t / "goal.toml", t / "o.csv") == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and match in err[0], (src, err)
+        assert not (t / "o.csv").exists()
+
+
 @pytest.mark.parametrize("case, match", [
     ("missing_source", "no such"), ("no_camera", "--camera"), ("bad_radius", "--radius"),
     ("bad_out", "--out"), ("bad_goal", "exactly one"), ("wrong_size", "640x480"), ("topic_on_folder", "--image-topic"),

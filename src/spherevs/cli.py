@@ -218,7 +218,7 @@ def measure(image: pathlib.Path = typer.Argument(..., help="Image file (8-bit gr
 
 
 @app.command()
-def track(video: pathlib.Path = typer.Argument(..., help="Video file or folder of images."),
+def track(video: pathlib.Path = typer.Argument(..., help="Video file, folder of images, camera device index or ROS 2 bag."),
           camera: pathlib.Path = typer.Option(..., "--camera", help="Camera file (as for measure)."),
           radius: float = typer.Option(..., "--radius", help="Ball radius, m."),
           goal: pathlib.Path = typer.Option(..., "--goal", help="Goal TOML: s = [...], image = ..., or cMo."),

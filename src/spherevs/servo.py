@@ -482,50 +482,81 @@ class _Source:
         pass
 
 
+def _user_error(exc):
+    """The one-line message of a reader's user error (``ValueError`` or image_files' ``_Fail``)."""
+    return ServoError(str(exc).splitlines()[0] if str(exc) else type(exc).__name__)
+
+
 class _FolderSource(_Source):
+    """The image files of a folder, in sorted name order, stamped ``k * period``."""
+
     def __init__(self, folder, period, max_frames):
         from .imaging.image_files import IMAGE_SUFFIXES
-        self.files = sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
-        if not self.files:
+        try:
+            files = sorted(f for f in folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
+        except OSError as exc:
+            raise ServoError(f"{folder}: cannot list the folder ({exc.strerror})") from None
+        if not files:
             raise ServoError(f"{folder}: no image files in the folder")
-        self.files = self.files[:max_frames]
+        self.files = files[:max_frames]
         self.period = period
 
     def __iter__(self):
-        from .imaging.image_files import read_image
+        from .imaging import image_files
         for i, f in enumerate(self.files):
             try:
-                img = read_image(f)
-            except ValueError as exc:
-                raise ServoError(str(exc)) from None
+                img = image_files.read_image(f)
+            except (ValueError, image_files._Fail) as exc:
+                raise _user_error(exc) from None
             yield Frame(i, f.name, i * self.period, img)
 
 
 class _VideoSource(_Source):
+    """Frames of a ``cv2.VideoCapture`` (a video file or a camera device), converted to RGB (or kept
+    grey). The declared frame size is checked against the pixel budget and the first frame is read
+    when the source is opened, so that a video without a readable frame is refused before any output.
+    Stamps: a device's monotonic clock from the first frame; a file's decoder positions, else
+    ``k * period`` (forced strictly increasing)."""
+
     def __init__(self, cap, label, period, live, max_frames):
+        import cv2
+
+        from .imaging import image_files
         self.cap, self.label, self.period, self.live, self.max_frames = cap, label, period, live, max_frames
+        try:
+            w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+            image_files._check_pixels(w, h, label, "a video frame")   # declared size, nothing decoded yet
+            ok, first = cap.read()
+        except image_files._Fail as exc:
+            cap.release()
+            raise _user_error(exc) from None
+        if not ok or first is None:
+            cap.release()
+            raise ServoError(f"{label}: no readable frame")
+        self._first, self._t0 = first, time.monotonic()
+
+    def _stamp(self, i, last):
+        import cv2
+        if self.live:
+            stamp = time.monotonic() - self._t0
+        else:
+            ms = self.cap.get(cv2.CAP_PROP_POS_MSEC) if i else 0.0
+            stamp = ms / 1e3 if ms and math.isfinite(ms) else i * self.period
+        if last is not None and not stamp > last:
+            stamp = last + self.period if not self.live else math.nextafter(last, math.inf)
+        return stamp
 
     def __iter__(self):
-        import cv2
-        i, last, t0 = 0, None, time.monotonic()
+        i, last, frame = 0, None, self._first
+        self._first = None
         try:
-            while self.max_frames is None or i < self.max_frames:
-                ok, frame = self.cap.read()
-                if not ok or frame is None:
-                    if i == 0:
-                        raise ServoError(f"{self.label}: no readable frame")
-                    return
-                if self.live:
-                    stamp = time.monotonic() - t0
-                else:
-                    ms = self.cap.get(cv2.CAP_PROP_POS_MSEC)
-                    stamp = ms / 1e3 if ms and math.isfinite(ms) else i * self.period
-                if last is not None and not stamp > last:
-                    stamp = last + self.period if not self.live else math.nextafter(last, math.inf)
-                last = stamp
-                img = _bgr_to_rgb(frame, self.label)
-                yield Frame(i, str(i), stamp, img)
+            while frame is not None and (self.max_frames is None or i < self.max_frames):
+                last = self._stamp(i, last)
+                yield Frame(i, str(i), last, _bgr_to_rgb(frame, self.label))
                 i += 1
+                ok, frame = self.cap.read()
+                if not ok:
+                    frame = None
         finally:
             self.cap.release()
 
@@ -534,14 +565,12 @@ class _VideoSource(_Source):
 
 
 def _bgr_to_rgb(frame, label):
-    import cv2
-    if frame.ndim == 3 and frame.shape[2] == 3:
-        return cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-    if frame.ndim == 3 and frame.shape[2] == 4:
-        return cv2.cvtColor(frame, cv2.COLOR_BGRA2RGB)
-    if frame.ndim == 2 or (frame.ndim == 3 and frame.shape[2] == 1):
-        return frame.reshape(frame.shape[:2])
-    raise ServoError(f"{label}: unsupported frame shape {frame.shape}")
+    """A decoded BGR / BGRA / grey frame as RGB or grey (image_files' conversion of image files)."""
+    from .imaging import image_files
+    try:
+        return image_files._to_rgb(frame, label)
+    except image_files._Fail as exc:
+        raise _user_error(exc) from None
 
 
 def is_bag(path):
@@ -551,11 +580,11 @@ def is_bag(path):
 
 
 def open_source(source, period=0.04, image_topic=None, camera_info_topic=None, max_frames=None):
-    """The frames of ``spherevs servo``'s SOURCE.
+    """The frames of a source: the one frame reader of ``spherevs servo`` and ``spherevs track``.
 
     Parameters
     ----------
-    source : str
+    source : str or path-like
         A camera device index (digits: ``cv2.VideoCapture(index)``, stamped with the monotonic clock),
         a ROS 2 bag (``.mcap`` / ``.db3`` file or rosbag2 folder: the image messages' header stamps),
         a folder of images (sorted by name; stamps ``k * period``) or a video (the decoder's
@@ -570,12 +599,13 @@ def open_source(source, period=0.04, image_topic=None, camera_info_topic=None, m
 
     Returns
     -------
-    iterable of Frame, with a ``camera`` attribute (the bag's CameraInfo camera, or None)
+    iterable of Frame, with a ``camera`` attribute (the bag's CameraInfo camera, or None) and ``close()``
 
     Raises
     ------
     ServoError
-        A source that cannot be opened (the message names it).
+        A source that cannot be opened, or (while iterating) a frame that cannot be read; the one-line
+        message names the source (and the frame).
     """
     s = str(source)
     if (image_topic or camera_info_topic) and not is_bag(s):

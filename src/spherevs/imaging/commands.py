@@ -19,7 +19,6 @@ import math
 import pathlib
 import sys
 
-import cv2
 import numpy as np
 
 from .. import fileio
@@ -27,8 +26,7 @@ from ..geometry import check_pose
 
 from ..features import get_feature_set
 from .calibration_io import CalibrationError, load_camera
-from .image_files import (IMAGE_SUFFIXES, MAX_IMAGE_BYTES, MAX_IMAGE_PIXELS, _check_pixels, _Fail, _to_rgb,
-                          read_image)
+from .image_files import (IMAGE_SUFFIXES, MAX_IMAGE_BYTES, MAX_IMAGE_PIXELS, _check_pixels, _Fail, read_image)
 from .measure import MeasureOptions, measure
 
 __all__ = ["measure_command", "track_command", "read_image", "load_goal", "IMAGE_SUFFIXES",
@@ -294,55 +292,6 @@ def _mat(v, shape, p, name):
     return a
 
 
-def _frames(video_path):
-    """Yield ``(index, name, image)``; a folder is read in sorted file-name order."""
-    p = pathlib.Path(video_path)
-    if p.is_dir():
-        try:
-            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
-        except OSError as exc:
-            raise _Fail(f"{p}: cannot list the folder ({exc.strerror})") from None
-        if not files:
-            raise _Fail(f"{p}: no image files in the folder")
-
-        def gen():
-            for i, f in enumerate(files):
-                try:
-                    yield i, f.name, read_image(f)
-                except ValueError as exc:
-                    raise _Fail(str(exc)) from None
-        return gen()
-    if not p.is_file():
-        raise _Fail(f"{p}: no such video file or folder")
-    cap = cv2.VideoCapture(str(p))
-    if not cap.isOpened():
-        cap.release()
-        raise _Fail(f"{p}: cannot open the video")
-    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-    try:
-        _check_pixels(w, h, p, "a video frame")   # the declared size, before a frame is decoded
-    except _Fail:
-        cap.release()
-        raise
-    ok, first = cap.read()
-    if not ok or first is None:
-        cap.release()
-        raise _Fail(f"{p}: the video has no readable frame")
-
-    def gen():
-        try:
-            i, frame = 0, first
-            while True:
-                yield i, str(i), _to_rgb(frame, p)
-                ok, frame = cap.read()
-                if not ok or frame is None:
-                    return
-                i += 1
-        finally:
-            cap.release()
-    return gen()
-
-
 def track_command(video_path, camera_path, radius, goal_path, out_csv, marks=0, polarity="bright"):
     """Measure every frame of a video (or a folder of images) and write s, e and the velocity
     command ``v = -lambda L^+ e`` (:func:`spherevs.control.control_law`, eq 19) to a CSV file.
@@ -350,7 +299,9 @@ def track_command(video_path, camera_path, radius, goal_path, out_csv, marks=0, 
     Parameters
     ----------
     video_path : str or path-like
-        A video file read with ``cv2.VideoCapture``, or a folder of image files (sorted by name).
+        Any source of ``spherevs servo`` (:func:`spherevs.servo.open_source`, the one frame reader of
+        both commands): a video file read with ``cv2.VideoCapture``, a folder of image files (sorted
+        by name), a camera device index or a ROS 2 bag (its image topic, if it has only one).
     camera_path : str or path-like
         Calibration (see :func:`spherevs.imaging.calibration_io.load_camera`).
     radius : float
@@ -378,39 +329,65 @@ def track_command(video_path, camera_path, radius, goal_path, out_csv, marks=0, 
         cam = _camera(camera_path)
         goal = load_goal(goal_path, cam, R, marks, polarity)
         _options(marks, polarity, goal["kind"])
-        frames = _frames(video_path)
+        sv = _servo(cam, R, goal, marks, polarity)
+        frames = _source(video_path, sv.default_period)
         out = pathlib.Path(out_csv)
         n = lost = 0
         try:
             with fileio.atomic_path(out) as tmp:       # a failure leaves the previous file or none
-                n, lost = _track_rows(tmp, frames, cam, R, goal, marks, polarity, video_path)
+                n, lost = _track_rows(tmp, frames, cam, sv, video_path)
         except fileio.FileError as exc:
             raise _Fail(str(exc)) from None
+        finally:
+            frames.close()
     except _Fail as exc:
         return _fail(exc)
     print(f"wrote {n} frames to {out} ({lost} lost)")
     return 0
 
 
-def _track_rows(tmp, frames, cam, R, goal, marks, polarity, video_path):
-    """Step a :class:`spherevs.Servo` on each frame (stamps ``k * period``), write its row to
-    ``tmp``; ``(frames, lost frames)``."""
+def _servo(cam, R, goal, marks, polarity):
     from ..servo import Servo, ServoError
     try:
-        sv = Servo.for_goal(cam, R, goal, marks, polarity)
+        return Servo.for_goal(cam, R, goal, marks, polarity)
     except ServoError as exc:
         raise _Fail(str(exc)) from None
+
+
+def _source(video_path, period):
+    """The frames of ``video_path`` (:func:`spherevs.servo.open_source`); a source that cannot be
+    opened is a ``_Fail`` naming it."""
+    from ..servo import ServoError, open_source
+    try:
+        return open_source(video_path, period=period)
+    except ServoError as exc:
+        raise _Fail(str(exc)) from None
+
+
+def _track_rows(tmp, frames, cam, sv, video_path):
+    """Step the :class:`spherevs.Servo` ``sv`` on each frame (the source's stamps), write its row to
+    ``tmp``; ``(frames, lost frames)``."""
+    from ..servo import ServoError
     n = lost = 0
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(sv.columns())
-        for i, name, img in frames:
-            _check_size(img, cam, f"{video_path} frame {name}")
+        it = iter(frames)
+        while True:
             try:
-                cmd = sv.step(img, i * sv.default_period)
+                fr = next(it)
+            except StopIteration:
+                break
+            except (ServoError, ValueError, _Fail) as exc:          # a frame that cannot be read
+                raise _Fail(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
+            _check_size(fr.image, cam, f"{video_path} frame {fr.name}")
+            try:
+                cmd = sv.step(fr.image, fr.stamp)
             except (ServoError, ValueError) as exc:
-                raise _Fail(f"{video_path} frame {name}: {exc}") from None
+                raise _Fail(f"{video_path} frame {fr.name}: {exc}") from None
             lost += not cmd.ok
-            w.writerow(cmd.row(i, name))
+            w.writerow(cmd.row(fr.index, fr.name))
             n += 1
+    if n == 0:
+        raise _Fail(f"{video_path}: no frames")
     return n, lost
