@@ -64,8 +64,31 @@ def test_s_from_mujoco_images_within_1e3(camera):
         assert m.ok, (t, m.reason)
         s_true = M[:3, 3] / R
         errs.append(np.linalg.norm(m.s - s_true) / np.linalg.norm(s_true))
-    # measured (supersample 3): at most 7.7e-4 (40 px across, off the axis), 1e-4 to 3e-4 elsewhere
+    # measured (supersample 3 below 64 px across, 2 above): at most 7.7e-4 (40 px across, off the
+    # axis), 3e-4 to 5e-4 elsewhere
+    ks = [sc.supersample_at(_pose(t)) for t in POSES]
+    assert ks[:2] == [3, 3] and ks[-2:] == [2, 2]                # 40 px across: 3; 106 px and more: 2
     assert max(errs) <= 1e-3, errs
+
+
+def test_larger_ball_images_use_a_smaller_viewport_of_the_same_frustum():
+    """A frame rendered with k = 2 in the k = 3 buffer is the frame of a scene built with k = 2
+    (within one grey level), and the BGRA read-back is MuJoCo's own mjr_readPixels."""
+    import mujoco
+    a = _scene(CAM, room=("uniform", False, 3))
+    M = _pose((0.03, -0.02, 0.35), 0.2, -0.1)                    # 91 px across
+    assert a.supersample_at(M) == 2
+    img = a.render(M)
+    rgb = np.empty((2 * 480, 2 * 640, 3), np.uint8)
+    mujoco.mjr_readPixels(rgb, None, a._rect, a._con)
+    assert np.array_equal(a._read(), rgb)
+    b = MujocoScene(CAM, R, RenderOptions(), MujocoRoom("uniform", shadows=False, supersample=2))
+    try:
+        assert np.abs(img.astype(int) - b.render(M)).max() <= 1
+    finally:
+        b.close()
+    with pytest.raises(ValueError, match="supersample_large"):
+        MujocoRoom(supersample_large=0).validate()
 
 
 def test_rows_top_down_and_rgb_grey():
@@ -176,6 +199,28 @@ def test_report_setups_are_valid_and_measured():
     assert (ok, total, why) == (2, 2, {}) and worst < 2e-3
 
 
+def test_the_ur5_carries_the_camera_in_the_mujoco_loop():
+    """The UR5 row's set-up: the arm's first steps through MuJoCo images move the camera as the arm's
+    forward kinematics say (pinocchio, the shipped URDF), and the error falls."""
+    pytest.importorskip("pinocchio")
+    from spherevs.experiments.mujoco_loop import run, sixdof_mujoco
+    from spherevs.plants import ArmPlant
+    d = sixdof_mujoco("uniform", arm=True)
+    d["control"]["iterations"] = 3
+    sc, r = run(d)
+    assert sc.plant_config["kind"] == "arm" and r.status == "max_iterations", r.summary()
+    e = r.error_norm()
+    assert np.all(np.diff(e) < 0) and e[-1] < 0.95 * e[0]            # saturated at start: 7% in 3 steps
+    # replay the twists on an independent ArmPlant: the camera poses of the run are wMc(q)^-1 wMo
+    arm = ArmPlant.ur5(eMc=np.array(d["plant"]["eMc"], float), q0=np.array(d["plant"]["q0"], float))
+    q = arm.initial_state
+    wMo = arm.camera_pose(q) @ sc.start_cMo
+    for k in range(3):
+        q, st = arm.step(q, r.v[k], sc.control.period)
+        assert st == "ok"
+        assert np.allclose(np.linalg.inv(arm.camera_pose(q)) @ wMo, r.cMo[k + 1], atol=1e-9)
+
+
 def test_report_row_has_the_claims_fields(tmp_path):
     """A MuJoCo row of the reproduction (cut to a few steps: the verdict says it did not converge)
     carries the claims-as-data fields."""
@@ -184,9 +229,13 @@ def test_report_row_has_the_claims_fields(tmp_path):
     from spherevs.experiments import mujoco_loop
     d = copy.deepcopy(mujoco_loop.fig7_mujoco())
     d["control"]["iterations"] = 3
-    sc, r = mujoco_loop.run(d)
-    row = mujoco_loop._row("fig7_mujoco", "Fig 7", "s converges", sc, r, tmp_path, False).public()
+    attempts = mujoco_loop.run_in_rooms(d, ("cluttered", "textured"))
+    assert [a[0] for a in attempts][-1] == "textured" and attempts[-1][2].status == "max_iterations"
+    row = mujoco_loop._row("fig7_mujoco", "Fig 7", "s converges", attempts, tmp_path, False).public()
     for k in ("id", "section", "figure", "paper", "measured", "criterion", "verdict", "holds", "why", "figure_file"):
         assert k in row, k
-    assert row["verdict"] == "not reproduced" and not row["holds"] and row["measured"]["iterations"] == 3
+    m = row["measured"]
+    assert row["verdict"] == "not reproduced" and not row["holds"] and m["iterations"] == 3
+    assert m["room"] == "textured" and "cluttered room: " in m["loops_lost"]
+    assert m["detection_other_rooms"].startswith("cluttered room ")
     assert (tmp_path / row["figure_file"]).exists()

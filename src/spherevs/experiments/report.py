@@ -18,7 +18,8 @@ from .images import claims_images
 from .mujoco_loop import claims_mujoco
 from .paper6dof import TABLE1_SEEDS, claims_sixdof, claims_table1, table1_note
 
-__all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "format_measured", "format_criterion"]
+__all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "PARALLEL_GROUPS", "format_measured",
+           "format_criterion"]
 
 
 CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", claims_perspective),
@@ -31,8 +32,13 @@ CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", 
                 ("images", "Images in the loop: rendered images, measurement from pixels (Figs 7-14, 19, 20; "
                  "accuracy)", claims_images),
                 ("mujoco", "Images from a renderer the project did not write: MuJoCo (Fig 7, six-DOF CC target "
-                 "with sn)", claims_mujoco),
+                 "with sn, the camera flying and on the UR5)", claims_mujoco),
                 ("beyond", "Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
+
+#: groups run in a second process while the others run in this one (``reproduce(parallel=True)``):
+#: the MuJoCo rows, whose time is spent in MuJoCo's software OpenGL (llvmpipe) rather than in numba
+#: kernels, so that the two halves take about as long on two cores
+PARALLEL_GROUPS = ("mujoco",)
 
 #: the groups of ``reproduce(quick=True)``: the report machinery on a cheap subset (each group is
 #: also cut down: fewer seeds and starts)
@@ -128,7 +134,18 @@ def render_report(sections, elapsed, quick=False, notes=None):
     return "\n".join(lines)
 
 
-def reproduce(out_dir="results", progress=None, quick=False, groups=None):
+def _run_group(name, out, quick):
+    """``(rows, warnings)`` of the claim group ``name`` (the function a second process runs: the
+    warnings it raised travel back as text)."""
+    import warnings
+    fn = {g[0]: g[2] for g in CLAIM_GROUPS}[name]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rows = fn(out, quick=quick)
+    return rows, [(str(w.message), w.category) for w in caught]
+
+
+def reproduce(out_dir="results", progress=None, quick=False, groups=None, parallel=None):
     """Run the claim groups; write ``report.md``, ``claims.json`` and figures into ``out_dir``.
 
     Parameters
@@ -141,6 +158,10 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None):
         verdicts of a quick run are not the reproduction's.
     groups : sequence of str, optional
         Names of the groups to run (default: all, or :data:`QUICK_GROUPS` when ``quick``).
+    parallel : bool or sequence of str, optional
+        Run :data:`PARALLEL_GROUPS` (or the groups named) in a second process (``spawn``) while the
+        others run here; default: when the machine has two cores or more and other groups are run
+        too. The rows, their order and the files written are those of a serial run.
 
     Returns
     -------
@@ -154,15 +175,46 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None):
     if unknown:
         raise ValueError(f"groups: unknown group {unknown[0]!r} (one of {', '.join(names)})")
     t0 = time.perf_counter()
-    sections, notes = [], {}
-    for name, title, fn in CLAIM_GROUPS:
-        if name not in want:
-            continue
-        if progress:
-            progress(title)
-        sections.append((title, fn(out, quick=quick)))
-        if name == "table1":
-            notes[title] = table1_note(seeds=2 if quick else len(TABLE1_SEEDS))
+    import os
+    import warnings
+    named = not isinstance(parallel, (bool, type(None)))
+    side = [g for g in want if g in (tuple(parallel) if named else PARALLEL_GROUPS)]
+    if parallel is None:
+        parallel = (os.cpu_count() or 1) >= 2 and len(side) < len(want)
+    side = side if named or parallel else []
+    results, notes, pool, futures = {}, {}, None, {}
+    titles = {g[0]: g[1] for g in CLAIM_GROUPS}
+    if side:
+        import concurrent.futures
+        import multiprocessing
+        pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        for name in side:
+            futures[name] = pool.submit(_run_group, name, out, quick)
+            if progress:
+                progress(f"{titles[name]} (in a second process)")
+    try:
+        for name, title, fn in CLAIM_GROUPS:
+            if name not in want or name in futures:
+                continue
+            if progress:
+                progress(title)
+            results[name] = fn(out, quick=quick)
+        for name, fut in futures.items():
+            if progress:
+                progress(f"waiting for: {titles[name]}")
+            rows, caught = fut.result()
+            for message, category in caught:
+                warnings.warn(message, category, stacklevel=2)
+            results[name] = rows
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+    sections = []
+    for name, title, _ in CLAIM_GROUPS:
+        if name in results:
+            sections.append((title, results[name]))
+            if name == "table1":
+                notes[title] = table1_note(seeds=2 if quick else len(TABLE1_SEEDS))
     elapsed = time.perf_counter() - t0
     claims = [c for _, rows in sections for c in rows]
     write_atomic(out / "claims.json", json.dumps([c.public() for c in claims], indent=2) + "\n")

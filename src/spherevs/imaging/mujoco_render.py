@@ -19,8 +19,9 @@ only the camera moves between frames, by writing its world pose into ``mjData``)
   bead (a sphere of radius ``mark_radius``) centred on the mark, as in ``render``;
 * the room (:class:`MujocoRoom`, from ``options.background`` when not given): ``"uniform"``: a dark
   empty room (walls, floor); ``"textured"``: a checkered floor and walls; ``"cluttered"``: the
-  textured room plus seeded boxes and cylinders on the floor, lit from above by two spot lights
-  casting shadows (shadow maps), plus MuJoCo's camera-mounted headlight;
+  textured room plus seeded boxes and cylinders (32-sided prism meshes) on the floor, a shelf and a
+  table; every room is lit from above by two spot lights casting shadows (shadow maps), plus
+  MuJoCo's camera-mounted headlight;
 * the camera: the spherevs perspective camera's intrinsics are given to MuJoCo as
   ``focalpixel = (px, py)``, ``principalpixel``, ``sensorsize`` and ``resolution``, so ``px != py`` and
   an off-centre principal point are exact. MuJoCo's principal point with a zero ``principalpixel``
@@ -29,6 +30,9 @@ only the camera moves between frames, by writing its world pose into ``mjData``)
   by ``tests/test_mujoco.py`` against :func:`spherevs.imaging.measure`). OpenGL's rows are bottom-up:
   the image is flipped. The MuJoCo camera looks along its ``-z`` with ``y`` up, spherevs' along ``z``
   with ``y`` down: ``R_mujoco = oRc diag(1, -1, -1)``;
+* sampling: ``supersample`` (3) samples per pixel side, or ``supersample_large`` (2) once the ball's
+  image is at least ``large_px`` (64 px) wide (both keep s within 1e-3); the pixels are read back
+  as BGRA (Mesa's native layout) and box-filtered;
 * after MuJoCo: optional Gaussian blur (``blur_sigma``) and sensor noise (``noise_sigma``,
   :func:`spherevs.imaging.render.sensor_noise`), then 8-bit quantisation.
 
@@ -54,6 +58,8 @@ __all__ = ["MujocoRoom", "MujocoScene", "render_mujoco", "mujoco_available", "RO
 ROOMS = ("uniform", "textured", "cluttered")
 #: MuJoCo sphere tessellation (slices around the pole, stacks pole to pole)
 NUM_SLICES, NUM_STACKS = 256, 128
+#: sides of the clutter's cylinders (prism meshes)
+PRISM_SIDES = 32
 #: MSAA samples of the offscreen buffer: 0, since llvmpipe's 4x MSAA shrinks the ball's image by
 #: about 1e-3 (measured); the edges are box-filtered by rendering ``supersample`` times larger instead
 OFF_SAMPLES = 0
@@ -80,9 +86,17 @@ class MujocoRoom:
         Height of the floor below the ball, m (the ball floats above it).
     back_wall : float
         Distance of the back wall behind the ball (along the target's z), m.
+    shadow_size : int
+        Side of each light's shadow map, texels.
     supersample : int
         ``k``: MuJoCo renders ``k W x k H`` pixels (point-sampled) that are averaged by ``k x k``
         blocks, a box filter of ``k^2`` samples per pixel.
+    supersample_large, large_px : int, float
+        A frame whose ball image is at least ``large_px`` wide (``2 min(px, py) R / sqrt(|O|^2 - R^2)``,
+        its on-axis width) is rendered with ``k = min(supersample_large, supersample)`` instead: the same frustum in a ``k W x k H`` viewport of the buffer. The
+        defaults (3 below 64 px, 2 above) keep s within 1e-3 (``tests/test_mujoco.py``, measured
+        with today's detector: at most 8.7e-4 at 40 px across, 5e-4 from 64 px on), for 4/9 of
+        the fragments on the larger images.
     """
 
     kind: str = "cluttered"
@@ -92,6 +106,9 @@ class MujocoRoom:
     floor: float = 0.35
     back_wall: float = 1.6
     supersample: int = 3
+    shadow_size: int = 2048
+    supersample_large: int = 2
+    large_px: float = 64.0
 
     def validate(self):
         """Raise ``ValueError`` naming the first bad field."""
@@ -101,6 +118,12 @@ class MujocoRoom:
             raise ValueError(f"mujoco.n_objects must be an integer in [0, 200], got {self.n_objects!r}")
         if not (isinstance(self.supersample, int) and 1 <= self.supersample <= 4):
             raise ValueError(f"mujoco.supersample must be an integer in [1, 4], got {self.supersample!r}")
+        if not (isinstance(self.supersample_large, int) and 1 <= self.supersample_large <= 4):
+            raise ValueError(f"mujoco.supersample_large must be an integer in [1, 4], got {self.supersample_large!r}")
+        if not (isinstance(self.large_px, (int, float)) and self.large_px > 0):
+            raise ValueError(f"mujoco.large_px must be > 0, got {self.large_px!r}")
+        if not (isinstance(self.shadow_size, int) and 64 <= self.shadow_size <= 8192):
+            raise ValueError(f"mujoco.shadow_size must be an integer in [64, 8192], got {self.shadow_size!r}")
         for f in ("floor", "back_wall"):
             v = getattr(self, f)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 < v < 100):
@@ -220,8 +243,21 @@ def _marks_xml(target, opt):
     return "\n".join(out), "\n".join(mats)
 
 
+def _prism_mesh(name, r, h, sides):
+    """A mesh asset: the prism of ``sides`` sides, circumradius ``r`` and half-height ``h``, about z
+    (its convex hull: MuJoCo builds the faces). A mesh draws its faces once, where a cylinder geom is
+    tessellated like the ball (``numslices x numstacks`` quads, the bulk of a cluttered frame's
+    cost on a software renderer)."""
+    a = np.arange(sides) * (2 * math.pi / sides)
+    ring = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    v = np.concatenate([np.column_stack([ring, np.full(sides, -h)]), np.column_stack([ring, np.full(sides, h)])])
+    return f"<mesh name='{name}' vertex='{' '.join(f'{x:.5g}' for x in v.ravel())}'/>"
+
+
 def _room_xml(room):
-    """Room geoms and lights, in the room frame (z up, the ball at the origin)."""
+    """Room geoms and lights, in the room frame (z up, the ball at the origin), and the mesh assets
+    they use: ``(geoms, meshes)``."""
+    meshes = []
     fz, bx = -float(room.floor), float(room.back_wall)
     textured = room.kind != "uniform"
     floor_mat = "floor" if textured else "plain"
@@ -241,9 +277,10 @@ def _room_xml(room):
             y = rng.uniform(0.7, 1.6) * rng.choice([-1, 1]) if tall else rng.uniform(-1.4, 1.4)
             top = rng.uniform(0.1, 0.9) if tall else rng.uniform(0.05, max(0.06, -fz - 0.12))
             c = rng.uniform(0.08, 0.38, 3)
-            if k % 3 == 2:
+            if k % 3 == 2:                                         # a cylinder: a 32-sided prism mesh
                 r = rng.uniform(0.03, 0.1)
-                g.append(f"<geom type='cylinder' size='{r:.4g} {top / 2:.4g}' pos='{x:.4g} {y:.4g} {fz + top / 2:.4g}' "
+                meshes.append(_prism_mesh(f"cyl{k}", r, top / 2, PRISM_SIDES))
+                g.append(f"<geom type='mesh' mesh='cyl{k}' pos='{x:.4g} {y:.4g} {fz + top / 2:.4g}' "
                          f"rgba='{_rgba(c)}' material='matte'/>")
             else:
                 s = np.array([*rng.uniform(0.04, 0.16, 2), top / 2])
@@ -258,7 +295,7 @@ def _room_xml(room):
              f"castshadow='{cast}' cutoff='60' exponent='2'/>")
     g.append(f"<light name='top2' pos='0.8 -0.9 2.2' dir='-0.2 0.35 -1' diffuse='0.25 0.25 0.27' specular='0 0 0' "
              f"castshadow='{cast}' cutoff='60' exponent='2'/>")
-    return "\n".join(g)
+    return "\n".join(g), "\n".join(meshes)
 
 
 def _mjcf(camera, target, opt, room):
@@ -269,12 +306,13 @@ def _mjcf(camera, target, opt, room):
     pv = (H - 1) / 2.0 - (k * float(camera.v0) + (k - 1) / 2)
     pix = 1e-5                                                     # nominal pixel pitch, m (only ratios matter)
     marks, mats = _marks_xml(target, opt)
+    room_geoms, meshes = _room_xml(room)
     room_quat = _vec(_quat_of(_T_R_ROOM))
     return f"""<mujoco model='spherevs'>
 <statistic extent='1' center='0 0 0'/>
 <visual>
   <global offwidth='{W}' offheight='{H}'/>
-  <quality shadowsize='2048' offsamples='{OFF_SAMPLES}' numslices='{NUM_SLICES}' numstacks='{NUM_STACKS}'/>
+  <quality shadowsize='{room.shadow_size}' offsamples='{OFF_SAMPLES}' numslices='{NUM_SLICES}' numstacks='{NUM_STACKS}'/>
   <headlight ambient='0.3 0.3 0.3' diffuse='0.45 0.45 0.45' specular='0 0 0'/>
   <map znear='0.002' zfar='40' haze='0'/>
 </visual>
@@ -287,12 +325,13 @@ def _mjcf(camera, target, opt, room):
   <material name='matte' specular='0' shininess='0' reflectance='0'/>
   <material name='ball' rgba='{_rgba(opt.colour)}' specular='0' shininess='0' reflectance='0'/>
   {mats}
+  {meshes}
 </asset>
 <worldbody>
   <geom name='ball' type='sphere' size='{R:.12g}' material='ball' contype='0' conaffinity='0'/>
   {marks}
   <body name='room' quat='{room_quat}'>
-  {_room_xml(room)}
+  {room_geoms}
   </body>
   <camera name='eye' pos='0 0 -1' resolution='{W} {H}' focalpixel='{k * float(camera.px):.12g} {k * float(camera.py):.12g}'
           principalpixel='{pu:.12g} {pv:.12g}' sensorsize='{W * pix:.12g} {H * pix:.12g}'/>
@@ -335,7 +374,13 @@ class MujocoScene:
         self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._cam.fixedcamid = 0
         self._rect = mujoco.MjrRect(0, 0, W, H)
-        self._rgb = np.empty((H, W, 3), np.uint8)
+        self._rgb = np.empty((H * W, 3), np.uint8)                  # flat: a frame uses its first k^2 W H
+        self._bgra = np.empty((H * W, 4), np.uint8)
+        try:
+            from OpenGL import GL                                  # PyOpenGL, a dependency of mujoco's GL contexts
+            self._gl = GL if OFF_SAMPLES == 0 else None           # multisampled: mjr_readPixels resolves it
+        except ImportError:
+            self._gl = None
         fl = self._scn.flags
         fl[mujoco.mjtRndFlag.mjRND_SHADOW] = int(room.shadows)
         fl[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
@@ -355,13 +400,14 @@ class MujocoScene:
         oRc = Rc.T
         self.data.cam_xpos[0] = -oRc @ M[:3, 3]
         self.data.cam_xmat[0] = (oRc @ _FLIP).ravel()
+        k = self.supersample_at(M)
+        W, H = int(self.camera.width), int(self.camera.height)
+        self._rect.width, self._rect.height = k * W, k * H
         self._ctx.make_current()
         mj.mjv_updateScene(self.model, self.data, self._opt, self._pert, self._cam,
                            mj.mjtCatBit.mjCAT_ALL, self._scn)
         mj.mjr_render(self._rect, self._scn, self._con)
-        mj.mjr_readPixels(self._rgb, None, self._rect, self._con)
-        img = self._rgb[::-1]                                      # OpenGL rows are bottom-up
-        k = self.room.supersample
+        img = self._read()[::-1]                                   # OpenGL rows are bottom-up
         if k > 1:                                                  # box filter of k x k samples
             img = cv2.resize(img, (int(self.camera.width), int(self.camera.height)), interpolation=cv2.INTER_AREA)
         opt = self.options
@@ -376,6 +422,37 @@ class MujocoScene:
                 flat += float(opt.noise_sigma) * sensor_noise(flat.shape, opt.noise_seed, frame).astype(np.float32)
             img = np.clip(np.rint(f), 0, 255).astype(np.uint8)
         return np.ascontiguousarray(img)
+
+    def supersample_at(self, cMo):
+        """The ``k`` of a frame at ``cMo`` (see :class:`MujocoRoom`)."""
+        room = self.room
+        d2 = float(np.dot(cMo[:3, 3], cMo[:3, 3]))
+        R = float(self.target.radius)
+        if d2 <= R * R:
+            return room.supersample
+        width = 2 * min(float(self.camera.px), float(self.camera.py)) * R / math.sqrt(d2 - R * R)
+        return min(room.supersample_large, room.supersample) if width >= room.large_px else room.supersample
+
+    def _read(self):
+        """The RGB pixels of the offscreen buffer, ``(H, W, 3)`` bottom-up. Read as BGRA, the native
+        layout of Mesa's buffers (a copy; ``mjr_readPixels``' RGB costs a conversion per pixel, 30
+        to 60 times slower on llvmpipe), with ``mjr_readPixels`` as the fallback."""
+        if self._gl is not None:
+            GL = self._gl
+            try:
+                GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._con.offFBO)
+                GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+                GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
+                w, h = self._rect.width, self._rect.height
+                buf = self._bgra[:h * w].reshape(h, w, 4)
+                GL.glReadPixels(0, 0, w, h, GL.GL_BGRA, GL.GL_UNSIGNED_BYTE, buf)
+                return buf[..., 2::-1]
+            except Exception:                                     # noqa: BLE001 (any GL error: fall back)
+                self._gl = None
+        w, h = self._rect.width, self._rect.height
+        rgb = self._rgb[:h * w].reshape(h, w, 3)
+        self._mj.mjr_readPixels(rgb, None, self._rect, self._con)
+        return rgb
 
     def close(self):
         """Free the GL resources."""
@@ -414,7 +491,8 @@ def render_mujoco(camera, cMo, target, options=None, scene=None, frame=0):
 
     Notes
     -----
-    The MuJoCo model and GL context are cached per (camera, target, options, room), two at a time.
+    The MuJoCo model and GL context are cached per (camera, target, options, room), four at a time
+    (each holds its GL buffers: about 60 MB at 640 x 480 with ``supersample = 3``).
     """
     opt = options or RenderOptions()
     key = (camera, repr(target), opt, scene)
@@ -422,7 +500,7 @@ def render_mujoco(camera, cMo, target, options=None, scene=None, frame=0):
     if sc is None:
         sc = MujocoScene(camera, target, opt, scene)
         _SCENES[key] = sc
-        while len(_SCENES) > 2:
+        while len(_SCENES) > 4:
             _SCENES.popitem(last=False)[1].close()
     else:
         _SCENES.move_to_end(key)
