@@ -157,12 +157,12 @@ def test_claim_verdicts():
 
 
 def test_groups_run_in_a_second_process_give_the_serial_rows(tmp_path):
-    """reproduce(parallel=...) runs the named groups in a spawned process: the same rows, in the same
-    order, as the serial run (the quick groups are deterministic)."""
+    """reproduce(parallel=True) runs groups in a spawned worker process (here the only one): the same
+    rows, in the same order, and the same files as the serial run (the quick groups are deterministic)."""
     from spherevs.experiments import reproduce
     serial = reproduce(tmp_path / "a", quick=True, groups=["stability"], parallel=False)
     seen = []
-    par = reproduce(tmp_path / "b", quick=True, groups=["stability"], parallel=("stability",), progress=seen.append)
+    par = reproduce(tmp_path / "b", quick=True, groups=["stability"], parallel=True, progress=seen.append)
     assert [c.public() for c in par] == [c.public() for c in serial]
-    assert any("second process" in t for t in seen) and any(t.startswith("waiting for") for t in seen)
+    assert any("(second process)" in t for t in seen)
     assert sorted(p.name for p in (tmp_path / "b").iterdir()) == sorted(p.name for p in (tmp_path / "a").iterdir())

@@ -18,7 +18,7 @@ from .images import claims_images
 from .mujoco_loop import claims_mujoco
 from .paper6dof import TABLE1_SEEDS, claims_sixdof, claims_table1, table1_note
 
-__all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "PARALLEL_GROUPS", "format_measured",
+__all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "LONGEST_FIRST", "format_measured",
            "format_criterion"]
 
 
@@ -35,10 +35,11 @@ CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", 
                  "with sn, the camera flying and on the UR5)", claims_mujoco),
                 ("beyond", "Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
 
-#: groups run in a second process while the others run in this one (``reproduce(parallel=True)``):
-#: the MuJoCo rows, whose time is spent in MuJoCo's software OpenGL (llvmpipe) rather than in numba
-#: kernels, so that the two halves take about as long on two cores
-PARALLEL_GROUPS = ("mujoco",)
+#: ``reproduce(parallel=True)`` runs the groups in two processes (this one and a spawned worker),
+#: each taking the next group of this order when it is free: the longest first (CPU seconds
+#: measured on 2026-12-22: images 54, mujoco 60, beyond 35, table1 25, perspective 19), so that
+#: the two processes finish together
+LONGEST_FIRST = ("images", "mujoco", "beyond", "table1", "perspective", "paracatadioptric", "stability", "sixdof")
 
 #: the groups of ``reproduce(quick=True)``: the report machinery on a cheap subset (each group is
 #: also cut down: fewer seeds and starts)
@@ -145,6 +146,59 @@ def _run_group(name, out, quick):
     return rows, [(str(w.message), w.category) for w in caught]
 
 
+def _run_two(order, out, quick, progress, results):
+    """Run the groups of ``order`` in this process and in one spawned worker process, into
+    ``results`` (name -> rows): each takes the next group of ``order`` when it is free (the
+    worker first)."""
+    import collections
+    import concurrent.futures
+    import multiprocessing
+    import threading
+    import warnings
+    titles = {g[0]: g[1] for g in CLAIM_GROUPS}
+    fns = {g[0]: g[2] for g in CLAIM_GROUPS}
+    here = there = collections.deque(order)
+    lock, futures = threading.Lock(), {}
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+
+    def feed(_=None):                   # the worker's next group (also its futures' callback)
+        with lock:
+            if not there:
+                return
+            name = there.popleft()
+            if progress:
+                progress(f"{titles[name]} (second process)")
+            futures[name] = fut = pool.submit(_run_group, name, out, quick)
+        fut.add_done_callback(feed)
+
+    def take():
+        with lock:
+            return here.popleft() if here else None
+    try:
+        feed()
+        while (name := take()) is not None:
+            if progress:
+                progress(titles[name])
+            results[name] = fns[name](out, quick=quick)
+        while True:                     # every group is taken: wait for the worker's
+            with lock:
+                pending = [f for f in futures.values() if not f.done()]
+            if not pending:
+                break
+            if progress:
+                progress("waiting for the second process")
+            concurrent.futures.wait(pending)
+        for name, fut in futures.items():
+            rows, caught = fut.result()
+            for message, category in caught:
+                warnings.warn(message, category, stacklevel=3)
+            results[name] = rows
+    finally:
+        with lock:
+            there.clear()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
 def reproduce(out_dir="results", progress=None, quick=False, groups=None, parallel=None):
     """Run the claim groups; write ``report.md``, ``claims.json`` and figures into ``out_dir``.
 
@@ -158,10 +212,11 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None, parall
         verdicts of a quick run are not the reproduction's.
     groups : sequence of str, optional
         Names of the groups to run (default: all, or :data:`QUICK_GROUPS` when ``quick``).
-    parallel : bool or sequence of str, optional
-        Run :data:`PARALLEL_GROUPS` (or the groups named) in a second process (``spawn``) while the
-        others run here; default: when the machine has two cores or more and other groups are run
-        too. The rows, their order and the files written are those of a serial run.
+    parallel : bool, optional
+        Run the groups in two processes, this one and a spawned worker, each taking the next group
+        of :data:`LONGEST_FIRST` when it is free; default: when the machine has two cores or more and
+        two groups or more are run. The rows, their order and the files written are those of a
+        serial run.
 
     Returns
     -------
@@ -175,40 +230,19 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None, parall
     if unknown:
         raise ValueError(f"groups: unknown group {unknown[0]!r} (one of {', '.join(names)})")
     t0 = time.perf_counter()
-    import os
-    import warnings
-    named = not isinstance(parallel, (bool, type(None)))
-    side = [g for g in want if g in (tuple(parallel) if named else PARALLEL_GROUPS)]
+    results, notes = {}, {}
     if parallel is None:
-        parallel = (os.cpu_count() or 1) >= 2 and len(side) < len(want)
-    side = side if named or parallel else []
-    results, notes, pool, futures = {}, {}, None, {}
-    titles = {g[0]: g[1] for g in CLAIM_GROUPS}
-    if side:
-        import concurrent.futures
-        import multiprocessing
-        pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-        for name in side:
-            futures[name] = pool.submit(_run_group, name, out, quick)
-            if progress:
-                progress(f"{titles[name]} (in a second process)")
-    try:
+        import os
+        parallel = (os.cpu_count() or 1) >= 2 and len(want) >= 2
+    if parallel:
+        _run_two([g for g in LONGEST_FIRST if g in want] + [g for g in want if g not in LONGEST_FIRST],
+                 out, quick, progress, results)
+    else:
         for name, title, fn in CLAIM_GROUPS:
-            if name not in want or name in futures:
-                continue
-            if progress:
-                progress(title)
-            results[name] = fn(out, quick=quick)
-        for name, fut in futures.items():
-            if progress:
-                progress(f"waiting for: {titles[name]}")
-            rows, caught = fut.result()
-            for message, category in caught:
-                warnings.warn(message, category, stacklevel=2)
-            results[name] = rows
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+            if name in want:
+                if progress:
+                    progress(title)
+                results[name] = fn(out, quick=quick)
     sections = []
     for name, title, _ in CLAIM_GROUPS:
         if name in results:
