@@ -18,7 +18,8 @@ from .images import claims_images
 from .mujoco_loop import claims_mujoco
 from .paper6dof import TABLE1_SEEDS, claims_sixdof, claims_table1, table1_note
 
-__all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "format_measured", "format_criterion"]
+__all__ = ["Claim", "reproduce", "CLAIM_GROUPS", "QUICK_GROUPS", "LONGEST_FIRST", "format_measured",
+           "format_criterion"]
 
 
 CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", claims_perspective),
@@ -31,8 +32,14 @@ CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", 
                 ("images", "Images in the loop: rendered images, measurement from pixels (Figs 7-14, 19, 20; "
                  "accuracy)", claims_images),
                 ("mujoco", "Images from a renderer the project did not write: MuJoCo (Fig 7, six-DOF CC target "
-                 "with sn)", claims_mujoco),
+                 "with sn, the camera flying and on the UR5)", claims_mujoco),
                 ("beyond", "Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
+
+#: ``reproduce(parallel=True)`` runs the groups in two processes (this one and a spawned worker),
+#: each taking the next group of this order when it is free: the longest first (CPU seconds
+#: measured on 2026-12-22: images 54, mujoco 60, beyond 35, table1 25, perspective 19), so that
+#: the two processes finish together
+LONGEST_FIRST = ("images", "mujoco", "beyond", "table1", "perspective", "paracatadioptric", "stability", "sixdof")
 
 #: the groups of ``reproduce(quick=True)``: the report machinery on a cheap subset (each group is
 #: also cut down: fewer seeds and starts)
@@ -128,7 +135,71 @@ def render_report(sections, elapsed, quick=False, notes=None):
     return "\n".join(lines)
 
 
-def reproduce(out_dir="results", progress=None, quick=False, groups=None):
+def _run_group(name, out, quick):
+    """``(rows, warnings)`` of the claim group ``name`` (the function a second process runs: the
+    warnings it raised travel back as text)."""
+    import warnings
+    fn = {g[0]: g[2] for g in CLAIM_GROUPS}[name]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rows = fn(out, quick=quick)
+    return rows, [(str(w.message), w.category) for w in caught]
+
+
+def _run_two(order, out, quick, progress, results):
+    """Run the groups of ``order`` in this process and in one spawned worker process, into
+    ``results`` (name -> rows): each takes the next group of ``order`` when it is free (the
+    worker first)."""
+    import collections
+    import concurrent.futures
+    import multiprocessing
+    import threading
+    import warnings
+    titles = {g[0]: g[1] for g in CLAIM_GROUPS}
+    fns = {g[0]: g[2] for g in CLAIM_GROUPS}
+    here = there = collections.deque(order)
+    lock, futures = threading.Lock(), {}
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+
+    def feed(_=None):                   # the worker's next group (also its futures' callback)
+        with lock:
+            if not there:
+                return
+            name = there.popleft()
+            if progress:
+                progress(f"{titles[name]} (second process)")
+            futures[name] = fut = pool.submit(_run_group, name, out, quick)
+        fut.add_done_callback(feed)
+
+    def take():
+        with lock:
+            return here.popleft() if here else None
+    try:
+        feed()
+        while (name := take()) is not None:
+            if progress:
+                progress(titles[name])
+            results[name] = fns[name](out, quick=quick)
+        while True:                     # every group is taken: wait for the worker's
+            with lock:
+                pending = [f for f in futures.values() if not f.done()]
+            if not pending:
+                break
+            if progress:
+                progress("waiting for the second process")
+            concurrent.futures.wait(pending)
+        for name, fut in futures.items():
+            rows, caught = fut.result()
+            for message, category in caught:
+                warnings.warn(message, category, stacklevel=3)
+            results[name] = rows
+    finally:
+        with lock:
+            there.clear()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def reproduce(out_dir="results", progress=None, quick=False, groups=None, parallel=None):
     """Run the claim groups; write ``report.md``, ``claims.json`` and figures into ``out_dir``.
 
     Parameters
@@ -141,6 +212,11 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None):
         verdicts of a quick run are not the reproduction's.
     groups : sequence of str, optional
         Names of the groups to run (default: all, or :data:`QUICK_GROUPS` when ``quick``).
+    parallel : bool, optional
+        Run the groups in two processes, this one and a spawned worker, each taking the next group
+        of :data:`LONGEST_FIRST` when it is free; default: when the machine has two cores or more and
+        two groups or more are run. The rows, their order and the files written are those of a
+        serial run.
 
     Returns
     -------
@@ -154,15 +230,25 @@ def reproduce(out_dir="results", progress=None, quick=False, groups=None):
     if unknown:
         raise ValueError(f"groups: unknown group {unknown[0]!r} (one of {', '.join(names)})")
     t0 = time.perf_counter()
-    sections, notes = [], {}
-    for name, title, fn in CLAIM_GROUPS:
-        if name not in want:
-            continue
-        if progress:
-            progress(title)
-        sections.append((title, fn(out, quick=quick)))
-        if name == "table1":
-            notes[title] = table1_note(seeds=2 if quick else len(TABLE1_SEEDS))
+    results, notes = {}, {}
+    if parallel is None:
+        import os
+        parallel = (os.cpu_count() or 1) >= 2 and len(want) >= 2
+    if parallel:
+        _run_two([g for g in LONGEST_FIRST if g in want] + [g for g in want if g not in LONGEST_FIRST],
+                 out, quick, progress, results)
+    else:
+        for name, title, fn in CLAIM_GROUPS:
+            if name in want:
+                if progress:
+                    progress(title)
+                results[name] = fn(out, quick=quick)
+    sections = []
+    for name, title, _ in CLAIM_GROUPS:
+        if name in results:
+            sections.append((title, results[name]))
+            if name == "table1":
+                notes[title] = table1_note(seeds=2 if quick else len(TABLE1_SEEDS))
     elapsed = time.perf_counter() - t0
     claims = [c for _, rows in sections for c in rows]
     write_atomic(out / "claims.json", json.dumps([c.public() for c in claims], indent=2) + "\n")
