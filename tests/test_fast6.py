@@ -226,7 +226,8 @@ def test_kernel_does_not_apply_outside_its_case():
     assert not fast6.applies(sc.replace(control={"law": "qp"}), prm, "summary")
     noisy = RunParams(prm.radius_estimate, prm.gain, prm.camera_hat, noise_px=np.ones(1))
     assert fast6.applies(sc, noisy, "summary")
-    assert not fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")
+    assert fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")   # one engine
+    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sp")), prm, "summary")
 
 
 @pytest.mark.parametrize("features", ["sn", "st", "scc"])

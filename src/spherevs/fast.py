@@ -30,7 +30,7 @@ except ImportError:           # the NumPy path serves everywhere
 #: interaction modes of the kernels (their integer codes are the indices)
 MODES = ("current", "desired", "mean")
 
-__all__ = ["applies", "available", "run_s", "run_s_summary", "step_s", "trace_arrays", "trace_of"]
+__all__ = ["applies", "available", "step_s", "trace_arrays", "trace_of"]
 
 
 def available():
@@ -303,7 +303,7 @@ def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
     (``projection.contour_on_sphere``, eq 6), projected by the unified model (eq 10, then eq 20),
     each point moved by ``sig Z[row, j]`` px, then the polygon's moments by Green's theorem
     (``projection.polygon_moments``, derivations §4, §12.4), in NumPy's order of operations.
-    ``d`` is ``|O|``; ``W`` (6, n) and ``S`` (64, 4) are scratch."""
+    ``d`` is ``|O|``; ``W`` (8, n) and ``S`` (64, 4) are scratch."""
     n = cs.shape[1]
     o0, o1, o2 = Ox / d, Oy / d, Oz / d
     r = R / d
@@ -331,96 +331,17 @@ def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
         W[3, j] = (x + x1) * c
         W[4, j] = (y + y1) * c
         W[5, j] = ((x * x + x * x1) + x1 * x1) * c
-    area = 0.5 * _pairwise_sum(W[2], n, S)
-    gx = _pairwise_sum(W[3], n, S) / (6 * area)
-    gy = _pairwise_sum(W[4], n, S) / (6 * area)
-    m20 = _pairwise_sum(W[5], n, S) / (12 * area)
-    for j in range(n):
-        x, y = W[0, j], W[1, j]
-        x1, y1 = W[0, (j + 1) % n], W[1, (j + 1) % n]
-        W[3, j] = ((y * y + y * y1) + y1 * y1) * W[2, j]
-        W[4, j] = (((x * y1 + 2 * x * y) + 2 * x1 * y1) + x1 * y) * W[2, j]
-    m02 = _pairwise_sum(W[3], n, S) / (12 * area)
-    m11 = _pairwise_sum(W[4], n, S) / (24 * area)
+        W[6, j] = ((y * y + y * y1) + y1 * y1) * c
+        W[7, j] = (((x * y1 + 2 * x * y) + 2 * x1 * y1) + x1 * y) * c
+    for r in range(2, 8):                   # their sums (one call site: one inlined copy)
+        W[r, 0] = _pairwise_sum(W[r], n, S)
+    area = 0.5 * W[2, 0]
+    gx = W[3, 0] / (6 * area)
+    gy = W[4, 0] / (6 * area)
+    m20 = W[5, 0] / (12 * area)
+    m02 = W[6, 0] / (12 * area)
+    m11 = W[7, 0] / (24 * area)
     return gx, gy, m20 - gx * gx, m11 - gx * gy, m02 - gy * gy
-
-
-def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel,
-            div_factor, noise, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
-    """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
-    ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
-    the buffers of :func:`trace_arrays`; ``noise`` as :func:`noise_args` gives (pixel noise on)."""
-    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
-    dz = cam[8]
-    ax, ay = px * (phi - xi), py * (phi - xi)
-    c = xi * xi - 1.0
-    noisy, sig, cs, Zc, Zm, rows = noise
-    for i in range(lo, hi):            # runs are independent (threads take slices: run_chunks)
-        if status[i] != 0:
-            continue
-        hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
-        hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
-        fv = np.empty(3)
-        ev = np.empty(3)
-        v = np.empty(6)
-        Rd = np.empty((3, 3))
-        Mr = np.empty((3, 3))
-        Wn = np.empty((6, cs.shape[1]))
-        Sn = np.empty((64, 4))
-        if k0 == 0:
-            e0[i] = 0.0                # as the NumPy path, where a view lost at k = 0 has e = 0
-        for k in range(k0, k1):
-            Ox, Oy, Oz = cMo[i, 0, 3], cMo[i, 1, 3], cMo[i, 2, 3]
-            dd = Ox * Ox + Oy * Oy + Oz * Oz
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, math.sqrt(dd), R, xi, c, ax, ay, u0, v0, W, H,
-                                                        dz, csd)
-            if code != 0:                   # visibility (measurement.visibility)
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, code, k
-                break
-            if noisy:                       # the moments of the noisy contour polygon (observe)
-                gu, gv, m20, m11, m02 = _noisy_moments(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs,
-                                                       sig[i], Zc, rows[i], Wn, Sn)
-            sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-            en = _law_s(sx, sy, sz, s_star[i, 0], s_star[i, 1], s_star[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
-            if k == 0:
-                e0[i] = en
-            final[i] = en
-            verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
-            if trace:
-                fv[0], fv[1], fv[2] = sx, sy, sz
-                ev[0], ev[1], ev[2] = sx - s_star[i, 0], sy - s_star[i, 1], sz - s_star[i, 2]
-                _record(TF, TE, TV, TP, TG, TOK, k, i, cMo[i], gu, gv, fv, ev, 3, v, verdict == 0)
-            if verdict != 0:
-                status[i] = verdict
-                if verdict == 4:
-                    why[i, 0], why[i, 2] = 4, k
-                break
-            iterations[i] += 1
-            # SE(3) update: cMo <- [Rd^T R, Rd^T (t - td)] (geometry.exp_parts, apply_inverse_twist)
-            p0, p1, p2 = v[3] * T, v[4] * T, v[5] * T
-            w0, w1, w2 = v[0] * T, v[1] * T, v[2] * T
-            t2 = _edot(p0, p1, p2, p0, p1, p2)            # einsum's order, as geometry.exp_parts
-            ca, cb, cc3 = _coeffs(math.sqrt(t2))
-            Pm = ((p0, p1, p2))
-            Kx = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
-            for r in range(3):
-                for q in range(3):
-                    Rd[r, q] = (1 - cb * t2) * (1.0 if r == q else 0.0) + ca * Kx[r][q] + cb * Pm[r] * Pm[q]
-            pv = _edot(p0, p1, p2, w0, w1, w2)
-            cx0, cx1, cx2 = p1 * w2 - p2 * w1, p2 * w0 - p0 * w2, p0 * w1 - p1 * w0
-            td0 = w0 + cb * cx0 + cc3 * (p0 * pv - t2 * w0)
-            td1 = w1 + cb * cx1 + cc3 * (p1 * pv - t2 * w1)
-            td2 = w2 + cb * cx2 + cc3 * (p2 * pv - t2 * w2)
-            path[i] += math.sqrt(_edot(td0, td1, td2, td0, td1, td2))     # geometry.norm's order
-            for r in range(3):
-                for q in range(3):
-                    Mr[r, q] = Rd[0, r] * cMo[i, 0, q] + Rd[1, r] * cMo[i, 1, q] + Rd[2, r] * cMo[i, 2, q]
-            t0, t1, t2b = cMo[i, 0, 3] - td0, cMo[i, 1, 3] - td1, cMo[i, 2, 3] - td2
-            for r in range(3):
-                cMo[i, r, 3] = Rd[0, r] * t0 + Rd[1, r] * t1 + Rd[2, r] * t2b
-                for q in range(3):
-                    cMo[i, r, q] = Mr[r, q]
 
 
 _compiled = {}
@@ -430,18 +351,18 @@ _compiled = {}
 #: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
-SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_record", "_sphere_image", "_verdict", "_edot",
+SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_s", "_record", "_sphere_image", "_verdict", "_edot",
           "_pairwise_block", "_pairwise_sum", "_noisy_moments", "_in_dead_zone")
 
 
 def _get():
-    """The compiled 3-DOF kernel (compiled on first use, cached on disk by numba); jits the shared helpers."""
+    """Jit the shared helpers and the 3-DOF step (compiled on first use, cached on disk by numba); the
+    batched loop of every feature set is :mod:`spherevs.fast6`'s kernel."""
     if "k" not in _compiled:
         g = globals()
-        for name in SHARED + ("_law_s", "_control"):
+        for name in SHARED + ("_control",):
             g[name] = numba.njit(**JIT_OPTIONS)(getattr(g[name], "py_func", g[name]))
-        # serial (a parfor costs as much compile time as the rest); run_chunks spreads runs on threads
-        _compiled["k"] = numba.njit(**JIT_OPTIONS)(_kernel)
+        _compiled["k"] = True
     return _compiled["k"]
 
 
@@ -513,45 +434,6 @@ def gain_args(gain, N):
     if isinstance(gain, AdaptiveGain):
         return np.zeros(N), np.array([1.0, gain.gain_zero, gain.gain_inf, gain.slope_zero], float)
     return np.array(np.broadcast_to(np.asarray(gain, float), (N,)), float), np.zeros(4)
-
-
-def run_s(scenario, cMo, params, s_star, record="summary"):
-    """N runs computed by the compiled kernel: the ``BatchResult`` summary fields ``status, why,
-    iterations, final, e0, path, final_cMo`` and, with ``record="trace"``, the trace
-    ``(f, e, v, cMo, centre, valid)`` as the NumPy path keeps it (else None)."""
-    c, cam = scenario.control, scenario.camera
-    N = cMo.shape[0]
-    hat = params.camera_hat
-    H = np.empty((N, 6))
-    for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
-        H[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
-    camv, csd = camera_args(cam)
-    vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
-    va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
-    vmax = np.array([vl] * 3 + [va] * 3, float)
-    M = np.array(cMo, float, copy=True)
-    status = np.zeros(N, np.int8)
-    why = np.zeros((N, 3), np.int64)
-    iterations = np.zeros(N, np.int64)
-    final = np.full(N, np.nan)
-    e0 = np.full(N, np.nan)
-    path = np.zeros(N)
-    buffers = trace_arrays(record, int(c.iterations), N, 3)
-    gain, ag = gain_args(params.gain, N)
-    head = (M, float(scenario.target.radius), camv, csd, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
-            np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
-            MODES.index(c.interaction), gain, ag, vmax, int(c.iterations),
-            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
-            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
-    run_steps(_get(), N, int(c.iterations), noise_args(scenario, N, 0, params.noise_px), params.seed, head,
-              (status, why, iterations, final, e0, path, record == "trace", *buffers))
-    tr = trace_of(buffers, iterations) if record == "trace" else None
-    return status, why, iterations, final, e0, path, M, tr
-
-
-def run_s_summary(scenario, cMo, params, s_star):
-    """The summary of N runs (``BatchResult`` fields) computed by the compiled kernel."""
-    return run_s(scenario, cMo, params, s_star)[:7]
 
 
 def step_s(mp, cam_hat, s_star, R_hat, gain, vmax=None):

@@ -39,15 +39,16 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _edot, _gain_of, _noisy_moments, _record, _s_of, _sphere_image, _verdict, camera_args,
+from .fast import (MODES, _edot, _gain_of, _law_s, _noisy_moments, _record, _s_of, _sphere_image, _verdict,
+                   camera_args,
                    common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
-FEATURES = ("sn", "st", "scc")
+FEATURES = ("sn", "st", "scc", "s")
 KINDS = ("cc", "special")
-SN, ST, SCC = 0, 1, 2
+SN, ST, SCC, S = 0, 1, 2, 3
 CC, SPECIAL = 0, 1
 CURRENT, DESIRED, MEAN = 0, 1, 2
 
@@ -71,8 +72,8 @@ def applies(scenario, params, record):
     bool
     """
     c = scenario.control
-    return (common_case(scenario, params, record) and c.features in FEATURES
-            and getattr(scenario.target, "kind", None) in KINDS and c.interaction in MODES)
+    return (common_case(scenario, params, record) and c.features in FEATURES and c.interaction in MODES
+            and (c.features == "s" or getattr(scenario.target, "kind", None) in KINDS))
 
 
 # -- small pieces (compiled by _get; plain Python otherwise) ---------------------------------------------
@@ -241,11 +242,17 @@ def _omega_translation(P1, P2, Q, out):
 
 def _interaction(fsid, f, R, P1, P2, L, Q):
     """Interaction matrix at ``f`` for radius ``R`` into ``L`` ``(>=n, 6)``: Lsn (eq 27), Lst (eq 39)
-    or the exact Lscc (derivations §9, with the marks' P1, P2 over R)."""
+    or the exact Lscc (derivations §9, with the marks' P1, P2 over R). (One call site per helper.)"""
     for r in range(L.shape[0]):
         for q in range(6):
             L[r, q] = 0.0
-    if fsid == SCC:
+    scc = fsid == SCC
+    j = 4 if scc else 3
+    J = Q[9]
+    _jac_into(f[j], f[j + 1], f[j + 2], -1.0 if scc else 1.0, Q[10], Q[11], J)   # J_l^-1(zeta) or L_omega (28)
+    j = 1 if scc else 0
+    _skew_into(f[j], f[j + 1], f[j + 2], Q[8])                                # [os]x (scc) or [s]x (27)
+    if scc:
         rr, o0, o1, o2 = f[0], f[1], f[2], f[3]
         os = (o0, o1, o2)
         a = rr * rr / R
@@ -254,12 +261,9 @@ def _interaction(fsid, f, R, P1, P2, L, Q):
             L[0, q] = a * os[q]                                               # r' = (r^2/R) os^T v
             for p in range(3):
                 L[1 + p, q] = b * ((1.0 if p == q else 0.0) - os[p] * os[q])
-        _skew_into(o0, o1, o2, Q[8])
         for p in range(3):
             for q in range(3):
                 L[1 + p, 3 + q] = Q[8][p, q]                                  # os' = ... + [os]x w
-        J = Q[9]
-        _jac_into(f[4], f[5], f[6], -1.0, Q[10], Q[11], J)                    # J_l^-1(zeta)
         _omega_translation(P1, P2, Q, Q[12])
         _mm3(J, Q[12], Q[13])
         for p in range(3):
@@ -267,12 +271,9 @@ def _interaction(fsid, f, R, P1, P2, L, Q):
                 L[4 + p, q] = Q[13][p, q] / R                                 # zeta' = J_l^-1 Omega
                 L[4 + p, 3 + q] = -J[p, q]
         return
-    Lw = Q[9]
-    _jac_into(f[3], f[4], f[5], 1.0, Q[10], Q[11], Lw)                        # L_omega (28)
     if fsid == SN:
         for p in range(3):
             L[p, p] = -1.0 / R
-        _skew_into(f[0], f[1], f[2], Q[8])                                    # (27)
     else:
         _exp_so3_into(f[3], f[4], f[5], Q[10], Q[11], Q[8])                   # (39), c*Rc = exp(theta u)
         for p in range(3):
@@ -284,7 +285,7 @@ def _interaction(fsid, f, R, P1, P2, L, Q):
     for p in range(3):
         for q in range(3):
             L[p, 3 + q] = Q[8][p, q]
-            L[3 + p, 3 + q] = Lw[p, q]
+            L[3 + p, 3 + q] = J[p, q]
 
 
 def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast,
@@ -355,37 +356,26 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
             lane0 += e[j] * e[j]
         else:
             lane1 += e[j] * e[j]
-    # -- u = L^+ e
+    # -- u = L^+ e (one call site of each helper: every call site is one more inlined copy to compile)
     u = b
-    if fsid != SCC and mode == CURRENT:
+    block = fsid != SCC and mode == CURRENT     # sn, st at the current features: the block solve (40)
+    if block:
         Lw = Q[9]
         _jac_into(f[3], f[4], f[5], 1.0, Q[10], Q[11], Lw)                    # L_omega (28)
         for p in range(3):
             u[p] = e[3 + p]
             for q in range(3):
                 A[p, q] = Lw[p, q]
-        _solve(A, u, 3)                                                        # L_omega u_w = e_theta
-        w0, w1, w2 = u[0], u[1], u[2]
-        u[3], u[4], u[5] = w0, w1, w2
-        if fsid == SN:                                                         # (40)
-            u[0] = -R_ * (e[0] - (s1 * w2 - s2 * w1))
-            u[1] = -R_ * (e[1] - (s2 * w0 - s0 * w2))
-            u[2] = -R_ * (e[2] - (s0 * w1 - s1 * w0))
-        else:                                                                  # (39): u_v = R c*Rc^T e_t
-            E = Q[8]
-            _exp_so3_into(f[3], f[4], f[5], Q[10], Q[11], E)
-            for p in range(3):
-                u[p] = R_ * (E[0, p] * e[0] + E[1, p] * e[1] + E[2, p] * e[2])
+        nsolve = 3                                                             # L_omega u_w = e_theta
     else:
-        if mode == DESIRED:
-            _interaction(fsid, fst, R_, ast[0], ast[1], L, Q)
-        else:
-            _interaction(fsid, f, R_, P1, P2, L, Q)
-            if mode == MEAN:                                                   # ViSP's MEAN
-                _interaction(fsid, fst, R_, ast[0], ast[1], L2, Q)
-                for p in range(nf):
-                    for q in range(6):
-                        L[p, q] = 0.5 * (L[p, q] + L2[p, q])
+        for t in range(2 if mode == MEAN else 1):                              # L at f, at f*, or both
+            star = mode == DESIRED or t == 1
+            _interaction(fsid, fst if star else f, R_, ast[0] if star else P1, ast[1] if star else P2,
+                         L2 if t == 1 else L, Q)
+        if mode == MEAN:                                                       # ViSP's MEAN
+            for p in range(nf):
+                for q in range(6):
+                    L[p, q] = 0.5 * (L[p, q] + L2[p, q])
         if nf == 6:                                                            # L^-1 e
             for p in range(6):
                 u[p] = e[p]
@@ -402,7 +392,20 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
                     for j in range(1, nf):
                         acc = _fma(L[j, p], L[j, q], acc)                      # L^T L as NumPy's @
                     A[p, q] = acc
-        _solve(A, u, 6)
+        nsolve = 6
+    _solve(A, u, nsolve)
+    if block:
+        w0, w1, w2 = u[0], u[1], u[2]
+        u[3], u[4], u[5] = w0, w1, w2
+        if fsid == SN:                                                         # (40)
+            u[0] = -R_ * (e[0] - (s1 * w2 - s2 * w1))
+            u[1] = -R_ * (e[1] - (s2 * w0 - s0 * w2))
+            u[2] = -R_ * (e[2] - (s0 * w1 - s1 * w0))
+        else:                                                                  # (39): u_v = R c*Rc^T e_t
+            E = Q[8]
+            _exp_so3_into(f[3], f[4], f[5], Q[10], Q[11], E)
+            for p in range(3):
+                u[p] = R_ * (E[0, p] * e[0] + E[1, p] * e[1] + E[2, p] * e[2])
     # -- the law (19) (constant or adaptive gain) and ViSP's saturation
     g = _gain_of(u, 6, lam, ag)
     scale = 1.0
@@ -488,7 +491,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
-        Wn = np.empty((6, cs.shape[1]))
+        Wn = np.empty((8, cs.shape[1]))
         Sn = np.empty((64, 4))
         f, e, L, L2, A, b, Q, v = _scratch()
         mk = np.zeros((2, 2))
@@ -499,9 +502,10 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
         M = cMo[i]
         # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
         # image whose root is invalid with this run's intrinsics)
+        nf = 3 if fsid == S else (7 if fsid == SCC else 6)
         if k0 == 0:
             z = 0.0
-            for j in range(7 if fsid == SCC else 6):
+            for j in range(nf):
                 z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
             e0[i] = math.sqrt(z)
         for k in range(k0, k1):
@@ -515,7 +519,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
             # the marks (measurement.image_marks): P = cRo P_o + t, pixel and visibility
-            for j in range(2):
+            for j in range(0 if fsid == S else 2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
                 codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
@@ -527,11 +531,18 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
             if noisy:                   # the noisy contour polygon's moments and noisy marks (observe)
                 gu, gv, m20, m11, m02 = _noisy_moments(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs,
                                                        sig[i], Zc, rows[i], Wn, Sn)
-                for j in range(2):
+                for j in range(0 if fsid == S else 2):
                     mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
                     mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
-            bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
-                                sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
+            if fsid == S:               # 3-DOF: s (eqs 13-16) and the law (19) with Ls^+ in closed form (21)
+                s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+                en = _law_s(s0, s1, s2, fstar[i, 0], fstar[i, 1], fstar[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
+                f[0], f[1], f[2] = s0, s1, s2
+                e[0], e[1], e[2] = s0 - fstar[i, 0], s1 - fstar[i, 1], s2 - fstar[i, 2]
+                bad = -1
+            else:
+                bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
+                                    sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
@@ -541,7 +552,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
             final[i] = en
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
             if trace:
-                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, 7 if fsid == SCC else 6, v, verdict == 0)
+                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, verdict == 0)
             if verdict != 0:
                 status[i] = verdict
                 if verdict == 4:
@@ -639,7 +650,8 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     """
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
-    fsid, kind, mode = FEATURES.index(c.features), KINDS.index(tg.kind), MODES.index(c.interaction)
+    fsid, mode = FEATURES.index(c.features), MODES.index(c.interaction)
+    kind = 0 if fsid == S else KINDS.index(tg.kind)
     hat = params.camera_hat
     Hh = np.empty((N, 6))
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
@@ -648,7 +660,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
-    cdRo, s_ref = ref if fsid == ST else (ref, np.zeros(3))
+    cdRo, s_ref = ref if fsid == ST else (np.eye(3) if fsid == S else ref, np.zeros(3))
     fst = np.zeros((N, 7))
     fst[:, :np.shape(f_star)[-1]] = f_star
     ast = np.zeros((N, 2, 3))
@@ -661,14 +673,16 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     final = np.full(N, np.nan)
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
-    buffers = trace_arrays(record, int(c.iterations), N, 7 if fsid == SCC else 6)
-    head = (M, float(tg.radius), camv, csd, np.ascontiguousarray(tg.marks, float),
-            np.array(tg.on_surface, np.int64), Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
+    buffers = trace_arrays(record, int(c.iterations), N, 3 if fsid == S else (7 if fsid == SCC else 6))
+    nm = 0 if fsid == S else len(tg.marks)
+    marks = np.zeros((2, 3)) if fsid == S else np.ascontiguousarray(tg.marks, float)   # one signature
+    on_surf = np.zeros(2, np.int64) if fsid == S else np.array(tg.on_surface, np.int64)
+    head = (M, float(tg.radius), camv, csd, marks, on_surf, Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
             _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
             *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
             -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
             -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
-    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, len(tg.marks), params.noise_px), params.seed, head,
+    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, nm, params.noise_px), params.seed, head,
               (status, why, iterations, final, e0, path, record == "trace", *buffers))
     tr = trace_of(buffers, iterations) if record == "trace" else None
     return status, why, iterations, final, e0, path, M, tr

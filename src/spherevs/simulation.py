@@ -246,9 +246,8 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     record : {"trace", "summary"}
         Keep the full traces (memory ``O(N K)``) or only the per-run summary (``O(N)``).
     compiled : bool or None
-        ``False`` forces the NumPy path; otherwise the numba kernels of :mod:`spherevs.fast` (feature
-        set s) and :mod:`spherevs.fast6` (sn, st, scc) run the batch, summary or trace, when they
-        apply (see ``fast.applies``, ``fast6.applies``).
+        ``False`` forces the NumPy path; otherwise the numba kernel of :mod:`spherevs.fast6` (feature
+        sets s, sn, st, scc) runs the batch, summary or trace, when it applies (``fast6.applies``).
     progress : callable, optional
         ``progress(k, K)`` before step ``k`` of at most ``K`` on the NumPy path (the image loop runs
         there); the compiled kernels do not call it.
@@ -281,11 +280,9 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     ref, star = goal_view(scenario, params.camera_hat, N)
     f_star, aux_star = star.f, star.aux
     if compiled is not False:
-        from . import fast, fast6
+        from . import fast6
         out = None
-        if fast.applies(scenario, params, record):      # the same step, compiled (spherevs[fast])
-            out = fast.run_s(scenario, cMo, params, f_star, record)
-        elif fast6.applies(scenario, params, record):   # the six-DOF sets sn, st, scc
+        if fast6.applies(scenario, params, record):     # the same step, compiled (spherevs[fast]): s, sn, st, scc
             out = fast6.run(scenario, cMo, params, ref, f_star, aux_star, record)
         if out is not None:
             st, why, its, fin, e0, path, fM, tr = out
