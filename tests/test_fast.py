@@ -157,6 +157,49 @@ def test_compiled_sphere_visibility_equals_measurement(dz):
     np.testing.assert_array_equal(got, want)
 
 
+@pytest.mark.parametrize("noise", [False, True])
+def test_compiled_contour_route_equals_numpy(noise):
+    # route = "contour": the limb's sample points projected, lifted with the estimated camera, the
+    # plane fit (an eigenvector: LAPACK there, Jacobi rotations here, equal to rounding, which the
+    # loop carries to a few 1e-12): values to 1e-10, outcomes exactly
+    sc, starts, prm = _batch_case(UNIFIED, dict(stop_relative=1e-3, route="contour"), N=40)
+    if noise:
+        prm.noise_px, prm.seed = np.full(40, 0.2), 2
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.iterations, b.iterations)
+    np.testing.assert_array_equal(b.valid, a.valid)
+    for k in ("final_error_norm", "path_length", "final_cMo"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_allclose(y, x, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
+    for k in ("f", "e", "v", "cMo", "centre"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_allclose(y, x, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
+
+
+def test_compiled_plane_fit_equals_s_from_directions():
+    from spherevs import fast
+    from spherevs.cameras import camera_from_config
+    from spherevs.features import s_from_directions
+    from spherevs.projection import contour_on_sphere
+    fast._get()
+    cam = camera_from_config(UNIFIED)
+    hat = cam.with_errors(px=0.05, u0=-0.03, xi=-0.1)
+    rng = np.random.default_rng(8)
+    W, A, V = np.empty((8, 64)), np.empty((3, 3)), np.empty((3, 3))
+    for _ in range(200):
+        O = np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1), rng.uniform(0.2, 0.8)])
+        uv = cam.project(contour_on_sphere(O, 0.02, 64)) + rng.normal(0, 0.3, (64, 2))
+        W[0], W[1] = uv[:, 0], uv[:, 1]
+        want = s_from_directions(hat.lift(uv))
+        got = fast._s_of_contour(W, 64, hat.u0, hat.v0, hat.ax, hat.ay, hat.xi, A, V)
+        # s = n / sqrt(1 - d^2), d = cos(dome half-angle) near 1: the rounding of n (eigh's or Jacobi's)
+        # grows by |s|^2 ~ 1e3 here
+        np.testing.assert_allclose(got, want, rtol=1e-10)
+
+
 @pytest.mark.parametrize("n", [1, 5, 8, 9, 64, 127, 128, 129, 200, 1000, 4100])
 def test_pairwise_sum_is_numpys(n):
     from spherevs import fast

@@ -153,6 +153,23 @@ def test_compiled_dead_zone_equals_numpy(features):
     np.testing.assert_array_equal(b.valid, a.valid)
 
 
+@pytest.mark.parametrize("kind,features", [("cc", "sn"), ("special", "scc")])
+def test_compiled_contour_route_equals_numpy(kind, features):
+    # s by the plane through the lifted limb points (eigenvector: LAPACK there, Jacobi here)
+    # (s to 1e-12 relative: the plane's 1/sqrt(1 - d^2) amplifies the rounding of its normal)
+    sc, starts, prm = _case(kind, features, UNIFIED, N=30, route="contour")
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.iterations, b.iterations)
+    assert a.reason == b.reason
+    np.testing.assert_array_equal(b.valid, a.valid)
+    for k in ("initial_error_norm", "final_error_norm", "path_length", "final_cMo", "f", "v", "cMo"):
+        x, y = getattr(a, k), getattr(b, k)
+        np.testing.assert_allclose(y, x, rtol=1e-10, atol=1e-10 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
+
+
 def test_lost_sphere_and_marks_give_the_numpy_reasons():
     # wide starts: the ball and the marks leave the image, marks hide behind the ball, roots fail
     seen = set()

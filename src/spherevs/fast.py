@@ -45,13 +45,13 @@ def applies(scenario, params, record):
 
 def common_case(scenario, params, record):
     """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
-    the classical law on the moment route with the paper's h2, undistorted unified (or perspective)
+    the classical law on the moment or contour route with the paper's h2, undistorted unified (or perspective)
     true and estimated cameras (a dead zone or none), a free camera, no images (a constant, per-run or
     adaptive gain; pixel noise or none)."""
     from .cameras import UnifiedCamera
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
     return (numba is not None and record in ("summary", "trace")
-            and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
+            and c.law == "classical" and c.route in ("moments", "contour") and c.h2 == "paper"
             and isinstance(cam, UnifiedCamera) and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
@@ -297,13 +297,11 @@ def _pairwise_sum(a, n, stack):
     return val
 
 
-def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
-    """Pixel moments ``(gu, gv, m20, m11, m02)`` of the noisy contour polygon, as ``simulation.observe``
-    with pixel noise: the dome-hat contour sampled at ``cs = (cos t_j, sin t_j)`` (2, n)
-    (``projection.contour_on_sphere``, eq 6), projected by the unified model (eq 10, then eq 20),
-    each point moved by ``sig Z[row, j]`` px, then the polygon's moments by Green's theorem
-    (``projection.polygon_moments``, derivations §4, §12.4), in NumPy's order of operations.
-    ``d`` is ``|O|``; ``W`` (8, n) and ``S`` (64, 4) are scratch."""
+def _contour_pixels(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, noisy, sig, Z, row, W):
+    """The image contour as ``simulation.observe`` has it, into ``W[0], W[1]`` (u, v px): the dome-hat
+    contour sampled at ``cs = (cos t_j, sin t_j)`` (2, n) (``projection.contour_on_sphere``, eq 6),
+    projected by the unified model (eq 10, then eq 20) and, with ``noisy``, each point moved by
+    ``sig Z[row, j]`` px; in NumPy's order of operations. ``d`` is ``|O|``."""
     n = cs.shape[1]
     o0, o1, o2 = Ox / d, Oy / d, Oz / d
     r = R / d
@@ -321,8 +319,17 @@ def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
         X2 = b2 + r * (c * e2 + s * f2)
         nx = math.sqrt((X0 * X0 + X1 * X1) + X2 * X2)
         m0, m1, m2 = X0 / nx, X1 / nx, X2 / nx
-        W[0, j] = (u0 + ax * (m0 / (m2 + xi))) + sig * Z[row, j, 0]
-        W[1, j] = (v0 + ay * (m1 / (m2 + xi))) + sig * Z[row, j, 1]
+        W[0, j] = u0 + ax * (m0 / (m2 + xi))
+        W[1, j] = v0 + ay * (m1 / (m2 + xi))
+        if noisy:
+            W[0, j] += sig * Z[row, j, 0]
+            W[1, j] += sig * Z[row, j, 1]
+
+
+def _polygon_moments(W, n, S):
+    """Pixel moments ``(gu, gv, m20, m11, m02)`` of the polygon ``W[0:2, :n]`` by Green's theorem
+    (``projection.polygon_moments``, derivations §4, §12.4), its sums in NumPy's order; ``W`` (8, n)
+    holds the terms in rows 2-7, ``S`` (64, 4) is scratch."""
     for j in range(n):                      # the terms of projection.polygon_moments
         x, y = W[0, j], W[1, j]
         x1, y1 = W[0, (j + 1) % n], W[1, (j + 1) % n]
@@ -344,6 +351,64 @@ def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
     return gx, gy, m20 - gx * gx, m11 - gx * gy, m02 - gy * gy
 
 
+def _s_of_contour(W, n, hu0, hv0, hax, hay, hxi, A, V):
+    """s from the contour pixels ``W[0:2, :n]`` by the contour route (``measurement.controller_measurement``
+    with ``route="contour"``, derivations §12.2): each pixel lifted to the unit sphere with the
+    estimated intrinsics (eq 20, inverse of eq 10), the total least squares plane ``n^T ms = d``
+    (``features.s_from_directions``: the scatter's eigenvector of least eigenvalue, here by Jacobi
+    rotations where NumPy calls LAPACK, so equal to rounding), ``s = n / sqrt(1 - d^2)``.
+    ``A``, ``V`` (3, 3) are scratch."""
+    c0, c1, c2 = 0.0, 0.0, 0.0
+    for j in range(n):                      # lift, in place in rows 2-4 (camera.lift)
+        mx, my = (W[0, j] - hu0) / hax, (W[1, j] - hv0) / hay
+        rho2 = mx * mx + my * my
+        w = (hxi + math.sqrt(1.0 + (1.0 - hxi * hxi) * rho2)) / (rho2 + 1.0)
+        W[2, j], W[3, j], W[4, j] = w * mx, w * my, w - hxi
+        c0, c1, c2 = c0 + W[2, j], c1 + W[3, j], c2 + W[4, j]
+    c0, c1, c2 = c0 / n, c1 / n, c2 / n     # the mean (NumPy sums over the points in order)
+    for p in range(3):
+        for q in range(3):
+            A[p, q] = 0.0
+            V[p, q] = 1.0 if p == q else 0.0
+    for j in range(n):                      # the scatter sum_j X_j X_j^T, X = ms - c
+        x0, x1, x2 = W[2, j] - c0, W[3, j] - c1, W[4, j] - c2
+        A[0, 0] += x0 * x0
+        A[0, 1] += x0 * x1
+        A[0, 2] += x0 * x2
+        A[1, 1] += x1 * x1
+        A[1, 2] += x1 * x2
+        A[2, 2] += x2 * x2
+    A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+    for sweep in range(50):                 # cyclic Jacobi: A <- J^T A J, V <- V J
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        if off <= 1e-36 * (A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]) or off == 0.0:
+            break
+        for k in range(3):
+            p, q = (0, 1) if k == 0 else ((0, 2) if k == 1 else (1, 2))
+            if A[p, q] == 0.0:
+                continue
+            th = (A[q, q] - A[p, p]) / (2.0 * A[p, q])
+            t = (1.0 if th >= 0 else -1.0) / (abs(th) + math.sqrt(th * th + 1.0))
+            cj = 1.0 / math.sqrt(t * t + 1.0)
+            sj = t * cj
+            for r in range(3):
+                ap, aq = A[r, p], A[r, q]
+                A[r, p], A[r, q] = cj * ap - sj * aq, sj * ap + cj * aq
+            for r in range(3):
+                ap, aq = A[p, r], A[q, r]
+                A[p, r], A[q, r] = cj * ap - sj * aq, sj * ap + cj * aq
+            for r in range(3):
+                vp, vq = V[r, p], V[r, q]
+                V[r, p], V[r, q] = cj * vp - sj * vq, sj * vp + cj * vq
+    k = 0 if (A[0, 0] <= A[1, 1] and A[0, 0] <= A[2, 2]) else (1 if A[1, 1] <= A[2, 2] else 2)
+    n0, n1, n2 = V[0, k], V[1, k], V[2, k]
+    dd = _edot(n0, n1, n2, c0, c1, c2)
+    if dd < 0:
+        n0, n1, n2, dd = -n0, -n1, -n2, -dd
+    h = math.sqrt(1 - dd * dd)
+    return n0 / h, n1 / h, n2 / h
+
+
 _compiled = {}
 
 
@@ -352,7 +417,8 @@ _compiled = {}
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
 SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_s", "_record", "_sphere_image", "_verdict", "_edot",
-          "_pairwise_block", "_pairwise_sum", "_noisy_moments", "_in_dead_zone")
+          "_pairwise_block", "_pairwise_sum", "_contour_pixels", "_polygon_moments", "_s_of_contour",
+          "_in_dead_zone")
 
 
 def _get():

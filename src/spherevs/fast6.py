@@ -39,8 +39,8 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _edot, _gain_of, _law_s, _noisy_moments, _record, _s_of, _sphere_image, _verdict,
-                   camera_args,
+from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _polygon_moments, _record, _s_of, _s_of_contour,
+                   _sphere_image, _verdict, camera_args,
                    common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
@@ -298,6 +298,13 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
     The other arrays are scratch.
     """
     s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+    return _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag,
+                      vmax, f, e, L, L2, A, b, Q, v)
+
+
+def _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag, vmax, f,
+               e, L, L2, A, b, Q, v):
+    """:func:`_control6` from the controller's ``s`` (by the moment or the contour route)."""
     a0, a1, a2 = _lift(mk[0, 0], mk[0, 1], hu0, hv0, hax, hay, hxi)
     c0, c1, c2 = _lift(mk[1, 0], mk[1, 1], hu0, hv0, hax, hay, hxi)
     ok1, d1 = _depth(s0, s1, s2, a0, a1, a2)
@@ -477,7 +484,7 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain,
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, route, ref, sref, fstar, astar, Rh, gain,
             ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path, trace,
             TF, TE, TV, TP, TG, TOK):
     """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
@@ -488,6 +495,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
     noisy, sig, cs, Zc, Zm, rows = noise
+    contour = route == 1
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
@@ -528,21 +536,25 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
                 break
-            if noisy:                   # the noisy contour polygon's moments and noisy marks (observe)
-                gu, gv, m20, m11, m02 = _noisy_moments(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs,
-                                                       sig[i], Zc, rows[i], Wn, Sn)
+            if noisy or contour:        # the sampled contour (observe), noisy or not
+                _contour_pixels(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs, noisy, sig[i], Zc, rows[i], Wn)
+            if contour:                 # s by the plane through the lifted contour (derivations §12.2)
+                s0, s1, s2 = _s_of_contour(Wn, cs.shape[1], hu0, hv0, hax, hay, hxi, Q[0], Q[1])
+            if noisy:                   # the noisy polygon's moments, noisy marks
+                gu, gv, m20, m11, m02 = _polygon_moments(Wn, cs.shape[1], Sn)
                 for j in range(0 if fsid == S else 2):
                     mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
                     mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
-            if fsid == S:               # 3-DOF: s (eqs 13-16) and the law (19) with Ls^+ in closed form (21)
+            if not contour:             # s from the moments (eqs 20, 13-16)
                 s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+            if fsid == S:               # 3-DOF: the law (19) with Ls^+ in closed form (21)
                 en = _law_s(s0, s1, s2, fstar[i, 0], fstar[i, 1], fstar[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
                 f[0], f[1], f[2] = s0, s1, s2
                 e[0], e[1], e[2] = s0 - fstar[i, 0], s1 - fstar[i, 1], s2 - fstar[i, 2]
                 bad = -1
             else:
-                bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
-                                    sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
+                bad, en = _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
+                                     sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
@@ -574,7 +586,7 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
 
 
 _HELPERS = ("_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
-            "_lift", "_depth", "_omega_translation", "_interaction", "_control6", "_mark_code",
+            "_lift", "_depth", "_omega_translation", "_interaction", "_control6s", "_control6", "_mark_code",
             "_move", "_scratch")
 _compiled = {}
 
@@ -677,7 +689,8 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     nm = 0 if fsid == S else len(tg.marks)
     marks = np.zeros((2, 3)) if fsid == S else np.ascontiguousarray(tg.marks, float)   # one signature
     on_surf = np.zeros(2, np.int64) if fsid == S else np.array(tg.on_surface, np.int64)
-    head = (M, float(tg.radius), camv, csd, marks, on_surf, Hh, fsid, kind, mode, _per_run(cdRo, (N, 3, 3)),
+    head = (M, float(tg.radius), camv, csd, marks, on_surf, Hh, fsid, kind, mode,
+            ("moments", "contour").index(c.route), _per_run(cdRo, (N, 3, 3)),
             _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
             *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
             -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
