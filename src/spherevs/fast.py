@@ -30,7 +30,7 @@ except ImportError:           # the NumPy path serves everywhere
 #: interaction modes of the kernels (their integer codes are the indices)
 MODES = ("current", "desired", "mean")
 
-__all__ = ["applies", "available", "run_s", "run_s_summary", "step_s", "trace_arrays", "trace_of"]
+__all__ = ["applies", "available", "step_s", "trace_arrays", "trace_of"]
 
 
 def available():
@@ -45,13 +45,13 @@ def applies(scenario, params, record):
 
 def common_case(scenario, params, record):
     """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
-    the classical law on the moment route with the paper's h2, undistorted unified (or perspective)
+    the classical law on the moment or contour route with the paper's h2, undistorted unified (or perspective)
     true and estimated cameras (a dead zone or none), a free camera, no images (a constant, per-run or
     adaptive gain; pixel noise or none)."""
     from .cameras import UnifiedCamera
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
     return (numba is not None and record in ("summary", "trace")
-            and c.law == "classical" and c.route == "moments" and c.h2 == "paper"
+            and c.law == "classical" and c.route in ("moments", "contour") and c.h2 == "paper"
             and isinstance(cam, UnifiedCamera) and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
@@ -297,13 +297,11 @@ def _pairwise_sum(a, n, stack):
     return val
 
 
-def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
-    """Pixel moments ``(gu, gv, m20, m11, m02)`` of the noisy contour polygon, as ``simulation.observe``
-    with pixel noise: the dome-hat contour sampled at ``cs = (cos t_j, sin t_j)`` (2, n)
-    (``projection.contour_on_sphere``, eq 6), projected by the unified model (eq 10, then eq 20),
-    each point moved by ``sig Z[row, j]`` px, then the polygon's moments by Green's theorem
-    (``projection.polygon_moments``, derivations §4, §12.4), in NumPy's order of operations.
-    ``d`` is ``|O|``; ``W`` (6, n) and ``S`` (64, 4) are scratch."""
+def _contour_pixels(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, noisy, sig, Z, row, W):
+    """The image contour as ``simulation.observe`` has it, into ``W[0], W[1]`` (u, v px): the dome-hat
+    contour sampled at ``cs = (cos t_j, sin t_j)`` (2, n) (``projection.contour_on_sphere``, eq 6),
+    projected by the unified model (eq 10, then eq 20) and, with ``noisy``, each point moved by
+    ``sig Z[row, j]`` px; in NumPy's order of operations. ``d`` is ``|O|``."""
     n = cs.shape[1]
     o0, o1, o2 = Ox / d, Oy / d, Oz / d
     r = R / d
@@ -321,8 +319,17 @@ def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
         X2 = b2 + r * (c * e2 + s * f2)
         nx = math.sqrt((X0 * X0 + X1 * X1) + X2 * X2)
         m0, m1, m2 = X0 / nx, X1 / nx, X2 / nx
-        W[0, j] = (u0 + ax * (m0 / (m2 + xi))) + sig * Z[row, j, 0]
-        W[1, j] = (v0 + ay * (m1 / (m2 + xi))) + sig * Z[row, j, 1]
+        W[0, j] = u0 + ax * (m0 / (m2 + xi))
+        W[1, j] = v0 + ay * (m1 / (m2 + xi))
+        if noisy:
+            W[0, j] += sig * Z[row, j, 0]
+            W[1, j] += sig * Z[row, j, 1]
+
+
+def _polygon_moments(W, n, S):
+    """Pixel moments ``(gu, gv, m20, m11, m02)`` of the polygon ``W[0:2, :n]`` by Green's theorem
+    (``projection.polygon_moments``, derivations §4, §12.4), its sums in NumPy's order; ``W`` (8, n)
+    holds the terms in rows 2-7, ``S`` (64, 4) is scratch."""
     for j in range(n):                      # the terms of projection.polygon_moments
         x, y = W[0, j], W[1, j]
         x1, y1 = W[0, (j + 1) % n], W[1, (j + 1) % n]
@@ -331,96 +338,75 @@ def _noisy_moments(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, sig, Z, row, W, S):
         W[3, j] = (x + x1) * c
         W[4, j] = (y + y1) * c
         W[5, j] = ((x * x + x * x1) + x1 * x1) * c
-    area = 0.5 * _pairwise_sum(W[2], n, S)
-    gx = _pairwise_sum(W[3], n, S) / (6 * area)
-    gy = _pairwise_sum(W[4], n, S) / (6 * area)
-    m20 = _pairwise_sum(W[5], n, S) / (12 * area)
-    for j in range(n):
-        x, y = W[0, j], W[1, j]
-        x1, y1 = W[0, (j + 1) % n], W[1, (j + 1) % n]
-        W[3, j] = ((y * y + y * y1) + y1 * y1) * W[2, j]
-        W[4, j] = (((x * y1 + 2 * x * y) + 2 * x1 * y1) + x1 * y) * W[2, j]
-    m02 = _pairwise_sum(W[3], n, S) / (12 * area)
-    m11 = _pairwise_sum(W[4], n, S) / (24 * area)
+        W[6, j] = ((y * y + y * y1) + y1 * y1) * c
+        W[7, j] = (((x * y1 + 2 * x * y) + 2 * x1 * y1) + x1 * y) * c
+    for r in range(2, 8):                   # their sums (one call site: one inlined copy)
+        W[r, 0] = _pairwise_sum(W[r], n, S)
+    area = 0.5 * W[2, 0]
+    gx = W[3, 0] / (6 * area)
+    gy = W[4, 0] / (6 * area)
+    m20 = W[5, 0] / (12 * area)
+    m02 = W[6, 0] / (12 * area)
+    m11 = W[7, 0] / (24 * area)
     return gx, gy, m20 - gx * gx, m11 - gx * gy, m02 - gy * gy
 
 
-def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, hat, s_star, Rh, mode, gain, ag, vmax, K, T, stop_tol, stop_rel,
-            div_factor, noise, status, why, iterations, final, e0, path, trace, TF, TE, TV, TP, TG, TOK):
-    """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
-    ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
-    the buffers of :func:`trace_arrays`; ``noise`` as :func:`noise_args` gives (pixel noise on)."""
-    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
-    dz = cam[8]
-    ax, ay = px * (phi - xi), py * (phi - xi)
-    c = xi * xi - 1.0
-    noisy, sig, cs, Zc, Zm, rows = noise
-    for i in range(lo, hi):            # runs are independent (threads take slices: run_chunks)
-        if status[i] != 0:
-            continue
-        hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
-        hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
-        fv = np.empty(3)
-        ev = np.empty(3)
-        v = np.empty(6)
-        Rd = np.empty((3, 3))
-        Mr = np.empty((3, 3))
-        Wn = np.empty((6, cs.shape[1]))
-        Sn = np.empty((64, 4))
-        if k0 == 0:
-            e0[i] = 0.0                # as the NumPy path, where a view lost at k = 0 has e = 0
-        for k in range(k0, k1):
-            Ox, Oy, Oz = cMo[i, 0, 3], cMo[i, 1, 3], cMo[i, 2, 3]
-            dd = Ox * Ox + Oy * Oy + Oz * Oz
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, math.sqrt(dd), R, xi, c, ax, ay, u0, v0, W, H,
-                                                        dz, csd)
-            if code != 0:                   # visibility (measurement.visibility)
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, code, k
-                break
-            if noisy:                       # the moments of the noisy contour polygon (observe)
-                gu, gv, m20, m11, m02 = _noisy_moments(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs,
-                                                       sig[i], Zc, rows[i], Wn, Sn)
-            sx, sy, sz = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-            en = _law_s(sx, sy, sz, s_star[i, 0], s_star[i, 1], s_star[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
-            if k == 0:
-                e0[i] = en
-            final[i] = en
-            verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
-            if trace:
-                fv[0], fv[1], fv[2] = sx, sy, sz
-                ev[0], ev[1], ev[2] = sx - s_star[i, 0], sy - s_star[i, 1], sz - s_star[i, 2]
-                _record(TF, TE, TV, TP, TG, TOK, k, i, cMo[i], gu, gv, fv, ev, 3, v, verdict == 0)
-            if verdict != 0:
-                status[i] = verdict
-                if verdict == 4:
-                    why[i, 0], why[i, 2] = 4, k
-                break
-            iterations[i] += 1
-            # SE(3) update: cMo <- [Rd^T R, Rd^T (t - td)] (geometry.exp_parts, apply_inverse_twist)
-            p0, p1, p2 = v[3] * T, v[4] * T, v[5] * T
-            w0, w1, w2 = v[0] * T, v[1] * T, v[2] * T
-            t2 = _edot(p0, p1, p2, p0, p1, p2)            # einsum's order, as geometry.exp_parts
-            ca, cb, cc3 = _coeffs(math.sqrt(t2))
-            Pm = ((p0, p1, p2))
-            Kx = ((0.0, -p2, p1), (p2, 0.0, -p0), (-p1, p0, 0.0))
+def _s_of_contour(W, n, hu0, hv0, hax, hay, hxi, A, V):
+    """s from the contour pixels ``W[0:2, :n]`` by the contour route (``measurement.controller_measurement``
+    with ``route="contour"``, derivations §12.2): each pixel lifted to the unit sphere with the
+    estimated intrinsics (eq 20, inverse of eq 10), the total least squares plane ``n^T ms = d``
+    (``features.s_from_directions``: the scatter's eigenvector of least eigenvalue, here by Jacobi
+    rotations where NumPy calls LAPACK, so equal to rounding), ``s = n / sqrt(1 - d^2)``.
+    ``A``, ``V`` (3, 3) are scratch."""
+    c0, c1, c2 = 0.0, 0.0, 0.0
+    for j in range(n):                      # lift, in place in rows 2-4 (camera.lift)
+        mx, my = (W[0, j] - hu0) / hax, (W[1, j] - hv0) / hay
+        rho2 = mx * mx + my * my
+        w = (hxi + math.sqrt(1.0 + (1.0 - hxi * hxi) * rho2)) / (rho2 + 1.0)
+        W[2, j], W[3, j], W[4, j] = w * mx, w * my, w - hxi
+        c0, c1, c2 = c0 + W[2, j], c1 + W[3, j], c2 + W[4, j]
+    c0, c1, c2 = c0 / n, c1 / n, c2 / n     # the mean (NumPy sums over the points in order)
+    for p in range(3):
+        for q in range(3):
+            A[p, q] = 0.0
+            V[p, q] = 1.0 if p == q else 0.0
+    for j in range(n):                      # the scatter sum_j X_j X_j^T, X = ms - c
+        x0, x1, x2 = W[2, j] - c0, W[3, j] - c1, W[4, j] - c2
+        A[0, 0] += x0 * x0
+        A[0, 1] += x0 * x1
+        A[0, 2] += x0 * x2
+        A[1, 1] += x1 * x1
+        A[1, 2] += x1 * x2
+        A[2, 2] += x2 * x2
+    A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+    for sweep in range(50):                 # cyclic Jacobi: A <- J^T A J, V <- V J
+        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
+        if off <= 1e-36 * (A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]) or off == 0.0:
+            break
+        for k in range(3):
+            p, q = (0, 1) if k == 0 else ((0, 2) if k == 1 else (1, 2))
+            if A[p, q] == 0.0:
+                continue
+            th = (A[q, q] - A[p, p]) / (2.0 * A[p, q])
+            t = (1.0 if th >= 0 else -1.0) / (abs(th) + math.sqrt(th * th + 1.0))
+            cj = 1.0 / math.sqrt(t * t + 1.0)
+            sj = t * cj
             for r in range(3):
-                for q in range(3):
-                    Rd[r, q] = (1 - cb * t2) * (1.0 if r == q else 0.0) + ca * Kx[r][q] + cb * Pm[r] * Pm[q]
-            pv = _edot(p0, p1, p2, w0, w1, w2)
-            cx0, cx1, cx2 = p1 * w2 - p2 * w1, p2 * w0 - p0 * w2, p0 * w1 - p1 * w0
-            td0 = w0 + cb * cx0 + cc3 * (p0 * pv - t2 * w0)
-            td1 = w1 + cb * cx1 + cc3 * (p1 * pv - t2 * w1)
-            td2 = w2 + cb * cx2 + cc3 * (p2 * pv - t2 * w2)
-            path[i] += math.sqrt(_edot(td0, td1, td2, td0, td1, td2))     # geometry.norm's order
+                ap, aq = A[r, p], A[r, q]
+                A[r, p], A[r, q] = cj * ap - sj * aq, sj * ap + cj * aq
             for r in range(3):
-                for q in range(3):
-                    Mr[r, q] = Rd[0, r] * cMo[i, 0, q] + Rd[1, r] * cMo[i, 1, q] + Rd[2, r] * cMo[i, 2, q]
-            t0, t1, t2b = cMo[i, 0, 3] - td0, cMo[i, 1, 3] - td1, cMo[i, 2, 3] - td2
+                ap, aq = A[p, r], A[q, r]
+                A[p, r], A[q, r] = cj * ap - sj * aq, sj * ap + cj * aq
             for r in range(3):
-                cMo[i, r, 3] = Rd[0, r] * t0 + Rd[1, r] * t1 + Rd[2, r] * t2b
-                for q in range(3):
-                    cMo[i, r, q] = Mr[r, q]
+                vp, vq = V[r, p], V[r, q]
+                V[r, p], V[r, q] = cj * vp - sj * vq, sj * vp + cj * vq
+    k = 0 if (A[0, 0] <= A[1, 1] and A[0, 0] <= A[2, 2]) else (1 if A[1, 1] <= A[2, 2] else 2)
+    n0, n1, n2 = V[0, k], V[1, k], V[2, k]
+    dd = _edot(n0, n1, n2, c0, c1, c2)
+    if dd < 0:
+        n0, n1, n2, dd = -n0, -n1, -n2, -dd
+    h = math.sqrt(1 - dd * dd)
+    return n0 / h, n1 / h, n2 / h
 
 
 _compiled = {}
@@ -430,18 +416,19 @@ _compiled = {}
 #: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
-SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_record", "_sphere_image", "_verdict", "_edot",
-          "_pairwise_block", "_pairwise_sum", "_noisy_moments", "_in_dead_zone")
+SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_s", "_record", "_sphere_image", "_verdict", "_edot",
+          "_pairwise_block", "_pairwise_sum", "_contour_pixels", "_polygon_moments", "_s_of_contour",
+          "_in_dead_zone")
 
 
 def _get():
-    """The compiled 3-DOF kernel (compiled on first use, cached on disk by numba); jits the shared helpers."""
+    """Jit the shared helpers and the 3-DOF step (compiled on first use, cached on disk by numba); the
+    batched loop of every feature set is :mod:`spherevs.fast6`'s kernel."""
     if "k" not in _compiled:
         g = globals()
-        for name in SHARED + ("_law_s", "_control"):
+        for name in SHARED + ("_control",):
             g[name] = numba.njit(**JIT_OPTIONS)(getattr(g[name], "py_func", g[name]))
-        # serial (a parfor costs as much compile time as the rest); run_chunks spreads runs on threads
-        _compiled["k"] = numba.njit(**JIT_OPTIONS)(_kernel)
+        _compiled["k"] = True
     return _compiled["k"]
 
 
@@ -513,45 +500,6 @@ def gain_args(gain, N):
     if isinstance(gain, AdaptiveGain):
         return np.zeros(N), np.array([1.0, gain.gain_zero, gain.gain_inf, gain.slope_zero], float)
     return np.array(np.broadcast_to(np.asarray(gain, float), (N,)), float), np.zeros(4)
-
-
-def run_s(scenario, cMo, params, s_star, record="summary"):
-    """N runs computed by the compiled kernel: the ``BatchResult`` summary fields ``status, why,
-    iterations, final, e0, path, final_cMo`` and, with ``record="trace"``, the trace
-    ``(f, e, v, cMo, centre, valid)`` as the NumPy path keeps it (else None)."""
-    c, cam = scenario.control, scenario.camera
-    N = cMo.shape[0]
-    hat = params.camera_hat
-    H = np.empty((N, 6))
-    for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
-        H[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
-    camv, csd = camera_args(cam)
-    vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
-    va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
-    vmax = np.array([vl] * 3 + [va] * 3, float)
-    M = np.array(cMo, float, copy=True)
-    status = np.zeros(N, np.int8)
-    why = np.zeros((N, 3), np.int64)
-    iterations = np.zeros(N, np.int64)
-    final = np.full(N, np.nan)
-    e0 = np.full(N, np.nan)
-    path = np.zeros(N)
-    buffers = trace_arrays(record, int(c.iterations), N, 3)
-    gain, ag = gain_args(params.gain, N)
-    head = (M, float(scenario.target.radius), camv, csd, H, np.ascontiguousarray(np.broadcast_to(s_star, (N, 3))),
-            np.ascontiguousarray(np.broadcast_to(params.radius_estimate, (N,)), dtype=float),
-            MODES.index(c.interaction), gain, ag, vmax, int(c.iterations),
-            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
-            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
-    run_steps(_get(), N, int(c.iterations), noise_args(scenario, N, 0, params.noise_px), params.seed, head,
-              (status, why, iterations, final, e0, path, record == "trace", *buffers))
-    tr = trace_of(buffers, iterations) if record == "trace" else None
-    return status, why, iterations, final, e0, path, M, tr
-
-
-def run_s_summary(scenario, cMo, params, s_star):
-    """The summary of N runs (``BatchResult`` fields) computed by the compiled kernel."""
-    return run_s(scenario, cMo, params, s_star)[:7]
 
 
 def step_s(mp, cam_hat, s_star, R_hat, gain, vmax=None):
