@@ -331,36 +331,9 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
         for q in range(6):
             v[q] = v0[q]
         return 0
-    U = np.empty((nf, 6))
-    sig6 = np.empty(6)
-    Vm = np.empty((6, 6))
-    _svd(L, nf, L.shape[1], U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
-    rank = 0
-    for q in range(6):
-        if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
-            rank += 1
-    Uew = np.zeros(6)
-    for q in range(min(nf, 6)):
-        s = 0.0
-        for j in range(nf):
-            s += U[j, q] * e[j]
-        Uew[q] = s
-    if ag[0] != 0:                                              # adaptive gain at |(L^)^+ e|_inf
-        u = np.zeros(6)
-        for p in range(6):
-            s = 0.0
-            for q in range(rank):
-                s += Vm[p, q] * (Uew[q] / sig6[q])
-            u[p] = s
-        lam = _gain_of(u, 6, lam, ag)
-    eps = REGULARISATION * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
     Tm = np.empty((6, 6))                                       # v = Tm x
     cx = np.empty(6)
-    for q in range(6):
-        dq = 1.0 / math.sqrt(sig6[q] ** 2 + eps)
-        cx[q] = lam * dq * sig6[q] * Uew[q]
-        for p in range(6):
-            Tm[p, q] = Vm[p, q] * dq
+    _task(L, nf, e, lam, ag, Tm, cx)
     Ax = np.empty((mk, 6))
     bx = np.empty(mk)
     nx = np.empty(mk)
@@ -421,6 +394,57 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
                 s += Tm[p, q] * x[q]
             v[p] = s
         return 2
+    if _slacks(cx, Axc, bx, nx, hard, Axc.shape[0], x) == 0:
+        for p in range(6):
+            s = 0.0
+            for q in range(6):
+                s += Tm[p, q] * x[q]
+            v[p] = s
+        return 2
+    for p in range(6):
+        v[p] = 0.0
+    return 3
+
+
+def _task(L, nf, e, lam, ag, Tm, cx):
+    """The variables of (Q1) where the task Hessian is the identity: from the SVD ``L^ = U Sigma V^T``,
+    ``Tm = V D^-1/2`` (``v = Tm x``) and ``cx = lambda D^-1/2 Sigma U^T e`` (``D = Sigma^2 + eps``), as
+    ``control_qp.solve_velocity_qp`` (the adaptive gain at ``|(L^)^+ e|_inf``)."""
+    U = np.empty((nf, 6))
+    sig6 = np.empty(6)
+    Vm = np.empty((6, 6))
+    _svd(L, nf, L.shape[1], U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
+    rank = 0
+    for q in range(6):
+        if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
+            rank += 1
+    Uew = np.zeros(6)
+    for q in range(min(nf, 6)):
+        s = 0.0
+        for j in range(nf):
+            s += U[j, q] * e[j]
+        Uew[q] = s
+    if ag[0] != 0:                                              # adaptive gain at |(L^)^+ e|_inf
+        u = np.zeros(6)
+        for p in range(6):
+            s = 0.0
+            for q in range(rank):
+                s += Vm[p, q] * (Uew[q] / sig6[q])
+            u[p] = s
+        lam = _gain_of(u, 6, lam, ag)
+    eps = REGULARISATION * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    for q in range(6):
+        dq = 1.0 / math.sqrt(sig6[q] ** 2 + eps)
+        cx[q] = lam * dq * sig6[q] * Uew[q]
+        for p in range(6):
+            Tm[p, q] = Vm[p, q] * dq
+
+
+def _slacks(cx, Axc, bx, nx, hard, mk, x):
+    """(Q2) as written (the elastic slacks of the soft rows as unknowns, control_qp's), solved by the
+    Goldfarb-Idnani core: the twist's variables into ``x`` (6,); returns 0, or 1 when it failed."""
+    tol = TOL
+    info = np.zeros(3, np.int64)
     ms = 0                                                      # (Q2) as written: slacks on the soft rows
     for r in range(mk):
         if not hard[r]:
@@ -430,7 +454,8 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
     for j in range(nv):
         P2[j, j] = 1.0 if j < 6 else RELAX_PENALTY
     c2 = np.zeros(nv)
-    c2[:6] = cx
+    for q in range(6):
+        c2[q] = cx[q]
     G2 = np.zeros((mk + ms, nv))
     h2 = np.zeros(mk + ms)
     j = 0
@@ -450,16 +475,9 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
     fin = True
     for q in range(nv):
         fin = fin and math.isfinite(z[q])
-    if info[0] == 0 and fin:
-        for p in range(6):
-            s = 0.0
-            for q in range(6):
-                s += Tm[p, q] * z[q]
-            v[p] = s
-        return 2
-    for p in range(6):
-        v[p] = 0.0
-    return 3
+    for q in range(6):
+        x[q] = z[q]
+    return 0 if info[0] == 0 and fin else 1
 
 
 def _elastic(cx, Ax, h, nx, hard, m, x):
@@ -791,7 +809,7 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 
 
 _NO_ADAPT = np.zeros(4)
-_HELPERS = ("_svd", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
+_HELPERS = ("_svd", "_task", "_slacks", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
             "_arm_step", "_inv_times", "_centre")
 _compiled = {}
 
