@@ -124,6 +124,10 @@ damper). Motion of scene points seen from the moving camera (derivations §1): a
 Twist bounds (:func:`twist_bound_constraints`) ``|v_i| <= v_max``, ``|w_i| <= w_max`` (hard) replace
 ViSP's saturation (which would rescale a constrained twist and break its rows).
 
+Compiled path: in a closed loop (:func:`spherevs.simulation.run_batch`) the six-DOF sets under this law
+run in :mod:`spherevs.fastqp`, which builds the same rows and solves the same (Q1)-(Q2) in compiled code
+(tested against this module to 1e-9); the functions here stay the reference and serve every other case.
+
 What to pass: the controller knows ``s = O/R`` and, from the marks, ``P/R``
 (:func:`spherevs.features.sixdof.points_over_R`); the builders take ``O^ = R^ s`` and ``P^ = R^ (P/R)``
 with the estimated radius and the controller's (estimated) camera. The image extremes (C2) depend on
