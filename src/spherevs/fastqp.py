@@ -7,24 +7,28 @@ feature sets ``sn``, ``st``, ``scc`` on a CC target or a special sphere, with a 
 * the image, the marks, the features, ``L^`` and the classical twist of one step are those of the
   compiled six-DOF kernel (:mod:`spherevs.fast6`'s ``_sphere_image``, ``_mark_code``, ``_control6``,
   ``_interaction``), the move of the free camera its ``_move``;
-* the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (derivations
-  §13; the module docstring of :mod:`spherevs.control_qp`): the sphere's four image extremes (C2) (exact
+* the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (its module
+  docstring, (a)-(d), (C1)-(C4)): the sphere's four image extremes (C2) (exact
   for a perspective estimated camera, sampled on the contour and refined by a parabola for a unified
   one) and each mark's pixel inside the margin box through the pixel interaction of a point (a), the
   surface marks on the visible dome hat (C3), the twist bounds, and for an arm the joint rows (C4) over
   the plant's resolution ``M = J^+`` or the DLS inverse, ``J`` from :func:`spherevs.plants.arm_kinematics`
   (P4);
-* the law (Q1)-(Q2) exactly as :func:`spherevs.control_qp.solve_velocity_qp` with the built-in solver:
-  the classical twist when it keeps every row (to ``tol``), else (Q1) in the variables where the task
-  Hessian is the identity (an SVD of ``L^``), solved by :mod:`spherevs.qp_solver`'s Goldfarb-Idnani
-  core, else the elastic (Q2), else the zero twist. The core may be warm-started from the previous
-  step's active rows (``warm=True``): that changes the work, not the solution (to rounding);
+* the law (Q1)-(Q2) as :func:`spherevs.control_qp.solve_velocity_qp` with the built-in solver: the
+  classical twist when it keeps every row (to ``tol``), else (Q1) in the variables where the task
+  Hessian is the identity (a one-sided Jacobi SVD of ``L^``), solved by :mod:`spherevs.qp_solver`'s
+  Goldfarb-Idnani core, else the elastic (Q2) -- solved on the 6 twist unknowns by an active set over
+  the violated soft rows (:func:`_elastic`; the same optimum, the KKT conditions of (Q2)), with (Q2) as
+  written (slacks as unknowns) when that does not settle -- else the zero twist. The core may be
+  warm-started from the previous step's active rows (``warm=True``): that changes the work, not the
+  solution (to rounding);
 * the arm's step is :meth:`spherevs.plants.ArmPlant.step` (joint velocities ``M v``, the common scale
   ``alpha`` keeping the velocity and position limits, the statuses), the camera pose from the new
   joints, the path from the camera centres.
 
-``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_control_qp.py`` checks it
-against the NumPy path (``compiled=False``) to 1e-9.
+``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fastqp.py`` checks it against
+the NumPy path (``compiled=False``) to 1e-9 (1e-7 over whole runs with many relaxed steps, whose
+penalty 1e6 amplifies rounding), one step against the NumPy step and proxsuite.
 """
 from __future__ import annotations
 
