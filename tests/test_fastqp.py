@@ -191,3 +191,36 @@ def test_small_svd_equals_lapack():
             np.testing.assert_allclose(V.T @ V, np.eye(n), atol=1e-12)
             keep = S > 1e-9 * S[0]
             np.testing.assert_allclose(U[:, keep].T @ U[:, keep], np.eye(keep.sum()), atol=1e-10)
+
+
+def test_adaptive_gain_and_per_run_estimates_equal_the_numpy_path():
+    """Adaptive gain (the law's lambda at |L^+ e|_inf), per-run R^ and per-run estimated intrinsics."""
+    import dataclasses
+    d = {"camera": {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0},
+         "target": {"kind": "cc", "radius": 0.03, "marks": [[0.0, 0.0, -0.03], [0.015, 0.0, -0.03]]},
+         "control": {"features": "scc", "gain_zero": 1.0, "gain_inf": 0.2, "gain_slope": 5.0,
+                     "radius_estimate": 0.03, "iterations": 80, "law": "qp", "margin_px": 200.0},
+         "start": {"cMo": make_pose(exp_so3([0.3, -0.2, 0.5]), [0.08, -0.05, 0.55]).tolist()},
+         "goal": {"cMo": make_pose(np.eye(3), [0.0, 0.0, 0.5]).tolist()}}
+    sc = scenario_from_dict(d)
+    starts = STARTS[:4]
+    prm = RunParams.of(sc, 4)
+    prm.radius_estimate = np.array([0.03, 0.027, 0.033, 0.03])
+    hat = prm.camera_hat
+    prm.camera_hat = dataclasses.replace(hat, px=hat.px * np.array([[1.0], [1.05], [0.95], [1.02]]),
+                                         u0=hat.u0 + np.array([[0.0], [5.0], [-4.0], [2.0]]))
+    assert fastqp.applies(sc, prm, "trace")
+    from spherevs import control_qp as cq
+    real, seen = cq.solve_velocity_qp, []
+
+    def spy(*a, **kw):
+        sol = real(*a, **kw)
+        seen.append(sol.status != "unconstrained")
+        return sol
+    cq.solve_velocity_qp = spy
+    try:
+        ref = run_batch(sc, starts, prm, record="trace", compiled=False)
+    finally:
+        cq.solve_velocity_qp = real
+    assert np.mean(seen) > 0.1
+    _same(run_batch(sc, starts, prm, record="trace"), ref)
