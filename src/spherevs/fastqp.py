@@ -484,6 +484,35 @@ def _slacks(cx, Axc, bx, nx, hard, mk, x):
     return 0 if info[0] == 0 and fin else 1
 
 
+def _chol_solve(H, g, x):
+    """``x = -H^-1 g`` for a symmetric positive definite ``H`` (6, 6), by Cholesky; False if it is not."""
+    n = g.shape[0]
+    Lc = np.zeros((n, n))
+    for j in range(n):
+        s = H[j, j]
+        for k in range(j):
+            s -= Lc[j, k] * Lc[j, k]
+        if not s > 0.0:
+            return False
+        Lc[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = H[i, j]
+            for k in range(j):
+                t -= Lc[i, k] * Lc[j, k]
+            Lc[i, j] = t / Lc[j, j]
+    for i in range(n):                                          # L y = -g
+        s = -g[i]
+        for k in range(i):
+            s -= Lc[i, k] * x[k]
+        x[i] = s / Lc[i, i]
+    for i in range(n - 1, -1, -1):                              # L^T x = y
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= Lc[k, i] * x[k]
+        x[i] = s / Lc[i, i]
+    return True
+
+
 def _elastic(cx, Ax, h, nx, hard, m, x):
     """The elastic problem (Q2) without its slacks: at the optimum ``t_i = nx_i max(0, Ax_i x - h_i)``, so
     (Q2) is ``min (1/2)|x|^2 + cx^T x + (rho/2) sum_soft nx_i^2 max(0, Ax_i x - h_i)^2`` s.t. the hard rows.
@@ -530,9 +559,13 @@ def _elastic(cx, Ax, h, nx, hard, m, x):
                     gs[p] -= w * h[r] * Ax[r, p]
                     for q in range(6):
                         Hs[p, q] += w * Ax[r, p] * Ax[r, q]
-        _gi(Hs, gs, Ah, bh, no_warm, 1e-12, 1e-10, 10 * (mh + 6) + 20, x, mult, act, info)
-        if info[0] != 0:
-            return 1
+        if mh == 0:                                             # no hard row: x = -Hs^-1 gs (Cholesky)
+            if not _chol_solve(Hs, gs, x):
+                return 1
+        else:
+            _gi(Hs, gs, Ah, bh, no_warm, 1e-12, 1e-10, 10 * (mh + 6) + 20, x, mult, act, info)
+            if info[0] != 0:
+                return 1
         same = True
         for r in range(m):
             if hard[r]:
@@ -813,7 +846,7 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 
 
 _NO_ADAPT = np.zeros(4)
-_HELPERS = ("_svd", "_task", "_slacks", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
+_HELPERS = ("_svd", "_task", "_slacks", "_chol_solve", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
             "_arm_step", "_inv_times", "_centre")
 _compiled = {}
 
