@@ -7,24 +7,28 @@ feature sets ``sn``, ``st``, ``scc`` on a CC target or a special sphere, with a 
 * the image, the marks, the features, ``L^`` and the classical twist of one step are those of the
   compiled six-DOF kernel (:mod:`spherevs.fast6`'s ``_sphere_image``, ``_mark_code``, ``_control6``,
   ``_interaction``), the move of the free camera its ``_move``;
-* the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (derivations
-  §13; the module docstring of :mod:`spherevs.control_qp`): the sphere's four image extremes (C2) (exact
+* the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (its module
+  docstring, (a)-(d), (C1)-(C4)): the sphere's four image extremes (C2) (exact
   for a perspective estimated camera, sampled on the contour and refined by a parabola for a unified
   one) and each mark's pixel inside the margin box through the pixel interaction of a point (a), the
   surface marks on the visible dome hat (C3), the twist bounds, and for an arm the joint rows (C4) over
   the plant's resolution ``M = J^+`` or the DLS inverse, ``J`` from :func:`spherevs.plants.arm_kinematics`
   (P4);
-* the law (Q1)-(Q2) exactly as :func:`spherevs.control_qp.solve_velocity_qp` with the built-in solver:
-  the classical twist when it keeps every row (to ``tol``), else (Q1) in the variables where the task
-  Hessian is the identity (an SVD of ``L^``), solved by :mod:`spherevs.qp_solver`'s Goldfarb-Idnani
-  core, else the elastic (Q2), else the zero twist. The core may be warm-started from the previous
-  step's active rows (``warm=True``): that changes the work, not the solution (to rounding);
+* the law (Q1)-(Q2) as :func:`spherevs.control_qp.solve_velocity_qp` with the built-in solver: the
+  classical twist when it keeps every row (to ``tol``), else (Q1) in the variables where the task
+  Hessian is the identity (a one-sided Jacobi SVD of ``L^``), solved by :mod:`spherevs.qp_solver`'s
+  Goldfarb-Idnani core, else the elastic (Q2) -- solved on the 6 twist unknowns by an active set over
+  the violated soft rows (:func:`_elastic`; the same optimum, the KKT conditions of (Q2)), with (Q2) as
+  written (slacks as unknowns) when that does not settle -- else the zero twist. The core may be
+  warm-started from the previous step's active rows (``warm=True``): that changes the work, not the
+  solution (to rounding);
 * the arm's step is :meth:`spherevs.plants.ArmPlant.step` (joint velocities ``M v``, the common scale
   ``alpha`` keeping the velocity and position limits, the statuses), the camera pose from the new
   joints, the path from the camera centres.
 
-``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_control_qp.py`` checks it
-against the NumPy path (``compiled=False``) to 1e-9.
+``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fastqp.py`` checks it against
+the NumPy path (``compiled=False``) to 1e-9 (1e-7 over whole runs with many relaxed steps, whose
+penalty 1e6 amplifies rounding), one step against the NumPy step and proxsuite.
 """
 from __future__ import annotations
 
@@ -331,36 +335,9 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
         for q in range(6):
             v[q] = v0[q]
         return 0
-    U = np.empty((nf, 6))
-    sig6 = np.empty(6)
-    Vm = np.empty((6, 6))
-    _svd(L, nf, L.shape[1], U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
-    rank = 0
-    for q in range(6):
-        if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
-            rank += 1
-    Uew = np.zeros(6)
-    for q in range(min(nf, 6)):
-        s = 0.0
-        for j in range(nf):
-            s += U[j, q] * e[j]
-        Uew[q] = s
-    if ag[0] != 0:                                              # adaptive gain at |(L^)^+ e|_inf
-        u = np.zeros(6)
-        for p in range(6):
-            s = 0.0
-            for q in range(rank):
-                s += Vm[p, q] * (Uew[q] / sig6[q])
-            u[p] = s
-        lam = _gain_of(u, 6, lam, ag)
-    eps = REGULARISATION * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
     Tm = np.empty((6, 6))                                       # v = Tm x
     cx = np.empty(6)
-    for q in range(6):
-        dq = 1.0 / math.sqrt(sig6[q] ** 2 + eps)
-        cx[q] = lam * dq * sig6[q] * Uew[q]
-        for p in range(6):
-            Tm[p, q] = Vm[p, q] * dq
+    _task(L, nf, e, lam, ag, Tm, cx)
     Ax = np.empty((mk, 6))
     bx = np.empty(mk)
     nx = np.empty(mk)
@@ -421,6 +398,57 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
                 s += Tm[p, q] * x[q]
             v[p] = s
         return 2
+    if _slacks(cx, Axc, bx, nx, hard, Axc.shape[0], x) == 0:
+        for p in range(6):
+            s = 0.0
+            for q in range(6):
+                s += Tm[p, q] * x[q]
+            v[p] = s
+        return 2
+    for p in range(6):
+        v[p] = 0.0
+    return 3
+
+
+def _task(L, nf, e, lam, ag, Tm, cx):
+    """The variables of (Q1) where the task Hessian is the identity: from the SVD ``L^ = U Sigma V^T``,
+    ``Tm = V D^-1/2`` (``v = Tm x``) and ``cx = lambda D^-1/2 Sigma U^T e`` (``D = Sigma^2 + eps``), as
+    ``control_qp.solve_velocity_qp`` (the adaptive gain at ``|(L^)^+ e|_inf``)."""
+    U = np.empty((nf, 6))
+    sig6 = np.empty(6)
+    Vm = np.empty((6, 6))
+    _svd(L, nf, L.shape[1], U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
+    rank = 0
+    for q in range(6):
+        if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
+            rank += 1
+    Uew = np.zeros(6)
+    for q in range(min(nf, 6)):
+        s = 0.0
+        for j in range(nf):
+            s += U[j, q] * e[j]
+        Uew[q] = s
+    if ag[0] != 0:                                              # adaptive gain at |(L^)^+ e|_inf
+        u = np.zeros(6)
+        for p in range(6):
+            s = 0.0
+            for q in range(rank):
+                s += Vm[p, q] * (Uew[q] / sig6[q])
+            u[p] = s
+        lam = _gain_of(u, 6, lam, ag)
+    eps = REGULARISATION * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    for q in range(6):
+        dq = 1.0 / math.sqrt(sig6[q] ** 2 + eps)
+        cx[q] = lam * dq * sig6[q] * Uew[q]
+        for p in range(6):
+            Tm[p, q] = Vm[p, q] * dq
+
+
+def _slacks(cx, Axc, bx, nx, hard, mk, x):
+    """(Q2) as written (the elastic slacks of the soft rows as unknowns, control_qp's), solved by the
+    Goldfarb-Idnani core: the twist's variables into ``x`` (6,); returns 0, or 1 when it failed."""
+    tol = TOL
+    info = np.zeros(3, np.int64)
     ms = 0                                                      # (Q2) as written: slacks on the soft rows
     for r in range(mk):
         if not hard[r]:
@@ -430,7 +458,8 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
     for j in range(nv):
         P2[j, j] = 1.0 if j < 6 else RELAX_PENALTY
     c2 = np.zeros(nv)
-    c2[:6] = cx
+    for q in range(6):
+        c2[q] = cx[q]
     G2 = np.zeros((mk + ms, nv))
     h2 = np.zeros(mk + ms)
     j = 0
@@ -450,16 +479,38 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
     fin = True
     for q in range(nv):
         fin = fin and math.isfinite(z[q])
-    if info[0] == 0 and fin:
-        for p in range(6):
-            s = 0.0
-            for q in range(6):
-                s += Tm[p, q] * z[q]
-            v[p] = s
-        return 2
-    for p in range(6):
-        v[p] = 0.0
-    return 3
+    for q in range(6):
+        x[q] = z[q]
+    return 0 if info[0] == 0 and fin else 1
+
+
+def _chol_solve(H, g, x):
+    """``x = -H^-1 g`` for a symmetric positive definite ``H`` (6, 6), by Cholesky; False if it is not."""
+    n = g.shape[0]
+    Lc = np.zeros((n, n))
+    for j in range(n):
+        s = H[j, j]
+        for k in range(j):
+            s -= Lc[j, k] * Lc[j, k]
+        if not s > 0.0:
+            return False
+        Lc[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = H[i, j]
+            for k in range(j):
+                t -= Lc[i, k] * Lc[j, k]
+            Lc[i, j] = t / Lc[j, j]
+    for i in range(n):                                          # L y = -g
+        s = -g[i]
+        for k in range(i):
+            s -= Lc[i, k] * x[k]
+        x[i] = s / Lc[i, i]
+    for i in range(n - 1, -1, -1):                              # L^T x = y
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= Lc[k, i] * x[k]
+        x[i] = s / Lc[i, i]
+    return True
 
 
 def _elastic(cx, Ax, h, nx, hard, m, x):
@@ -508,9 +559,13 @@ def _elastic(cx, Ax, h, nx, hard, m, x):
                     gs[p] -= w * h[r] * Ax[r, p]
                     for q in range(6):
                         Hs[p, q] += w * Ax[r, p] * Ax[r, q]
-        _gi(Hs, gs, Ah, bh, no_warm, 1e-12, 1e-10, 10 * (mh + 6) + 20, x, mult, act, info)
-        if info[0] != 0:
-            return 1
+        if mh == 0:                                             # no hard row: x = -Hs^-1 gs (Cholesky)
+            if not _chol_solve(Hs, gs, x):
+                return 1
+        else:
+            _gi(Hs, gs, Ah, bh, no_warm, 1e-12, 1e-10, 10 * (mh + 6) + 20, x, mult, act, info)
+            if info[0] != 0:
+                return 1
         same = True
         for r in range(m):
             if hard[r]:
@@ -791,7 +846,7 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 
 
 _NO_ADAPT = np.zeros(4)
-_HELPERS = ("_svd", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
+_HELPERS = ("_svd", "_task", "_slacks", "_chol_solve", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
             "_arm_step", "_inv_times", "_centre")
 _compiled = {}
 
