@@ -144,6 +144,8 @@ def test_refuses_what_mujoco_cannot_draw():
         render_mujoco(CAM, M, Ellipsoid(0.03, 0.02, 0.02))
     with pytest.raises(ValueError, match="mujoco.room"):
         MujocoRoom("jungle").validate()
+    with pytest.raises(ValueError, match="shadow_lights"):
+        MujocoRoom(shadow_lights=3).validate()
     with pytest.raises(ValueError, match="cMo"):
         render_mujoco(CAM, np.eye(3), R)
 

@@ -23,7 +23,8 @@ Rooms: each loop is first closed in the ``"cluttered"`` room (boxes, cylinders, 
 two spot lights casting shadows); when today's detector loses the ball there, the attempt (status,
 frame, reason) is reported in the row and the row's loop is the one in :data:`FALLBACK_ROOM`
 (Fig 7: ``"textured"``, checkered floor and walls; six DOF: ``"uniform"``, plain walls and floor,
-since looking down at the checkered floor the detector loses the ball in some frames).
+since looking down at the checkered floor the detector loses the ball in some frames). Every room is
+lit by two spot lights from above, the key one casting shadows, and the camera's headlight.
 
 Each run stops at ``|e| <= 1e-3 |e_0|`` (Table I's success test). Detection statistics: every frame
 of a run is measured before it is used and a lost frame stops the run, so "frames measured ok /
@@ -192,6 +193,8 @@ def run_in_rooms(d, rooms):
 
 def _figure(out, name, runs):
     """|e| against the iteration, and the first and last MuJoCo frames, of each run."""
+    import textwrap
+
     from matplotlib.figure import Figure
 
     from ..fileio import savefig_atomic
@@ -202,7 +205,7 @@ def _figure(out, name, runs):
         ax.semilogy(r.k, r.error_norm())
         ax.set_xlabel("iteration")
         ax.set_ylabel("|e|")
-        ax.set_title(title, fontsize=9)
+        ax.set_title(textwrap.fill(title, 60), fontsize=8)
         ro = _render_options(sc, room)[0]
         for c, (lab, M) in enumerate((("first frame", r.cMo[0]), ("last frame", r.cMo[-1]))):
             a = fig.add_subplot(len(runs), 3, 3 * j + 2 + c)

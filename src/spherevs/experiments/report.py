@@ -36,10 +36,10 @@ CLAIM_GROUPS = [("perspective", "Section VI-A: perspective camera (Figs 6-10)", 
                 ("beyond", "Beyond the paper: visibility-constrained QP law (the paper's future work)", claims_qp)]
 
 #: ``reproduce(parallel=True)`` runs the groups in two processes (this one and a spawned worker),
-#: each taking the next group of this order when it is free: the longest first (CPU seconds
-#: measured on 2026-12-22: images 54, mujoco 60, beyond 35, table1 25, perspective 19), so that
-#: the two processes finish together
-LONGEST_FIRST = ("images", "mujoco", "beyond", "table1", "perspective", "paracatadioptric", "stability", "sixdof")
+#: each taking the next group of this order when it is free: the longest first (CPU seconds of
+#: each group alone, measured on 2026-12-22 on the loaded machine: mujoco 66, images 54, beyond 47,
+#: table1 25, perspective 19, the others 5 to 6), so that the two processes finish together
+LONGEST_FIRST = ("mujoco", "images", "beyond", "table1", "perspective", "paracatadioptric", "stability", "sixdof")
 
 #: the groups of ``reproduce(quick=True)``: the report machinery on a cheap subset (each group is
 #: also cut down: fewer seeds and starts)

@@ -20,8 +20,8 @@ only the camera moves between frames, by writing its world pose into ``mjData``)
 * the room (:class:`MujocoRoom`, from ``options.background`` when not given): ``"uniform"``: a dark
   empty room (walls, floor); ``"textured"``: a checkered floor and walls; ``"cluttered"``: the
   textured room plus seeded boxes and cylinders (32-sided prism meshes) on the floor, a shelf and a
-  table; every room is lit from above by two spot lights casting shadows (shadow maps), plus
-  MuJoCo's camera-mounted headlight;
+  table; every room is lit from above by two spot lights, the key light (or both) casting shadows
+  (shadow maps), plus MuJoCo's camera-mounted headlight;
 * the camera: the spherevs perspective camera's intrinsics are given to MuJoCo as
   ``focalpixel = (px, py)``, ``principalpixel``, ``sensorsize`` and ``resolution``, so ``px != py`` and
   an off-centre principal point are exact. MuJoCo's principal point with a zero ``principalpixel``
@@ -78,6 +78,10 @@ class MujocoRoom:
         Dark empty room; checkered floor and walls; textured room with boxes and cylinders.
     shadows : bool
         Spot lights from above cast shadows (shadow maps).
+    shadow_lights : {1, 2}
+        How many of the two spot lights cast shadows: the key light (default), or both (each
+        shadow-casting light is one more depth pass and one more lit pass of the scene: about
+        +40 % of a frame's time on llvmpipe, measured).
     seed : int
         Seed of the clutter (positions, sizes, colours).
     n_objects : int
@@ -109,6 +113,7 @@ class MujocoRoom:
     shadow_size: int = 2048
     supersample_large: int = 2
     large_px: float = 64.0
+    shadow_lights: int = 1
 
     def validate(self):
         """Raise ``ValueError`` naming the first bad field."""
@@ -122,6 +127,8 @@ class MujocoRoom:
             raise ValueError(f"mujoco.supersample_large must be an integer in [1, 4], got {self.supersample_large!r}")
         if not (isinstance(self.large_px, (int, float)) and self.large_px > 0):
             raise ValueError(f"mujoco.large_px must be > 0, got {self.large_px!r}")
+        if self.shadow_lights not in (1, 2):
+            raise ValueError(f"mujoco.shadow_lights must be 1 or 2, got {self.shadow_lights!r}")
         if not (isinstance(self.shadow_size, int) and 64 <= self.shadow_size <= 8192):
             raise ValueError(f"mujoco.shadow_size must be an integer in [64, 8192], got {self.shadow_size!r}")
         for f in ("floor", "back_wall"):
@@ -291,10 +298,11 @@ def _room_xml(room):
         g.append(f"<geom type='box' size='0.12 0.9 0.015' pos='{bx - 0.12:.4g} 0.3 0.55' rgba='0.35 0.25 0.18 1' material='matte'/>")
         g.append(f"<geom type='box' size='0.3 0.5 0.02' pos='{min(0.9, bx - 0.4):.4g} -0.8 {fz + 0.35:.4g}' rgba='0.4 0.3 0.2 1' material='matte'/>")
     cast = "true" if room.shadows else "false"
+    cast2 = "true" if room.shadows and room.shadow_lights == 2 else "false"
     g.append(f"<light name='top1' pos='0.3 0.8 2.4' dir='0 -0.3 -1' diffuse='0.35 0.35 0.33' specular='0 0 0' "
              f"castshadow='{cast}' cutoff='60' exponent='2'/>")
     g.append(f"<light name='top2' pos='0.8 -0.9 2.2' dir='-0.2 0.35 -1' diffuse='0.25 0.25 0.27' specular='0 0 0' "
-             f"castshadow='{cast}' cutoff='60' exponent='2'/>")
+             f"castshadow='{cast2}' cutoff='60' exponent='2'/>")
     return "\n".join(g), "\n".join(meshes)
 
 
