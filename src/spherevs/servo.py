@@ -22,8 +22,9 @@ since the previous frame (``period`` for the first one), ``t - t0`` the smoothin
 twist and its reason: the robot stops.
 
 The output rows (:meth:`Servo.columns`, :meth:`Command.row`) are exactly those of
-``spherevs track``'s CSV. This module also reads the frame sources and writes the command streams of
-``spherevs servo`` (:func:`open_source`, :class:`CommandWriter`); ROS 2 bags go through
+``spherevs track``'s CSV. This module also reads the frame sources of ``spherevs servo`` and
+``spherevs track`` (:func:`open_source`, the one frame reader of both) and writes the command
+streams of ``spherevs servo`` (:class:`CommandWriter`); ROS 2 bags go through
 :mod:`spherevs.rosbag_io` (extra ``ros``), imported only when a bag is used.
 """
 from __future__ import annotations
