@@ -57,6 +57,42 @@ def test_limb_fit_on_clean_renders(name):
         assert f.used > 0.85 and f.rms < 0.3 and f.falling > 0.95
 
 
+@pytest.mark.parametrize("name", list(ACCURACY_CAMERAS))
+def test_compiled_limb_fit_equals_the_numpy_path(name, monkeypatch):
+    """The compiled fit near a known limb (_limb_kernels.fit_near) gives the NumPy path's numbers: s to
+    1e-11, the same fractions, span and grouping, rms and strength to 1e-9; on a blurred noisy ball, an
+    occluded one (a dark bar over a third of it) and with a tracking prediction 4 px off."""
+    from spherevs.imaging import _limb_kernels, _measure_kernels
+    if not _limb_kernels.available():
+        pytest.skip("numba is not installed")
+    cam = ACCURACY_CAMERAS[name]
+    tab = tables(cam)
+    M = bench_pose(cam, (300.0, 220.0), 90.0, radius=R, facing=False)
+    s = M[:3, 3] / R
+    img = render(cam, M, R, RenderOptions(noise_sigma=1.5, blur_sigma=1.0)).astype(np.float32)
+    occ = img.copy()
+    c = cam.project(s)
+    occ[:, int(c[0]) + 25:] = 20.0
+    a = math.asin(1 / np.linalg.norm(s))
+    sc = a / (0.5 * 90.0)                                        # about one px of cone angle
+    moved = bench_pose(cam, (296.0, 222.0), 90.0, radius=R, facing=False)[:3, 3] / R
+    cases = [(img, s * 1.003, 3 * sc, None), (occ, s * 0.998, 3 * sc, None),
+             (img, moved, 8 * sc, (8.0, 4.0, 2.0, 1.0))]
+    for im, s0, w, passes in cases:
+        out = []
+        for enabled in (True, False):
+            monkeypatch.setattr(_measure_kernels, "ENABLED", enabled)
+            out.append(fit_limb(im, cam, tab.valid, s0, w, w, hypotheses=0, psf_sigma=1.0, passes=passes))
+        f, g = out
+        assert g.s is not None and rel(g.s, s) < 3e-3
+        np.testing.assert_allclose(f.s, g.s, rtol=1e-11)
+        for k in ("used", "visible", "falling", "span", "grouped", "outer"):
+            assert getattr(f, k) == pytest.approx(getattr(g, k), abs=1e-12), k
+        for k in ("rms", "contrast", "radius_px"):
+            assert getattr(f, k) == pytest.approx(getattr(g, k), rel=1e-9), k
+        np.testing.assert_allclose(f.points, g.points, atol=1e-9)
+
+
 @pytest.mark.parametrize("blur", [0.0, 1.0, 2.0])
 def test_limb_fit_profile_model_under_blur_and_shading(blur):
     """The profile model absorbs a known blur and the limb's shading: within 5e-3 (50 px ball,

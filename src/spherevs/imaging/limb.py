@@ -30,19 +30,26 @@ radius):
    to it, and the plane is fitted again.
 
 The result gives ``s``, the fraction of the segments that carry an inlier (the part of the limb
-used), the rms residual (px) and the runner-up hypothesis' support (to tell ambiguous scenes).
+used), the rms residual (px), the runner-up hypothesis' support (to tell ambiguous scenes) and the
+support of a concentric edge just outside the fit (``outer``: a fit on the inner side of a dark limb,
+a matte ball lit from the front before a brighter background, where ``mu -> 0`` at the occluding
+contour). Near a known limb (``hypotheses=0``: the check of a region result, the tracking mode) the
+whole fit runs compiled (:mod:`spherevs.imaging._limb_kernels`, same numbers) for the cameras whose
+lifting is compiled (unified without distortion, fisheye).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
+from . import _limb_kernels as _LK
+from . import _measure_kernels as _MK
+from ._limb_kernels import bilinear
 from .rays import lift_points
 
-__all__ = ["LimbFit", "fit_limb", "limb_directions", "plane_to_s", "s_to_plane"]
+__all__ = ["LimbFit", "fit_limb", "limb_directions", "orthonormal_frame", "plane_to_s", "s_to_plane"]
 
 
 @dataclass
@@ -75,6 +82,12 @@ class LimbFit:
     grouped : float
         Share of the segments without an inlier that lie in the two largest gaps (an occluder or
         the image border hides one or two arcs: close to 1; scattered misses: less).
+    outer : float
+        Fraction of the segments carrying a strong edge on one circle concentric with the fit and
+        1 to ``0.3 r`` px outside it (a fit on a shading ring inside a ball whose limb is darker
+        than its background: close to ``used``; a ball's true limb: about 0).
+    radius_px : float
+        Radius of the fitted limb in the image, px (about).
     """
 
     s: np.ndarray | None
@@ -87,6 +100,8 @@ class LimbFit:
     falling: float = 0.0
     span: float = 0.0
     grouped: float = 1.0
+    outer: float = 0.0
+    radius_px: float = 0.0
 
 
 def s_to_plane(s):
@@ -101,12 +116,16 @@ def plane_to_s(n, d):
     return np.asarray(n, float) / math.sqrt(1.0 - d * d)
 
 
-def _frame(n):
-    n = np.asarray(n, float)
-    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(n, a)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
+def orthonormal_frame(n):
+    """Two unit vectors ``(e1, e2)`` completing the unit vector ``n`` (3,) to a direct orthonormal frame:
+    ``e1 = n x (1, 0, 0)`` normalised (``n x (0, 1, 0)`` when ``|n_x| >= 0.9``), ``e2 = n x e1``."""
+    ox, oy, oz = (float(v) for v in n)
+    if abs(ox) < 0.9:
+        e1 = np.array([0.0, oz, -oy])
+    else:
+        e1 = np.array([-oz, 0.0, ox])
+    e1 /= math.sqrt(float(e1 @ e1))
+    return e1, np.array([oy * e1[2] - oz * e1[1], oz * e1[0] - ox * e1[2], ox * e1[1] - oy * e1[0]])
 
 
 def limb_directions(s, n, theta=None):
@@ -114,7 +133,7 @@ def limb_directions(s, n, theta=None):
     ``asin(1/|s|)``) around ``s/|s|``, at azimuths ``2 pi k / n``."""
     os_, d = s_to_plane(s)
     th = math.acos(d) if theta is None else theta
-    e1, e2 = _frame(os_)
+    e1, e2 = orthonormal_frame(os_)
     t = np.arange(n) * (2 * np.pi / n)
     return (math.cos(th) * os_[None, :] + math.sin(th) * (np.cos(t)[:, None] * e1 + np.sin(t)[:, None] * e2))
 
@@ -137,6 +156,30 @@ def _plane_fit(X, w=None):
     return n, d
 
 
+def _profiles(gray, valid, P0, u, T):
+    """Grey levels (bilinear) at ``P0 + T u`` px, ``T`` (m, K) along the unit directions ``u`` (m, 2) from
+    the points ``P0`` (m, 2); nan where the sample is outside the image or its nearest pixel invalid.
+    ``gray``: an (H, W) float32 image, or a function ``(x0, y0, x1, y1) -> float32 window`` (only the
+    window the samples need is converted). The sample coordinates are rounded to float32 (as the
+    compiled kernel's)."""
+    X = (P0[:, None, 0] + T * u[:, None, 0]).astype(np.float32)
+    Y = (P0[:, None, 1] + T * u[:, None, 1]).astype(np.float32)
+    H, W = valid.shape
+    if callable(gray):
+        x0 = int(max(0, math.floor(float(X.min())) - 1))
+        y0 = int(max(0, math.floor(float(Y.min())) - 1))
+        x1 = int(min(W, math.ceil(float(X.max())) + 2))
+        y1 = int(min(H, math.ceil(float(Y.max())) + 2))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return np.full(X.shape, np.nan)
+        prof = bilinear(gray(x0, y0, x1, y1), X - np.float32(x0), Y - np.float32(y0))
+    else:
+        prof = bilinear(gray, X, Y)
+    iu = np.clip(np.rint(X).astype(np.intp), 0, W - 1)
+    iv = np.clip(np.rint(Y).astype(np.intp), 0, H - 1)
+    return np.where(valid[iv, iu], prof, np.nan)
+
+
 def _candidates(gray, valid, P0, P1, step, min_step, per_ray):
     """Edge candidates along the pixel segments ``P0 -> P1`` (m, 2): ``(t px from P0, strength, ray)``.
     ``gray``: an (H, W) float32 image, or a function ``(x0, y0, x1, y1) -> float32 window``."""
@@ -144,24 +187,8 @@ def _candidates(gray, valid, P0, P1, step, min_step, per_ray):
     K = int(min(400, max(8, math.ceil(float(L.max()) / step) + 1)))
     t = np.arange(K) * step
     u = (P1 - P0) / np.maximum(L, 1e-12)[:, None]
-    X = (P0[:, None, 0] + t[None, :] * u[:, None, 0]).astype(np.float32)
-    Y = (P0[:, None, 1] + t[None, :] * u[:, None, 1]).astype(np.float32)
-    H, W = valid.shape
-    if callable(gray):                                           # only the window the segments cross
-        x0 = int(max(0, math.floor(min(P0[:, 0].min(), P1[:, 0].min())) - 1))
-        y0 = int(max(0, math.floor(min(P0[:, 1].min(), P1[:, 1].min())) - 1))
-        x1 = int(min(W, math.ceil(max(P0[:, 0].max(), P1[:, 0].max())) + 2))
-        y1 = int(min(H, math.ceil(max(P0[:, 1].max(), P1[:, 1].max())) + 2))
-        if x1 - x0 < 2 or y1 - y0 < 2:
-            z = np.zeros(0)
-            return z, z, z.astype(np.intp), z, np.zeros(len(P0), bool), L
-        prof = cv2.remap(gray(x0, y0, x1, y1), X - x0, Y - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=np.nan)
-    else:
-        prof = cv2.remap(gray, X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
-    iu = np.clip(np.rint(X).astype(np.intp), 0, W - 1)
-    iv = np.clip(np.rint(Y).astype(np.intp), 0, H - 1)
-    ok = valid[iv, iu] & (X >= 0) & (Y >= 0) & (X <= W - 1) & (Y <= H - 1) & (t[None, :] <= L[:, None])
+    prof = _profiles(gray, valid, P0, u, np.broadcast_to(t, (len(P0), K)))
+    ok = np.isfinite(prof) & (t[None, :] <= L[:, None])
     prof = np.where(ok, prof, np.nan)
     D = (prof[:, 2:] - prof[:, :-2]) * (0.5 / step)               # grey levels per px, at samples 1..K-2
     A = np.abs(D)
@@ -184,7 +211,7 @@ def _candidates(gray, valid, P0, P1, step, min_step, per_ray):
 
 def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_step=3.0, per_ray=3,
              inlier_px=1.0, huber_px=0.5, refine_px=2.0, hypotheses=96, rng=0, sign=None, model=True,
-             psf_sigma=0.0):
+             psf_sigma=0.0, passes=None):
     """Fit the limb near a seed ``s0`` (see the module docstring).
 
     Parameters
@@ -218,6 +245,9 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
         Refine each inlier edge by fitting its profile (:func:`_profile_edges`).
     psf_sigma : float
         Known Gaussian blur of the optics, px (for the profile model).
+    passes : sequence of float, optional
+        Without RANSAC (``hypotheses=0``): the half-widths (px) of the successive searches around the
+        current plane, from the seed's (default ``(refine_px, inlier_px)``; the tracking mode starts wider).
 
     Returns
     -------
@@ -226,20 +256,25 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
     os0, d0 = s_to_plane(s0)
     a0 = math.acos(d0)
     ti, to = max(1e-6, a0 - inner), min(math.pi - 1e-6, a0 + outer)
-    e1, e2 = _frame(os0)
+    e1, e2 = orthonormal_frame(os0)
     az = np.arange(n_rays) * (2 * np.pi / n_rays)
     rad = np.cos(az)[:, None] * e1 + np.sin(az)[:, None] * e2        # (m, 3) unit, normal to os0
     Min = math.cos(ti) * os0 + math.sin(ti) * rad
     Mout = math.cos(to) * os0 + math.sin(to) * rad
     with np.errstate(all="ignore"):
-        P0 = np.asarray(camera.project(Min), float)
-        P1 = np.asarray(camera.project(Mout), float)
+        P01 = np.asarray(camera.project(np.concatenate([Min, Mout])), float)
+        P0, P1 = P01[:n_rays], P01[n_rays:]
         vis = np.asarray(camera.visible_directions(Min), bool)
     good = vis & np.all(np.isfinite(P0), 1) & np.all(np.isfinite(P1), 1)
     none = LimbFit(None, np.zeros((0, 2)), 0.0, 0.0, math.inf)
     if good.sum() < 6:
         return none
     gi = np.flatnonzero(good)
+    lp = _MK.lift_params(camera) if (hypotheses == 0 and _LK.available()) else None
+    if lp is not None:                                              # compiled (same numbers)
+        return _fit_near_compiled(gray, valid, P0[gi], P1[gi], gi, n_rays, os0, d0, rad, ti, to, step, min_step,
+                                  per_ray, inlier_px, huber_px, passes or (refine_px, inlier_px), sign, model,
+                                  psf_sigma, lp)
     tc, strength, ri, sgn, seen, L = _candidates(gray, valid, P0[gi], P1[gi], step, min_step, per_ray)
     visible = float(seen.sum()) / n_rays
     if sign is not None and len(tc):
@@ -263,7 +298,10 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
     # exact lifting of the candidates near the hypothesis, then M-estimation and a narrow re-search
     P = P0[ray] + (tc / np.maximum(L[ri], 1e-12))[:, None] * (P1[ray] - P0[ray])
     Xe = None
-    passes = (max(inlier_px, refine_px), refine_px, inlier_px) if hypotheses else (refine_px, inlier_px)
+    if not hypotheses:                                           # near a known limb: all lifted exactly
+        Xe = lift_points(camera, P)
+    if passes is None or hypotheses:
+        passes = (max(inlier_px, refine_px), refine_px, inlier_px) if hypotheses else (refine_px, inlier_px)
     for it, tol in enumerate(passes):
         res = (np.arccos(np.clip(X @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale
         near = np.abs(res) < tol
@@ -324,13 +362,59 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
                 r_ = rr[a <= 3 * huber_px] if np.any(a <= 3 * huber_px) else rr
                 r = r_
     used = ray[idx][inl]
+    rpx = math.sin(math.acos(min(d, 1.0))) / float(np.median(scale[idx][inl]))
+    outer = _outer_support(X, ray, scale, strength, n, d, n_rays, float(np.median(strength[idx][inl])), rpx)
     gaps = np.diff(np.concatenate([np.sort(used), [np.min(used) + n_rays]]))
     span = 2 * np.pi * (1.0 - (float(gaps.max()) - 1.0) / n_rays)
     miss = np.sort(gaps - 1.0)[::-1]
     grouped = float(miss[:2].sum() / miss.sum()) if miss.sum() > 0 else 1.0
     return LimbFit(plane_to_s(n, d), P[idx][inl], float(inl.sum()) / n_rays, visible,
                    float(np.sqrt(np.mean(r * r))), runner, float(np.median(strength[idx][inl])),
-                   float(np.mean(sgn[idx][inl] < 0)), span, grouped)
+                   float(np.mean(sgn[idx][inl] < 0)), span, grouped, outer, rpx)
+
+
+def _outer_support(X, ray, scale, strength, n, d, n_rays, contrast, rpx):
+    """Largest fraction of the segments with a strong candidate (half the fit's median strength) in
+    one 1 px wide ring concentric with the plane ``(n, d)``, 1 to ``max(4, 0.3 rpx)`` px outside it."""
+    res = (np.arccos(np.clip(X @ n, -1, 1)) - math.acos(min(d, 1.0))) / scale
+    sel = (res > 1.0) & (res < max(4.0, 0.3 * rpx)) & (strength >= 0.5 * contrast)
+    if not sel.any():
+        return 0.0
+    b = np.floor(res[sel] * 2.0).astype(np.intp)                   # half-pixel bins
+    hit = np.zeros((int(b.max()) + 2, n_rays), bool)
+    hit[b, ray[sel]] = True
+    hit[1:] |= hit[:-1].copy()                                   # 1 px windows
+    return float(hit.sum(1).max()) / n_rays
+
+
+def _fit_near_compiled(gray, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray, inlier_px,
+                       huber_px, passes, sign, model, psf_sigma, lp):
+    """:func:`fit_limb` with ``hypotheses=0`` by :func:`spherevs.imaging._limb_kernels.fit_near`."""
+    sig = math.sqrt(_KERNEL_VAR + psf_sigma ** 2)
+    half = max(4.0, 3.0 * sig + 2.0)
+    tt = np.arange(-7.0, half + 1e-9, 0.5)
+    H, W = valid.shape
+    if callable(gray):                                           # one window for every sample
+        m = max(7.0, half) + 2.0
+        lo = np.minimum(P0.min(0), P1.min(0)).tolist()
+        hi = np.maximum(P0.max(0), P1.max(0)).tolist()
+        x0, y0 = int(max(0, math.floor(lo[0] - m))), int(max(0, math.floor(lo[1] - m)))
+        x1, y1 = int(min(W, math.ceil(hi[0] + m) + 1)), int(min(H, math.ceil(hi[1] + m) + 1))
+        if x1 - x0 < 2 or y1 - y0 < 2:
+            return LimbFit(None, np.zeros((0, 2)), 0.0, 0.0, math.inf)
+        win = gray(x0, y0, x1, y1)
+    else:
+        win, x0, y0 = gray, 0, 0
+    win = np.ascontiguousarray(win, np.float32)
+    Q = _projectors(sig, tt)
+    status, n, d, visible, st, pts = _LK.fit_near(
+        win, x0, y0, valid, np.ascontiguousarray(P0), np.ascontiguousarray(P1), gi.astype(np.int64), n_rays, os0, d0,
+        np.ascontiguousarray(rad), ti, to, step, min_step, per_ray, inlier_px, huber_px, passes, sign, model,
+        psf_sigma ** 2, _KERNEL_VAR, Q, tt, _PROFILE_OFFSETS, lp)
+    if status != 0:
+        return LimbFit(None, np.zeros((0, 2)), 0.0, float(visible), math.inf)
+    return LimbFit(plane_to_s(n, d), pts, float(st[0]), float(visible), float(st[1]), 0.0, float(st[2]),
+                   float(st[3]), float(st[4]), float(st[5]), float(st[6]), float(st[7]))
 
 
 def _ransac(X, ray, scale, strength, n_rays, inlier_px, hypotheses, rng, os0, spread):
@@ -420,25 +504,8 @@ def _profile_edges(gray, valid, P0, P1, tc, step, psf_sigma):
     tt = np.arange(-7.0, half + 1e-9, 0.5)                       # samples around the candidate, px
     L = np.linalg.norm(P1 - P0, axis=1)
     u = (P1 - P0) / np.maximum(L, 1e-12)[:, None]
-    T = tc[:, None] + tt[None, :]
-    X = (P0[:, None, 0] + T * u[:, None, 0]).astype(np.float32)
-    Y = (P0[:, None, 1] + T * u[:, None, 1]).astype(np.float32)
-    H, W = valid.shape
-    if callable(gray):
-        x0 = int(max(0, math.floor(float(X.min())) - 1))
-        y0 = int(max(0, math.floor(float(Y.min())) - 1))
-        x1 = int(min(W, math.ceil(float(X.max())) + 2))
-        y1 = int(min(H, math.ceil(float(Y.max())) + 2))
-        if x1 - x0 < 2 or y1 - y0 < 2:
-            return np.full(len(tc), np.nan)
-        prof = cv2.remap(gray(x0, y0, x1, y1), X - x0, Y - y0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=np.nan).astype(np.float64)
-    else:
-        prof = cv2.remap(gray, X, Y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                         borderValue=np.nan).astype(np.float64)
-    iu = np.clip(np.rint(X).astype(np.intp), 0, W - 1)
-    iv = np.clip(np.rint(Y).astype(np.intp), 0, H - 1)
-    good = valid[iv, iu] & np.isfinite(prof)
+    prof = _profiles(gray, valid, P0, u, tc[:, None] + tt[None, :])
+    good = np.isfinite(prof)
     full = good.all(1)                                           # (profiles that reach invalid pixels: none)
     prof = np.where(good, prof, 0.0)
     off = _PROFILE_OFFSETS

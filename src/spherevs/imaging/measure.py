@@ -57,8 +57,8 @@ Pipeline (:func:`measure`):
    Marks are told apart by size (target order = decreasing area: mark 0 is the largest, as the
    renderer's default sizes) or by colour (``mark_colours``, RGB images).
 
-7. **Limb check and search** (``limb=True``, opt-in: off by default until it meets the 1 ms frame budget
-   and the image loops are checked with it; :mod:`spherevs.imaging.limb`): an ``ok``
+7. **Limb check and search** (``limb=True``, opt-in; :mod:`spherevs.imaging.limb`, the fit near a
+   known limb compiled by :mod:`spherevs.imaging._limb_kernels`): an ``ok``
    region result is checked by a limb fit within 3 px of its limb (sub-pixel edges on ``limb_rays``
    segments, lifted with the camera, plane ``n . x = d`` on the unit sphere, ``s = n / sqrt(1 - d^2)``,
    derivations §2, eqs 5-7); it stands when the fit uses at least ``clear_limb`` of the limb and
@@ -66,7 +66,8 @@ Pipeline (:func:`measure`):
    object, an occluder, a clipped ball, a region result that disagrees) seeds from the bright blobs'
    largest inscribed discs (two thresholds) start RANSAC limb fits over a wide search; acceptable
    fits (``min_limb`` of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of
-   the points, misses in one or two arcs) are ranked largest first (``ambiguous`` when the second is
+   the points, misses in one or two arcs, at least ``min_area``, no concentric edge 1 to 0.3 r px
+   outside on 15 % of the limb: the inside of a dark limb) are ranked largest first (``ambiguous`` when the second is
    as large within ``ambiguity``); the region route is run again in a window around the best fit and
    kept when it agrees, else the fit itself is the result (``route="limb"``). ``occlusion`` is
    ``"clear"`` (at least ``clear_limb`` of the limb used) or ``"partly_occluded"``, ``limb_fraction``
@@ -94,7 +95,7 @@ from ..cameras import UnifiedCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
 from . import _measure_kernels as _K
-from .limb import fit_limb, limb_directions
+from .limb import fit_limb, limb_directions, orthonormal_frame
 from .rays import check_camera, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
@@ -158,8 +159,7 @@ class MeasureOptions:
     limb : bool
         Check the result against a robust fit of the limb (:mod:`spherevs.imaging.limb`) and, when
         the region route fails or disagrees (clutter, occlusion), search the limb from region seeds
-        (module doc, item 7). Off by default (about 3 ms per 640 x 480 frame today, against 0.8 ms
-        without it).
+        (module doc, item 7). Off by default.
     limb_rays : int
         Number of search segments around the limb.
     min_limb : float
@@ -592,18 +592,6 @@ def _solve(A, b):
     return np.linalg.solve(AtA, A.T @ b)
 
 
-def _frame(os_):
-    """Two unit vectors completing the unit vector ``os_`` to an orthonormal frame."""
-    ox, oy, oz = (float(v) for v in os_)
-    if abs(ox) < 0.9:                                                # e1 = os x (1, 0, 0)
-        e1 = np.array([0.0, oz, -oy])
-    else:                                                            # e1 = os x (0, 1, 0)
-        e1 = np.array([-oz, 0.0, ox])
-    e1 /= math.sqrt(float(e1 @ e1))
-    e2 = np.array([oy * e1[2] - oz * e1[1], oz * e1[0] - ox * e1[2], ox * e1[1] - oy * e1[0]])
-    return e1, e2
-
-
 def _ellipse_par(mom, reg):
     """Image-mode geometry ``(gu, gv, q11, q12, q22)``: the region's edge is the ellipse
     ``(x - g)^T Q (x - g) = 1``, ``Q = N^-1 / 4``, of its pixel moments ``mom`` (image coordinates;
@@ -636,7 +624,7 @@ def _cone_par(s):
     of ``s``, half-angle ``alpha = asin(1/|s|)`` (derivations §2)."""
     n = math.sqrt(float(s @ s))
     os_ = s / n
-    e1, e2 = _frame(os_)
+    e1, e2 = orthonormal_frame(os_)
     return np.concatenate([os_, e1, e2, [n, math.asin(1.0 / n), 1.0 / n, math.sqrt(1.0 - 1.0 / (n * n))]])
 
 
@@ -930,7 +918,7 @@ def _contour_points(alpha, z):
 
 def _arc_span(ms, s):
     """Angle (rad) spanned around the circle by unit vectors ``ms`` ``(n, 3)`` of a contour with ``s``."""
-    e1, e2 = _frame(s / np.linalg.norm(s))
+    e1, e2 = orthonormal_frame(s / np.linalg.norm(s))
     ang = np.sort(np.arctan2(ms @ e2, ms @ e1))
     gaps = np.diff(np.concatenate([ang, ang[:1] + 2 * np.pi]))
     return 2 * np.pi - float(gaps.max())
@@ -1342,24 +1330,23 @@ def _window_fn(img):
 
 
 def _px_scale(camera, s):
-    """About how many radians of cone angle one pixel is at the limb of ``s``, and the limb radius, px."""
-    e = _frame(s / math.sqrt(float(s @ s)))
-    a = math.asin(1.0 / math.sqrt(float(s @ s)))
-    os_ = s / math.sqrt(float(s @ s))
-    dirs = []
-    for k in range(4):
-        t_ = 0.5 * math.pi * k
-        rad = math.cos(t_) * e[0] + math.sin(t_) * e[1]
+    """About how many radians of cone angle one pixel is at the limb of ``s``, and the limb radius, px
+    (from the limb points at two azimuths and their neighbours 1e-3 rad outwards)."""
+    ns = math.sqrt(float(s @ s))
+    os_ = s / ns
+    e = orthonormal_frame(os_)
+    a = math.asin(1.0 / ns)
+    dirs = [os_]
+    for rad in (e[0], e[1]):
         for th in (a, a + 1e-3):
             dirs.append(math.cos(th) * os_ + math.sin(th) * rad)
-    p = np.asarray(camera.project(np.array(dirs)), float).reshape(4, 2, 2)
-    d = np.linalg.norm(p[:, 1] - p[:, 0], axis=1)
-    c = np.asarray(camera.project(os_), float)
-    rpx = float(np.mean(np.linalg.norm(p[:, 0] - c, axis=1)))
-    dm = float(np.mean(d))
-    if not (math.isfinite(dm) and dm > 0):
+    p = np.asarray(camera.project(np.array(dirs)), float)
+    c = p[0]
+    d = 0.5 * (math.hypot(*(p[2] - p[1])) + math.hypot(*(p[4] - p[3])))
+    rpx = 0.5 * (math.hypot(*(p[1] - c)) + math.hypot(*(p[3] - c)))
+    if not (math.isfinite(d) and d > 0):
         return math.nan, math.nan
-    return 1e-3 / dm, rpx if math.isfinite(rpx) else math.nan
+    return 1e-3 / d, rpx if math.isfinite(rpx) else math.nan
 
 
 def _agree(f_s, s, camera):
@@ -1380,9 +1367,12 @@ def _agrees(f_s, s, camera, opt, rpx=None):
 def _limb_result(f, camera, radius, opt, r0=None, tab=None):
     clipped = f.visible < 0.999
     if tab is not None and not clipped:                             # the limb near invalid pixels
-        with np.errstate(all="ignore"):
-            p = np.asarray(camera.project(limb_directions(f.s, 64)), float)
         H, W = tab.valid.shape
+        if f.used >= 0.999:                                         # an edge point on every segment
+            p = f.points
+        else:
+            with np.errstate(all="ignore"):
+                p = np.asarray(camera.project(limb_directions(f.s, 64)), float)
         ok = np.all(np.isfinite(p), 1)
         iu = np.clip(np.rint(p[ok, 0]).astype(int), 0, W - 1)
         iv = np.clip(np.rint(p[ok, 1]).astype(int), 0, H - 1)
@@ -1396,10 +1386,12 @@ def _limb_result(f, camera, radius, opt, r0=None, tab=None):
 
 
 def _limb_ok(f, opt):
-    """An acceptable limb fit: enough of the limb, all around enough, small residuals, and mostly
-    brighter inside than outside (the working grey image is brighter on the ball)."""
+    """An acceptable limb fit: enough of the limb, all around enough, small residuals, mostly
+    brighter inside than outside (the working grey image is brighter on the ball), at least
+    ``min_area`` large and no concentric edge just outside it."""
     return (f.s is not None and f.used >= opt.min_limb and f.rms <= 0.35 and f.span >= opt.min_arc
-            and f.falling >= 0.8 and (f.used >= opt.clear_limb or f.grouped >= 0.7) and float(f.s @ f.s) > 1.0)
+            and f.falling >= 0.8 and (f.used >= opt.clear_limb or f.grouped >= 0.7) and float(f.s @ f.s) > 1.0
+            and math.pi * f.radius_px ** 2 >= opt.min_area and f.outer < 0.15)
 
 
 def _verify(r, img, camera, tab, opt):
@@ -1560,8 +1552,14 @@ def _track(image, camera, tab, radius, opt, prediction):
         return None
     img = _Image(image, opt)
     w = opt.track_px * sc
-    f = fit_limb(_window_fn(img), camera, tab.valid, prediction, w, w, n_rays=opt.limb_rays, hypotheses=48,
-                 min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+    f = fit_limb(_window_fn(img), camera, tab.valid, prediction, w, w, n_rays=opt.limb_rays, hypotheses=0,
+                 min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
+                 passes=(opt.track_px, 0.5 * opt.track_px, 2.0, 1.0))
+    if f.s is not None and float(f.s @ f.s) > 1.0:               # again on short segments around the fit
+        sc, _ = _px_scale(camera, f.s)
+        if math.isfinite(sc):
+            f = fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
+                         hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
     if not _limb_ok(f, opt) or opt.marks:
         return None
     return _limb_result(f, camera, radius, opt, tab=tab)

@@ -1,0 +1,483 @@
+"""Optional compiled kernel (numba) of the limb fit near a known limb (:func:`spherevs.imaging.limb.fit_limb`
+with ``hypotheses=0``: the check of a region result and the tracking mode).
+
+:func:`fit_near` does in one call what the NumPy path of ``fit_limb`` does in about fifty: the
+bilinear profiles along the search segments, the edge candidates, the two narrowing passes of Huber
+IRLS plane fits on the unit sphere, the blurred-profile model of each inlier edge and the summary
+(fraction of the limb used, span, grouping of the misses, concentric edges outside). Same numbers as
+the NumPy path (``tests/test_detection_scenes.py`` compares them), one specialisation, compiled on
+first use and cached on disk. The camera enters through ``_measure_kernels._lift`` (unified without
+distortion and fisheye), the cameras it does not cover take the NumPy path.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import _measure_kernels as _MK
+
+try:
+    import numba
+except ImportError:
+    numba = None
+
+__all__ = ["available", "fit_near", "bilinear"]
+
+
+def available():
+    """Whether the compiled kernel can be used (numba installed and the measurement's kernels enabled)."""
+    return numba is not None and _MK.ENABLED
+
+
+def bilinear(win, X, Y):
+    """Bilinear grey levels of the float32 window ``win`` at ``(X, Y)`` (window px, float32 arrays of any
+    shape); nan where a sample is outside ``[0, w - 1] x [0, h - 1]`` (NumPy; :func:`_bil` compiled)."""
+    h, w = win.shape
+    x = X.astype(np.float64)
+    y = Y.astype(np.float64)
+    inside = (x >= 0) & (y >= 0) & (x <= w - 1) & (y <= h - 1)
+    xi = np.clip(np.floor(x).astype(np.intp), 0, max(w - 2, 0))
+    yi = np.clip(np.floor(y).astype(np.intp), 0, max(h - 2, 0))
+    fx = x - xi
+    fy = y - yi
+    xj = np.minimum(xi + 1, w - 1)
+    yj = np.minimum(yi + 1, h - 1)
+    v = ((1 - fy) * ((1 - fx) * win[yi, xi] + fx * win[yi, xj]) + fy * ((1 - fx) * win[yj, xi] + fx * win[yj, xj]))
+    return np.where(inside, v, np.nan)
+
+
+def _bil(win, x, y):
+    h, w = win.shape
+    if not (x >= 0 and y >= 0 and x <= w - 1 and y <= h - 1):
+        return np.nan
+    xi = min(max(np.int64(math.floor(x)), 0), max(w - 2, 0))
+    yi = min(max(np.int64(math.floor(y)), 0), max(h - 2, 0))
+    fx = x - xi
+    fy = y - yi
+    xj = min(xi + 1, w - 1)
+    yj = min(yi + 1, h - 1)
+    return ((1 - fy) * ((1 - fx) * win[yi, xi] + fx * win[yi, xj]) + fy * ((1 - fx) * win[yj, xi] + fx * win[yj, xj]))
+
+
+def _plane(X, w, idx, k):
+    """Weighted total least squares plane ``n . x = d`` (d >= 0) of ``X[idx[:k]]`` (limb._plane_fit)."""
+    c0 = c1 = c2 = sw = 0.0
+    for j in range(k):
+        i = idx[j]
+        c0 += w[j] * X[i, 0]
+        c1 += w[j] * X[i, 1]
+        c2 += w[j] * X[i, 2]
+        sw += w[j]
+    c0, c1, c2 = c0 / sw, c1 / sw, c2 / sw
+    M = np.zeros((3, 3))
+    for j in range(k):
+        i = idx[j]
+        y0, y1, y2 = X[i, 0] - c0, X[i, 1] - c1, X[i, 2] - c2
+        M[0, 0] += w[j] * y0 * y0
+        M[0, 1] += w[j] * y0 * y1
+        M[0, 2] += w[j] * y0 * y2
+        M[1, 1] += w[j] * y1 * y1
+        M[1, 2] += w[j] * y1 * y2
+        M[2, 2] += w[j] * y2 * y2
+    M[1, 0], M[2, 0], M[2, 1] = M[0, 1], M[0, 2], M[1, 2]
+    n = _smallest_eigvec(M)
+    d = n[0] * c0 + n[1] * c1 + n[2] * c2
+    if d < 0:
+        n = -n
+        d = -d
+    return n, d
+
+
+def _smallest_eigvec(M):
+    """Unit eigenvector of the smallest eigenvalue of a symmetric 3x3 ``M``: the eigenvalue in closed
+    form (trigonometric solution of the characteristic cubic), the vector as the longest cross product
+    of two rows of ``M - lambda I``, as ``numpy.linalg.eigh``'s first column,
+    up to rounding and sign."""
+    q = (M[0, 0] + M[1, 1] + M[2, 2]) / 3.0
+    p1 = M[0, 1] ** 2 + M[0, 2] ** 2 + M[1, 2] ** 2
+    p2 = (M[0, 0] - q) ** 2 + (M[1, 1] - q) ** 2 + (M[2, 2] - q) ** 2 + 2.0 * p1
+    p = math.sqrt(p2 / 6.0)
+    if p == 0.0:
+        out = np.zeros(3)
+        out[0] = 1.0
+        return out
+    B = (M - q * np.eye(3)) / p
+    r = 0.5 * (B[0, 0] * (B[1, 1] * B[2, 2] - B[1, 2] * B[2, 1]) - B[0, 1] * (B[1, 0] * B[2, 2] - B[1, 2] * B[2, 0])
+               + B[0, 2] * (B[1, 0] * B[2, 1] - B[1, 1] * B[2, 0]))
+    r = min(max(r, -1.0), 1.0)
+    lam = q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
+    A = M - lam * np.eye(3)
+    best0 = best1 = best2 = 0.0
+    bn = -1.0
+    for t in range(3):
+        a = 0 if t < 2 else 1
+        b = 1 if t == 0 else 2
+        c0 = A[a, 1] * A[b, 2] - A[a, 2] * A[b, 1]
+        c1 = A[a, 2] * A[b, 0] - A[a, 0] * A[b, 2]
+        c2 = A[a, 0] * A[b, 1] - A[a, 1] * A[b, 0]
+        nc = c0 * c0 + c1 * c1 + c2 * c2
+        if nc > bn:
+            bn, best0, best1, best2 = nc, c0, c1, c2
+    v = np.empty(3)
+    k = 1.0 / math.sqrt(bn) if bn > 0 else 1.0
+    v[0], v[1], v[2] = best0 * k, best1 * k, best2 * k
+    return v
+
+
+def _isort(a, n):
+    """``a[:n]`` sorted in place (insertion sort: the arrays are short)."""
+    for i in range(1, n):
+        v = a[i]
+        j = i - 1
+        while j >= 0 and a[j] > v:
+            a[j + 1] = a[j]
+            j -= 1
+        a[j + 1] = v
+
+
+def _median(a, n):
+    b = a[:n].copy()
+    _isort(b, n)
+    return b[n // 2] if n % 2 else 0.5 * (b[n // 2 - 1] + b[n // 2])
+
+
+def _resid(X, i, n, d, sc):
+    c = X[i, 0] * n[0] + X[i, 1] * n[1] + X[i, 2] * n[2]
+    c = min(max(c, -1.0), 1.0)
+    return (math.acos(c) - math.acos(min(d, 1.0))) / sc
+
+
+def _irls(X, idx, k, sc_of, n_iter, huber, n, d):
+    w = np.ones(k)
+    for _ in range(n_iter):
+        n, d = _plane(X, w, idx, k)
+        for j in range(k):
+            a = abs(_resid(X, idx[j], n, d, sc_of[idx[j]]))
+            w[j] = 1.0 if a <= huber else huber / max(a, 1e-12)
+    return n, d
+
+
+def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray,
+              inlier_px, huber_px, passes, sign, model, psf_var, kernel_var, Q, tt, off, kind, lp):
+    """See :func:`fit_near`. Returns ``(status, n (3), d, visible, stats (8,), points (k, 2))``:
+    status 0 fit, 1 too few candidates, 2 too few points near the limb, 3 bad plane."""
+    H, W = valid.shape
+    m = P0.shape[0]
+    L = np.empty(m)
+    lmax = 0.0
+    for i in range(m):
+        L[i] = math.hypot(P1[i, 0] - P0[i, 0], P1[i, 1] - P0[i, 1])
+        lmax = max(lmax, L[i])
+    K = np.int64(min(400, max(8, math.ceil(lmax / step) + 1)))
+    prof = np.empty(K)
+    A = np.empty(K)
+    Dv = np.empty(K)
+    cap = m * K
+    tc = np.empty(cap)
+    stg = np.empty(cap)
+    rr = np.empty(cap, np.int64)
+    sg = np.empty(cap)
+    nc = 0
+    seen = 0
+    ap = np.empty(K)
+    for i in range(m):
+        ux = (P1[i, 0] - P0[i, 0]) / max(L[i], 1e-12)
+        uy = (P1[i, 1] - P0[i, 1]) / max(L[i], 1e-12)
+        anyok = False
+        for k in range(K):
+            t = k * step
+            X = np.float32(P0[i, 0] + t * ux)
+            Y = np.float32(P0[i, 1] + t * uy)
+            iu = min(max(np.int64(np.rint(X)), 0), W - 1)
+            iv = min(max(np.int64(np.rint(Y)), 0), H - 1)
+            ok = valid[iv, iu] and X >= 0 and Y >= 0 and X <= W - 1 and Y <= H - 1 and t <= L[i]
+            if ok:
+                anyok = True
+                prof[k] = _bil(win, np.float64(X - np.float32(wx0)), np.float64(Y - np.float32(wy0)))
+            else:
+                prof[k] = np.nan
+        if anyok:
+            seen += 1
+        for k in range(K - 2):
+            Dv[k] = (prof[k + 2] - prof[k]) * (0.5 / step)
+            a = abs(Dv[k])
+            A[k] = a if math.isfinite(a) else 0.0
+        npk = 0
+        for k in range(1, K - 3):
+            if A[k] >= A[k - 1] and A[k] > A[k + 1] and A[k] >= min_step:
+                ap[npk] = A[k]
+                npk += 1
+        thr = 1e-300
+        if per_ray > 0 and npk > per_ray:
+            _isort(ap, npk)
+            thr = max(ap[npk - per_ray], 1e-300)
+        for k in range(1, K - 3):
+            if A[k] >= A[k - 1] and A[k] > A[k + 1] and A[k] >= min_step and A[k] >= thr:
+                s_ = 1.0 if Dv[k] > 0 else (-1.0 if Dv[k] < 0 else 0.0)
+                if sign != 0 and s_ != sign:
+                    continue
+                a0, a1, a2 = A[k - 1], A[k], A[k + 1]
+                den = a0 - 2 * a1 + a2
+                o = 0.5 * (a0 - a2) / den if den < 0 else 0.0
+                tc[nc] = (k + 1 + min(max(o, -0.5), 0.5)) * step
+                stg[nc] = a1
+                rr[nc] = i
+                sg[nc] = s_
+                nc += 1
+    visible = seen / n_rays
+    pts = np.zeros((0, 2))
+    st = np.zeros(8)
+    nn = os0.copy()
+    if nc < 3:
+        return 1, nn, d0, visible, st, pts
+    # approximate directions along the arcs, px scale, pixel positions
+    X = np.empty((nc, 3))
+    scale = np.empty(nc)
+    P = np.empty((nc, 2))
+    for j in range(nc):
+        i = rr[j]
+        fr = min(max(tc[j] / max(L[i], 1e-12), 0.0), 1.0)
+        th = ti + fr * (to - ti)
+        g = gi[i]
+        for c in range(3):
+            X[j, c] = math.cos(th) * os0[c] + math.sin(th) * rad[g, c]
+        scale[j] = (to - ti) / max(L[i], 1e-12)
+        f2 = tc[j] / max(L[i], 1e-12)
+        P[j, 0] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
+        P[j, 1] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
+    uu = np.empty(nc)                                    # near a known limb: every candidate lifted
+    vv = np.empty(nc)
+    for j in range(nc):
+        uu[j], vv[j] = P[j, 0], P[j, 1]
+    Xe = _MK._lift(uu, vv, kind, lp)
+    d = d0
+    res = np.empty(nc)
+    best = np.empty(m, np.int64)
+    bres = np.empty(m)
+    idx = np.empty(m, np.int64)
+    k = 0
+    for it in range(len(passes)):
+        tol = passes[it]
+        cnt = 0
+        for i in range(m):
+            best[i] = -1
+        for j in range(nc):
+            res[j] = _resid(X, j, nn, d, scale[j])
+            if abs(res[j]) < tol:
+                cnt += 1
+                i = rr[j]
+                if best[i] < 0 or abs(res[j]) < bres[i]:
+                    best[i] = j
+                    bres[i] = abs(res[j])
+        if cnt < 5:
+            return 2, nn, d, visible, st, pts
+        k = 0
+        for i in range(m):
+            if best[i] >= 0:
+                idx[k] = best[i]
+                k += 1
+        for j in range(k):
+            X[idx[j]] = Xe[idx[j]]
+        nn, d = _irls(X, idx, k, scale, 2, huber_px, nn, d)
+    # final inliers, plain fit
+    inl = np.empty(k, np.int64)
+    ni = 0
+    for j in range(k):
+        if abs(_resid(X, idx[j], nn, d, scale[idx[j]])) < inlier_px:
+            inl[ni] = idx[j]
+            ni += 1
+    if ni < 5 or not (0.0 < d < 1.0):
+        return 3, nn, d, visible, st, pts
+    nn, d = _plane(X, np.ones(ni), inl, ni)
+    r = np.empty(ni)
+    for j in range(ni):
+        r[j] = _resid(X, inl[j], nn, d, scale[inl[j]])
+    nr = ni
+    if not (0.0 < d < 1.0):
+        return 3, nn, d, visible, st, pts
+    if model:
+        nt = len(tt)
+        no = len(off)
+        e = np.empty(ni)
+        pv = np.empty(nt)
+        ok = 0
+        for j in range(ni):
+            c = inl[j]
+            i = rr[c]
+            ux = (P1[i, 0] - P0[i, 0]) / max(L[i], 1e-12)
+            uy = (P1[i, 1] - P0[i, 1]) / max(L[i], 1e-12)
+            full = True
+            for q in range(nt):
+                T = tc[c] + tt[q]
+                Xq = np.float32(P0[i, 0] + T * ux)
+                Yq = np.float32(P0[i, 1] + T * uy)
+                iu = min(max(np.int64(np.rint(Xq)), 0), W - 1)
+                iv = min(max(np.int64(np.rint(Yq)), 0), H - 1)
+                v = _bil(win, np.float64(Xq - np.float32(wx0)), np.float64(Yq - np.float32(wy0)))
+                if valid[iv, iu] and math.isfinite(v):
+                    pv[q] = v
+                else:
+                    pv[q] = 0.0
+                    full = False
+            pp = 0.0
+            for q in range(nt):
+                pp += pv[q] * pv[q]
+            bk = 0
+            sse = np.empty(no)
+            for o in range(no):
+                s2 = 0.0
+                for b in range(5):
+                    acc = 0.0
+                    col = o * 5 + b
+                    for q in range(nt):
+                        acc += pv[q] * Q[q, col]
+                    s2 += acc * acc
+                sse[o] = pp - s2
+                if sse[o] < sse[bk]:
+                    bk = o
+            kk = min(max(bk, 1), no - 2)
+            s0, s1, s2_ = sse[kk - 1], sse[kk], sse[kk + 1]
+            den = s0 - 2 * s1 + s2_
+            dk = 0.5 * (s0 - s2_) / den if den > 0 else 0.0
+            if bk == 0 or bk == no - 1 or not full:
+                e[j] = np.nan
+            else:
+                e[j] = tc[c] + off[kk] + min(max(dk, -1.0), 1.0) * (off[1] - off[0])
+                ok += 1
+        if ok >= 5:
+            sel = np.empty(ok, np.int64)
+            uu = np.empty(ok)
+            vv = np.empty(ok)
+            q = 0
+            for j in range(ni):
+                if math.isfinite(e[j]):
+                    c = inl[j]
+                    i = rr[c]
+                    f2 = e[j] / max(L[i], 1e-12)
+                    sel[q] = c
+                    uu[q] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
+                    vv[q] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
+                    q += 1
+            Xm = _MK._lift(uu, vv, kind, lp)
+            seq = np.arange(ok)
+            scm = np.empty(ok)
+            for q in range(ok):
+                scm[q] = scale[sel[q]]
+            w = np.ones(ok)
+            n2, d2 = nn, d
+            rr2 = np.empty(ok)
+            for _ in range(3):
+                n2, d2 = _plane(Xm, w, seq, ok)
+                for q in range(ok):
+                    rr2[q] = _resid(Xm, q, n2, d2, scm[q])
+                    a = abs(rr2[q])
+                    w[q] = 1.0 if a <= huber_px else huber_px / max(a, 1e-12)
+            if 0.0 < d2 < 1.0:
+                med = _median(scm, ok)
+                a2 = math.acos(d2)
+                rpx = math.sin(a2) / med if a2 < 0.5 * math.pi else np.inf
+                a2 = a2 + (psf_var + kernel_var) / (2 * rpx) * med
+                nn, d = n2, math.cos(a2)
+                for q in range(ok):
+                    P[sel[q], 0], P[sel[q], 1] = uu[q], vv[q]
+                nr = 0
+                for q in range(ok):
+                    if abs(rr2[q]) <= 3 * huber_px:
+                        r[nr] = rr2[q]
+                        nr += 1
+                if nr == 0:
+                    for q in range(ok):
+                        r[q] = rr2[q]
+                    nr = ok
+    # summary (limb.fit_limb's)
+    used = np.empty(ni)
+    msc = np.empty(ni)
+    mst = np.empty(ni)
+    fall = 0
+    pts = np.empty((ni, 2))
+    for j in range(ni):
+        c = inl[j]
+        used[j] = gi[rr[c]]
+        msc[j] = scale[c]
+        mst[j] = stg[c]
+        if sg[c] < 0:
+            fall += 1
+        pts[j, 0], pts[j, 1] = P[c, 0], P[c, 1]
+    contrast = _median(mst, ni)
+    rpx = math.sin(math.acos(min(d, 1.0))) / _median(msc, ni)
+    # concentric edges outside (limb._outer_support)
+    lim = max(4.0, 0.3 * rpx)
+    nb = np.int64(math.floor(lim * 2.0)) + 2
+    hit = np.zeros((nb, n_rays), np.bool_)
+    anyh = False
+    for j in range(nc):
+        rs = _resid(X, j, nn, d, scale[j])
+        if rs > 1.0 and rs < lim and stg[j] >= 0.5 * contrast:
+            hit[np.int64(math.floor(rs * 2.0)), gi[rr[j]]] = True
+            anyh = True
+    outer = 0.0
+    if anyh:
+        bestc = 0
+        for b in range(nb):
+            c2 = 0
+            for i in range(n_rays):
+                if hit[b, i] or (b > 0 and hit[b - 1, i]):
+                    c2 += 1
+            bestc = max(bestc, c2)
+        outer = bestc / n_rays
+    us = used.copy()
+    _isort(us, ni)
+    gmax = 0.0
+    gsum = 0.0
+    gaps = np.empty(ni)
+    for j in range(ni):
+        nxt = us[j + 1] if j + 1 < ni else us[0] + n_rays
+        gaps[j] = nxt - us[j]
+        gmax = max(gmax, nxt - us[j])
+        gsum += gaps[j] - 1.0
+    span = 2 * np.pi * (1.0 - (gmax - 1.0) / n_rays)
+    grouped = 1.0
+    if gsum > 0:
+        gs = gaps - 1.0
+        _isort(gs, ni)
+        top = gs[ni - 1] + (gs[ni - 2] if ni >= 2 else 0.0)
+        grouped = top / gsum
+    ss = 0.0
+    for q in range(nr):
+        ss += r[q] * r[q]
+    st[0] = ni / n_rays
+    st[1] = math.sqrt(ss / nr)
+    st[2] = contrast
+    st[3] = fall / ni
+    st[4] = span
+    st[5] = grouped
+    st[6] = outer
+    st[7] = rpx
+    return 0, nn, d, visible, st, pts
+
+
+_compiled = {}
+_HELPERS = ("_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls")
+
+
+def _get():
+    if not _compiled:
+        _MK._get()                                       # (its _lift, compiled)
+        kw = dict(cache=True, nogil=True, error_model="numpy")
+        jit = numba.njit(**kw)
+        g = globals()
+        for name in _HELPERS:
+            g[name] = jit(g[name])
+        _compiled["near"] = jit(g["_fit_near"])
+    return _compiled
+
+
+def fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray, inlier_px,
+             huber_px, passes, sign, model, psf_var, kernel_var, Q, tt, off, lp):
+    """Compiled ``fit_limb`` with ``hypotheses=0`` (arguments: those of its NumPy path; ``win`` the float32
+    grey window at ``(wx0, wy0)`` covering every sample, ``lp = _measure_kernels.lift_params(camera)``)."""
+    return _get()["near"](win, int(wx0), int(wy0), valid, P0, P1, gi, int(n_rays), os0, float(d0), rad, float(ti),
+                          float(to), float(step), float(min_step), int(per_ray), float(inlier_px), float(huber_px),
+                          np.asarray(passes, np.float64), float(0 if sign is None else sign), bool(model), float(psf_var),
+                          float(kernel_var), Q, tt, off, int(lp[0]), lp[1])
