@@ -678,6 +678,7 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
     c = xi * xi - 1.0
     N = cMo.shape[0]
     nj = q0.shape[0] if arm else 0
+    no_zone = np.zeros((2, 1))       # no dead zone under the QP law (applies): its ellipse points unused
     parents, cols, frame_joint = chain_i[0], chain_i[1], chain_i[2, 0]
     method = int(armp[0])
     nf = 7 if fsid == 2 else 6
@@ -721,7 +722,8 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
             Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
             dd = (Ox * Ox + Oy * Oy) + Oz * Oz
             dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H)
+            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H,
+                                                        0.0, no_zone)
             if code != 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
@@ -729,7 +731,7 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
             for j in range(2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, mk[j])
+                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, 0.0, mk[j])
             if codes[0] != 0 or codes[1] != 0:
                 m = 0 if codes[0] != 0 else 1
                 status[i] = 3
