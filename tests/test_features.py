@@ -310,7 +310,9 @@ def test_interaction_s_structure():
 def test_interaction_sp_finite_differences(xi, data):
     O, R = data.draw(visible_pose(xi, margin=0.05))
     sin_beta = np.hypot(O[0], O[1]) / np.linalg.norm(O)
-    assume(sin_beta > 1e-3)          # theta is undefined on the optical axis (Lsp singular at rho = 0)
+    # theta is undefined on the optical axis (Lsp singular at rho = 0); below sin(beta) = 1e-2 the step
+    # dt this needs makes the difference quotient's rounding (~1e-16 |sp| / dt) reach the 1e-6 tolerance
+    assume(sin_beta > 1e-2)
     cam = unified_camera(xi, **data.draw(camera_params()))
     sp = fs.sp_from_s(measure(O, R, cam)[0])
     dt = 1e-4 * min(1.0, sin_beta) * min(1.0, np.linalg.norm(O))   # theta curvature ~ 1/sin(beta)^2
