@@ -117,6 +117,22 @@ def test_compiled_pixel_noise_equals_numpy(camera, control):
     _assert_same_summary(a, b)
 
 
+@pytest.mark.parametrize("camera,control,noise", [
+    (None, dict(stop_relative=1e-3), False),
+    (UNIFIED, dict(stop_tolerance=1e-4, interaction="desired", max_linear_velocity=0.05), False),
+    (UNIFIED, dict(stop_relative=1e-3), True)])
+def test_compiled_sp_equals_numpy(camera, control, noise):
+    # sp = (rho, theta, sz) (eq 17), theta's error wrapped, Lsp^+ = Ls^+ Tp^-1 at sp or sp*
+    sc, starts, prm = _batch_case(camera, dict(control, features="sp"), N=60)
+    if noise:
+        prm.noise_px, prm.seed = np.full(60, 0.3), 4
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+
+
 @pytest.mark.parametrize("noise", [False, True])
 def test_compiled_dead_zone_equals_numpy(noise):
     # a paracatadioptric-like camera whose central disc sees nothing: runs whose image crosses the

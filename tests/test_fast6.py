@@ -244,7 +244,9 @@ def test_kernel_does_not_apply_outside_its_case():
     noisy = RunParams(prm.radius_estimate, prm.gain, prm.camera_hat, noise_px=np.ones(1))
     assert fast6.applies(sc, noisy, "summary")
     assert fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")   # one engine
-    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sp")), prm, "summary")
+    assert fast6.applies(scenario_from_dict(scenario_dict(features="sp")), prm, "summary")
+    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sp", interaction="mean")), prm, "summary")
+    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sr")), prm, "summary")
 
 
 @pytest.mark.parametrize("features", ["sn", "st", "scc"])

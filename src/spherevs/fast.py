@@ -106,6 +106,13 @@ def _law_s(sx, sy, sz, s0, s1, s2, mode, R_, lam, ag, vmax, v):
         tx, ty, tz = s0, s1, s2
     else:
         tx, ty, tz = 0.5 * (sx + s0), 0.5 * (sy + s1), 0.5 * (sz + s2)
+    _law_pinv_s(tx, ty, tz, ex, ey, ez, R_, lam, ag, vmax, v)
+    return math.sqrt(_edot(ex, ey, ez, ex, ey, ez))             # geometry.norm's order
+
+
+def _law_pinv_s(tx, ty, tz, ex, ey, ez, R_, lam, ag, vmax, v):
+    """``v = -lambda Ls(t)^+ e`` with the closed form (21) (``features.pinv_s_times``), the gain of
+    :func:`_gain_of` and ViSP's saturation; writes v (6,)."""
     r2 = 1.0 / (tx * tx + ty * ty + tz * tz)
     cf = r2 / (r2 + R_ * R_)
     a_, b_ = -R_ * cf, -R_ * R_ * cf
@@ -125,7 +132,22 @@ def _law_s(sx, sy, sz, s0, s1, s2, mode, R_, lam, ag, vmax, v):
             scale = min(scale, vmax[j] / aj)
     for j in range(6):
         v[j] *= scale
-    return math.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+def _law_sp(sx, sy, sz, f, e, fst, mode, R_, lam, ag, vmax, v):
+    """The law (19) for ``sp = (rho, theta, sz)`` (eq 17; ``features.SphereSp``): ``f``, ``e`` (>= 3,)
+    get sp and its error (theta's wrapped to (-pi, pi], ``features.sphere.wrap_angle``), ``Lsp^+ e =
+    Ls^+ Tp^-1 e`` in closed form at sp (``mode`` 0) or sp* (1) (``pinv_sp_times``, derivations §6);
+    writes v (6,), returns |e|."""
+    f[0], f[1], f[2] = math.hypot(sx, sy), math.atan2(sy, sx), sz
+    e[0], e[1], e[2] = f[0] - fst[0], f[1] - fst[1], f[2] - fst[2]
+    w = math.pi - (math.pi - e[1]) % (2 * math.pi)
+    e[1] = w + 2 * math.pi * (1.0 if w <= -math.pi else 0.0)
+    rho, th, tz = (f[0], f[1], f[2]) if mode == 0 else (fst[0], fst[1], fst[2])
+    c, sn = math.cos(th), math.sin(th)
+    ex, ey = c * e[0] - rho * sn * e[1], sn * e[0] + rho * c * e[1]
+    _law_pinv_s(rho * c, rho * sn, tz, ex, ey, e[2], R_, lam, ag, vmax, v)
+    return math.sqrt(_edot(e[0], e[1], e[2], e[0], e[1], e[2]))
 
 
 def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, mode, R_, lam, ag, vmax, v):
@@ -416,7 +438,7 @@ _compiled = {}
 #: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
-SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_s", "_record", "_sphere_image", "_verdict", "_edot",
+SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_pinv_s", "_law_s", "_law_sp", "_record", "_sphere_image", "_verdict", "_edot",
           "_pairwise_block", "_pairwise_sum", "_contour_pixels", "_polygon_moments", "_s_of_contour",
           "_in_dead_zone")
 

@@ -39,16 +39,16 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _polygon_moments, _record, _s_of, _s_of_contour,
+from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _law_sp, _polygon_moments, _record, _s_of, _s_of_contour,
                    _sphere_image, _verdict, camera_args,
                    common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
-FEATURES = ("sn", "st", "scc", "s")
+FEATURES = ("sn", "st", "scc", "s", "sp")
 KINDS = ("cc", "special")
-SN, ST, SCC, S = 0, 1, 2, 3
+SN, ST, SCC, S, SP = 0, 1, 2, 3, 4
 CC, SPECIAL = 0, 1
 CURRENT, DESIRED, MEAN = 0, 1, 2
 
@@ -73,7 +73,8 @@ def applies(scenario, params, record):
     """
     c = scenario.control
     return (common_case(scenario, params, record) and c.features in FEATURES and c.interaction in MODES
-            and (c.features == "s" or getattr(scenario.target, "kind", None) in KINDS))
+            and not (c.features == "sp" and c.interaction == "mean")     # (L^ of the mean: a solve)
+            and (c.features in ("s", "sp") or getattr(scenario.target, "kind", None) in KINDS))
 
 
 # -- small pieces (compiled by _get; plain Python otherwise) ---------------------------------------------
@@ -510,7 +511,8 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
         M = cMo[i]
         # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
         # image whose root is invalid with this run's intrinsics)
-        nf = 3 if fsid == S else (7 if fsid == SCC else 6)
+        three = fsid == S or fsid == SP                 # the 3-DOF sets
+        nf = 3 if three else (7 if fsid == SCC else 6)
         if k0 == 0:
             z = 0.0
             for j in range(nf):
@@ -527,7 +529,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
             # the marks (measurement.image_marks): P = cRo P_o + t, pixel and visibility
-            for j in range(0 if fsid == S else 2):
+            for j in range(0 if three else 2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
                 codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
@@ -542,7 +544,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 s0, s1, s2 = _s_of_contour(Wn, cs.shape[1], hu0, hv0, hax, hay, hxi, Q[0], Q[1])
             if noisy:                   # the noisy polygon's moments, noisy marks
                 gu, gv, m20, m11, m02 = _polygon_moments(Wn, cs.shape[1], Sn)
-                for j in range(0 if fsid == S else 2):
+                for j in range(0 if three else 2):
                     mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
                     mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
             if not contour:             # s from the moments (eqs 20, 13-16)
@@ -551,6 +553,9 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 en = _law_s(s0, s1, s2, fstar[i, 0], fstar[i, 1], fstar[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
                 f[0], f[1], f[2] = s0, s1, s2
                 e[0], e[1], e[2] = s0 - fstar[i, 0], s1 - fstar[i, 1], s2 - fstar[i, 2]
+                bad = -1
+            elif fsid == SP:            # sp (eq 17) and the law (19) with Lsp^+ = Ls^+ Tp^-1
+                en = _law_sp(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, v)
                 bad = -1
             else:
                 bad, en = _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
@@ -663,7 +668,8 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
     fsid, mode = FEATURES.index(c.features), MODES.index(c.interaction)
-    kind = 0 if fsid == S else KINDS.index(tg.kind)
+    three = fsid in (S, SP)
+    kind = 0 if three else KINDS.index(tg.kind)
     hat = params.camera_hat
     Hh = np.empty((N, 6))
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
@@ -672,7 +678,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
-    cdRo, s_ref = ref if fsid == ST else (np.eye(3) if fsid == S else ref, np.zeros(3))
+    cdRo, s_ref = ref if fsid == ST else (np.eye(3) if three else ref, np.zeros(3))
     fst = np.zeros((N, 7))
     fst[:, :np.shape(f_star)[-1]] = f_star
     ast = np.zeros((N, 2, 3))
@@ -685,10 +691,10 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     final = np.full(N, np.nan)
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
-    buffers = trace_arrays(record, int(c.iterations), N, 3 if fsid == S else (7 if fsid == SCC else 6))
-    nm = 0 if fsid == S else len(tg.marks)
-    marks = np.zeros((2, 3)) if fsid == S else np.ascontiguousarray(tg.marks, float)   # one signature
-    on_surf = np.zeros(2, np.int64) if fsid == S else np.array(tg.on_surface, np.int64)
+    buffers = trace_arrays(record, int(c.iterations), N, 3 if three else (7 if fsid == SCC else 6))
+    nm = 0 if three else len(tg.marks)
+    marks = np.zeros((2, 3)) if three else np.ascontiguousarray(tg.marks, float)   # one signature
+    on_surf = np.zeros(2, np.int64) if three else np.array(tg.on_surface, np.int64)
     head = (M, float(tg.radius), camv, csd, marks, on_surf, Hh, fsid, kind, mode,
             ("moments", "contour").index(c.route), _per_run(cdRo, (N, 3, 3)),
             _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
