@@ -1,18 +1,12 @@
-"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched 3-DOF loop.
+"""Compiled scalar helpers (numba, extra ``spherevs[fast]``) shared by the batched engine of
+:mod:`spherevs.fast6` and the compiled 3-DOF step :func:`step_s`.
 
-It runs the same step as :func:`spherevs.simulation.run_batch` — analytic image of the sphere by the
-unified model (eqs 12, 20), visibility, optional pixel noise (the contour sampled, each point moved
-by the NumPy path's own draws, the polygon's moments: derivations §12.4), s from the moments (eqs
-13-16, the paper's h2), the law (19) with the closed-form ``Ls^+`` (21) at the current s, at s* or at
-their mean, a constant, per-run or adaptive (``vpAdaptiveGain``) gain, optional ViSP saturation, and
-the SE(3) update of ``vpSimulatorCamera`` — for feature set ``s``, a unified or perspective camera
-with or without a dead zone, the classical law, a free camera, summary or trace recording. ``run_batch`` uses
-it automatically when numba is installed and the scenario fits (:func:`applies`); tests check it
-against the NumPy path to 1e-12.
-
-The kernels are serial over a slice of runs (a numba parfor doubles the first-use compile time);
-:func:`run_chunks` spreads the slices on threads. With pixel noise, :func:`run_steps` calls them one
-step at a time and draws the noise between the steps exactly as ``simulation.observe`` does.
+The sphere's image and visibility (eqs 12, 20, the dead zone), the sampled contour with pixel noise
+and its polygon's moments in NumPy's summation order (derivations §4, §12.4), s from the moments
+(eqs 13-16) or from the lifted contour (derivations §12.2), the laws for s and sp (eqs 19, 21),
+the gain (``control.adaptive_gain``, compiled here), the verdict of a step and the trace rows, and
+the runners: :func:`run_chunks` (slices of runs on threads) and :func:`run_steps` (one call, or one
+step at a time with the NumPy path's noise draws between the steps).
 """
 from __future__ import annotations
 

@@ -1,24 +1,38 @@
-"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched six-DOF loop.
+"""Optional compiled kernel (numba, extra ``spherevs[fast]``): the one batched loop of every
+compiled scenario.
 
-It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF feature sets ``sn``,
-``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, derivations §9) on a CC target or a special sphere:
+It runs the same step as :func:`spherevs.simulation.run_batch` for the 3-DOF feature sets ``s``
+(eq 7, law with the closed-form ``Ls^+`` (21)) and ``sp`` (eq 17, ``Lsp^+ = Ls^+ Tp^-1``), and the
+six-DOF sets ``sn``, ``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, derivations §9) on a CC
+target or a special sphere:
 
 * the analytic image of the sphere by the unified model (eqs 12, 20) and the pixels of the two
   marks, with the visibility of the sphere and of each mark exactly as ``spherevs.measurement``
-  decides it (hidden, outside the image);
-* s from the moments with the estimated intrinsics (eqs 20, 13-16, the paper's h2), the marks lifted
-  to the unit sphere, the eq-32 roots (an invalid root ends the run as the NumPy path does);
+  decides it (hidden, outside the image, in the dead zone);
+* optional pixel noise (``fast.run_steps`` draws what ``simulation.observe`` draws): the contour
+  sampled (eq 6), each point and mark moved, the noisy polygon's moments (derivations §12.4);
+* s from the moments with the estimated intrinsics (eqs 20, 13-16, the paper's h2), or by the
+  contour route (the contour lifted with the estimated intrinsics, the plane fit: derivations
+  §12.2); the marks lifted to the unit sphere, the eq-32 roots (an invalid root ends the run as
+  the NumPy path does);
 * cRo from the marks (eqs 29-37) and theta u of ``c*Rc`` (sn, st), or ``V`` and zeta (scc);
 * the exact interaction matrix at the current or desired features or their mean, and ``L^+ e`` by
   the NumPy path's linear solves (block solve (40) for sn/st at the current features, else a
   6x6 LU solve of ``L`` (n = 6) or of the normal equations ``L^T L`` (scc, n = 7));
-* the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
+* the law (19), a constant, per-run or adaptive gain, optional ViSP saturation, and the SE(3)
+  update of ``vpSimulatorCamera``.
 
-Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone or none), the
-classical law, a free camera, pixel noise on the contour and the marks (the NumPy path's draws,
-``fast.run_steps``), a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
-when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
-checks it against the NumPy path to 1e-12.
+Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone
+or none), the classical law, a free camera. Not covered (the NumPy path runs them): the feature
+sets ``ellipse`` and ``sr`` and ``sp`` with the mean ``L^``, distorted unified cameras and the
+contour cameras (fisheye, double sphere, EUCM), ``h2 != "paper"``, the QP law, the arm plant and the
+image loop. ``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fast6.py`` and
+``tests/test_fast.py`` check it against the NumPy path (to 1e-12; 1e-10 where the NumPy path's
+LAPACK calls, eigh or solve, round otherwise and the loop carries it).
+
+The kernel is serial over a slice of runs (``fast.run_chunks`` threads the slices: a numba parfor
+doubles the first-use compile time) and every helper has one call site per caller where it could
+(each call site is one more inlined copy to compile).
 
 The sums follow NumPy's own order (``einsum``'s two SIMD lanes, the fused multiply-adds of the
 BLAS behind ``@``, in-order sums over strided views), so that the image and the features at a pose
