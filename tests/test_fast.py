@@ -133,6 +133,21 @@ def test_compiled_sp_equals_numpy(camera, control, noise):
     _assert_same_trace(a, b)
 
 
+@pytest.mark.parametrize("camera,noise", [(None, False), (UNIFIED, True)])
+def test_compiled_h2_lambda_min_equals_numpy(camera, noise):
+    # h2 = 1 / (4 lambda_min(N)) (derivations §5) instead of eq (13)
+    from spherevs import fast6
+    sc, starts, prm = _batch_case(camera, dict(stop_relative=1e-3, h2="lambda_min"), N=60)
+    assert fast6.applies(sc, prm, "trace")
+    if noise:
+        prm.noise_px, prm.seed = np.full(60, 0.3), 9
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+
+
 @pytest.mark.parametrize("noise", [False, True])
 def test_compiled_dead_zone_equals_numpy(noise):
     # a paracatadioptric-like camera whose central disc sees nothing: runs whose image crosses the

@@ -38,14 +38,14 @@ def applies(scenario, params, record):
 
 
 def common_case(scenario, params, record):
-    """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
-    the classical law on the moment or contour route with the paper's h2, undistorted unified (or perspective)
-    true and estimated cameras (a dead zone or none), a free camera, no images (a constant, per-run or
-    adaptive gain; pixel noise or none)."""
+    """What the compiled engine (:mod:`spherevs.fast6`) needs: numba, summary or trace recording, the
+    classical law on the moment route (h2 of the paper or lambda_min) or the contour route, undistorted
+    unified (or perspective) true and estimated cameras (a dead zone or none), a free camera, no images
+    (a constant, per-run or adaptive gain; pixel noise or none)."""
     from .cameras import UnifiedCamera
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
     return (numba is not None and record in ("summary", "trace")
-            and c.law == "classical" and c.route in ("moments", "contour") and c.h2 == "paper"
+            and c.law == "classical" and c.route in ("moments", "contour") and c.h2 in ("paper", "lambda_min")
             and isinstance(cam, UnifiedCamera) and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
@@ -69,7 +69,21 @@ def _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
     num = qx * qx + qy * qy
     den = 4 * q20 * qy * qy + 4 * q02 * qx * qx - 8 * q11 * qx * qy
     cc = 1.0 if num == 0 else 0.0
-    h2 = (num + cc / (2 * (q20 + q02))) / (den + cc)                          # (13)
+    return _s_of_h2(qx, qy, (num + cc / (2 * (q20 + q02))) / (den + cc), hxi)     # (13)
+
+
+def _s_of_lmin(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
+    """s from pixel moments with ``h2 = 1 / (4 lambda_min(N))`` (``h2 = "lambda_min"``, exact:
+    derivations §5), then eqs (13)-(16) as :func:`_s_of`."""
+    qx, qy = (gu - hu0) / hax, (gv - hv0) / hay
+    q20, q11, q02 = m20 / (hax * hax), m11 / (hax * hay), m02 / (hay * hay)
+    dq = q20 - q02
+    lmin = 0.5 * (q20 + q02) - math.sqrt(0.25 * (dq * dq) + q11 * q11)
+    return _s_of_h2(qx, qy, 1.0 / (4 * lmin), hxi)
+
+
+def _s_of_h2(qx, qy, h2, hxi):
+    """s from the normalised centre ``(qx, qy)`` and h2 (eqs 13-16, features.s_from_moments)."""
     h1 = math.sqrt(h2 + 1 - hxi * hxi)
     sx, sy = qx * h2 / h1, qy * h2 / h1
     rho2 = sx * sx + sy * sy
@@ -432,7 +446,8 @@ _compiled = {}
 #: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
-SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_pinv_s", "_law_s", "_law_sp", "_record", "_sphere_image", "_verdict", "_edot",
+SHARED = ("_coeffs", "_s_of_h2", "_s_of", "_s_of_lmin", "_adaptive", "_gain_of", "_law_pinv_s", "_law_s", "_law_sp",
+          "_record", "_sphere_image", "_verdict", "_edot",
           "_pairwise_block", "_pairwise_sum", "_contour_pixels", "_polygon_moments", "_s_of_contour",
           "_in_dead_zone")
 

@@ -53,9 +53,9 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _law_sp, _polygon_moments, _record, _s_of, _s_of_contour,
-                   _sphere_image, _verdict, camera_args,
-                   common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
+from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _law_sp, _polygon_moments, _record, _s_of,
+                   _s_of_contour, _s_of_lmin, _sphere_image, _verdict, camera_args, common_case, gain_args,
+                   noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
@@ -499,9 +499,9 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, route, ref, sref, fstar, astar, Rh, gain,
-            ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path, trace,
-            TF, TE, TV, TP, TG, TOK):
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, route, ref, sref, fstar, astar,
+            Rh, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path,
+            trace, TF, TE, TV, TP, TG, TOK):
     """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
     ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
     the buffers of ``fast.trace_arrays``; ``noise`` as ``fast.noise_args`` gives (pixel noise on)."""
@@ -510,7 +510,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
     noisy, sig, cs, Zc, Zm, rows = noise
-    contour = route == 1
+    contour, lmin = route == 1, route == 2
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
@@ -561,8 +561,11 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 for j in range(0 if three else 2):
                     mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
                     mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
-            if not contour:             # s from the moments (eqs 20, 13-16)
-                s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+            if not contour:             # s from the moments (eqs 20, 13-16; h2 of eq 13 or derivations §5)
+                if lmin:
+                    s0, s1, s2 = _s_of_lmin(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+                else:
+                    s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
             if fsid == S:               # 3-DOF: the law (19) with Ls^+ in closed form (21)
                 en = _law_s(s0, s1, s2, fstar[i, 0], fstar[i, 1], fstar[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
                 f[0], f[1], f[2] = s0, s1, s2
@@ -710,7 +713,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     marks = np.zeros((2, 3)) if three else np.ascontiguousarray(tg.marks, float)   # one signature
     on_surf = np.zeros(2, np.int64) if three else np.array(tg.on_surface, np.int64)
     head = (M, float(tg.radius), camv, csd, marks, on_surf, Hh, fsid, kind, mode,
-            ("moments", "contour").index(c.route), _per_run(cdRo, (N, 3, 3)),
+            1 if c.route == "contour" else (2 if c.h2 == "lambda_min" else 0), _per_run(cdRo, (N, 3, 3)),
             _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
             *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
             -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
