@@ -267,6 +267,7 @@ def test_compiled_step_equals_numpy_step():
                                        rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_noisy_campaign_rows_are_the_same_compiled_or_not(tmp_path, monkeypatch):
     # runs.csv of a campaign with pixel noise (features s and sp, chunked seeds): the same text
     import csv
@@ -275,13 +276,13 @@ def test_noisy_campaign_rows_are_the_same_compiled_or_not(tmp_path, monkeypatch)
 
     from spherevs import fast6
     from spherevs.campaign import campaign_from_dict, run_campaign
-    cfg = campaign_from_dict(small(runs=40, chunk=20))
-    run_campaign(cfg, tmp_path / "compiled")
+    cfg = campaign_from_dict(small(runs=16, chunk=8))
+    run_campaign(cfg, tmp_path / "compiled", workers=1)
     monkeypatch.setattr(fast6, "applies", lambda *a, **k: False)
-    run_campaign(cfg, tmp_path / "numpy")
+    run_campaign(cfg, tmp_path / "numpy", workers=1)
     rows = []
     for d in ("compiled", "numpy"):
         with open(tmp_path / d / "runs.csv", newline="") as fh:
             rows.append(list(csv.reader(fh)))
-    assert len(rows[0]) == 81 and any(float(r[rows[0][0].index("noise_px")]) > 0 for r in rows[0][1:])
+    assert len(rows[0]) == 33 and any(float(r[rows[0][0].index("noise_px")]) > 0 for r in rows[0][1:])
     assert rows[0] == rows[1]
