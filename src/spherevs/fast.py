@@ -466,9 +466,9 @@ def _get():
 _pool = []
 
 
-def run_chunks(kernel, N, *args):
+def run_chunks(kernel, N, *args, per_thread=4):
     """``kernel(lo, hi, *args)`` over runs ``0:N`` in slices on a pool of threads (the kernels release
-    the GIL; one pool for the process), one slice per thread and a few more to even out runs that end early."""
+    the GIL; one pool for the process), ``per_thread`` slices per thread to even out runs that end early."""
     import os
     workers = min(os.cpu_count() or 1, int(numba.config.NUMBA_NUM_THREADS), max(1, N // 16))
     if workers <= 1:
@@ -477,7 +477,7 @@ def run_chunks(kernel, N, *args):
     if not _pool:
         from concurrent.futures import ThreadPoolExecutor
         _pool.append(ThreadPoolExecutor(min(os.cpu_count() or 1, int(numba.config.NUMBA_NUM_THREADS))))
-    bounds = np.linspace(0, N, 4 * workers + 1).astype(np.int64)
+    bounds = np.linspace(0, N, per_thread * workers + 1).astype(np.int64)
     for f in [_pool[0].submit(kernel, int(a), int(b), *args) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
         f.result()
 
@@ -513,7 +513,7 @@ def run_steps(kernel, N, K, noise, seed, head, tail):
         rows[alive] = np.arange(alive.size)
         Zc = rng.standard_normal((alive.size, n, 2))
         Zm = rng.standard_normal((alive.size, m, 2)) if m else noise[4]
-        run_chunks(kernel, N, k, k + 1, *head, (True, sig, cs, Zc, Zm, rows), *tail)
+        run_chunks(kernel, N, k, k + 1, *head, (True, sig, cs, Zc, Zm, rows), *tail, per_thread=1)   # one step
 
 
 def camera_args(cam):
