@@ -117,6 +117,37 @@ def test_compiled_pixel_noise_equals_numpy(camera, control):
     _assert_same_summary(a, b)
 
 
+@pytest.mark.parametrize("camera,control,noise", [
+    (None, dict(stop_relative=1e-3), False),
+    (UNIFIED, dict(stop_tolerance=1e-4, interaction="desired", max_linear_velocity=0.05), False),
+    (UNIFIED, dict(stop_relative=1e-3), True)])
+def test_compiled_sp_equals_numpy(camera, control, noise):
+    # sp = (rho, theta, sz) (eq 17), theta's error wrapped, Lsp^+ = Ls^+ Tp^-1 at sp or sp*
+    sc, starts, prm = _batch_case(camera, dict(control, features="sp"), N=60)
+    if noise:
+        prm.noise_px, prm.seed = np.full(60, 0.3), 4
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+
+
+@pytest.mark.parametrize("camera,noise", [(None, False), (UNIFIED, True)])
+def test_compiled_h2_lambda_min_equals_numpy(camera, noise):
+    # h2 = 1 / (4 lambda_min(N)) (derivations §5) instead of eq (13)
+    from spherevs import fast6
+    sc, starts, prm = _batch_case(camera, dict(stop_relative=1e-3, h2="lambda_min"), N=60)
+    assert fast6.applies(sc, prm, "trace")
+    if noise:
+        prm.noise_px, prm.seed = np.full(60, 0.3), 9
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    _assert_same_summary(a, b)
+    _assert_same_trace(a, b)
+
+
 @pytest.mark.parametrize("noise", [False, True])
 def test_compiled_dead_zone_equals_numpy(noise):
     # a paracatadioptric-like camera whose central disc sees nothing: runs whose image crosses the
@@ -234,3 +265,24 @@ def test_compiled_step_equals_numpy_step():
             s_star = np.array([0.2, -0.1, 15.0])
             np.testing.assert_allclose(fast.step_s(mp, hat, s_star, 0.03, 0.7), step_3dof(mp, hat, s_star, 0.03, 0.7),
                                        rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_noisy_campaign_rows_are_the_same_compiled_or_not(tmp_path, monkeypatch):
+    # runs.csv of a campaign with pixel noise (features s and sp, chunked seeds): the same text
+    import csv
+
+    from test_campaign import small
+
+    from spherevs import fast6
+    from spherevs.campaign import campaign_from_dict, run_campaign
+    cfg = campaign_from_dict(small(runs=16, chunk=8))
+    run_campaign(cfg, tmp_path / "compiled", workers=1)
+    monkeypatch.setattr(fast6, "applies", lambda *a, **k: False)
+    run_campaign(cfg, tmp_path / "numpy", workers=1)
+    rows = []
+    for d in ("compiled", "numpy"):
+        with open(tmp_path / d / "runs.csv", newline="") as fh:
+            rows.append(list(csv.reader(fh)))
+    assert len(rows[0]) == 33 and any(float(r[rows[0][0].index("noise_px")]) > 0 for r in rows[0][1:])
+    assert rows[0] == rows[1]

@@ -1,18 +1,12 @@
-"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched 3-DOF loop.
+"""Compiled scalar helpers (numba, extra ``spherevs[fast]``) shared by the batched engine of
+:mod:`spherevs.fast6` and the compiled 3-DOF step :func:`step_s`.
 
-It runs the same step as :func:`spherevs.simulation.run_batch` — analytic image of the sphere by the
-unified model (eqs 12, 20), visibility, optional pixel noise (the contour sampled, each point moved
-by the NumPy path's own draws, the polygon's moments: derivations §12.4), s from the moments (eqs
-13-16, the paper's h2), the law (19) with the closed-form ``Ls^+`` (21) at the current s, at s* or at
-their mean, a constant, per-run or adaptive (``vpAdaptiveGain``) gain, optional ViSP saturation, and
-the SE(3) update of ``vpSimulatorCamera`` — for feature set ``s``, a unified or perspective camera
-with or without a dead zone, the classical law, a free camera, summary or trace recording. ``run_batch`` uses
-it automatically when numba is installed and the scenario fits (:func:`applies`); tests check it
-against the NumPy path to 1e-12.
-
-The kernels are serial over a slice of runs (a numba parfor doubles the first-use compile time);
-:func:`run_chunks` spreads the slices on threads. With pixel noise, :func:`run_steps` calls them one
-step at a time and draws the noise between the steps exactly as ``simulation.observe`` does.
+The sphere's image and visibility (eqs 12, 20, the dead zone), the sampled contour with pixel noise
+and its polygon's moments in NumPy's summation order (derivations §4, §12.4), s from the moments
+(eqs 13-16) or from the lifted contour (derivations §12.2), the laws for s and sp (eqs 19, 21),
+the gain (``control.adaptive_gain``, compiled here), the verdict of a step and the trace rows, and
+the runners: :func:`run_chunks` (slices of runs on threads) and :func:`run_steps` (one call, or one
+step at a time with the NumPy path's noise draws between the steps).
 """
 from __future__ import annotations
 
@@ -44,14 +38,14 @@ def applies(scenario, params, record):
 
 
 def common_case(scenario, params, record):
-    """What both compiled kernels (this one and :mod:`spherevs.fast6`) need: numba, summary or trace recording,
-    the classical law on the moment or contour route with the paper's h2, undistorted unified (or perspective)
-    true and estimated cameras (a dead zone or none), a free camera, no images (a constant, per-run or
-    adaptive gain; pixel noise or none)."""
+    """What the compiled engine (:mod:`spherevs.fast6`) needs: numba, summary or trace recording, the
+    classical law on the moment route (h2 of the paper or lambda_min) or the contour route, undistorted
+    unified (or perspective) true and estimated cameras (a dead zone or none), a free camera, no images
+    (a constant, per-run or adaptive gain; pixel noise or none)."""
     from .cameras import UnifiedCamera
     c, cam, hat = scenario.control, scenario.camera, params.camera_hat
     return (numba is not None and record in ("summary", "trace")
-            and c.law == "classical" and c.route in ("moments", "contour") and c.h2 == "paper"
+            and c.law == "classical" and c.route in ("moments", "contour") and c.h2 in ("paper", "lambda_min")
             and isinstance(cam, UnifiedCamera) and not cam.distorted
             and isinstance(hat, UnifiedCamera) and not hat.distorted
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
@@ -75,7 +69,21 @@ def _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
     num = qx * qx + qy * qy
     den = 4 * q20 * qy * qy + 4 * q02 * qx * qx - 8 * q11 * qx * qy
     cc = 1.0 if num == 0 else 0.0
-    h2 = (num + cc / (2 * (q20 + q02))) / (den + cc)                          # (13)
+    return _s_of_h2(qx, qy, (num + cc / (2 * (q20 + q02))) / (den + cc), hxi)     # (13)
+
+
+def _s_of_lmin(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi):
+    """s from pixel moments with ``h2 = 1 / (4 lambda_min(N))`` (``h2 = "lambda_min"``, exact:
+    derivations §5), then eqs (13)-(16) as :func:`_s_of`."""
+    qx, qy = (gu - hu0) / hax, (gv - hv0) / hay
+    q20, q11, q02 = m20 / (hax * hax), m11 / (hax * hay), m02 / (hay * hay)
+    dq = q20 - q02
+    lmin = 0.5 * (q20 + q02) - math.sqrt(0.25 * (dq * dq) + q11 * q11)
+    return _s_of_h2(qx, qy, 1.0 / (4 * lmin), hxi)
+
+
+def _s_of_h2(qx, qy, h2, hxi):
+    """s from the normalised centre ``(qx, qy)`` and h2 (eqs 13-16, features.s_from_moments)."""
     h1 = math.sqrt(h2 + 1 - hxi * hxi)
     sx, sy = qx * h2 / h1, qy * h2 / h1
     rho2 = sx * sx + sy * sy
@@ -106,6 +114,13 @@ def _law_s(sx, sy, sz, s0, s1, s2, mode, R_, lam, ag, vmax, v):
         tx, ty, tz = s0, s1, s2
     else:
         tx, ty, tz = 0.5 * (sx + s0), 0.5 * (sy + s1), 0.5 * (sz + s2)
+    _law_pinv_s(tx, ty, tz, ex, ey, ez, R_, lam, ag, vmax, v)
+    return math.sqrt(_edot(ex, ey, ez, ex, ey, ez))             # geometry.norm's order
+
+
+def _law_pinv_s(tx, ty, tz, ex, ey, ez, R_, lam, ag, vmax, v):
+    """``v = -lambda Ls(t)^+ e`` with the closed form (21) (``features.pinv_s_times``), the gain of
+    :func:`_gain_of` and ViSP's saturation; writes v (6,)."""
     r2 = 1.0 / (tx * tx + ty * ty + tz * tz)
     cf = r2 / (r2 + R_ * R_)
     a_, b_ = -R_ * cf, -R_ * R_ * cf
@@ -125,7 +140,22 @@ def _law_s(sx, sy, sz, s0, s1, s2, mode, R_, lam, ag, vmax, v):
             scale = min(scale, vmax[j] / aj)
     for j in range(6):
         v[j] *= scale
-    return math.sqrt(ex * ex + ey * ey + ez * ez)
+
+
+def _law_sp(sx, sy, sz, f, e, fst, mode, R_, lam, ag, vmax, v):
+    """The law (19) for ``sp = (rho, theta, sz)`` (eq 17; ``features.SphereSp``): ``f``, ``e`` (>= 3,)
+    get sp and its error (theta's wrapped to (-pi, pi], ``features.sphere.wrap_angle``), ``Lsp^+ e =
+    Ls^+ Tp^-1 e`` in closed form at sp (``mode`` 0) or sp* (1) (``pinv_sp_times``, derivations §6);
+    writes v (6,), returns |e|."""
+    f[0], f[1], f[2] = math.hypot(sx, sy), math.atan2(sy, sx), sz
+    e[0], e[1], e[2] = f[0] - fst[0], f[1] - fst[1], f[2] - fst[2]
+    w = math.pi - (math.pi - e[1]) % (2 * math.pi)
+    e[1] = w + 2 * math.pi * (1.0 if w <= -math.pi else 0.0)
+    rho, th, tz = (f[0], f[1], f[2]) if mode == 0 else (fst[0], fst[1], fst[2])
+    c, sn = math.cos(th), math.sin(th)
+    ex, ey = c * e[0] - rho * sn * e[1], sn * e[0] + rho * c * e[1]
+    _law_pinv_s(rho * c, rho * sn, tz, ex, ey, e[2], R_, lam, ag, vmax, v)
+    return math.sqrt(_edot(e[0], e[1], e[2], e[0], e[1], e[2]))
 
 
 def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, mode, R_, lam, ag, vmax, v):
@@ -416,7 +446,8 @@ _compiled = {}
 #: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
-SHARED = ("_coeffs", "_s_of", "_adaptive", "_gain_of", "_law_s", "_record", "_sphere_image", "_verdict", "_edot",
+SHARED = ("_coeffs", "_s_of_h2", "_s_of", "_s_of_lmin", "_adaptive", "_gain_of", "_law_pinv_s", "_law_s", "_law_sp",
+          "_record", "_sphere_image", "_verdict", "_edot",
           "_pairwise_block", "_pairwise_sum", "_contour_pixels", "_polygon_moments", "_s_of_contour",
           "_in_dead_zone")
 
@@ -435,9 +466,9 @@ def _get():
 _pool = []
 
 
-def run_chunks(kernel, N, *args):
+def run_chunks(kernel, N, *args, per_thread=4):
     """``kernel(lo, hi, *args)`` over runs ``0:N`` in slices on a pool of threads (the kernels release
-    the GIL; one pool for the process), one slice per thread and a few more to even out runs that end early."""
+    the GIL; one pool for the process), ``per_thread`` slices per thread to even out runs that end early."""
     import os
     workers = min(os.cpu_count() or 1, int(numba.config.NUMBA_NUM_THREADS), max(1, N // 16))
     if workers <= 1:
@@ -446,7 +477,7 @@ def run_chunks(kernel, N, *args):
     if not _pool:
         from concurrent.futures import ThreadPoolExecutor
         _pool.append(ThreadPoolExecutor(min(os.cpu_count() or 1, int(numba.config.NUMBA_NUM_THREADS))))
-    bounds = np.linspace(0, N, 4 * workers + 1).astype(np.int64)
+    bounds = np.linspace(0, N, per_thread * workers + 1).astype(np.int64)
     for f in [_pool[0].submit(kernel, int(a), int(b), *args) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]:
         f.result()
 
@@ -482,7 +513,7 @@ def run_steps(kernel, N, K, noise, seed, head, tail):
         rows[alive] = np.arange(alive.size)
         Zc = rng.standard_normal((alive.size, n, 2))
         Zm = rng.standard_normal((alive.size, m, 2)) if m else noise[4]
-        run_chunks(kernel, N, k, k + 1, *head, (True, sig, cs, Zc, Zm, rows), *tail)
+        run_chunks(kernel, N, k, k + 1, *head, (True, sig, cs, Zc, Zm, rows), *tail, per_thread=1)   # one step
 
 
 def camera_args(cam):

@@ -1,24 +1,38 @@
-"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched six-DOF loop.
+"""Optional compiled kernel (numba, extra ``spherevs[fast]``): the one batched loop of every
+compiled scenario.
 
-It runs the same step as :func:`spherevs.simulation.run_batch` for the six-DOF feature sets ``sn``,
-``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, derivations §9) on a CC target or a special sphere:
+It runs the same step as :func:`spherevs.simulation.run_batch` for the 3-DOF feature sets ``s``
+(eq 7, law with the closed-form ``Ls^+`` (21)) and ``sp`` (eq 17, ``Lsp^+ = Ls^+ Tp^-1``), and the
+six-DOF sets ``sn``, ``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, derivations §9) on a CC
+target or a special sphere:
 
 * the analytic image of the sphere by the unified model (eqs 12, 20) and the pixels of the two
   marks, with the visibility of the sphere and of each mark exactly as ``spherevs.measurement``
-  decides it (hidden, outside the image);
-* s from the moments with the estimated intrinsics (eqs 20, 13-16, the paper's h2), the marks lifted
-  to the unit sphere, the eq-32 roots (an invalid root ends the run as the NumPy path does);
+  decides it (hidden, outside the image, in the dead zone);
+* optional pixel noise (``fast.run_steps`` draws what ``simulation.observe`` draws): the contour
+  sampled (eq 6), each point and mark moved, the noisy polygon's moments (derivations §12.4);
+* s from the moments with the estimated intrinsics (eqs 20, 13-16, the paper's h2), or by the
+  contour route (the contour lifted with the estimated intrinsics, the plane fit: derivations
+  §12.2); the marks lifted to the unit sphere, the eq-32 roots (an invalid root ends the run as
+  the NumPy path does);
 * cRo from the marks (eqs 29-37) and theta u of ``c*Rc`` (sn, st), or ``V`` and zeta (scc);
 * the exact interaction matrix at the current or desired features or their mean, and ``L^+ e`` by
   the NumPy path's linear solves (block solve (40) for sn/st at the current features, else a
   6x6 LU solve of ``L`` (n = 6) or of the normal equations ``L^T L`` (scc, n = 7));
-* the law (19), optional ViSP saturation, and the SE(3) update of ``vpSimulatorCamera``.
+* the law (19), a constant, per-run or adaptive gain, optional ViSP saturation, and the SE(3)
+  update of ``vpSimulatorCamera``.
 
-Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone or none), the
-classical law, a free camera, pixel noise on the contour and the marks (the NumPy path's draws,
-``fast.run_steps``), a constant (per-run) or adaptive gain. ``run_batch`` dispatches here
-when :func:`applies` says so; everything else runs on the NumPy path. ``tests/test_fast6.py``
-checks it against the NumPy path to 1e-12.
+Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone
+or none), the classical law, a free camera. Not covered (the NumPy path runs them): the feature
+sets ``ellipse`` and ``sr`` and ``sp`` with the mean ``L^``, distorted unified cameras and the
+contour cameras (fisheye, double sphere, EUCM), ``h2 != "paper"``, the QP law, the arm plant and the
+image loop. ``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fast6.py`` and
+``tests/test_fast.py`` check it against the NumPy path (to 1e-12; 1e-10 where the NumPy path's
+LAPACK calls, eigh or solve, round otherwise and the loop carries it).
+
+The kernel is serial over a slice of runs (``fast.run_chunks`` threads the slices: a numba parfor
+doubles the first-use compile time) and every helper has one call site per caller where it could
+(each call site is one more inlined copy to compile).
 
 The sums follow NumPy's own order (``einsum``'s two SIMD lanes, the fused multiply-adds of the
 BLAS behind ``@``, in-order sums over strided views), so that the image and the features at a pose
@@ -39,16 +53,16 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _polygon_moments, _record, _s_of, _s_of_contour,
-                   _sphere_image, _verdict, camera_args,
-                   common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
+from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _law_sp, _polygon_moments, _record, _s_of,
+                   _s_of_contour, _s_of_lmin, _sphere_image, _verdict, camera_args, common_case, gain_args,
+                   noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
-FEATURES = ("sn", "st", "scc", "s")
+FEATURES = ("sn", "st", "scc", "s", "sp")
 KINDS = ("cc", "special")
-SN, ST, SCC, S = 0, 1, 2, 3
+SN, ST, SCC, S, SP = 0, 1, 2, 3, 4
 CC, SPECIAL = 0, 1
 CURRENT, DESIRED, MEAN = 0, 1, 2
 
@@ -73,7 +87,8 @@ def applies(scenario, params, record):
     """
     c = scenario.control
     return (common_case(scenario, params, record) and c.features in FEATURES and c.interaction in MODES
-            and (c.features == "s" or getattr(scenario.target, "kind", None) in KINDS))
+            and not (c.features == "sp" and c.interaction == "mean")     # (L^ of the mean: a solve)
+            and (c.features in ("s", "sp") or getattr(scenario.target, "kind", None) in KINDS))
 
 
 # -- small pieces (compiled by _get; plain Python otherwise) ---------------------------------------------
@@ -484,9 +499,9 @@ def _scratch():
             np.zeros((17, 3, 3)), np.zeros(6))
 
 
-def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, route, ref, sref, fstar, astar, Rh, gain,
-            ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path, trace,
-            TF, TE, TV, TP, TG, TOK):
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, route, ref, sref, fstar, astar,
+            Rh, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path,
+            trace, TF, TE, TV, TP, TG, TOK):
     """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
     ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
     the buffers of ``fast.trace_arrays``; ``noise`` as ``fast.noise_args`` gives (pixel noise on)."""
@@ -495,7 +510,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     ax, ay = px * (phi - xi), py * (phi - xi)
     c = xi * xi - 1.0
     noisy, sig, cs, Zc, Zm, rows = noise
-    contour = route == 1
+    contour, lmin = route == 1, route == 2
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
@@ -510,7 +525,8 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
         M = cMo[i]
         # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
         # image whose root is invalid with this run's intrinsics)
-        nf = 3 if fsid == S else (7 if fsid == SCC else 6)
+        three = fsid == S or fsid == SP                 # the 3-DOF sets
+        nf = 3 if three else (7 if fsid == SCC else 6)
         if k0 == 0:
             z = 0.0
             for j in range(nf):
@@ -527,7 +543,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
                 break
             # the marks (measurement.image_marks): P = cRo P_o + t, pixel and visibility
-            for j in range(0 if fsid == S else 2):
+            for j in range(0 if three else 2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
                 codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
@@ -542,15 +558,21 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 s0, s1, s2 = _s_of_contour(Wn, cs.shape[1], hu0, hv0, hax, hay, hxi, Q[0], Q[1])
             if noisy:                   # the noisy polygon's moments, noisy marks
                 gu, gv, m20, m11, m02 = _polygon_moments(Wn, cs.shape[1], Sn)
-                for j in range(0 if fsid == S else 2):
+                for j in range(0 if three else 2):
                     mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
                     mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
-            if not contour:             # s from the moments (eqs 20, 13-16)
-                s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+            if not contour:             # s from the moments (eqs 20, 13-16; h2 of eq 13 or derivations §5)
+                if lmin:
+                    s0, s1, s2 = _s_of_lmin(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
+                else:
+                    s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
             if fsid == S:               # 3-DOF: the law (19) with Ls^+ in closed form (21)
                 en = _law_s(s0, s1, s2, fstar[i, 0], fstar[i, 1], fstar[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
                 f[0], f[1], f[2] = s0, s1, s2
                 e[0], e[1], e[2] = s0 - fstar[i, 0], s1 - fstar[i, 1], s2 - fstar[i, 2]
+                bad = -1
+            elif fsid == SP:            # sp (eq 17) and the law (19) with Lsp^+ = Ls^+ Tp^-1
+                en = _law_sp(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, v)
                 bad = -1
             else:
                 bad, en = _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
@@ -663,7 +685,8 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
     fsid, mode = FEATURES.index(c.features), MODES.index(c.interaction)
-    kind = 0 if fsid == S else KINDS.index(tg.kind)
+    three = fsid in (S, SP)
+    kind = 0 if three else KINDS.index(tg.kind)
     hat = params.camera_hat
     Hh = np.empty((N, 6))
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
@@ -672,7 +695,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
-    cdRo, s_ref = ref if fsid == ST else (np.eye(3) if fsid == S else ref, np.zeros(3))
+    cdRo, s_ref = ref if fsid == ST else (np.eye(3) if three else ref, np.zeros(3))
     fst = np.zeros((N, 7))
     fst[:, :np.shape(f_star)[-1]] = f_star
     ast = np.zeros((N, 2, 3))
@@ -685,12 +708,12 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     final = np.full(N, np.nan)
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
-    buffers = trace_arrays(record, int(c.iterations), N, 3 if fsid == S else (7 if fsid == SCC else 6))
-    nm = 0 if fsid == S else len(tg.marks)
-    marks = np.zeros((2, 3)) if fsid == S else np.ascontiguousarray(tg.marks, float)   # one signature
-    on_surf = np.zeros(2, np.int64) if fsid == S else np.array(tg.on_surface, np.int64)
+    buffers = trace_arrays(record, int(c.iterations), N, 3 if three else (7 if fsid == SCC else 6))
+    nm = 0 if three else len(tg.marks)
+    marks = np.zeros((2, 3)) if three else np.ascontiguousarray(tg.marks, float)   # one signature
+    on_surf = np.zeros(2, np.int64) if three else np.array(tg.on_surface, np.int64)
     head = (M, float(tg.radius), camv, csd, marks, on_surf, Hh, fsid, kind, mode,
-            ("moments", "contour").index(c.route), _per_run(cdRo, (N, 3, 3)),
+            1 if c.route == "contour" else (2 if c.h2 == "lambda_min" else 0), _per_run(cdRo, (N, 3, 3)),
             _per_run(s_ref, (N, 3)), fst, ast, _per_run(params.radius_estimate, (N,)),
             *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
             -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
