@@ -827,9 +827,10 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
     """One free-camera QP-law step from the pixel moments ``mp`` (5,) and the marks' pixels ``mk`` (2, 2):
     the twist into ``v`` (6,); returns the law's status (0-3) or -1 (an invalid root), -2 (rows error)."""
     f, e, L, L2, A6, b6, Q, v0 = _scratch()
+    ag = np.zeros(4)                           # a constant gain (an array, as the kernel's: one compiled _law)
     hu0, hv0, hax, hay, hxi = hat[0], hat[1], hat[2], hat[3], hat[4]
     bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
-                       ref, sref, fst, ast, R_, lam, _NO_ADAPT, vmax, f, e, L, L2, A6, b6, Q, v0)
+                       ref, sref, fst, ast, R_, lam, ag, vmax, f, e, L, L2, A6, b6, Q, v0)
     if bad >= 0:
         return -1
     mmax = 4 + 4 * 2 + 2 + 12
@@ -838,14 +839,13 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
     z1 = np.zeros(1)
     none = np.zeros((1, 6))                  # no joint rows (a non-literal 0: the kernel's compiled _law)
     code = _law(mp[0], mp[1], mp[2], mp[3], mp[4], hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, R_,
-                lam, _NO_ADAPT, vmax, qpp, n_contour, on_surf, L, L2, Q, none, z1, z1, none.shape[0] - 1,
+                lam, ag, vmax, qpp, n_contour, on_surf, L, L2, Q, none, z1, z1, none.shape[0] - 1,
                 np.zeros((mmax, 6)), np.zeros(mmax), np.zeros(mmax, np.bool_), np.zeros(6, np.int64), nwarm, v0)
     for j in range(6):
         v[j] = v0[j]
     return -2 if code < 0 else code
 
 
-_NO_ADAPT = np.zeros(4)
 _HELPERS = ("_svd", "_task", "_slacks", "_chol_solve", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
             "_arm_step", "_inv_times", "_centre")
 _compiled = {}
