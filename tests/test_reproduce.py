@@ -166,3 +166,15 @@ def test_groups_run_in_a_second_process_give_the_serial_rows(tmp_path):
     assert [c.public() for c in par] == [c.public() for c in serial]
     assert any("(second process)" in t for t in seen)
     assert sorted(p.name for p in (tmp_path / "b").iterdir()) == sorted(p.name for p in (tmp_path / "a").iterdir())
+
+
+def test_reproduce_groups_option(tmp_path):
+    r = CliRunner().invoke(app, ["reproduce", "--groups", "stability,nope", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and r.stderr.strip().splitlines() == [
+        "error: --groups: unknown group 'nope' (one of perspective, paracatadioptric, stability, table1, sixdof, "
+        "images, mujoco, beyond)"]
+    assert not (tmp_path / "x").exists()
+    r = CliRunner().invoke(app, ["reproduce", "--quick", "--groups", "stability", "--out", str(tmp_path / "s")])
+    assert r.exit_code == 0, r.output
+    sections = [ln for ln in (tmp_path / "s" / "report.md").read_text().splitlines() if ln.startswith("## ")]
+    assert sections == ["## Section IV: stability analysis (eigenvalues and closed loops)"]

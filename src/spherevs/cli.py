@@ -178,14 +178,25 @@ def simulate(scenario: pathlib.Path = typer.Argument(..., help="Scenario TOML fi
 def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
                                                help="Output folder."),
               quick: bool = typer.Option(False, "--quick", help="A cut-down subset (checks the machinery; "
-                                         "its verdicts are not the reproduction's).")):
+                                         "its verdicts are not the reproduction's)."),
+              groups: str = typer.Option(None, "--groups", help="Comma-separated claim groups to run (default "
+                                         "all): perspective, paracatadioptric, stability, table1, sixdof, "
+                                         "images, mujoco, beyond.")):
     """Reproduce the paper's results: figures, report.md and claims.json."""
     from rich.console import Console
     from .experiments import reproduce as run
+    from .experiments.report import CLAIM_GROUPS
+    names = [g[0] for g in CLAIM_GROUPS]
+    want = None
+    if groups is not None:
+        want = [g.strip() for g in groups.split(",") if g.strip()]
+        bad = [g for g in want if g not in names] or ([] if want else [groups])
+        if bad:
+            _fail(f"--groups: unknown group {bad[0]!r} (one of {', '.join(names)})")
     console = Console(stderr=True)
     if console.is_terminal:
         with console.status("reproducing") as status:
-            claims = run(out, progress=lambda t: status.update(t), quick=quick)
+            claims = run(out, progress=lambda t: status.update(t), quick=quick, groups=want)
     else:                   # a log file or a pipe: one plain, timestamped line per step, flushed
         import time
         t0 = time.monotonic()
@@ -193,7 +204,7 @@ def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
         def log(text):
             print(f"[{time.monotonic() - t0:7.1f} s] {text}", file=sys.stderr, flush=True)
         log("reproducing")
-        claims = run(out, progress=log, quick=quick)
+        claims = run(out, progress=log, quick=quick, groups=want)
     colour = {"reproduced": "green", "partly": "yellow", "not reproduced": "red", "beyond the paper": "cyan"}
     for c in claims:
         console.print(f"[{colour.get(c.verdict, 'white')}]{c.verdict}[/] {c.id}")
