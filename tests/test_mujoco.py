@@ -238,6 +238,6 @@ def test_report_row_has_the_claims_fields(tmp_path):
         assert k in row, k
     m = row["measured"]
     assert row["verdict"] == "not reproduced" and not row["holds"] and m["iterations"] == 3
-    assert m["room"] == "textured" and "cluttered room: " in m["loops_lost"]
+    assert m["room"] == "textured" and "cluttered room: " in m["loops_lost"] and m["plant"] == "free-flying camera"
     assert m["detection_other_rooms"].startswith("cluttered room ")
     assert (tmp_path / row["figure_file"]).exists()

@@ -248,7 +248,10 @@ def _row(key, title, paper, attempts, out, six_dof, figure_label=None):
         w = f", worst |s| error {worst:.1e}" if ok else ""
         lost = f", lost: {_lost_text(why)}" if why else ""
         stats.append(f"{other} room {ok}/{tot} measured ok{w}{lost}")
-    meas = {"room": room, "status": r.status, "iterations": int(len(en) - 1), "error_start": float(en[0]),
+    arm = (sc.plant_config or {}).get("kind") == "arm"
+    followed = "the arm could not follow a step" if r.status in ("joint_limit", "singular") else "every step followed"
+    meas = {"room": room, "plant": f"UR5 arm (shipped URDF, pinocchio; q_dot = J^+ v, {followed})"
+            if arm else "free-flying camera", "status": r.status, "iterations": int(len(en) - 1), "error_start": float(en[0]),
             "error_end": float(en[-1]), "ball_position_error_m": pos,
             "frames_measured_ok": int(ok_frames), "frames": int(n_frames)}
     if len(attempts) > 1:
