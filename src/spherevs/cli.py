@@ -193,10 +193,11 @@ def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
         bad = [g for g in want if g not in names] or ([] if want else [groups])
         if bad:
             _fail(f"--groups: unknown group {bad[0]!r} (one of {', '.join(names)})")
+    kw = {} if want is None else {"groups": want}
     console = Console(stderr=True)
     if console.is_terminal:
         with console.status("reproducing") as status:
-            claims = run(out, progress=lambda t: status.update(t), quick=quick, groups=want)
+            claims = run(out, progress=lambda t: status.update(t), quick=quick, **kw)
     else:                   # a log file or a pipe: one plain, timestamped line per step, flushed
         import time
         t0 = time.monotonic()
@@ -204,7 +205,7 @@ def reproduce(out: pathlib.Path = typer.Option(pathlib.Path("results"), "--out",
         def log(text):
             print(f"[{time.monotonic() - t0:7.1f} s] {text}", file=sys.stderr, flush=True)
         log("reproducing")
-        claims = run(out, progress=log, quick=quick, groups=want)
+        claims = run(out, progress=log, quick=quick, **kw)
     colour = {"reproduced": "green", "partly": "yellow", "not reproduced": "red", "beyond the paper": "cyan"}
     for c in claims:
         console.print(f"[{colour.get(c.verdict, 'white')}]{c.verdict}[/] {c.id}")
