@@ -283,10 +283,26 @@ def test_measure_time_is_reported():
         assert min(ts) < 0.05
 
 
+def test_limb_check_keeps_a_wrong_calibration():
+    """With the limb check, a clean ball measured with intrinsics far from the camera's
+    (Fig 10's: focal lengths 1080 / 424 px for 800, principal point 80 / 137 px off) is not refused
+    because its edges do not lie on a small circle of that camera: the region's ellipse is on the
+    image edges, and the result is the region route's (the same s as with ``limb=False``)."""
+    cam = PerspectiveCamera(800.0, 800.0, 320.0, 240.0)
+    hat = PerspectiveCamera(1080.0, 424.0, 240.0, 376.8)
+    img = render(cam, pose(cam, (250, 300), 40, facing=False), R)
+    plain = measure(img, hat, R, MeasureOptions(limb=False))
+    r = measure(img, hat, R, MeasureOptions(limb=True))
+    assert plain.ok and r.ok and r.route == "moments" and "calibration" in r.message
+    np.testing.assert_allclose(r.s, plain.s, rtol=1e-12)
+
+
 def test_bench_quick():
     out = bench_imaging(quick=True)
     for key in ("render_ms", "measure_ms", "ratio_to_cv2_moments"):
         assert set(out[key]) == {"perspective", "paracatadioptric", "fisheye"}
+    for v in out["measure_ms"].values():
+        assert set(v) == {"ball", "marks", "ball_limb", "ball_tracking"} and min(v.values()) > 0
     assert out["baseline_ms"]["cv2_moments_full"] > 0
     assert all(abs(d - 100) < 10 for d in out["ball_diameter_px"].values())
 

@@ -49,7 +49,7 @@ from . import _measure_kernels as _MK
 from ._limb_kernels import bilinear
 from .rays import lift_points
 
-__all__ = ["LimbFit", "fit_limb", "limb_directions", "orthonormal_frame", "plane_to_s", "s_to_plane"]
+__all__ = ["LimbFit", "edge_candidates", "fit_limb", "limb_directions", "orthonormal_frame", "plane_to_s", "s_to_plane"]
 
 
 @dataclass
@@ -180,7 +180,7 @@ def _profiles(gray, valid, P0, u, T):
     return np.where(valid[iv, iu], prof, np.nan)
 
 
-def _candidates(gray, valid, P0, P1, step, min_step, per_ray):
+def edge_candidates(gray, valid, P0, P1, step, min_step, per_ray):
     """Edge candidates along the pixel segments ``P0 -> P1`` (m, 2): ``(t px from P0, strength, ray)``.
     ``gray``: an (H, W) float32 image, or a function ``(x0, y0, x1, y1) -> float32 window``."""
     L = np.linalg.norm(P1 - P0, axis=1)
@@ -275,7 +275,7 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
         return _fit_near_compiled(gray, valid, P0[gi], P1[gi], gi, n_rays, os0, d0, rad, ti, to, step, min_step,
                                   per_ray, inlier_px, huber_px, passes or (refine_px, inlier_px), sign, model,
                                   psf_sigma, lp)
-    tc, strength, ri, sgn, seen, L = _candidates(gray, valid, P0[gi], P1[gi], step, min_step, per_ray)
+    tc, strength, ri, sgn, seen, L = edge_candidates(gray, valid, P0[gi], P1[gi], step, min_step, per_ray)
     visible = float(seen.sum()) / n_rays
     if sign is not None and len(tc):
         keep = sgn == sign

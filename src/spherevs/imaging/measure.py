@@ -71,8 +71,14 @@ Pipeline (:func:`measure`):
    as large within ``ambiguity``); the region route is run again in a window around the best fit and
    kept when it agrees, else the fit itself is the result (``route="limb"``). ``occlusion`` is
    ``"clear"`` (at least ``clear_limb`` of the limb used) or ``"partly_occluded"``, ``limb_fraction``
-   the fraction used. Tracking (``prediction=``): a limb fit within ``track_px`` of the predicted
-   limb, the full search when it fails.
+   the fraction used. A region result whose own edge (the ellipse of its pixel moments, or its
+   contour) lies on image edges on ``clear_limb`` of its normals stands when no limb fit is found or
+   marks are asked for (only the region route finds them): the edges are not on a small circle of
+   the given camera (a calibration or camera-model error, Figs 10 and 20, or a target that is not a
+   sphere, Fig 19), which the limb fit cannot absorb; a region result without that support is
+   ``lost``. Tracking (``prediction=``): a limb fit
+   searched within ``track_px`` of the predicted limb (widening passes: ``track_px``, half of it, 2
+   and 1 px), refitted on short segments around it; the full search when it fails.
 
 Accuracy (see ``tests/test_imaging_measure.py``): better than 3e-4 relative on ``s`` for balls 40-200 px
 across on noise-free renders (camera-mounted light) for every camera model; about 1e-3 at worst with
@@ -95,7 +101,7 @@ from ..cameras import UnifiedCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
 from . import _measure_kernels as _K
-from .limb import fit_limb, limb_directions, orthonormal_frame
+from .limb import edge_candidates, fit_limb, limb_directions, orthonormal_frame
 from .rays import check_camera, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
@@ -159,7 +165,8 @@ class MeasureOptions:
     limb : bool
         Check the result against a robust fit of the limb (:mod:`spherevs.imaging.limb`) and, when
         the region route fails or disagrees (clutter, occlusion), search the limb from region seeds
-        (module doc, item 7). Off by default.
+        (module doc, item 7). Off by default: with it, the image loop of Fig 20 (fisheye imaged,
+        unified model in the controller) does not run through yet.
     limb_rays : int
         Number of search segments around the limb.
     min_limb : float
@@ -1394,6 +1401,31 @@ def _limb_ok(f, opt):
             and math.pi * f.radius_px ** 2 >= opt.min_area and f.outer < 0.15)
 
 
+def _edge_support(r, img, tab, opt, n=64):
+    """Fraction of ``n`` normals to the region's edge carrying an image edge within 1 px of it, whatever
+    the calibration: the ellipse of the region's pixel moments (moment route), or ``n`` of its contour
+    points with the normals from their centroid (contour route)."""
+    if r.moments is not None:
+        gu, gv, n20, n11, n02 = (float(x) for x in r.moments)
+        Nm = np.array([[n20, n11], [n11, n02]])
+        w, V = np.linalg.eigh(Nm)
+        if not (np.all(np.isfinite(w)) and w.min() > 0):
+            return 0.0
+        t = np.arange(n) * (2 * np.pi / n)
+        q = 2.0 * (np.stack([np.cos(t), np.sin(t)], 1) * np.sqrt(w)) @ V.T   # (x - g)^T N^-1 (x - g) = 4
+        nrm = q @ np.linalg.inv(Nm)
+        p = q + (gu, gv)
+    elif r.contour is not None and len(r.contour) >= n:
+        p = np.asarray(r.contour, float)[np.linspace(0, len(r.contour) - 1, n).astype(int)]
+        nrm = p - p.mean(0)
+    else:
+        return 0.0
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    tc, _, ri, _, _, _ = edge_candidates(_window_fn(img), tab.valid, p - 3.0 * nrm, p + 3.0 * nrm, 0.5,
+                                         0.5 * opt.min_contrast, 3)
+    return float(len(np.unique(ri[np.abs(tc - 3.0) < 1.0]))) / n
+
+
 def _verify(r, img, camera, tab, opt):
     """Limb fit around an ``ok`` region result: ``(fit, limb radius px)``, or None."""
     sc, rpx = _px_scale(camera, r.s)
@@ -1484,8 +1516,9 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
     seeds = ([r0.s] if r0.s is not None else []) + _seeds(image, img, camera, tab, opt)
     fits = _search(seeds, img, camera, tab, opt)
     if not fits:
-        if r0.ok and v is not None and v[0].used >= opt.clear_limb:   # edges all along the region's limb,
-            r0.limb_fraction = v[0].used                            # not on a small circle of the camera
+        if r0.ok and v is not None and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # edges all
+            r0.limb_fraction = math.nan                             # along the region's edge, not on a small
+            # circle of the camera: a calibration that is not the camera's
             r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
             return r0
         if r0.ok:                                                   # the region result is not confirmed
@@ -1501,6 +1534,11 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
             r1.limb_fraction = best.used
             return r1
     if opt.marks:
+        if r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
+            # only the region route finds marks: its result, when its edge is on the image edges (the
+            # limb fit differs by a calibration or model error, or a target that is not a sphere)
+            r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
+            return r0
         return _lost("mark_missing", "marks are looked for in the region route only",
                      s=best.s, O=None if radius is None else radius * best.s, contour=best.points, route="limb",
                      occlusion="clear" if best.used >= opt.clear_limb else "partly_occluded",
