@@ -57,7 +57,7 @@ Pipeline (:func:`measure`):
    Marks are told apart by size (target order = decreasing area: mark 0 is the largest, as the
    renderer's default sizes) or by colour (``mark_colours``, RGB images).
 
-7. **Limb check and search** (``limb=True``, opt-in; :mod:`spherevs.imaging.limb`, the fit near a
+7. **Limb check and search** (``limb=True``, the default; :mod:`spherevs.imaging.limb`, the fit near a
    known limb compiled by :mod:`spherevs.imaging._limb_kernels`): an ``ok``
    region result is checked by a limb fit within 3 px of its limb (sub-pixel edges on ``limb_rays``
    segments, lifted with the camera, plane ``n . x = d`` on the unit sphere, ``s = n / sqrt(1 - d^2)``,
@@ -165,8 +165,7 @@ class MeasureOptions:
     limb : bool
         Check the result against a robust fit of the limb (:mod:`spherevs.imaging.limb`) and, when
         the region route fails or disagrees (clutter, occlusion), search the limb from region seeds
-        (module doc, item 7). Off by default: with it, the image loop of Fig 20 (fisheye imaged,
-        unified model in the controller) does not run through yet.
+        (module doc, item 7). On by default; ``False``: the region route alone.
     limb_rays : int
         Number of search segments around the limb.
     min_limb : float
@@ -197,7 +196,7 @@ class MeasureOptions:
     refine: int = 2
     refine_tol: float = 3e-4
     mark_on_surface: tuple | None = None
-    limb: bool = False
+    limb: bool = True
     limb_rays: int = 64
     min_limb: float = 0.55
     clear_limb: float = 0.85
@@ -1525,6 +1524,11 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
             return _lost("no_ball", "the region's limb is not confirmed by the edges", bbox=r0.bbox)
         return r0
     best = fits[0]
+    if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
+        # only the region route finds marks: its result, when its edge is on the image edges (the
+        # limb fit differs by a calibration or model error, or a target that is not a sphere)
+        r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
+        return r0
     if len(fits) > 1 and _size(fits[1].s) >= opt.ambiguity * _size(best.s):
         return _lost("ambiguous", "two limb fits of similar size")
     # the region route seeded by the limb: precise when it agrees with the limb fit
@@ -1534,11 +1538,6 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
             r1.limb_fraction = best.used
             return r1
     if opt.marks:
-        if r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
-            # only the region route finds marks: its result, when its edge is on the image edges (the
-            # limb fit differs by a calibration or model error, or a target that is not a sphere)
-            r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
-            return r0
         return _lost("mark_missing", "marks are looked for in the region route only",
                      s=best.s, O=None if radius is None else radius * best.s, contour=best.points, route="limb",
                      occlusion="clear" if best.used >= opt.clear_limb else "partly_occluded",
