@@ -679,7 +679,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     Returns
     -------
     tuple
-        ``status, why, iterations, final, e0, path, final_cMo, trace`` as ``fast.run_s``: ``trace`` is
+        ``status, why, iterations, final, e0, path, final_cMo, trace`` (the fields of ``BatchResult``): ``trace`` is
         ``(f, e, v, cMo, centre, valid)`` (``(K', N, n)``, ..., ``(K', N)``) or None.
     """
     c, cam, tg = scenario.control, scenario.camera, scenario.target
