@@ -121,8 +121,11 @@ def test_lost_reasons_on_hand_made_cases():
     M[:3, 3] = cam.lift(np.array([630.0, 240.0])) * 0.3
     r = measure(render(cam, M, R), cam, R, MeasureOptions(limb=False))
     assert r.status == "lost" and r.reason == "ball_clipped" and r.s is None
-    # ... the limb fit uses the visible part of the limb (about 75 % here)
+    # ... the limb fit uses the visible part of the limb (about 75 % here): given with the contour
+    # route; the moment route says ball_clipped, as without the limb check (with the fit's s)
     r = measure(render(cam, M, R), cam, R, MeasureOptions(limb=True))
+    assert r.status == "lost" and r.reason == "ball_clipped" and r.s is not None
+    r = measure(render(cam, M, R), cam, R, MeasureOptions(limb=True, route="contour"))
     assert r.ok and r.route == "limb" and r.clipped and 0.55 < r.limb_fraction < 0.85
     assert r.occlusion == "partly_occluded" and rel_err(r, M) < 3e-3
     # the contour route uses the visible arc only

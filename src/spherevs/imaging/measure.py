@@ -1384,6 +1384,10 @@ def _limb_result(f, camera, radius, opt, r0=None, tab=None):
         iv = np.clip(np.rint(p[ok, 1]).astype(int), 0, H - 1)
         out = (~ok).any() or np.any((p[ok] < -0.5).any(1) | (p[ok, 0] > W - 0.5) | (p[ok, 1] > H - 0.5))
         clipped = bool(out or np.any(tab.edge_distance[iv, iu] <= opt.clip_margin))
+    exact = isinstance(camera, UnifiedCamera) and not camera.distorted
+    if clipped and exact and opt.route == "moments":              # as the region route (module doc, item 5)
+        return _lost("ball_clipped", "the ball touches the image border or the dead zone (the limb fit "
+                     "on its visible arc is given with route='contour')", s=f.s, route="limb", contour=f.points)
     occl = "clear" if f.used >= opt.clear_limb else "partly_occluded"
     return BallMeasurement("ok", None, s=f.s, O=None if radius is None else radius * f.s, contour=f.points,
                            route="limb", clipped=clipped, occlusion=occl, limb_fraction=f.used,
