@@ -55,8 +55,8 @@ def bench_imaging(quick=False):
     For each camera of :data:`BENCH_CAMERAS`, with a ball about 100 px across (:func:`bench_pose`):
     ``render`` of a plain ball and of the CC target (P1 disc
     and P3 bead) with sigma = 2 noise, ``measure`` of the ball alone (default options: the region
-    route), with its 2 marks, with the limb check (``limb=True``) and in tracking mode (``limb=True``,
-    ``prediction=`` the ball's ``s`` 0.2 % off), and ``cv2.moments`` of the whole
+    route checked by the limb fit), with its 2 marks, by the region route alone (``limb=False``) and
+    in tracking mode (``prediction=`` the ball's ``s`` 0.2 % off), and ``cv2.moments`` of the whole
     uint8 frame (the baseline). Best of 5 repeats.
 
     Parameters
@@ -68,7 +68,7 @@ def bench_imaging(quick=False):
     -------
     dict
         ``{"render_ms": {cam: {"ball", "cc_noise"}}, "measure_ms": {cam: {"ball", "marks",
-        "ball_limb", "ball_tracking"}},
+        "ball_region_only", "ball_tracking"}},
         "baseline_ms": {"cv2_moments_full": float}, "ratio_to_cv2_moments": {cam: {"render_ball",
         "measure_ball", "measure_marks"}}, "ball_diameter_px": {cam: float}}``
     """
@@ -89,13 +89,12 @@ def bench_imaging(quick=False):
         out["render_ms"][name] = {"ball": _best_ms(lambda: render(cam, M, R), number),
                                   "cc_noise": _best_ms(lambda: render(cam, M, tg, noisy), number)}
         mo = MeasureOptions(marks=2)
-        limb = MeasureOptions(limb=True)
+        region = MeasureOptions(limb=False)
         pred = r_ball.s * 1.002                                   # the previous frame's s, about
         out["measure_ms"][name] = {"ball": _best_ms(lambda: measure(img, cam, R), number),
                                    "marks": _best_ms(lambda: measure(img_cc, cam, R, mo), number),
-                                   "ball_limb": _best_ms(lambda: measure(img, cam, R, limb), number),
-                                   "ball_tracking": _best_ms(lambda: measure(img, cam, R, limb, prediction=pred),
-                                                             number)}
+                                   "ball_region_only": _best_ms(lambda: measure(img, cam, R, region), number),
+                                   "ball_tracking": _best_ms(lambda: measure(img, cam, R, prediction=pred), number)}
         base.append(_best_ms(lambda: cv2.moments(img), number))
         out["ball_diameter_px"][name] = float(2 * np.sqrt(r_ball.area / np.pi))
     b = min(base)
