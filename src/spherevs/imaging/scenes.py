@@ -418,8 +418,10 @@ def raycast(camera, world, light=(0.4, -0.8, -0.6), ambient=0.35, edge_samples=1
         ou, ov = np.meshgrid(off, off)
         uv = np.stack([(ex[:, None] + ou.ravel()[None, :]).ravel(),
                        (ey[:, None] + ov.ravel()[None, :]).ravel()], 1)
-        c2, _ = shade(uv)
-        img[ey, ex] = c2.reshape(len(ey), n * n, 3).mean(1)
+        per = max(1, (1 << 19) // (n * n))                      # pixels per block: bounded memory
+        for a in range(0, len(ey), per):
+            c2, _ = shade(uv[a * n * n:(a + per) * n * n])
+            img[ey[a:a + per], ex[a:a + per]] = c2.reshape(-1, n * n, 3).mean(1)
     return img.astype(np.float32)
 
 
