@@ -474,17 +474,23 @@ def bench(as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     if res.get("qp_step_us"):
         q = res["qp_step_us"]
         typer.echo(f"6dof QP law step: {q['qp_unconstrained']:.1f} us (no constraint active), "
-                   f"{q['qp_constrained']:.1f} us (QP solved); classical law step {q['classical']:.1f} us")
+                   f"{q['qp_constrained']:.1f} us (QP solved), {q['qp_relaxed']:.1f} us (relaxed); "
+                   f"classical law through the NumPy control_law {q['classical']:.1f} us")
+        if q.get("loop"):
+            typer.echo("  in the compiled batch loop, per run-step: " + ", ".join(
+                f"{k} {v:.1f} us" for k, v in q["loop"].items()))
+    if res.get("table1_qp_s") is not None:
+        typer.echo(f"Table I with the QP law (100 runs x 2 sets): {res['table1_qp_s']:.2f} s")
     im = res.get("imaging")
     if im:
         typer.echo("imaging, 640x480 frame, ms (a full-frame cv2.moments on the same images: "
                    f"{im['baseline_ms']['cv2_moments_full']:.3f} ms):")
         typer.echo(f"  {'camera':<18}{'render ball':>12}{'render CC+noise':>16}{'measure ball':>14}"
-                   f"{'measure marks':>15}")
+                   f"{'region only':>13}{'tracking':>10}{'measure marks':>15}")
         for name, r in im["render_ms"].items():
             ms = im["measure_ms"][name]
-            typer.echo(f"  {name:<18}{r['ball']:>12.3f}{r['cc_noise']:>16.3f}"
-                       f"{ms['ball']:>14.3f}{ms['marks']:>15.3f}")
+            typer.echo(f"  {name:<18}{r['ball']:>12.3f}{r['cc_noise']:>16.3f}{ms['ball']:>14.3f}"
+                       f"{ms['ball_region_only']:>13.3f}{ms['ball_tracking']:>10.3f}{ms['marks']:>15.3f}")
     sl = res.get("servo_latency_us")
     if sl:
         typer.echo("servo (spherevs.Servo.step: measure + control, 640x480 frame, perspective): "
