@@ -23,8 +23,9 @@ $(VENV)/.installed: pyproject.toml
 reproduce: $(VENV)/.installed
 	$(VENV)/bin/spherevs reproduce --out $(OUT)
 
+# one pytest worker per core (pytest-xdist, in the extra `test`)
 test: $(VENV)/.installed
-	$(PY) -m pytest
+	$(PY) -m pytest -n auto
 
 bench: $(VENV)/.installed
 	$(VENV)/bin/spherevs bench
