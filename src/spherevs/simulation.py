@@ -246,8 +246,9 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     record : {"trace", "summary"}
         Keep the full traces (memory ``O(N K)``) or only the per-run summary (``O(N)``).
     compiled : bool or None
-        ``False`` forces the NumPy path; otherwise the numba kernel of :mod:`spherevs.fast6` (feature
-        sets s, sn, st, scc) runs the batch, summary or trace, when it applies (``fast6.applies``).
+        ``False`` forces the NumPy path; otherwise the numba kernels run the batch, summary or trace,
+        when they apply: :mod:`spherevs.fast6` the classical law (feature sets s, sp, sn, st, scc;
+        ``fast6.applies``), :mod:`spherevs.fastqp` the QP law (sn, st, scc; ``fastqp.applies``).
     progress : callable, optional
         ``progress(k, K)`` before step ``k`` of at most ``K`` on the NumPy path (the image loop runs
         there); the compiled kernels do not call it.
@@ -282,7 +283,7 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     if compiled is not False:
         from . import fast6, fastqp
         out = None
-        if fast6.applies(scenario, params, record):     # the same step, compiled (spherevs[fast]): s, sn, st, scc
+        if fast6.applies(scenario, params, record):     # the same step, compiled (spherevs[fast]): s, sp, sn, st, scc
             out = fast6.run(scenario, cMo, params, ref, f_star, aux_star, record)
         elif fastqp.applies(scenario, params, record):  # the QP law (sn, st, scc; free camera or arm)
             out = fastqp.run(scenario, cMo, params, ref, f_star, aux_star, record)
