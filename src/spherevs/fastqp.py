@@ -377,6 +377,7 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
     fin = True
     for q in range(6):
         fin = fin and math.isfinite(x[q])
+    code = 3
     if info[0] == 0 and fin:
         worst = -math.inf if mk else 0.0
         for r in range(mk):
@@ -385,29 +386,18 @@ def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
                 s += Axc[r, q] * x[q]
             worst = max(worst, s)
         if worst <= 10 * tol * max(1.0, bmax):
-            for p in range(6):
-                s = 0.0
-                for q in range(6):
-                    s += Tm[p, q] * x[q]
-                v[p] = s
-            return 1
-    if _elastic(cx, Axc, hq, nx, hard, Axc.shape[0], x) == 0:   # (Q2) on 6 unknowns
-        for p in range(6):
-            s = 0.0
+            code = 1
+    # else (Q2) on 6 unknowns, else (Q2) as written (slacks as unknowns), else the zero twist
+    if code == 3 and (_elastic(cx, Axc, hq, nx, hard, Axc.shape[0], x) == 0
+                      or _slacks(cx, Axc, bx, nx, hard, Axc.shape[0], x) == 0):
+        code = 2
+    for p in range(6):                  # the twist v = T x of the solved problem's variables
+        s = 0.0
+        if code != 3:
             for q in range(6):
                 s += Tm[p, q] * x[q]
-            v[p] = s
-        return 2
-    if _slacks(cx, Axc, bx, nx, hard, Axc.shape[0], x) == 0:
-        for p in range(6):
-            s = 0.0
-            for q in range(6):
-                s += Tm[p, q] * x[q]
-            v[p] = s
-        return 2
-    for p in range(6):
-        v[p] = 0.0
-    return 3
+        v[p] = s
+    return code
 
 
 def _task(L, nf, e, lam, ag, Tm, cx):
