@@ -22,7 +22,7 @@ try:
 except ImportError:
     numba = None
 
-__all__ = ["available", "fit_near", "bilinear"]
+__all__ = ["available", "fit_near", "near", "limb_box", "bilinear"]
 
 
 def available():
@@ -142,20 +142,44 @@ def _median(a, n):
     return b[n // 2] if n % 2 else 0.5 * (b[n // 2 - 1] + b[n // 2])
 
 
-def _resid(X, i, n, d, sc):
+def _resid(X, i, n, ad, sc):
+    """Angular residual (px) of ``X[i]`` from the circle of the plane ``(n, d)``, ``ad = acos(min(d, 1))``."""
     c = X[i, 0] * n[0] + X[i, 1] * n[1] + X[i, 2] * n[2]
     c = min(max(c, -1.0), 1.0)
-    return (math.acos(c) - math.acos(min(d, 1.0))) / sc
+    return (math.acos(c) - ad) / sc
 
 
 def _irls(X, idx, k, sc_of, n_iter, huber, n, d):
     w = np.ones(k)
     for _ in range(n_iter):
         n, d = _plane(X, w, idx, k)
+        ad = math.acos(min(d, 1.0))
         for j in range(k):
-            a = abs(_resid(X, idx[j], n, d, sc_of[idx[j]]))
+            a = abs(_resid(X, idx[j], n, ad, sc_of[idx[j]]))
             w[j] = 1.0 if a <= huber else huber / max(a, 1e-12)
     return n, d
+
+
+def _sse(pv, Q, nt, no, sse, acc):
+    """Residual of the least-squares profile fit at each offset, ``|p|^2 - |Q_o^T p|^2`` (``Q`` (K, o * 5):
+    the orthonormal bases side by side), the projections accumulated row by row (contiguous: the loop
+    vectorises, each sum in the order of the plain dot product)."""
+    pp = 0.0
+    for q in range(nt):
+        pp += pv[q] * pv[q]
+    nc = no * 5
+    for c in range(nc):
+        acc[c] = 0.0
+    for q in range(nt):
+        pq = pv[q]
+        for c in range(nc):
+            acc[c] += pq * Q[q, c]
+    for o in range(no):
+        s2 = 0.0
+        for b in range(5):
+            a = acc[o * 5 + b]
+            s2 += a * a
+        sse[o] = pp - s2
 
 
 def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray,
@@ -262,8 +286,9 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
         cnt = 0
         for i in range(m):
             best[i] = -1
+        ad = math.acos(min(d, 1.0))
         for j in range(nc):
-            res[j] = _resid(X, j, nn, d, scale[j])
+            res[j] = _resid(X, j, nn, ad, scale[j])
             if abs(res[j]) < tol:
                 cnt += 1
                 i = rr[j]
@@ -283,16 +308,18 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
     # final inliers, plain fit
     inl = np.empty(k, np.int64)
     ni = 0
+    ad = math.acos(min(d, 1.0))
     for j in range(k):
-        if abs(_resid(X, idx[j], nn, d, scale[idx[j]])) < inlier_px:
+        if abs(_resid(X, idx[j], nn, ad, scale[idx[j]])) < inlier_px:
             inl[ni] = idx[j]
             ni += 1
     if ni < 5 or not (0.0 < d < 1.0):
         return 3, nn, d, visible, st, pts
     nn, d = _plane(X, np.ones(ni), inl, ni)
     r = np.empty(ni)
+    ad = math.acos(min(d, 1.0))
     for j in range(ni):
-        r[j] = _resid(X, inl[j], nn, d, scale[inl[j]])
+        r[j] = _resid(X, inl[j], nn, ad, scale[inl[j]])
     nr = ni
     if not (0.0 < d < 1.0):
         return 3, nn, d, visible, st, pts
@@ -301,6 +328,8 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
         no = len(off)
         e = np.empty(ni)
         pv = np.empty(nt)
+        sse = np.empty(no)
+        acc = np.empty(no * 5)
         ok = 0
         for j in range(ni):
             c = inl[j]
@@ -320,20 +349,9 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
                 else:
                     pv[q] = 0.0
                     full = False
-            pp = 0.0
-            for q in range(nt):
-                pp += pv[q] * pv[q]
+            _sse(pv, Q, nt, no, sse, acc)
             bk = 0
-            sse = np.empty(no)
-            for o in range(no):
-                s2 = 0.0
-                for b in range(5):
-                    acc = 0.0
-                    col = o * 5 + b
-                    for q in range(nt):
-                        acc += pv[q] * Q[q, col]
-                    s2 += acc * acc
-                sse[o] = pp - s2
+            for o in range(1, no):
                 if sse[o] < sse[bk]:
                     bk = o
             kk = min(max(bk, 1), no - 2)
@@ -369,8 +387,9 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
             rr2 = np.empty(ok)
             for _ in range(3):
                 n2, d2 = _plane(Xm, w, seq, ok)
+                ad2 = math.acos(min(d2, 1.0))
                 for q in range(ok):
-                    rr2[q] = _resid(Xm, q, n2, d2, scm[q])
+                    rr2[q] = _resid(Xm, q, n2, ad2, scm[q])
                     a = abs(rr2[q])
                     w[q] = 1.0 if a <= huber_px else huber_px / max(a, 1e-12)
             if 0.0 < d2 < 1.0:
@@ -411,8 +430,9 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
     nb = np.int64(math.floor(lim * 2.0)) + 2
     hit = np.zeros((nb, n_rays), np.bool_)
     anyh = False
+    ad = math.acos(min(d, 1.0))
     for j in range(nc):
-        rs = _resid(X, j, nn, d, scale[j])
+        rs = _resid(X, j, nn, ad, scale[j])
         if rs > 1.0 and rs < lim and stg[j] >= 0.5 * contrast:
             hit[np.int64(math.floor(rs * 2.0)), gi[rr[j]]] = True
             anyh = True
@@ -457,8 +477,211 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
     return 0, nn, d, visible, st, pts
 
 
+def _project(x, y, z, kind, p):
+    """Pixel of the direction ``(x, y, z)`` (``camera.project``): ``kind`` 0, the unified model without
+    distortion (eqs 10, 20), 1, Kannala-Brandt (derivations §12.1); ``p`` as ``_measure_kernels._lift``'s."""
+    if kind == 0:
+        nr = math.sqrt(x * x + y * y + z * z)
+        mx, my, mz = x / nr, y / nr, z / nr
+        den = mz + p[4]
+        return p[2] + p[0] * (mx / den), p[3] + p[1] * (my / den)
+    rxy = math.hypot(x, y)
+    th = math.atan2(rxy, z)
+    t2 = th * th
+    td = th * (1 + t2 * (p[4] + t2 * (p[5] + t2 * (p[6] + t2 * p[7]))))
+    sc = td / rxy if rxy > 0 else 0.0
+    return p[2] + p[0] * (sc * x), p[3] + p[1] * (sc * y)
+
+
+def _visible(x, y, z, kind, p):
+    """``camera.visible_directions`` of one direction."""
+    if kind == 0:
+        return z / math.sqrt(x * x + y * y + z * z) + p[4] > 0
+    return math.atan2(math.hypot(x, y), z) < p[8]
+
+
+def _frame(o):
+    """``limb.orthonormal_frame``: ``(e1, e2)`` completing the unit vector ``o``."""
+    e1 = np.empty(3)
+    if abs(o[0]) < 0.9:
+        e1[0], e1[1], e1[2] = 0.0, o[2], -o[1]
+    else:
+        e1[0], e1[1], e1[2] = -o[2], 0.0, o[0]
+    k = math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+    e1[0], e1[1], e1[2] = e1[0] / k, e1[1] / k, e1[2] / k
+    e2 = np.empty(3)
+    e2[0] = o[1] * e1[2] - o[2] * e1[1]
+    e2[1] = o[2] * e1[0] - o[0] * e1[2]
+    e2[2] = o[0] * e1[1] - o[1] * e1[0]
+    return e1, e2
+
+
+def _pxscale(s, kind, p):
+    """``limb.px_scale``: cone angle (rad) per px at the limb of ``s``, and the limb radius (px)."""
+    ns = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+    o = s / ns
+    e1, e2 = _frame(o)
+    a = math.asin(1.0 / ns)
+    cu, cv = _project(o[0], o[1], o[2], kind, p)
+    d = 0.0
+    rpx = 0.0
+    for t in range(2):
+        e = e1 if t == 0 else e2
+        ca, sa = math.cos(a), math.sin(a)
+        u1, v1 = _project(ca * o[0] + sa * e[0], ca * o[1] + sa * e[1], ca * o[2] + sa * e[2], kind, p)
+        cb, sb = math.cos(a + 1e-3), math.sin(a + 1e-3)
+        u2, v2 = _project(cb * o[0] + sb * e[0], cb * o[1] + sb * e[1], cb * o[2] + sb * e[2], kind, p)
+        d += math.hypot(u2 - u1, v2 - v1)
+        rpx += math.hypot(u1 - cu, v1 - cv)
+    d *= 0.5
+    rpx *= 0.5
+    if not (math.isfinite(d) and d > 0):
+        return np.nan, np.nan
+    return 1e-3 / d, rpx if math.isfinite(rpx) else np.nan
+
+
+def _segments(os0, d0, inner, outer, n_rays, kind, p):
+    """``fit_limb``'s search segments: ``(P0, P1)`` of the usable ones (k, 2), their indices ``gi``,
+    the radial unit vectors ``rad`` (n_rays, 3) and the cone angles ``ti, to``."""
+    a0 = math.acos(d0)
+    ti, to = max(1e-6, a0 - inner), min(math.pi - 1e-6, a0 + outer)
+    e1, e2 = _frame(os0)
+    rad = np.empty((n_rays, 3))
+    P0 = np.empty((n_rays, 2))
+    P1 = np.empty((n_rays, 2))
+    gi = np.empty(n_rays, np.int64)
+    ci, si, co, so = math.cos(ti), math.sin(ti), math.cos(to), math.sin(to)
+    k = 0
+    for r in range(n_rays):
+        az = r * (2 * np.pi / n_rays)
+        c, s_ = math.cos(az), math.sin(az)
+        for j in range(3):
+            rad[r, j] = c * e1[j] + s_ * e2[j]
+        x, y, z = ci * os0[0] + si * rad[r, 0], ci * os0[1] + si * rad[r, 1], ci * os0[2] + si * rad[r, 2]
+        u0, v0 = _project(x, y, z, kind, p)
+        vis = _visible(x, y, z, kind, p)
+        u1, v1 = _project(co * os0[0] + so * rad[r, 0], co * os0[1] + so * rad[r, 1], co * os0[2] + so * rad[r, 2],
+                          kind, p)
+        if vis and math.isfinite(u0) and math.isfinite(v0) and math.isfinite(u1) and math.isfinite(v1):
+            P0[k, 0], P0[k, 1], P1[k, 0], P1[k, 1] = u0, v0, u1, v1
+            gi[k] = r
+            k += 1
+    return P0[:k].copy(), P1[:k].copy(), gi[:k].copy(), rad, ti, to
+
+
+def _limb_box(s0, kind, p, width_px, margin, W, H):
+    """Pixel window ``(x0, y0, x1, y1)`` holding the limb of ``s0`` widened by ``width_px`` outwards and
+    ``margin`` px (the whole image when a point does not project)."""
+    sc, _ = _pxscale(s0, kind, p)
+    ns = math.sqrt(s0[0] * s0[0] + s0[1] * s0[1] + s0[2] * s0[2])
+    o = s0 / ns
+    a = math.asin(1.0 / ns) + width_px * (sc if math.isfinite(sc) else np.nan)
+    e1, e2 = _frame(o)
+    lo0, lo1, hi0, hi1 = np.inf, np.inf, -np.inf, -np.inf
+    ok = math.isfinite(a) and a < math.pi
+    if ok:
+        ca, sa = math.cos(a), math.sin(a)
+        for r in range(32):
+            az = r * (2 * np.pi / 32)
+            c, s_ = math.cos(az), math.sin(az)
+            x = ca * o[0] + sa * (c * e1[0] + s_ * e2[0])
+            y = ca * o[1] + sa * (c * e1[1] + s_ * e2[1])
+            z = ca * o[2] + sa * (c * e1[2] + s_ * e2[2])
+            u, v = _project(x, y, z, kind, p)
+            if not (_visible(x, y, z, kind, p) and math.isfinite(u) and math.isfinite(v)):
+                ok = False
+                break
+            lo0, lo1, hi0, hi1 = min(lo0, u), min(lo1, v), max(hi0, u), max(hi1, v)
+    if not ok:
+        return 0, 0, W, H
+    x0 = max(0, np.int64(math.floor(lo0 - margin)))
+    y0 = max(0, np.int64(math.floor(lo1 - margin)))
+    x1 = min(W, np.int64(math.ceil(hi0 + margin)) + 1)
+    y1 = min(H, np.int64(math.ceil(hi1 + margin)) + 1)
+    return x0, y0, max(x1, x0), max(y1, y0)
+
+
+def _limb_clipped(s, pts, used, visible, kind, p, edist, clip_margin):
+    """``measure._limb_result``'s clipping test: the fitted limb (its points when every segment has one,
+    else 64 points of the circle of ``s``) off the image or within ``clip_margin`` of an invalid pixel."""
+    if visible < 0.999:
+        return True
+    H, W = edist.shape
+    if used >= 0.999:
+        n = pts.shape[0]
+        P = pts
+    else:
+        n = 64
+        P = np.empty((n, 2))
+        ns = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+        o = s / ns
+        d = math.sqrt(1.0 - 1.0 / (ns * ns))
+        th = math.acos(d)
+        e1, e2 = _frame(o)
+        for k in range(n):
+            t = k * (2 * np.pi / n)
+            c, s_ = math.cos(t), math.sin(t)
+            P[k, 0], P[k, 1] = _project(math.cos(th) * o[0] + math.sin(th) * (c * e1[0] + s_ * e2[0]),
+                                        math.cos(th) * o[1] + math.sin(th) * (c * e1[1] + s_ * e2[1]),
+                                        math.cos(th) * o[2] + math.sin(th) * (c * e1[2] + s_ * e2[2]), kind, p)
+    for k in range(n):
+        u, v = P[k, 0], P[k, 1]
+        if not (math.isfinite(u) and math.isfinite(v)):
+            return True
+        if u < -0.5 or v < -0.5 or u > W - 0.5 or v > H - 0.5:
+            return True
+        iu = min(max(np.int64(np.rint(u)), 0), W - 1)
+        iv = min(max(np.int64(np.rint(v)), 0), H - 1)
+        if edist[iv, iu] <= clip_margin:
+            return True
+    return False
+
+
+def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refit_px, refit_passes, step, min_step,
+          per_ray, inlier_px, huber_px, sign, psf_var, kernel_var, Q, tt, off, clip_margin, kind, lp):
+    """See :func:`near`."""
+    st = np.zeros(8)
+    pts = np.zeros((0, 2))
+    nn = np.zeros(3)
+    sc, rpx0 = _pxscale(s0, kind, lp)
+    if not math.isfinite(sc):
+        return 4, nn, 0.0, 0.0, st, pts, rpx0, True
+    ns = math.sqrt(s0[0] * s0[0] + s0[1] * s0[1] + s0[2] * s0[2])
+    os0 = s0 / ns
+    d0 = math.sqrt(1.0 - 1.0 / (ns * ns))
+    w = width_px * sc
+    P0, P1, gi, rad, ti, to = _segments(os0, d0, w, w, n_rays, kind, lp)
+    if len(gi) < 6:
+        return 4, nn, 0.0, 0.0, st, pts, rpx0, True
+    status, nn, d, visible, st, pts = _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step,
+                                                min_step, per_ray, inlier_px, huber_px, passes, sign, model, psf_var,
+                                                kernel_var, Q, tt, off, kind, lp)
+    if refit_px > 0 and status == 0:                     # again on short segments around the fit
+        r2 = 1.0 - d * d
+        s1 = nn / math.sqrt(r2) if r2 > 0 else nn * np.nan
+        if s1[0] * s1[0] + s1[1] * s1[1] + s1[2] * s1[2] > 1.0:
+            sc1, _ = _pxscale(s1, kind, lp)
+            if math.isfinite(sc1):
+                ns1 = math.sqrt(s1[0] * s1[0] + s1[1] * s1[1] + s1[2] * s1[2])
+                os1 = s1 / ns1
+                d1 = math.sqrt(1.0 - 1.0 / (ns1 * ns1))
+                w1 = refit_px * sc1
+                P0, P1, gi, rad, ti, to = _segments(os1, d1, w1, w1, n_rays, kind, lp)
+                if len(gi) < 6:
+                    return 4, nn, 0.0, 0.0, st, np.zeros((0, 2)), rpx0, True
+                status, nn, d, visible, st, pts = _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os1, d1, rad, ti,
+                                                            to, step, min_step, per_ray, inlier_px, huber_px,
+                                                            refit_passes, sign, True, psf_var, kernel_var, Q, tt, off,
+                                                            kind, lp)
+    clipped = True
+    if status == 0 and 0.0 < d < 1.0:
+        clipped = _limb_clipped(nn / math.sqrt(1.0 - d * d), pts, st[0], visible, kind, lp, edist, clip_margin)
+    return status, nn, d, visible, st, pts, rpx0, clipped
+
+
 _compiled = {}
-_HELPERS = ("_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls")
+_HELPERS = ("_sse", "_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls", "_project", "_visible",
+            "_frame", "_pxscale", "_segments", "_limb_clipped", "_fit_near")
 
 
 def _get():
@@ -469,7 +692,9 @@ def _get():
         g = globals()
         for name in _HELPERS:
             g[name] = jit(g[name])
-        _compiled["near"] = jit(g["_fit_near"])
+        _compiled["near"] = g["_fit_near"]
+        _compiled["track"] = jit(g["_near"])
+        _compiled["box"] = jit(g["_limb_box"])
     return _compiled
 
 
@@ -481,3 +706,22 @@ def fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, ste
                           float(to), float(step), float(min_step), int(per_ray), float(inlier_px), float(huber_px),
                           np.asarray(passes, np.float64), float(0 if sign is None else sign), bool(model), float(psf_var),
                           float(kernel_var), Q, tt, off, int(lp[0]), lp[1])
+
+
+def limb_box(s0, lp, width_px, margin, W, H):
+    """Compiled window ``(x0, y0, x1, y1)`` around the limb of ``s0`` (see :func:`_limb_box`)."""
+    return _get()["box"](np.asarray(s0, np.float64), int(lp[0]), lp[1], float(width_px), float(margin), int(W), int(H))
+
+
+def near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refit_px, refit_passes, step, min_step,
+         per_ray, inlier_px, huber_px, sign, psf_var, kernel_var, Q, tt, off, clip_margin, lp):
+    """The limb fit near ``s0`` in one call (:func:`spherevs.imaging.limb.fit_near_limb`): the pixel scale,
+    the search segments within ``width_px`` of the limb of ``s0``, :func:`fit_near` with ``passes``,
+    optionally (``refit_px > 0``) again on segments ``refit_px`` wide around that fit (``refit_passes``,
+    with the profile model), and the clipping test of the result. Returns ``(status, n, d, visible,
+    stats (8,), points, limb radius px of s0, clipped)``; status 4: no usable segments."""
+    return _get()["track"](win, int(wx0), int(wy0), valid, edist, np.asarray(s0, np.float64), int(n_rays),
+                           float(width_px), np.asarray(passes, np.float64), bool(model), float(refit_px),
+                           np.asarray(refit_passes, np.float64), float(step), float(min_step), int(per_ray),
+                           float(inlier_px), float(huber_px), float(0 if sign is None else sign), float(psf_var),
+                           float(kernel_var), Q, tt, off, float(clip_margin), int(lp[0]), lp[1])

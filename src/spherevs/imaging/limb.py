@@ -49,7 +49,8 @@ from . import _measure_kernels as _MK
 from ._limb_kernels import bilinear
 from .rays import lift_points
 
-__all__ = ["LimbFit", "edge_candidates", "fit_limb", "limb_directions", "orthonormal_frame", "plane_to_s", "s_to_plane"]
+__all__ = ["LimbFit", "edge_candidates", "fit_limb", "fit_near_limb", "limb_clipped", "limb_directions",
+           "orthonormal_frame", "plane_to_s", "px_scale", "s_to_plane"]
 
 
 @dataclass
@@ -371,6 +372,135 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
     return LimbFit(plane_to_s(n, d), P[idx][inl], float(inl.sum()) / n_rays, visible,
                    float(np.sqrt(np.mean(r * r))), runner, float(np.median(strength[idx][inl])),
                    float(np.mean(sgn[idx][inl] < 0)), span, grouped, outer, rpx)
+
+
+def px_scale(camera, s):
+    """About how many radians of cone angle one pixel is at the limb of ``s`` (3,), and the limb radius,
+    px: from the limb points at two azimuths and their neighbours 1e-3 rad outwards; ``(nan, nan)``
+    when they do not project."""
+    ns = math.sqrt(float(s @ s))
+    os_ = s / ns
+    e = orthonormal_frame(os_)
+    a = math.asin(1.0 / ns)
+    dirs = [os_]
+    for rad in (e[0], e[1]):
+        for th in (a, a + 1e-3):
+            dirs.append(math.cos(th) * os_ + math.sin(th) * rad)
+    with np.errstate(all="ignore"):
+        p = np.asarray(camera.project(np.array(dirs)), float)
+    c = p[0]
+    d = 0.5 * (math.hypot(*(p[2] - p[1])) + math.hypot(*(p[4] - p[3])))
+    rpx = 0.5 * (math.hypot(*(p[1] - c)) + math.hypot(*(p[3] - c)))
+    if not (math.isfinite(d) and d > 0):
+        return math.nan, math.nan
+    return 1e-3 / d, rpx if math.isfinite(rpx) else math.nan
+
+
+def limb_clipped(f, camera, edge_distance, clip_margin):
+    """Whether the limb of the fit ``f`` (:class:`LimbFit` with ``s``) is clipped: a segment off the valid
+    pixels, or the limb (its points when every segment has one, else 64 points of the circle of ``s``)
+    outside the image or within ``clip_margin`` px of an invalid pixel (``edge_distance``, (H, W) px)."""
+    if f.visible < 0.999:
+        return True
+    H, W = edge_distance.shape
+    if f.used >= 0.999:                                         # an edge point on every segment
+        p = f.points
+    else:
+        with np.errstate(all="ignore"):
+            p = np.asarray(camera.project(limb_directions(f.s, 64)), float)
+    ok = np.all(np.isfinite(p), 1)
+    iu = np.clip(np.rint(p[ok, 0]).astype(int), 0, W - 1)
+    iv = np.clip(np.rint(p[ok, 1]).astype(int), 0, H - 1)
+    out = (~ok).any() or np.any((p[ok] < -0.5).any(1) | (p[ok, 0] > W - 0.5) | (p[ok, 1] > H - 0.5))
+    return bool(out or np.any(edge_distance[iv, iu] <= clip_margin))
+
+
+def fit_near_limb(gray, camera, valid, edge_distance, s0, width_px, passes=(1.5, 1.0), model=True, refit_px=0.0,
+                  refit_passes=(1.5, 1.0), n_rays=64, min_step=3.0, psf_sigma=0.0, clip_margin=1.5):
+    """The limb fit near a known limb (``fit_limb`` without RANSAC), its pixel scale and clipping, in one
+    call: the check of a region result and the tracking mode.
+
+    Parameters
+    ----------
+    gray : callable
+        ``(x0, y0, x1, y1) -> float32 window`` of the working grey image (only the window that the
+        samples need is converted).
+    camera, valid
+        As :func:`fit_limb`'s.
+    edge_distance : ndarray (H, W)
+        Distance of each pixel to the nearest invalid one, px (``rays.CameraTables.edge_distance``).
+    s0 : ndarray (3,)
+        Seed (a region result's ``s``, a prediction), ``|s0| > 1``.
+    width_px : float
+        Half-width of the search segments across the limb of ``s0``, px (converted to cone angle with
+        :func:`px_scale`).
+    passes : sequence of float
+        Half-widths (px) of the successive narrowing searches (``fit_limb``'s ``passes``).
+    model : bool
+        The profile model on this fit's inliers (``fit_limb``'s ``model``).
+    refit_px : float
+        When > 0 and the fit succeeds: fit again on segments ``refit_px`` wide across the fitted limb,
+        with ``refit_passes`` and the profile model (the tracking mode's short refit).
+    n_rays, min_step, psf_sigma
+        As :func:`fit_limb`'s.
+    clip_margin : float
+        See :func:`limb_clipped`.
+
+    Returns
+    -------
+    (LimbFit or None, float, bool)
+        The fit (None when ``s0``'s limb does not project), the limb radius of ``s0`` (px) and whether
+        the fitted limb is clipped. Compiled in one call (:func:`spherevs.imaging._limb_kernels.near`)
+        for the cameras whose lifting is compiled, the same numbers as the NumPy route.
+    """
+    s0 = np.asarray(s0, float)
+    lp = _MK.lift_params(camera) if _LK.available() else None
+    if lp is not None:
+        return _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, model, refit_px, refit_passes,
+                              n_rays, min_step, psf_sigma, clip_margin, lp)
+    sc, rpx = px_scale(camera, s0)
+    if not math.isfinite(sc):
+        return None, rpx, True
+    w = width_px * sc
+    kw = dict(n_rays=n_rays, hypotheses=0, min_step=min_step, psf_sigma=psf_sigma)
+    f = fit_limb(gray, camera, valid, s0, w, w, model=model, passes=tuple(passes), **kw)
+    if refit_px > 0 and f.s is not None and float(f.s @ f.s) > 1.0:   # again on short segments around the fit
+        sc1, _ = px_scale(camera, f.s)
+        if math.isfinite(sc1):
+            w1 = refit_px * sc1
+            f = fit_limb(gray, camera, valid, f.s, w1, w1, passes=tuple(refit_passes), **kw)
+    if f.s is None:
+        return f, rpx, True
+    return f, rpx, limb_clipped(f, camera, edge_distance, clip_margin)
+
+
+def _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, model, refit_px, refit_passes, n_rays,
+                   min_step, psf_sigma, clip_margin, lp):
+    """:func:`fit_near_limb` by :func:`spherevs.imaging._limb_kernels.near` (one window of the grey image
+    around the limb of ``s0``, wide enough for the widest search, the refit and the profile samples)."""
+    sig = math.sqrt(_KERNEL_VAR + psf_sigma ** 2)
+    half = max(4.0, 3.0 * sig + 2.0)
+    tt = _TT.get(half)
+    if tt is None:
+        tt = _TT[half] = np.arange(-7.0, half + 1e-9, 0.5)
+    H, W = valid.shape
+    reach = width_px + max(refit_px, 0.0)
+    x0, y0, x1, y1 = _LK.limb_box(s0, lp, 1.5 * reach, reach + max(7.0, half) + 4.0, W, H)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return LimbFit(None, np.zeros((0, 2)), 0.0, 0.0, math.inf), math.nan, True
+    win = np.ascontiguousarray(gray(x0, y0, x1, y1), np.float32)
+    status, n, d, visible, st, pts, rpx, clipped = _LK.near(
+        win, x0, y0, valid, edge_distance, s0, n_rays, width_px, passes, model, refit_px, refit_passes, 0.5, min_step,
+        3, 1.0, 0.5, None, psf_sigma ** 2, _KERNEL_VAR, _projectors(sig, tt), tt, _PROFILE_OFFSETS, clip_margin, lp)
+    if status == 4 and not math.isfinite(rpx):
+        return None, rpx, True
+    if status != 0:
+        return LimbFit(None, np.zeros((0, 2)), 0.0, float(visible), math.inf), rpx, True
+    return (LimbFit(plane_to_s(n, d), pts, float(st[0]), float(visible), float(st[1]), 0.0, float(st[2]),
+                    float(st[3]), float(st[4]), float(st[5]), float(st[6]), float(st[7])), rpx, bool(clipped))
+
+
+_TT = {}
 
 
 def _outer_support(X, ray, scale, strength, n, d, n_rays, contrast, rpx):

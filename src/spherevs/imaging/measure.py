@@ -101,7 +101,7 @@ from ..cameras import UnifiedCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
 from . import _measure_kernels as _K
-from .limb import edge_candidates, fit_limb, limb_directions, orthonormal_frame
+from .limb import edge_candidates, fit_limb, fit_near_limb, limb_clipped, orthonormal_frame, px_scale
 from .rays import check_camera, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
@@ -1337,22 +1337,8 @@ def _window_fn(img):
 
 def _px_scale(camera, s):
     """About how many radians of cone angle one pixel is at the limb of ``s``, and the limb radius, px
-    (from the limb points at two azimuths and their neighbours 1e-3 rad outwards)."""
-    ns = math.sqrt(float(s @ s))
-    os_ = s / ns
-    e = orthonormal_frame(os_)
-    a = math.asin(1.0 / ns)
-    dirs = [os_]
-    for rad in (e[0], e[1]):
-        for th in (a, a + 1e-3):
-            dirs.append(math.cos(th) * os_ + math.sin(th) * rad)
-    p = np.asarray(camera.project(np.array(dirs)), float)
-    c = p[0]
-    d = 0.5 * (math.hypot(*(p[2] - p[1])) + math.hypot(*(p[4] - p[3])))
-    rpx = 0.5 * (math.hypot(*(p[1] - c)) + math.hypot(*(p[3] - c)))
-    if not (math.isfinite(d) and d > 0):
-        return math.nan, math.nan
-    return 1e-3 / d, rpx if math.isfinite(rpx) else math.nan
+    (:func:`spherevs.imaging.limb.px_scale`)."""
+    return px_scale(camera, s)
 
 
 def _agree(f_s, s, camera):
@@ -1370,20 +1356,13 @@ def _agrees(f_s, s, camera, opt, rpx=None):
     return rel <= 5e-3 and rel * rpx <= opt.limb_agree_px
 
 
-def _limb_result(f, camera, radius, opt, r0=None, tab=None):
-    clipped = f.visible < 0.999
-    if tab is not None and not clipped:                             # the limb near invalid pixels
-        H, W = tab.valid.shape
-        if f.used >= 0.999:                                         # an edge point on every segment
-            p = f.points
-        else:
-            with np.errstate(all="ignore"):
-                p = np.asarray(camera.project(limb_directions(f.s, 64)), float)
-        ok = np.all(np.isfinite(p), 1)
-        iu = np.clip(np.rint(p[ok, 0]).astype(int), 0, W - 1)
-        iv = np.clip(np.rint(p[ok, 1]).astype(int), 0, H - 1)
-        out = (~ok).any() or np.any((p[ok] < -0.5).any(1) | (p[ok, 0] > W - 0.5) | (p[ok, 1] > H - 0.5))
-        clipped = bool(out or np.any(tab.edge_distance[iv, iu] <= opt.clip_margin))
+def _limb_result(f, camera, radius, opt, r0=None, tab=None, clipped=None):
+    """The result of an acceptable limb fit ``f``; ``clipped``: known already (:func:`fit_near_limb`), else
+    tested here (with ``tab``: :func:`spherevs.imaging.limb.limb_clipped`; without, the segments alone)."""
+    if clipped is None:
+        clipped = f.visible < 0.999
+        if tab is not None and not clipped:                         # the limb near invalid pixels
+            clipped = limb_clipped(f, camera, tab.edge_distance, opt.clip_margin)
     exact = isinstance(camera, UnifiedCamera) and not camera.distorted
     if clipped and exact and opt.route == "moments":              # as the region route (module doc, item 5)
         return _lost("ball_clipped", "the ball touches the image border or the dead zone (the limb fit "
@@ -1430,13 +1409,11 @@ def _edge_support(r, img, tab, opt, n=64):
 
 
 def _verify(r, img, camera, tab, opt):
-    """Limb fit around an ``ok`` region result: ``(fit, limb radius px)``, or None."""
-    sc, rpx = _px_scale(camera, r.s)
-    if not math.isfinite(sc):
-        return None
-    w = 3.0 * sc
-    return fit_limb(_window_fn(img), camera, tab.valid, r.s, w, w, n_rays=opt.limb_rays, hypotheses=0,
-                    refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma), rpx
+    """Limb fit within 3 px of an ``ok`` region result's limb: ``(fit, limb radius px)``, or None."""
+    f, rpx, _ = fit_near_limb(_window_fn(img), camera, tab.valid, tab.edge_distance, r.s, 3.0, passes=(1.5, 1.0),
+                              n_rays=opt.limb_rays, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
+                              clip_margin=opt.clip_margin)
+    return None if f is None else (f, rpx)
 
 
 def _seeds(image, img, camera, tab, opt):
@@ -1587,20 +1564,16 @@ def _poly_inside(p, shape):
 
 
 def _track(image, camera, tab, radius, opt, prediction):
-    """Tracking mode: the limb fit within ``track_px`` of the prediction (None: search the whole image)."""
-    sc, _ = _px_scale(camera, prediction)
-    if not math.isfinite(sc):
+    """Tracking mode: the limb fit within ``track_px`` of the prediction (narrowing passes ``track_px``,
+    half of it, 2 and 1 px), then on segments 3 px wide around that fit (:func:`~spherevs.imaging.limb.fit_near_limb`:
+    one compiled call); None (search the whole image) when it fails or marks are asked for (only the
+    region route finds them)."""
+    if opt.marks:
         return None
-    img = _Image(image, opt)
-    w = opt.track_px * sc
-    f = fit_limb(_window_fn(img), camera, tab.valid, prediction, w, w, n_rays=opt.limb_rays, hypotheses=0,
-                 min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
-                 passes=(opt.track_px, 0.5 * opt.track_px, 2.0, 1.0))
-    if f.s is not None and float(f.s @ f.s) > 1.0:               # again on short segments around the fit
-        sc, _ = _px_scale(camera, f.s)
-        if math.isfinite(sc):
-            f = fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
-                         hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
-    if not _limb_ok(f, opt) or opt.marks:
+    f, _, clipped = fit_near_limb(_Image(image, opt).gray, camera, tab.valid, tab.edge_distance, prediction,
+                                  opt.track_px, passes=(opt.track_px, 0.5 * opt.track_px, 2.0, 1.0),
+                                  refit_px=3.0, refit_passes=(1.5, 1.0), n_rays=opt.limb_rays,
+                                  min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma, clip_margin=opt.clip_margin)
+    if f is None or not _limb_ok(f, opt):
         return None
-    return _limb_result(f, camera, radius, opt, tab=tab)
+    return _limb_result(f, camera, radius, opt, tab=tab, clipped=clipped)
