@@ -102,12 +102,18 @@ def _smallest_eigvec(M):
         out = np.zeros(3)
         out[0] = 1.0
         return out
-    B = (M - q * np.eye(3)) / p
+    B = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            B[i, j] = ((M[i, j] - q) if i == j else M[i, j]) / p
     r = 0.5 * (B[0, 0] * (B[1, 1] * B[2, 2] - B[1, 2] * B[2, 1]) - B[0, 1] * (B[1, 0] * B[2, 2] - B[1, 2] * B[2, 0])
                + B[0, 2] * (B[1, 0] * B[2, 1] - B[1, 1] * B[2, 0]))
     r = min(max(r, -1.0), 1.0)
     lam = q + 2.0 * p * math.cos(math.acos(r) / 3.0 + 2.0 * math.pi / 3.0)
-    A = M - lam * np.eye(3)
+    A = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = (M[i, j] - lam) if i == j else M[i, j]
     best0 = best1 = best2 = 0.0
     bn = -1.0
     for t in range(3):
@@ -182,10 +188,9 @@ def _sse(pv, Q, nt, no, sse, acc):
         sse[o] = pp - s2
 
 
-def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray,
-              inlier_px, huber_px, passes, sign, model, psf_var, kernel_var, Q, tt, off, kind, lp):
-    """See :func:`fit_near`. Returns ``(status, n (3), d, visible, stats (8,), points (k, 2))``:
-    status 0 fit, 1 too few candidates, 2 too few points near the limb, 3 bad plane."""
+def _cands(win, wx0, wy0, valid, P0, P1, step, min_step, per_ray, sign):
+    """Edge candidates along the segments (``limb.edge_candidates``): ``(L, tc, strength, ray, sign, count,
+    segments seen)``."""
     H, W = valid.shape
     m = P0.shape[0]
     L = np.empty(m)
@@ -202,8 +207,8 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
     stg = np.empty(cap)
     rr = np.empty(cap, np.int64)
     sg = np.empty(cap)
-    nc = 0
-    seen = 0
+    nc = np.int64(0)                # (not a literal 0: numba would compile the helpers twice)
+    seen = np.int64(0)
     ap = np.empty(K)
     for i in range(m):
         ux = (P1[i, 0] - P0[i, 0]) / max(L[i], 1e-12)
@@ -227,7 +232,7 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
             Dv[k] = (prof[k + 2] - prof[k]) * (0.5 / step)
             a = abs(Dv[k])
             A[k] = a if math.isfinite(a) else 0.0
-        npk = 0
+        npk = np.int64(0)
         for k in range(1, K - 3):
             if A[k] >= A[k - 1] and A[k] > A[k + 1] and A[k] >= min_step:
                 ap[npk] = A[k]
@@ -249,171 +254,109 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
                 rr[nc] = i
                 sg[nc] = s_
                 nc += 1
-    visible = seen / n_rays
-    pts = np.zeros((0, 2))
-    st = np.zeros(8)
-    nn = os0.copy()
-    if nc < 3:
-        return 1, nn, d0, visible, st, pts
-    # approximate directions along the arcs, px scale, pixel positions
-    X = np.empty((nc, 3))
-    scale = np.empty(nc)
-    P = np.empty((nc, 2))
-    for j in range(nc):
-        i = rr[j]
-        fr = min(max(tc[j] / max(L[i], 1e-12), 0.0), 1.0)
-        th = ti + fr * (to - ti)
-        g = gi[i]
-        for c in range(3):
-            X[j, c] = math.cos(th) * os0[c] + math.sin(th) * rad[g, c]
-        scale[j] = (to - ti) / max(L[i], 1e-12)
-        f2 = tc[j] / max(L[i], 1e-12)
-        P[j, 0] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
-        P[j, 1] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
-    uu = np.empty(nc)                                    # near a known limb: every candidate lifted
-    vv = np.empty(nc)
-    for j in range(nc):
-        uu[j], vv[j] = P[j, 0], P[j, 1]
-    Xe = _MK._lift(uu, vv, kind, lp)
-    d = d0
-    res = np.empty(nc)
-    best = np.empty(m, np.int64)
-    bres = np.empty(m)
-    idx = np.empty(m, np.int64)
-    k = 0
-    for it in range(len(passes)):
-        tol = passes[it]
-        cnt = 0
-        for i in range(m):
-            best[i] = -1
-        ad = math.acos(min(d, 1.0))
-        for j in range(nc):
-            res[j] = _resid(X, j, nn, ad, scale[j])
-            if abs(res[j]) < tol:
-                cnt += 1
-                i = rr[j]
-                if best[i] < 0 or abs(res[j]) < bres[i]:
-                    best[i] = j
-                    bres[i] = abs(res[j])
-        if cnt < 5:
-            return 2, nn, d, visible, st, pts
-        k = 0
-        for i in range(m):
-            if best[i] >= 0:
-                idx[k] = best[i]
-                k += 1
-        for j in range(k):
-            X[idx[j]] = Xe[idx[j]]
-        nn, d = _irls(X, idx, k, scale, 2, huber_px, nn, d)
-    # final inliers, plain fit
-    inl = np.empty(k, np.int64)
-    ni = 0
-    ad = math.acos(min(d, 1.0))
-    for j in range(k):
-        if abs(_resid(X, idx[j], nn, ad, scale[idx[j]])) < inlier_px:
-            inl[ni] = idx[j]
-            ni += 1
-    if ni < 5 or not (0.0 < d < 1.0):
-        return 3, nn, d, visible, st, pts
-    nn, d = _plane(X, np.ones(ni), inl, ni)
-    r = np.empty(ni)
-    ad = math.acos(min(d, 1.0))
+    return L, tc, stg, rr, sg, nc, seen
+
+
+def _model(win, wx0, wy0, valid, P0, P1, L, tc, rr, inl, ni, scale, P, r, nn, d, nr, huber_px, psf_var,
+           kernel_var, Q, tt, off, kind, lp):
+    """The blurred-profile model of each inlier edge (``limb._profile_edges``) and the Huber refit on
+    them: ``(n, d, number of residuals in r)``; ``P`` and ``r`` updated."""
+    H, W = valid.shape
+    nt = len(tt)
+    no = len(off)
+    e = np.empty(ni)
+    pv = np.empty(nt)
+    sse = np.empty(no)
+    acc = np.empty(no * 5)
+    ok = np.int64(0)
     for j in range(ni):
-        r[j] = _resid(X, inl[j], nn, ad, scale[inl[j]])
-    nr = ni
-    if not (0.0 < d < 1.0):
-        return 3, nn, d, visible, st, pts
-    if model:
-        nt = len(tt)
-        no = len(off)
-        e = np.empty(ni)
-        pv = np.empty(nt)
-        sse = np.empty(no)
-        acc = np.empty(no * 5)
-        ok = 0
-        for j in range(ni):
-            c = inl[j]
-            i = rr[c]
-            ux = (P1[i, 0] - P0[i, 0]) / max(L[i], 1e-12)
-            uy = (P1[i, 1] - P0[i, 1]) / max(L[i], 1e-12)
-            full = True
-            for q in range(nt):
-                T = tc[c] + tt[q]
-                Xq = np.float32(P0[i, 0] + T * ux)
-                Yq = np.float32(P0[i, 1] + T * uy)
-                iu = min(max(np.int64(np.rint(Xq)), 0), W - 1)
-                iv = min(max(np.int64(np.rint(Yq)), 0), H - 1)
-                v = _bil(win, np.float64(Xq - np.float32(wx0)), np.float64(Yq - np.float32(wy0)))
-                if valid[iv, iu] and math.isfinite(v):
-                    pv[q] = v
-                else:
-                    pv[q] = 0.0
-                    full = False
-            _sse(pv, Q, nt, no, sse, acc)
-            bk = 0
-            for o in range(1, no):
-                if sse[o] < sse[bk]:
-                    bk = o
-            kk = min(max(bk, 1), no - 2)
-            s0, s1, s2_ = sse[kk - 1], sse[kk], sse[kk + 1]
-            den = s0 - 2 * s1 + s2_
-            dk = 0.5 * (s0 - s2_) / den if den > 0 else 0.0
-            if bk == 0 or bk == no - 1 or not full:
-                e[j] = np.nan
+        c = inl[j]
+        i = rr[c]
+        ux = (P1[i, 0] - P0[i, 0]) / max(L[i], 1e-12)
+        uy = (P1[i, 1] - P0[i, 1]) / max(L[i], 1e-12)
+        full = True
+        for q in range(nt):
+            T = tc[c] + tt[q]
+            Xq = np.float32(P0[i, 0] + T * ux)
+            Yq = np.float32(P0[i, 1] + T * uy)
+            iu = min(max(np.int64(np.rint(Xq)), 0), W - 1)
+            iv = min(max(np.int64(np.rint(Yq)), 0), H - 1)
+            v = _bil(win, np.float64(Xq - np.float32(wx0)), np.float64(Yq - np.float32(wy0)))
+            if valid[iv, iu] and math.isfinite(v):
+                pv[q] = v
             else:
-                e[j] = tc[c] + off[kk] + min(max(dk, -1.0), 1.0) * (off[1] - off[0])
-                ok += 1
-        if ok >= 5:
-            sel = np.empty(ok, np.int64)
-            uu = np.empty(ok)
-            vv = np.empty(ok)
-            q = 0
-            for j in range(ni):
-                if math.isfinite(e[j]):
-                    c = inl[j]
-                    i = rr[c]
-                    f2 = e[j] / max(L[i], 1e-12)
-                    sel[q] = c
-                    uu[q] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
-                    vv[q] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
-                    q += 1
-            Xm = _MK._lift(uu, vv, kind, lp)
-            seq = np.arange(ok)
-            scm = np.empty(ok)
+                pv[q] = 0.0
+                full = False
+        _sse(pv, Q, nt, no, sse, acc)
+        bk = np.int64(0)
+        for o in range(1, no):
+            if sse[o] < sse[bk]:
+                bk = o
+        kk = min(max(bk, 1), no - 2)
+        s0, s1, s2_ = sse[kk - 1], sse[kk], sse[kk + 1]
+        den = s0 - 2 * s1 + s2_
+        dk = 0.5 * (s0 - s2_) / den if den > 0 else 0.0
+        if bk == 0 or bk == no - 1 or not full:
+            e[j] = np.nan
+        else:
+            e[j] = tc[c] + off[kk] + min(max(dk, -1.0), 1.0) * (off[1] - off[0])
+            ok += 1
+    if ok >= 5:
+        sel = np.empty(ok, np.int64)
+        uu = np.empty(ok)
+        vv = np.empty(ok)
+        q = np.int64(0)
+        for j in range(ni):
+            if math.isfinite(e[j]):
+                c = inl[j]
+                i = rr[c]
+                f2 = e[j] / max(L[i], 1e-12)
+                sel[q] = c
+                uu[q] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
+                vv[q] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
+                q += 1
+        Xm = _MK._lift(uu, vv, kind, lp)
+        seq = np.arange(ok)
+        scm = np.empty(ok)
+        for q in range(ok):
+            scm[q] = scale[sel[q]]
+        w = np.ones(ok)
+        n2, d2 = nn, d
+        rr2 = np.empty(ok)
+        for _ in range(3):
+            n2, d2 = _plane(Xm, w, seq, ok)
+            ad2 = math.acos(min(d2, 1.0))
             for q in range(ok):
-                scm[q] = scale[sel[q]]
-            w = np.ones(ok)
-            n2, d2 = nn, d
-            rr2 = np.empty(ok)
-            for _ in range(3):
-                n2, d2 = _plane(Xm, w, seq, ok)
-                ad2 = math.acos(min(d2, 1.0))
+                rr2[q] = _resid(Xm, q, n2, ad2, scm[q])
+                a = abs(rr2[q])
+                w[q] = 1.0 if a <= huber_px else huber_px / max(a, 1e-12)
+        if 0.0 < d2 < 1.0:
+            med = _median(scm, ok)
+            a2 = math.acos(d2)
+            rpx = math.sin(a2) / med if a2 < 0.5 * math.pi else np.inf
+            a2 = a2 + (psf_var + kernel_var) / (2 * rpx) * med
+            nn, d = n2, math.cos(a2)
+            for q in range(ok):
+                P[sel[q], 0], P[sel[q], 1] = uu[q], vv[q]
+            nr = np.int64(0)
+            for q in range(ok):
+                if abs(rr2[q]) <= 3 * huber_px:
+                    r[nr] = rr2[q]
+                    nr += 1
+            if nr == 0:
                 for q in range(ok):
-                    rr2[q] = _resid(Xm, q, n2, ad2, scm[q])
-                    a = abs(rr2[q])
-                    w[q] = 1.0 if a <= huber_px else huber_px / max(a, 1e-12)
-            if 0.0 < d2 < 1.0:
-                med = _median(scm, ok)
-                a2 = math.acos(d2)
-                rpx = math.sin(a2) / med if a2 < 0.5 * math.pi else np.inf
-                a2 = a2 + (psf_var + kernel_var) / (2 * rpx) * med
-                nn, d = n2, math.cos(a2)
-                for q in range(ok):
-                    P[sel[q], 0], P[sel[q], 1] = uu[q], vv[q]
-                nr = 0
-                for q in range(ok):
-                    if abs(rr2[q]) <= 3 * huber_px:
-                        r[nr] = rr2[q]
-                        nr += 1
-                if nr == 0:
-                    for q in range(ok):
-                        r[q] = rr2[q]
-                    nr = ok
-    # summary (limb.fit_limb's)
+                    r[q] = rr2[q]
+                nr = ok
+    return nn, d, nr
+
+
+def _summary(X, P, inl, ni, rr, gi, scale, stg, sg, nc, n_rays, nn, d, r, nr):
+    """The fit's summary (``limb.fit_limb``'s): ``(stats (8,), points (ni, 2))``."""
+    st = np.zeros(8)
     used = np.empty(ni)
     msc = np.empty(ni)
     mst = np.empty(ni)
-    fall = 0
+    fall = np.int64(0)
     pts = np.empty((ni, 2))
     for j in range(ni):
         c = inl[j]
@@ -438,9 +381,9 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
             anyh = True
     outer = 0.0
     if anyh:
-        bestc = 0
+        bestc = np.int64(0)
         for b in range(nb):
-            c2 = 0
+            c2 = np.int64(0)
             for i in range(n_rays):
                 if hit[b, i] or (b > 0 and hit[b - 1, i]):
                     c2 += 1
@@ -474,7 +417,97 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
     st[5] = grouped
     st[6] = outer
     st[7] = rpx
+    return st, pts
+
+
+def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray,
+              inlier_px, huber_px, passes, sign, model, psf_var, kernel_var, Q, tt, off, kind, lp):
+    """See :func:`fit_near`. Returns ``(status, n (3), d, visible, stats (8,), points (k, 2))``:
+    status 0 fit, 1 too few candidates, 2 too few points near the limb, 3 bad plane (in parts: the
+    compile time grows faster than the size of a function)."""
+    m = P0.shape[0]
+    L, tc, stg, rr, sg, nc, seen = _cands(win, wx0, wy0, valid, P0, P1, step, min_step, per_ray, sign)
+    visible = seen / n_rays
+    pts = np.zeros((0, 2))
+    st = np.zeros(8)
+    nn = os0.copy()
+    if nc < 3:
+        return 1, nn, d0, visible, st, pts
+    # approximate directions along the arcs, px scale, pixel positions
+    X = np.empty((nc, 3))
+    scale = np.empty(nc)
+    P = np.empty((nc, 2))
+    for j in range(nc):
+        i = rr[j]
+        fr = min(max(tc[j] / max(L[i], 1e-12), 0.0), 1.0)
+        th = ti + fr * (to - ti)
+        g = gi[i]
+        for c in range(3):
+            X[j, c] = math.cos(th) * os0[c] + math.sin(th) * rad[g, c]
+        scale[j] = (to - ti) / max(L[i], 1e-12)
+        f2 = tc[j] / max(L[i], 1e-12)
+        P[j, 0] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
+        P[j, 1] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
+    uu = np.empty(nc)                                    # near a known limb: every candidate lifted
+    vv = np.empty(nc)
+    for j in range(nc):
+        uu[j], vv[j] = P[j, 0], P[j, 1]
+    Xe = _MK._lift(uu, vv, kind, lp)
+    d = d0
+    res = np.empty(nc)
+    best = np.empty(m, np.int64)
+    bres = np.empty(m)
+    idx = np.empty(m, np.int64)
+    k = np.int64(0)
+    for it in range(len(passes)):
+        tol = passes[it]
+        cnt = np.int64(0)
+        for i in range(m):
+            best[i] = -1
+        ad = math.acos(min(d, 1.0))
+        for j in range(nc):
+            res[j] = _resid(X, j, nn, ad, scale[j])
+            if abs(res[j]) < tol:
+                cnt += 1
+                i = rr[j]
+                if best[i] < 0 or abs(res[j]) < bres[i]:
+                    best[i] = j
+                    bres[i] = abs(res[j])
+        if cnt < 5:
+            return 2, nn, d, visible, st, pts
+        k = np.int64(0)
+        for i in range(m):
+            if best[i] >= 0:
+                idx[k] = best[i]
+                k += 1
+        for j in range(k):
+            X[idx[j]] = Xe[idx[j]]
+        nn, d = _irls(X, idx, k, scale, 2, huber_px, nn, d)
+    # final inliers, plain fit
+    inl = np.empty(k, np.int64)
+    ni = np.int64(0)
+    ad = math.acos(min(d, 1.0))
+    for j in range(k):
+        if abs(_resid(X, idx[j], nn, ad, scale[idx[j]])) < inlier_px:
+            inl[ni] = idx[j]
+            ni += 1
+    if ni < 5 or not (0.0 < d < 1.0):
+        return 3, nn, d, visible, st, pts
+    nn, d = _plane(X, np.ones(ni), inl, ni)
+    r = np.empty(ni)
+    ad = math.acos(min(d, 1.0))
+    for j in range(ni):
+        r[j] = _resid(X, inl[j], nn, ad, scale[inl[j]])
+    nr = ni
+    if not (0.0 < d < 1.0):
+        return 3, nn, d, visible, st, pts
+    if model:
+        nn, d, nr = _model(win, wx0, wy0, valid, P0, P1, L, tc, rr, inl, ni, scale, P, r, nn, d, nr, huber_px,
+                           psf_var, kernel_var, Q, tt, off, kind, lp)
+    st, pts = _summary(X, P, inl, ni, rr, gi, scale, stg, sg, nc, n_rays, nn, d, r, nr)
     return 0, nn, d, visible, st, pts
+
+
 
 
 def _project(x, y, z, kind, p):
@@ -551,7 +584,7 @@ def _segments(os0, d0, inner, outer, n_rays, kind, p):
     P1 = np.empty((n_rays, 2))
     gi = np.empty(n_rays, np.int64)
     ci, si, co, so = math.cos(ti), math.sin(ti), math.cos(to), math.sin(to)
-    k = 0
+    k = np.int64(0)
     for r in range(n_rays):
         az = r * (2 * np.pi / n_rays)
         c, s_ = math.cos(az), math.sin(az)
@@ -637,6 +670,12 @@ def _limb_clipped(s, pts, used, visible, kind, p, edist, clip_margin):
     return False
 
 
+#: with a refit to follow, the first fit's profile model is skipped when the fit without it uses this
+#: much of the limb with this small an rms (px): it only seeds the refit
+_SEED_USED = 0.85
+_SEED_RMS = 0.25
+
+
 def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refit_px, refit_passes, step, min_step,
           per_ray, inlier_px, huber_px, sign, psf_var, kernel_var, Q, tt, off, clip_margin, kind, lp):
     """See :func:`near`."""
@@ -654,8 +693,12 @@ def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refi
     if len(gi) < 6:
         return 4, nn, 0.0, 0.0, st, pts, rpx0, True
     status, nn, d, visible, st, pts = _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step,
-                                                min_step, per_ray, inlier_px, huber_px, passes, sign, model, psf_var,
-                                                kernel_var, Q, tt, off, kind, lp)
+                                                min_step, per_ray, inlier_px, huber_px, passes, sign,
+                                                model and refit_px <= 0, psf_var, kernel_var, Q, tt, off, kind, lp)
+    if model and refit_px > 0 and not (status == 0 and st[0] >= _SEED_USED and st[1] <= _SEED_RMS):
+        status, nn, d, visible, st, pts = _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to,
+                                                    step, min_step, per_ray, inlier_px, huber_px, passes, sign, model,
+                                                    psf_var, kernel_var, Q, tt, off, kind, lp)
     if refit_px > 0 and status == 0:                     # again on short segments around the fit
         r2 = 1.0 - d * d
         s1 = nn / math.sqrt(r2) if r2 > 0 else nn * np.nan
@@ -671,7 +714,8 @@ def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refi
                     return 4, nn, 0.0, 0.0, st, np.zeros((0, 2)), rpx0, True
                 status, nn, d, visible, st, pts = _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os1, d1, rad, ti,
                                                             to, step, min_step, per_ray, inlier_px, huber_px,
-                                                            refit_passes, sign, True, psf_var, kernel_var, Q, tt, off,
+                                                            refit_passes, sign, refit_px > 0, psf_var, kernel_var, Q,
+                                                            tt, off,
                                                             kind, lp)
     clipped = True
     if status == 0 and 0.0 < d < 1.0:
@@ -680,7 +724,7 @@ def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refi
 
 
 _compiled = {}
-_HELPERS = ("_sse", "_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls", "_project", "_visible",
+_HELPERS = ("_cands", "_model", "_summary", "_sse", "_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls", "_project", "_visible",
             "_frame", "_pxscale", "_segments", "_limb_clipped", "_fit_near")
 
 

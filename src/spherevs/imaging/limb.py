@@ -437,7 +437,9 @@ def fit_near_limb(gray, camera, valid, edge_distance, s0, width_px, passes=(1.5,
     passes : sequence of float
         Half-widths (px) of the successive narrowing searches (``fit_limb``'s ``passes``).
     model : bool
-        The profile model on this fit's inliers (``fit_limb``'s ``model``).
+        The profile model on this fit's inliers (``fit_limb``'s ``model``). With a refit, the first fit
+        is made without it first, and again with it only when that fit uses less than 85 % of the
+        limb or its rms exceeds 0.25 px (it only seeds the refit).
     refit_px : float
         When > 0 and the fit succeeds: fit again on segments ``refit_px`` wide across the fitted limb,
         with ``refit_passes`` and the profile model (the tracking mode's short refit).
@@ -454,7 +456,7 @@ def fit_near_limb(gray, camera, valid, edge_distance, s0, width_px, passes=(1.5,
         for the cameras whose lifting is compiled, the same numbers as the NumPy route.
     """
     s0 = np.asarray(s0, float)
-    lp = _MK.lift_params(camera) if _LK.available() else None
+    lp = _lift_params(camera) if _LK.available() else None
     if lp is not None:
         return _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, model, refit_px, refit_passes,
                               n_rays, min_step, psf_sigma, clip_margin, lp)
@@ -463,7 +465,9 @@ def fit_near_limb(gray, camera, valid, edge_distance, s0, width_px, passes=(1.5,
         return None, rpx, True
     w = width_px * sc
     kw = dict(n_rays=n_rays, hypotheses=0, min_step=min_step, psf_sigma=psf_sigma)
-    f = fit_limb(gray, camera, valid, s0, w, w, model=model, passes=tuple(passes), **kw)
+    f = fit_limb(gray, camera, valid, s0, w, w, model=model and refit_px <= 0, passes=tuple(passes), **kw)
+    if model and refit_px > 0 and not (f.s is not None and f.used >= _LK._SEED_USED and f.rms <= _LK._SEED_RMS):
+        f = fit_limb(gray, camera, valid, s0, w, w, model=True, passes=tuple(passes), **kw)   # (the seed of the refit)
     if refit_px > 0 and f.s is not None and float(f.s @ f.s) > 1.0:   # again on short segments around the fit
         sc1, _ = px_scale(camera, f.s)
         if math.isfinite(sc1):
@@ -501,6 +505,20 @@ def _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, mod
 
 
 _TT = {}
+_LIFT_PARAMS = {}
+
+
+def _lift_params(camera):
+    """``_measure_kernels.lift_params(camera)`` remembered for the last few camera objects (frozen
+    dataclasses; the object is kept so that its id is not reused)."""
+    hit = _LIFT_PARAMS.get(id(camera))
+    if hit is not None and hit[0] is camera:
+        return hit[1]
+    lp = _MK.lift_params(camera)
+    _LIFT_PARAMS[id(camera)] = (camera, lp)
+    if len(_LIFT_PARAMS) > 8:
+        _LIFT_PARAMS.pop(next(iter(_LIFT_PARAMS)))
+    return lp
 
 
 def _outer_support(X, ray, scale, strength, n, d, n_rays, contrast, rpx):

@@ -1101,7 +1101,8 @@ def measure(image, camera, radius=None, options=None, prediction=None):
         raise ValueError(f"measure: radius must be a number > 0, got {radius!r}")
     if prediction is not None:
         prediction = np.asarray(prediction, float)
-        if prediction.shape != (3,) or not np.all(np.isfinite(prediction)) or not float(prediction @ prediction) > 1:
+        q = float(prediction @ prediction) if prediction.shape == (3,) else math.nan   # (nan or inf: not finite)
+        if not 1.0 < q < math.inf:
             raise ValueError(f"measure: prediction must be 3 finite numbers with |s| > 1, got {prediction!r}")
     try:
         with np.errstate(all="ignore"):                           # degenerate cases end as lost, not warnings
