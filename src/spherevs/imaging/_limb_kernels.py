@@ -1,13 +1,25 @@
-"""Optional compiled kernel (numba) of the limb fit near a known limb (:func:`spherevs.imaging.limb.fit_limb`
-with ``hypotheses=0``: the check of a region result and the tracking mode).
+"""Optional compiled kernels (numba) of the limb fit near a known limb (:func:`spherevs.imaging.limb.fit_limb`
+with ``hypotheses=0`` and :func:`spherevs.imaging.limb.fit_near_limb`: the check of a region result and
+the tracking mode).
 
 :func:`fit_near` does in one call what the NumPy path of ``fit_limb`` does in about fifty: the
-bilinear profiles along the search segments, the edge candidates, the two narrowing passes of Huber
+bilinear profiles along the search segments, the edge candidates, the narrowing passes of Huber
 IRLS plane fits on the unit sphere, the blurred-profile model of each inlier edge and the summary
-(fraction of the limb used, span, grouping of the misses, concentric edges outside). Same numbers as
-the NumPy path (``tests/test_detection_scenes.py`` compares them), one specialisation, compiled on
-first use and cached on disk. The camera enters through ``_measure_kernels._lift`` (unified without
-distortion and fisheye), the cameras it does not cover take the NumPy path.
+(fraction of the limb used, span, grouping of the misses, concentric edges outside). :func:`near`
+adds what was Python around it: the pixel scale at the seed's limb, the search segments (the
+camera's projection compiled for the unified model without distortion and the fisheye), the
+tracking mode's short refit around the first fit and the clipping test of the result; with
+:func:`limb_box` (the window of the grey image the samples need, converted alone), a tracking frame
+is two compiled calls. Same numbers as the NumPy path (``tests/test_limb_track.py`` and
+``tests/test_detection_scenes.py`` compare them), one specialisation per function (counters typed
+``int64``, never a literal 0, which would make numba compile a helper twice; no array expressions,
+which cost seconds of compile time each), compiled on first use and cached on disk. The cameras
+that these kernels do not cover take the NumPy path.
+
+Where the time goes (640 x 480, the bench's 100 px ball, one core): the check of a region result
+about 0.1 ms (the profile model of 64 inlier edges about half of it: 25 offsets x 5 bases x 23
+samples each), a tracking frame about 0.2 ms (an 8 px wide search without the model, then 3 px
+with it), the Python around them some 20-40 us.
 """
 from __future__ import annotations
 
@@ -84,7 +96,7 @@ def _plane(X, w, idx, k):
     n = _smallest_eigvec(M)
     d = n[0] * c0 + n[1] * c1 + n[2] * c2
     if d < 0:
-        n = -n
+        n = _scaled(n, -1.0)
         d = -d
     return n, d
 
@@ -129,6 +141,14 @@ def _smallest_eigvec(M):
     k = 1.0 / math.sqrt(bn) if bn > 0 else 1.0
     v[0], v[1], v[2] = best0 * k, best1 * k, best2 * k
     return v
+
+
+def _scaled(v, k):
+    """``v * k`` for a 3-vector, as a loop (an array expression costs seconds of compile time)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = v[i] * k
+    return out
 
 
 def _isort(a, n):
@@ -402,7 +422,9 @@ def _summary(X, P, inl, ni, rr, gi, scale, stg, sg, nc, n_rays, nn, d, r, nr):
     span = 2 * np.pi * (1.0 - (gmax - 1.0) / n_rays)
     grouped = 1.0
     if gsum > 0:
-        gs = gaps - 1.0
+        gs = np.empty(ni)
+        for j in range(ni):
+            gs[j] = gaps[j] - 1.0
         _isort(gs, ni)
         top = gs[ni - 1] + (gs[ni - 2] if ni >= 2 else 0.0)
         grouped = top / gsum
@@ -481,7 +503,8 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
                 idx[k] = best[i]
                 k += 1
         for j in range(k):
-            X[idx[j]] = Xe[idx[j]]
+            c = idx[j]
+            X[c, 0], X[c, 1], X[c, 2] = Xe[c, 0], Xe[c, 1], Xe[c, 2]
         nn, d = _irls(X, idx, k, scale, 2, huber_px, nn, d)
     # final inliers, plain fit
     inl = np.empty(k, np.int64)
@@ -552,7 +575,7 @@ def _frame(o):
 def _pxscale(s, kind, p):
     """``limb.px_scale``: cone angle (rad) per px at the limb of ``s``, and the limb radius (px)."""
     ns = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
-    o = s / ns
+    o = _scaled(s, 1.0 / ns)
     e1, e2 = _frame(o)
     a = math.asin(1.0 / ns)
     cu, cv = _project(o[0], o[1], o[2], kind, p)
@@ -607,7 +630,7 @@ def _limb_box(s0, kind, p, width_px, margin, W, H):
     ``margin`` px (the whole image when a point does not project)."""
     sc, _ = _pxscale(s0, kind, p)
     ns = math.sqrt(s0[0] * s0[0] + s0[1] * s0[1] + s0[2] * s0[2])
-    o = s0 / ns
+    o = _scaled(s0, 1.0 / ns)
     a = math.asin(1.0 / ns) + width_px * (sc if math.isfinite(sc) else np.nan)
     e1, e2 = _frame(o)
     lo0, lo1, hi0, hi1 = np.inf, np.inf, -np.inf, -np.inf
@@ -647,7 +670,7 @@ def _limb_clipped(s, pts, used, visible, kind, p, edist, clip_margin):
         n = 64
         P = np.empty((n, 2))
         ns = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
-        o = s / ns
+        o = _scaled(s, 1.0 / ns)
         d = math.sqrt(1.0 - 1.0 / (ns * ns))
         th = math.acos(d)
         e1, e2 = _frame(o)
@@ -686,7 +709,7 @@ def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refi
     if not math.isfinite(sc):
         return 4, nn, 0.0, 0.0, st, pts, rpx0, True
     ns = math.sqrt(s0[0] * s0[0] + s0[1] * s0[1] + s0[2] * s0[2])
-    os0 = s0 / ns
+    os0 = _scaled(s0, 1.0 / ns)
     d0 = math.sqrt(1.0 - 1.0 / (ns * ns))
     w = width_px * sc
     P0, P1, gi, rad, ti, to = _segments(os0, d0, w, w, n_rays, kind, lp)
@@ -701,12 +724,12 @@ def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refi
                                                     psf_var, kernel_var, Q, tt, off, kind, lp)
     if refit_px > 0 and status == 0:                     # again on short segments around the fit
         r2 = 1.0 - d * d
-        s1 = nn / math.sqrt(r2) if r2 > 0 else nn * np.nan
+        s1 = _scaled(nn, 1.0 / math.sqrt(r2) if r2 > 0 else np.nan)
         if s1[0] * s1[0] + s1[1] * s1[1] + s1[2] * s1[2] > 1.0:
             sc1, _ = _pxscale(s1, kind, lp)
             if math.isfinite(sc1):
                 ns1 = math.sqrt(s1[0] * s1[0] + s1[1] * s1[1] + s1[2] * s1[2])
-                os1 = s1 / ns1
+                os1 = _scaled(s1, 1.0 / ns1)
                 d1 = math.sqrt(1.0 - 1.0 / (ns1 * ns1))
                 w1 = refit_px * sc1
                 P0, P1, gi, rad, ti, to = _segments(os1, d1, w1, w1, n_rays, kind, lp)
@@ -719,12 +742,12 @@ def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refi
                                                             kind, lp)
     clipped = True
     if status == 0 and 0.0 < d < 1.0:
-        clipped = _limb_clipped(nn / math.sqrt(1.0 - d * d), pts, st[0], visible, kind, lp, edist, clip_margin)
+        clipped = _limb_clipped(_scaled(nn, 1.0 / math.sqrt(1.0 - d * d)), pts, st[0], visible, kind, lp, edist, clip_margin)
     return status, nn, d, visible, st, pts, rpx0, clipped
 
 
 _compiled = {}
-_HELPERS = ("_cands", "_model", "_summary", "_sse", "_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls", "_project", "_visible",
+_HELPERS = ("_scaled", "_cands", "_model", "_summary", "_sse", "_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls", "_project", "_visible",
             "_frame", "_pxscale", "_segments", "_limb_clipped", "_fit_near")
 
 
