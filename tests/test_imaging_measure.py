@@ -305,7 +305,7 @@ def test_bench_quick():
     for key in ("render_ms", "measure_ms", "ratio_to_cv2_moments"):
         assert set(out[key]) == {"perspective", "paracatadioptric", "fisheye"}
     for v in out["measure_ms"].values():
-        assert set(v) == {"ball", "marks", "ball_region_only", "ball_tracking"} and min(v.values()) > 0
+        assert set(v) == {"ball", "marks", "ball_region_only", "ball_tracking", "ball_tracking_moved"} and min(v.values()) > 0
     assert out["baseline_ms"]["cv2_moments_full"] > 0
     assert all(abs(d - 100) < 10 for d in out["ball_diameter_px"].values())
 

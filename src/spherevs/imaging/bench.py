@@ -56,8 +56,9 @@ def bench_imaging(quick=False):
     ``render`` of a plain ball and of the CC target (P1 disc
     and P3 bead) with sigma = 2 noise, ``measure`` of the ball alone (default options: the region
     route checked by the limb fit), with its 2 marks, by the region route alone (``limb=False``) and
-    in tracking mode (``prediction=`` the ball's ``s`` 0.2 % off), and ``cv2.moments`` of the whole
-    uint8 frame (the baseline). Best of 5 repeats.
+    in tracking mode (``prediction=`` the ball's ``s`` 0.2 % off, and that of a ball 3-4 px away: both
+    must be followed by the limb fit), and ``cv2.moments`` of the whole uint8 frame (the baseline).
+    Best of 5 repeats (7 for the ball's measurements).
 
     Parameters
     ----------
@@ -68,7 +69,7 @@ def bench_imaging(quick=False):
     -------
     dict
         ``{"render_ms": {cam: {"ball", "cc_noise"}}, "measure_ms": {cam: {"ball", "marks",
-        "ball_region_only", "ball_tracking"}},
+        "ball_region_only", "ball_tracking", "ball_tracking_moved"}},
         "baseline_ms": {"cv2_moments_full": float}, "ratio_to_cv2_moments": {cam: {"render_ball",
         "measure_ball", "measure_marks"}}, "ball_diameter_px": {cam: float}}``
     """
@@ -91,10 +92,16 @@ def bench_imaging(quick=False):
         mo = MeasureOptions(marks=2)
         region = MeasureOptions(limb=False)
         pred = r_ball.s * 1.002                                   # the previous frame's s, about
-        out["measure_ms"][name] = {"ball": _best_ms(lambda: measure(img, cam, R), number),
+        moved = bench_pose(cam, (403.0, 198.0))[:3, 3] / R          # a ball that moved 3-4 px since
+        if not (measure(img, cam, R, prediction=pred).route == "limb"
+                and measure(img, cam, R, prediction=moved).route == "limb"):
+            raise RuntimeError(f"bench: the {name} frame is not tracked")
+        out["measure_ms"][name] = {"ball": _best_ms(lambda: measure(img, cam, R), number, 7),
                                    "marks": _best_ms(lambda: measure(img_cc, cam, R, mo), number),
-                                   "ball_region_only": _best_ms(lambda: measure(img, cam, R, region), number),
-                                   "ball_tracking": _best_ms(lambda: measure(img, cam, R, prediction=pred), number)}
+                                   "ball_region_only": _best_ms(lambda: measure(img, cam, R, region), number, 7),
+                                   "ball_tracking": _best_ms(lambda: measure(img, cam, R, prediction=pred), number, 7),
+                                   "ball_tracking_moved": _best_ms(lambda: measure(img, cam, R, prediction=moved),
+                                                                   number, 7)}
         base.append(_best_ms(lambda: cv2.moments(img), number))
         out["ball_diameter_px"][name] = float(2 * np.sqrt(r_ball.area / np.pi))
     b = min(base)
