@@ -138,3 +138,27 @@ def test_tracking_mode_far_prediction_falls_back_to_the_full_search():
     pred = bench_pose(cam, (300.0, 260.0), 100.0, radius=R, facing=False)[:3, 3] / R
     r = measure(render(cam, M, R), cam, R, prediction=pred)
     assert r.ok and r.route != "limb" and rel(r.s, s) < 1e-3
+
+
+def test_near_fit_seeds_its_refit_with_the_model_when_needed(monkeypatch):
+    """A ball 5 px from the prediction (sigma 1 noise): the search without the profile model does not
+    settle (rms above 0.25 px), so the first fit is made again with it; both routes give the same
+    numbers, within 1e-3 of the truth, on the whole limb."""
+    from spherevs.imaging import _limb_kernels
+    from spherevs.imaging.limb import fit_limb
+    if not _limb_kernels.available():
+        pytest.skip("numba is not installed")
+    cam = PerspectiveCamera(600.0, 600.0, 320.0, 240.0)
+    tab = tables(cam)
+    prev = bench_pose(cam, (304.0, 240.0), 100, radius=R, facing=False)[:3, 3] / R
+    M = bench_pose(cam, (309.0, 240.0), 100, radius=R, facing=False)
+    s = M[:3, 3] / R
+    img = render(cam, M, R, RenderOptions(noise_sigma=1.0, noise_seed=2)).astype(np.float32)
+    sc, _ = px_scale(cam, prev)
+    bare = fit_limb(img, cam, tab.valid, prev, 8 * sc, 8 * sc, n_rays=64, hypotheses=0, min_step=4.0,
+                    passes=(8.0, 4.0, 2.0, 1.0), model=False)
+    assert bare.rms > 0.25 or bare.used < 0.85
+    a, b = _both(monkeypatch, _gray(img), cam, tab.valid, tab.edge_distance, prev, 8.0, passes=(8.0, 4.0, 2.0, 1.0),
+                 refit_px=3.0, min_step=4.0)
+    _assert_same(a, b)
+    assert rel(b[0].s, s) < 1e-3 and b[0].used > 0.95 and not b[2]
