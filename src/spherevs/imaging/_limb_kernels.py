@@ -757,8 +757,9 @@ def _get():
         kw = dict(cache=True, nogil=True, error_model="numpy")
         jit = numba.njit(**kw)
         g = globals()
-        for name in _HELPERS:
-            g[name] = jit(g[name])
+        inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)   # (called from compiled code
+        for name in _HELPERS:                                                      # only: no wrapper to compile)
+            g[name] = (jit if name == "_fit_near" else inner)(g[name])
         _compiled["near"] = g["_fit_near"]
         _compiled["track"] = jit(g["_near"])
         _compiled["box"] = jit(g["_limb_box"])
