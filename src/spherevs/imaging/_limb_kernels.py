@@ -2,7 +2,7 @@
 with ``hypotheses=0`` and :func:`spherevs.imaging.limb.fit_near_limb`: the check of a region result and
 the tracking mode).
 
-:func:`fit_near` does in one call what the NumPy path of ``fit_limb`` does in about fifty: the
+:func:`_fit_near` does in one call what the NumPy path of ``fit_limb`` does in about fifty: the
 bilinear profiles along the search segments, the edge candidates, the narrowing passes of Huber
 IRLS plane fits on the unit sphere, the blurred-profile model of each inlier edge and the summary
 (fraction of the limb used, span, grouping of the misses, concentric edges outside). :func:`near`
@@ -34,7 +34,7 @@ try:
 except ImportError:
     numba = None
 
-__all__ = ["available", "fit_near", "near", "limb_box", "bilinear"]
+__all__ = ["available", "near", "limb_box", "bilinear"]
 
 
 def available():
@@ -208,9 +208,14 @@ def _sse(pv, Q, nt, no, sse, acc):
         sse[o] = pp - s2
 
 
-def _cands(win, wx0, wy0, valid, P0, P1, step, min_step, per_ray, sign):
-    """Edge candidates along the segments (``limb.edge_candidates``): ``(L, tc, strength, ray, sign, count,
-    segments seen)``."""
+
+
+
+def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray,
+              inlier_px, huber_px, passes, sign, model, psf_var, kernel_var, Q, tt, off, kind, lp):
+    """The fit from the segments ``P0 -> P1`` (``limb.fit_limb`` with ``hypotheses=0``). Returns ``(status,
+    n (3), d, visible, stats (8,), points (k, 2))``:
+    status 0 fit, 1 too few candidates, 2 too few points near the limb, 3 bad plane."""
     H, W = valid.shape
     m = P0.shape[0]
     L = np.empty(m)
@@ -236,14 +241,14 @@ def _cands(win, wx0, wy0, valid, P0, P1, step, min_step, per_ray, sign):
         anyok = False
         for k in range(K):
             t = k * step
-            X = np.float32(P0[i, 0] + t * ux)
-            Y = np.float32(P0[i, 1] + t * uy)
-            iu = min(max(np.int64(np.rint(X)), 0), W - 1)
-            iv = min(max(np.int64(np.rint(Y)), 0), H - 1)
-            ok = valid[iv, iu] and X >= 0 and Y >= 0 and X <= W - 1 and Y <= H - 1 and t <= L[i]
+            xs = np.float32(P0[i, 0] + t * ux)
+            ys = np.float32(P0[i, 1] + t * uy)
+            iu = min(max(np.int64(np.rint(xs)), 0), W - 1)
+            iv = min(max(np.int64(np.rint(ys)), 0), H - 1)
+            ok = valid[iv, iu] and xs >= 0 and ys >= 0 and xs <= W - 1 and ys <= H - 1 and t <= L[i]
             if ok:
                 anyok = True
-                prof[k] = _bil(win, np.float64(X - np.float32(wx0)), np.float64(Y - np.float32(wy0)))
+                prof[k] = _bil(win, np.float64(xs - np.float32(wx0)), np.float64(ys - np.float32(wy0)))
             else:
                 prof[k] = np.nan
         if anyok:
@@ -274,181 +279,6 @@ def _cands(win, wx0, wy0, valid, P0, P1, step, min_step, per_ray, sign):
                 rr[nc] = i
                 sg[nc] = s_
                 nc += 1
-    return L, tc, stg, rr, sg, nc, seen
-
-
-def _model(win, wx0, wy0, valid, P0, P1, L, tc, rr, inl, ni, scale, P, r, nn, d, nr, huber_px, psf_var,
-           kernel_var, Q, tt, off, kind, lp):
-    """The blurred-profile model of each inlier edge (``limb._profile_edges``) and the Huber refit on
-    them: ``(n, d, number of residuals in r)``; ``P`` and ``r`` updated."""
-    H, W = valid.shape
-    nt = len(tt)
-    no = len(off)
-    e = np.empty(ni)
-    pv = np.empty(nt)
-    sse = np.empty(no)
-    acc = np.empty(no * 5)
-    ok = np.int64(0)
-    for j in range(ni):
-        c = inl[j]
-        i = rr[c]
-        ux = (P1[i, 0] - P0[i, 0]) / max(L[i], 1e-12)
-        uy = (P1[i, 1] - P0[i, 1]) / max(L[i], 1e-12)
-        full = True
-        for q in range(nt):
-            T = tc[c] + tt[q]
-            Xq = np.float32(P0[i, 0] + T * ux)
-            Yq = np.float32(P0[i, 1] + T * uy)
-            iu = min(max(np.int64(np.rint(Xq)), 0), W - 1)
-            iv = min(max(np.int64(np.rint(Yq)), 0), H - 1)
-            v = _bil(win, np.float64(Xq - np.float32(wx0)), np.float64(Yq - np.float32(wy0)))
-            if valid[iv, iu] and math.isfinite(v):
-                pv[q] = v
-            else:
-                pv[q] = 0.0
-                full = False
-        _sse(pv, Q, nt, no, sse, acc)
-        bk = np.int64(0)
-        for o in range(1, no):
-            if sse[o] < sse[bk]:
-                bk = o
-        kk = min(max(bk, 1), no - 2)
-        s0, s1, s2_ = sse[kk - 1], sse[kk], sse[kk + 1]
-        den = s0 - 2 * s1 + s2_
-        dk = 0.5 * (s0 - s2_) / den if den > 0 else 0.0
-        if bk == 0 or bk == no - 1 or not full:
-            e[j] = np.nan
-        else:
-            e[j] = tc[c] + off[kk] + min(max(dk, -1.0), 1.0) * (off[1] - off[0])
-            ok += 1
-    if ok >= 5:
-        sel = np.empty(ok, np.int64)
-        uu = np.empty(ok)
-        vv = np.empty(ok)
-        q = np.int64(0)
-        for j in range(ni):
-            if math.isfinite(e[j]):
-                c = inl[j]
-                i = rr[c]
-                f2 = e[j] / max(L[i], 1e-12)
-                sel[q] = c
-                uu[q] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
-                vv[q] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
-                q += 1
-        Xm = _MK._lift(uu, vv, kind, lp)
-        seq = np.arange(ok)
-        scm = np.empty(ok)
-        for q in range(ok):
-            scm[q] = scale[sel[q]]
-        w = np.ones(ok)
-        n2, d2 = nn, d
-        rr2 = np.empty(ok)
-        for _ in range(3):
-            n2, d2 = _plane(Xm, w, seq, ok)
-            ad2 = math.acos(min(d2, 1.0))
-            for q in range(ok):
-                rr2[q] = _resid(Xm, q, n2, ad2, scm[q])
-                a = abs(rr2[q])
-                w[q] = 1.0 if a <= huber_px else huber_px / max(a, 1e-12)
-        if 0.0 < d2 < 1.0:
-            med = _median(scm, ok)
-            a2 = math.acos(d2)
-            rpx = math.sin(a2) / med if a2 < 0.5 * math.pi else np.inf
-            a2 = a2 + (psf_var + kernel_var) / (2 * rpx) * med
-            nn, d = n2, math.cos(a2)
-            for q in range(ok):
-                P[sel[q], 0], P[sel[q], 1] = uu[q], vv[q]
-            nr = np.int64(0)
-            for q in range(ok):
-                if abs(rr2[q]) <= 3 * huber_px:
-                    r[nr] = rr2[q]
-                    nr += 1
-            if nr == 0:
-                for q in range(ok):
-                    r[q] = rr2[q]
-                nr = ok
-    return nn, d, nr
-
-
-def _summary(X, P, inl, ni, rr, gi, scale, stg, sg, nc, n_rays, nn, d, r, nr):
-    """The fit's summary (``limb.fit_limb``'s): ``(stats (8,), points (ni, 2))``."""
-    st = np.zeros(8)
-    used = np.empty(ni)
-    msc = np.empty(ni)
-    mst = np.empty(ni)
-    fall = np.int64(0)
-    pts = np.empty((ni, 2))
-    for j in range(ni):
-        c = inl[j]
-        used[j] = gi[rr[c]]
-        msc[j] = scale[c]
-        mst[j] = stg[c]
-        if sg[c] < 0:
-            fall += 1
-        pts[j, 0], pts[j, 1] = P[c, 0], P[c, 1]
-    contrast = _median(mst, ni)
-    rpx = math.sin(math.acos(min(d, 1.0))) / _median(msc, ni)
-    # concentric edges outside (limb._outer_support)
-    lim = max(4.0, 0.3 * rpx)
-    nb = np.int64(math.floor(lim * 2.0)) + 2
-    hit = np.zeros((nb, n_rays), np.bool_)
-    anyh = False
-    ad = math.acos(min(d, 1.0))
-    for j in range(nc):
-        rs = _resid(X, j, nn, ad, scale[j])
-        if rs > 1.0 and rs < lim and stg[j] >= 0.5 * contrast:
-            hit[np.int64(math.floor(rs * 2.0)), gi[rr[j]]] = True
-            anyh = True
-    outer = 0.0
-    if anyh:
-        bestc = np.int64(0)
-        for b in range(nb):
-            c2 = np.int64(0)
-            for i in range(n_rays):
-                if hit[b, i] or (b > 0 and hit[b - 1, i]):
-                    c2 += 1
-            bestc = max(bestc, c2)
-        outer = bestc / n_rays
-    us = used.copy()
-    _isort(us, ni)
-    gmax = 0.0
-    gsum = 0.0
-    gaps = np.empty(ni)
-    for j in range(ni):
-        nxt = us[j + 1] if j + 1 < ni else us[0] + n_rays
-        gaps[j] = nxt - us[j]
-        gmax = max(gmax, nxt - us[j])
-        gsum += gaps[j] - 1.0
-    span = 2 * np.pi * (1.0 - (gmax - 1.0) / n_rays)
-    grouped = 1.0
-    if gsum > 0:
-        gs = np.empty(ni)
-        for j in range(ni):
-            gs[j] = gaps[j] - 1.0
-        _isort(gs, ni)
-        top = gs[ni - 1] + (gs[ni - 2] if ni >= 2 else 0.0)
-        grouped = top / gsum
-    ss = 0.0
-    for q in range(nr):
-        ss += r[q] * r[q]
-    st[0] = ni / n_rays
-    st[1] = math.sqrt(ss / nr)
-    st[2] = contrast
-    st[3] = fall / ni
-    st[4] = span
-    st[5] = grouped
-    st[6] = outer
-    st[7] = rpx
-    return st, pts
-
-
-def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray,
-              inlier_px, huber_px, passes, sign, model, psf_var, kernel_var, Q, tt, off, kind, lp):
-    """See :func:`fit_near`. Returns ``(status, n (3), d, visible, stats (8,), points (k, 2))``:
-    status 0 fit, 1 too few candidates, 2 too few points near the limb, 3 bad plane (in parts: the
-    compile time grows faster than the size of a function)."""
-    m = P0.shape[0]
-    L, tc, stg, rr, sg, nc, seen = _cands(win, wx0, wy0, valid, P0, P1, step, min_step, per_ray, sign)
     visible = seen / n_rays
     pts = np.zeros((0, 2))
     st = np.zeros(8)
@@ -525,9 +355,158 @@ def _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
     if not (0.0 < d < 1.0):
         return 3, nn, d, visible, st, pts
     if model:
-        nn, d, nr = _model(win, wx0, wy0, valid, P0, P1, L, tc, rr, inl, ni, scale, P, r, nn, d, nr, huber_px,
-                           psf_var, kernel_var, Q, tt, off, kind, lp)
-    st, pts = _summary(X, P, inl, ni, rr, gi, scale, stg, sg, nc, n_rays, nn, d, r, nr)
+        nt = len(tt)
+        no = len(off)
+        e = np.empty(ni)
+        pv = np.empty(nt)
+        sse = np.empty(no)
+        acc = np.empty(no * 5)
+        ok = np.int64(0)
+        for j in range(ni):
+            c = inl[j]
+            i = rr[c]
+            ux = (P1[i, 0] - P0[i, 0]) / max(L[i], 1e-12)
+            uy = (P1[i, 1] - P0[i, 1]) / max(L[i], 1e-12)
+            full = True
+            for q in range(nt):
+                T = tc[c] + tt[q]
+                Xq = np.float32(P0[i, 0] + T * ux)
+                Yq = np.float32(P0[i, 1] + T * uy)
+                iu = min(max(np.int64(np.rint(Xq)), 0), W - 1)
+                iv = min(max(np.int64(np.rint(Yq)), 0), H - 1)
+                v = _bil(win, np.float64(Xq - np.float32(wx0)), np.float64(Yq - np.float32(wy0)))
+                if valid[iv, iu] and math.isfinite(v):
+                    pv[q] = v
+                else:
+                    pv[q] = 0.0
+                    full = False
+            _sse(pv, Q, nt, no, sse, acc)
+            bk = np.int64(0)
+            for o in range(1, no):
+                if sse[o] < sse[bk]:
+                    bk = o
+            kk = min(max(bk, 1), no - 2)
+            s0, s1, s2_ = sse[kk - 1], sse[kk], sse[kk + 1]
+            den = s0 - 2 * s1 + s2_
+            dk = 0.5 * (s0 - s2_) / den if den > 0 else 0.0
+            if bk == 0 or bk == no - 1 or not full:
+                e[j] = np.nan
+            else:
+                e[j] = tc[c] + off[kk] + min(max(dk, -1.0), 1.0) * (off[1] - off[0])
+                ok += 1
+        if ok >= 5:
+            sel = np.empty(ok, np.int64)
+            uu = np.empty(ok)
+            vv = np.empty(ok)
+            q = np.int64(0)
+            for j in range(ni):
+                if math.isfinite(e[j]):
+                    c = inl[j]
+                    i = rr[c]
+                    f2 = e[j] / max(L[i], 1e-12)
+                    sel[q] = c
+                    uu[q] = P0[i, 0] + f2 * (P1[i, 0] - P0[i, 0])
+                    vv[q] = P0[i, 1] + f2 * (P1[i, 1] - P0[i, 1])
+                    q += 1
+            Xm = _MK._lift(uu, vv, kind, lp)
+            seq = np.arange(ok)
+            scm = np.empty(ok)
+            for q in range(ok):
+                scm[q] = scale[sel[q]]
+            w = np.ones(ok)
+            n2, d2 = nn, d
+            rr2 = np.empty(ok)
+            for _ in range(3):
+                n2, d2 = _plane(Xm, w, seq, ok)
+                ad2 = math.acos(min(d2, 1.0))
+                for q in range(ok):
+                    rr2[q] = _resid(Xm, q, n2, ad2, scm[q])
+                    a = abs(rr2[q])
+                    w[q] = 1.0 if a <= huber_px else huber_px / max(a, 1e-12)
+            if 0.0 < d2 < 1.0:
+                med = _median(scm, ok)
+                a2 = math.acos(d2)
+                rpx = math.sin(a2) / med if a2 < 0.5 * math.pi else np.inf
+                a2 = a2 + (psf_var + kernel_var) / (2 * rpx) * med
+                nn, d = n2, math.cos(a2)
+                for q in range(ok):
+                    P[sel[q], 0], P[sel[q], 1] = uu[q], vv[q]
+                nr = np.int64(0)
+                for q in range(ok):
+                    if abs(rr2[q]) <= 3 * huber_px:
+                        r[nr] = rr2[q]
+                        nr += 1
+                if nr == 0:
+                    for q in range(ok):
+                        r[q] = rr2[q]
+                    nr = ok
+    # summary (limb.fit_limb's)
+    used = np.empty(ni)
+    msc = np.empty(ni)
+    mst = np.empty(ni)
+    fall = np.int64(0)
+    pts = np.empty((ni, 2))
+    for j in range(ni):
+        c = inl[j]
+        used[j] = gi[rr[c]]
+        msc[j] = scale[c]
+        mst[j] = stg[c]
+        if sg[c] < 0:
+            fall += 1
+        pts[j, 0], pts[j, 1] = P[c, 0], P[c, 1]
+    contrast = _median(mst, ni)
+    rpx = math.sin(math.acos(min(d, 1.0))) / _median(msc, ni)
+    # concentric edges outside (limb._outer_support)
+    lim = max(4.0, 0.3 * rpx)
+    nb = np.int64(math.floor(lim * 2.0)) + 2
+    hit = np.zeros((nb, n_rays), np.bool_)
+    anyh = False
+    ad = math.acos(min(d, 1.0))
+    for j in range(nc):
+        rs = _resid(X, j, nn, ad, scale[j])
+        if rs > 1.0 and rs < lim and stg[j] >= 0.5 * contrast:
+            hit[np.int64(math.floor(rs * 2.0)), gi[rr[j]]] = True
+            anyh = True
+    outer = 0.0
+    if anyh:
+        bestc = np.int64(0)
+        for b in range(nb):
+            c2 = np.int64(0)
+            for i in range(n_rays):
+                if hit[b, i] or (b > 0 and hit[b - 1, i]):
+                    c2 += 1
+            bestc = max(bestc, c2)
+        outer = bestc / n_rays
+    us = used.copy()
+    _isort(us, ni)
+    gmax = 0.0
+    gsum = 0.0
+    gaps = np.empty(ni)
+    for j in range(ni):
+        nxt = us[j + 1] if j + 1 < ni else us[0] + n_rays
+        gaps[j] = nxt - us[j]
+        gmax = max(gmax, nxt - us[j])
+        gsum += gaps[j] - 1.0
+    span = 2 * np.pi * (1.0 - (gmax - 1.0) / n_rays)
+    grouped = 1.0
+    if gsum > 0:
+        gs = np.empty(ni)
+        for j in range(ni):
+            gs[j] = gaps[j] - 1.0
+        _isort(gs, ni)
+        top = gs[ni - 1] + (gs[ni - 2] if ni >= 2 else 0.0)
+        grouped = top / gsum
+    ss = 0.0
+    for q in range(nr):
+        ss += r[q] * r[q]
+    st[0] = ni / n_rays
+    st[1] = math.sqrt(ss / nr)
+    st[2] = contrast
+    st[3] = fall / ni
+    st[4] = span
+    st[5] = grouped
+    st[6] = outer
+    st[7] = rpx
     return 0, nn, d, visible, st, pts
 
 
@@ -699,20 +678,20 @@ _SEED_USED = 0.85
 _SEED_RMS = 0.25
 
 
-def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refit_px, refit_passes, step, min_step,
-          per_ray, inlier_px, huber_px, sign, psf_var, kernel_var, Q, tt, off, clip_margin, kind, lp):
+def _near(win, wx0, wy0, valid, edist, s0, n_rays, inner, outer, in_px, passes, model, refit_px, refit_passes, step,
+          min_step, per_ray, inlier_px, huber_px, sign, psf_var, kernel_var, Q, tt, off, clip_margin, kind, lp):
     """See :func:`near`."""
     st = np.zeros(8)
     pts = np.zeros((0, 2))
     nn = np.zeros(3)
     sc, rpx0 = _pxscale(s0, kind, lp)
-    if not math.isfinite(sc):
+    if in_px and not math.isfinite(sc):
         return 4, nn, 0.0, 0.0, st, pts, rpx0, True
     ns = math.sqrt(s0[0] * s0[0] + s0[1] * s0[1] + s0[2] * s0[2])
     os0 = _scaled(s0, 1.0 / ns)
     d0 = math.sqrt(1.0 - 1.0 / (ns * ns))
-    w = width_px * sc
-    P0, P1, gi, rad, ti, to = _segments(os0, d0, w, w, n_rays, kind, lp)
+    wi, wo = (inner * sc, outer * sc) if in_px else (inner, outer)
+    P0, P1, gi, rad, ti, to = _segments(os0, d0, wi, wo, n_rays, kind, lp)
     if len(gi) < 6:
         return 4, nn, 0.0, 0.0, st, pts, rpx0, True
     status, nn, d, visible, st, pts = _fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step,
@@ -747,7 +726,7 @@ def _near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refi
 
 
 _compiled = {}
-_HELPERS = ("_scaled", "_cands", "_model", "_summary", "_sse", "_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls", "_project", "_visible",
+_HELPERS = ("_scaled", "_sse", "_bil", "_smallest_eigvec", "_isort", "_median", "_plane", "_resid", "_irls", "_project", "_visible",
             "_frame", "_pxscale", "_segments", "_limb_clipped", "_fit_near")
 
 
@@ -759,21 +738,10 @@ def _get():
         g = globals()
         inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)   # (called from compiled code
         for name in _HELPERS:                                                      # only: no wrapper to compile)
-            g[name] = (jit if name == "_fit_near" else inner)(g[name])
-        _compiled["near"] = g["_fit_near"]
+            g[name] = inner(g[name])
         _compiled["track"] = jit(g["_near"])
         _compiled["box"] = jit(g["_limb_box"])
     return _compiled
-
-
-def fit_near(win, wx0, wy0, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray, inlier_px,
-             huber_px, passes, sign, model, psf_var, kernel_var, Q, tt, off, lp):
-    """Compiled ``fit_limb`` with ``hypotheses=0`` (arguments: those of its NumPy path; ``win`` the float32
-    grey window at ``(wx0, wy0)`` covering every sample, ``lp = _measure_kernels.lift_params(camera)``)."""
-    return _get()["near"](win, int(wx0), int(wy0), valid, P0, P1, gi, int(n_rays), os0, float(d0), rad, float(ti),
-                          float(to), float(step), float(min_step), int(per_ray), float(inlier_px), float(huber_px),
-                          np.asarray(passes, np.float64), float(0 if sign is None else sign), bool(model), float(psf_var),
-                          float(kernel_var), Q, tt, off, int(lp[0]), lp[1])
 
 
 def limb_box(s0, lp, width_px, margin, W, H):
@@ -781,15 +749,20 @@ def limb_box(s0, lp, width_px, margin, W, H):
     return _get()["box"](np.asarray(s0, np.float64), int(lp[0]), lp[1], float(width_px), float(margin), int(W), int(H))
 
 
-def near(win, wx0, wy0, valid, edist, s0, n_rays, width_px, passes, model, refit_px, refit_passes, step, min_step,
-         per_ray, inlier_px, huber_px, sign, psf_var, kernel_var, Q, tt, off, clip_margin, lp):
-    """The limb fit near ``s0`` in one call (:func:`spherevs.imaging.limb.fit_near_limb`): the pixel scale,
-    the search segments within ``width_px`` of the limb of ``s0``, :func:`fit_near` with ``passes``,
-    optionally (``refit_px > 0``) again on segments ``refit_px`` wide around that fit (``refit_passes``,
-    with the profile model), and the clipping test of the result. Returns ``(status, n, d, visible,
-    stats (8,), points, limb radius px of s0, clipped)``; status 4: no usable segments."""
+def near(win, wx0, wy0, valid, edist, s0, n_rays, inner, outer, in_px, passes, model, refit_px, refit_passes, step,
+         min_step, per_ray, inlier_px, huber_px, sign, psf_var, kernel_var, Q, tt, off, clip_margin, lp):
+    """The limb fit near ``s0`` in one call (:func:`spherevs.imaging.limb.fit_near_limb`, and ``fit_limb``
+    with ``hypotheses=0``): the pixel scale, the search segments from ``inner`` inside to ``outer``
+    outside the limb of ``s0`` (px when ``in_px``, else rad), the fit (:func:`_fit_near`) with
+    ``passes``, optionally (``refit_px > 0``) again on segments ``refit_px`` wide around that fit
+    (``refit_passes``, with the profile model), and the clipping test of the result (``edist``: the
+    distance of each pixel to an invalid one). ``win``: the float32 grey window at ``(wx0, wy0)``
+    covering every sample; ``lp = _measure_kernels.lift_params(camera)``. Returns ``(status, n, d,
+    visible, stats (8,), points, limb radius px of s0, clipped)``; status 0 fit, 1 too few
+    candidates, 2 too few points near the limb, 3 bad plane, 4 no usable segments."""
     return _get()["track"](win, int(wx0), int(wy0), valid, edist, np.asarray(s0, np.float64), int(n_rays),
-                           float(width_px), np.asarray(passes, np.float64), bool(model), float(refit_px),
+                           float(inner), float(outer), bool(in_px), np.asarray(passes, np.float64), bool(model),
+                           float(refit_px),
                            np.asarray(refit_passes, np.float64), float(step), float(min_step), int(per_ray),
                            float(inlier_px), float(huber_px), float(0 if sign is None else sign), float(psf_var),
                            float(kernel_var), Q, tt, off, float(clip_margin), int(lp[0]), lp[1])

@@ -273,8 +273,8 @@ def fit_limb(gray, camera, valid, s0, inner, outer, n_rays=96, step=0.5, min_ste
     gi = np.flatnonzero(good)
     lp = _MK.lift_params(camera) if (hypotheses == 0 and _LK.available()) else None
     if lp is not None:                                              # compiled (same numbers)
-        return _fit_near_compiled(gray, valid, P0[gi], P1[gi], gi, n_rays, os0, d0, rad, ti, to, step, min_step,
-                                  per_ray, inlier_px, huber_px, passes or (refine_px, inlier_px), sign, model,
+        return _fit_near_compiled(gray, valid, P0[gi], P1[gi], np.asarray(s0, float), n_rays, inner, outer, step,
+                                  min_step, per_ray, inlier_px, huber_px, passes or (refine_px, inlier_px), sign, model,
                                   psf_sigma, lp)
     tc, strength, ri, sgn, seen, L = edge_candidates(gray, valid, P0[gi], P1[gi], step, min_step, per_ray)
     visible = float(seen.sum()) / n_rays
@@ -484,9 +484,7 @@ def _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, mod
     around the limb of ``s0``, wide enough for the widest search, the refit and the profile samples)."""
     sig = math.sqrt(_KERNEL_VAR + psf_sigma ** 2)
     half = max(4.0, 3.0 * sig + 2.0)
-    tt = _TT.get(half)
-    if tt is None:
-        tt = _TT[half] = np.arange(-7.0, half + 1e-9, 0.5)
+    tt = _tt(half)
     H, W = valid.shape
     reach = width_px + max(refit_px, 0.0)
     x0, y0, x1, y1 = _LK.limb_box(s0, lp, 1.5 * reach, reach + max(7.0, half) + 4.0, W, H)
@@ -494,7 +492,8 @@ def _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, mod
         return LimbFit(None, np.zeros((0, 2)), 0.0, 0.0, math.inf), math.nan, True
     win = np.ascontiguousarray(gray(x0, y0, x1, y1), np.float32)
     status, n, d, visible, st, pts, rpx, clipped = _LK.near(
-        win, x0, y0, valid, edge_distance, s0, n_rays, width_px, passes, model, refit_px, refit_passes, 0.5, min_step,
+        win, x0, y0, valid, edge_distance, s0, n_rays, width_px, width_px, True, passes, model, refit_px, refit_passes,
+        0.5, min_step,
         3, 1.0, 0.5, None, psf_sigma ** 2, _KERNEL_VAR, _projectors(sig, tt), tt, _PROFILE_OFFSETS, clip_margin, lp)
     if status == 4 and not math.isfinite(rpx):
         return None, rpx, True
@@ -506,6 +505,14 @@ def _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, mod
 
 _TT = {}
 _LIFT_PARAMS = {}
+
+
+def _tt(half):
+    """Sample offsets of the profile model, px (cached)."""
+    tt = _TT.get(half)
+    if tt is None:
+        tt = _TT[half] = np.arange(-7.0, half + 1e-9, 0.5)
+    return tt
 
 
 def _lift_params(camera):
@@ -535,12 +542,13 @@ def _outer_support(X, ray, scale, strength, n, d, n_rays, contrast, rpx):
     return float(hit.sum(1).max()) / n_rays
 
 
-def _fit_near_compiled(gray, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, step, min_step, per_ray, inlier_px,
-                       huber_px, passes, sign, model, psf_sigma, lp):
-    """:func:`fit_limb` with ``hypotheses=0`` by :func:`spherevs.imaging._limb_kernels.fit_near`."""
+def _fit_near_compiled(gray, valid, P0, P1, s0, n_rays, inner, outer, step, min_step, per_ray, inlier_px, huber_px,
+                       passes, sign, model, psf_sigma, lp):
+    """:func:`fit_limb` with ``hypotheses=0`` by :func:`spherevs.imaging._limb_kernels.near` (the segments
+    ``P0 -> P1`` only give the window of ``gray`` that the samples need)."""
     sig = math.sqrt(_KERNEL_VAR + psf_sigma ** 2)
     half = max(4.0, 3.0 * sig + 2.0)
-    tt = np.arange(-7.0, half + 1e-9, 0.5)
+    tt = _tt(half)
     H, W = valid.shape
     if callable(gray):                                           # one window for every sample
         m = max(7.0, half) + 2.0
@@ -554,15 +562,20 @@ def _fit_near_compiled(gray, valid, P0, P1, gi, n_rays, os0, d0, rad, ti, to, st
     else:
         win, x0, y0 = gray, 0, 0
     win = np.ascontiguousarray(win, np.float32)
-    Q = _projectors(sig, tt)
-    status, n, d, visible, st, pts = _LK.fit_near(
-        win, x0, y0, valid, np.ascontiguousarray(P0), np.ascontiguousarray(P1), gi.astype(np.int64), n_rays, os0, d0,
-        np.ascontiguousarray(rad), ti, to, step, min_step, per_ray, inlier_px, huber_px, passes, sign, model,
-        psf_sigma ** 2, _KERNEL_VAR, Q, tt, _PROFILE_OFFSETS, lp)
+    status, n, d, visible, st, pts, _, _ = _LK.near(
+        win, x0, y0, valid, _NO_EDGES, s0, n_rays, inner, outer, False, passes, model, 0.0, passes, step, min_step,
+        per_ray, inlier_px, huber_px, sign, psf_sigma ** 2, _KERNEL_VAR, _projectors(sig, tt), tt, _PROFILE_OFFSETS,
+        0.0, lp)
     if status != 0:
         return LimbFit(None, np.zeros((0, 2)), 0.0, float(visible), math.inf)
     return LimbFit(plane_to_s(n, d), pts, float(st[0]), float(visible), float(st[1]), 0.0, float(st[2]),
                    float(st[3]), float(st[4]), float(st[5]), float(st[6]), float(st[7]))
+
+
+#: the clipping test's distance map when only the fit is wanted (of the type of ``rays.CameraTables.edge_distance``,
+#: a read-only float32 view that is not contiguous: one compiled specialisation)
+_NO_EDGES = np.full((1, 4), np.inf, np.float32)[:, ::2]
+_NO_EDGES.setflags(write=False)
 
 
 def _ransac(X, ray, scale, strength, n_rays, inlier_px, hypotheses, rng, os0, spread):
