@@ -180,3 +180,21 @@ def test_bad_prediction_and_limb_options_raise():
         measure(img, cam, R, MeasureOptions(limb=True, limb_rays=3))
     with pytest.raises(ValueError, match="min_limb"):
         measure(img, cam, R, MeasureOptions(limb=True, min_limb=0.0))
+
+
+@pytest.mark.parametrize("ambient,wall,light", [(0.1, 0.35, "camera"), (0.1, 0.45, "camera"),
+                                                (0.15, 0.4, (0.5, -0.3, -1.0)), (0.05, 0.3, (0.6, 0.2, -1.0))])
+def test_matte_ball_whose_limb_is_darker_than_the_wall(ambient, wall, light):
+    """A matte ball with little ambient light before a brighter wall (MuJoCo's look: mu -> 0 at the
+    limb, so the limb is darker than the wall and the bright blob is only the lit cap): the seeds'
+    rising-edge search and the ball's own shading find the limb; ok and within 2e-3 of the pose's s
+    (the region route alone is off by several 1e-2 or lost on these)."""
+    cam = PerspectiveCamera(600.0, 600.0, 320.0, 240.0)
+    for diam, px in ((90, (300, 220)), (130, (420, 260))):
+        M = bench_pose(cam, px, diam, radius=R, facing=False)
+        img = render(cam, M, R, RenderOptions(ambient=ambient, background_colour=(wall,) * 3, light=light,
+                                              noise_sigma=1.5))
+        c = cam.project(M[:3, 3])
+        assert img[int(c[1]), int(c[0] + diam / 2 - 2)] < img[int(c[1]), int(c[0] + diam / 2 + 3)] or light != "camera"
+        r = measure(img, cam, R, LIMB)
+        assert r.ok and rel(r.s, M[:3, 3] / R) < 2e-3, (diam, r.reason, r.route, r.s)

@@ -64,9 +64,12 @@ Pipeline (:func:`measure`):
    derivations §2, eqs 5-7); it stands when the fit uses at least ``clear_limb`` of the limb and
    agrees within ``limb_agree_px`` and 5e-3. Otherwise (clutter merged with the ball, a touching
    object, an occluder, a clipped ball, a region result that disagrees) seeds from the bright blobs'
-   largest inscribed discs (two thresholds) start RANSAC limb fits over a wide search; acceptable
+   largest inscribed discs (two thresholds) start RANSAC limb fits over a wide search, and a second
+   one on the rising edges only out to 3.5 times the seed's cone angle (a matte ball whose limb is
+   darker than the wall, ``mu -> 0``: its bright blob is only the lit cap), each refitted near its
+   own limb when not acceptable; acceptable
    fits (``min_limb`` of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of
-   the points, misses in one or two arcs, at least ``min_area``, no concentric edge 1 to 0.3 r px
+   the points by the edge's sign or the ball's own shading rising inwards, misses in one or two arcs, at least ``min_area``, no concentric edge 1 to 0.3 r px
    outside on 15 % of the limb: the inside of a dark limb) are ranked largest first (``ambiguous`` when the second is
    as large within ``ambiguity``); the region route is run again in a window around the best fit and
    kept when it agrees, else the fit itself is the result (``route="limb"``). ``occlusion`` is
@@ -92,7 +95,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -1485,19 +1488,76 @@ def _seeds(image, img, camera, tab, opt):
 
 
 def _search(seeds, img, camera, tab, opt):
-    """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first."""
+    """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first.
+
+    Each seed is searched twice: with both edge signs over ``0.4`` to ``2`` times its cone angle, and
+    with the rising edges only (darker inside, outwards) out to ``3.5`` times it, which finds the limb
+    of a matte ball whose limb is darker than its background (``mu -> 0`` at the occluding contour,
+    derivations §2) when the seed is only its highlight. A fit that is not acceptable is fitted again
+    near its own limb (both signs, as :func:`_verify`). Brighter inside (``falling``) is the edge's sign
+    or, where that fails, the ball's own shading (:func:`_ball_side`)."""
     fits = []
     for k, s0 in enumerate(seeds):
         a0 = math.asin(1.0 / math.sqrt(float(s0 @ s0)))
-        f = fit_limb(_window_fn(img), camera, tab.valid, s0, 0.6 * a0, 1.0 * a0, n_rays=opt.limb_rays,
-                     hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
-        if not _limb_ok(f, opt):
-            continue
-        if any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
-            continue
-        fits.append(f)
+        for sign, inner, outer in ((None, 0.6 * a0, 1.0 * a0), (1, 0.5 * a0, min(2.5 * a0, 1.2 - a0))):
+            if outer <= 0:
+                continue
+            f = fit_limb(_window_fn(img), camera, tab.valid, s0, inner, outer, n_rays=opt.limb_rays,
+                         hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
+                         sign=sign)
+            f = _search_ok(f, img, camera, tab, opt)
+            if f is None or any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
+                continue
+            fits.append(f)
     fits.sort(key=lambda g: (-_size(g.s), -g.used))                # the largest first (as the region route)
     return fits
+
+
+def _search_ok(f, img, camera, tab, opt):
+    """The search's fit ``f`` (or its refit near its own limb) when acceptable, else None."""
+    if f.s is None or not float(f.s @ f.s) > 1.0:
+        return None
+    for k in range(2):
+        if f.s is None or not float(f.s @ f.s) > 1.0:
+            return None
+        if f.falling < 0.8:
+            f = replace(f, falling=max(f.falling, _ball_side(f, img, camera)))
+        if _limb_ok(f, opt):
+            return f
+        if k == 0:
+            sc, _ = _px_scale(camera, f.s)
+            if not math.isfinite(sc):
+                return None
+            f = fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
+                         hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+    return None
+
+
+def _ball_side(f, img, camera):
+    """Fraction of the limb points of the fit ``f`` whose inner side looks like a ball's: brighter
+    ``max(3, 0.2 r)`` px inside than 2 px outside, or than 1.5 px inside (a matte ball's shading rises
+    inwards from its limb, ``mu ~ sqrt(depth)``, whatever the background: derivations §2)."""
+    p = np.asarray(f.points, float)
+    if len(p) < 5:
+        return 0.0
+    with np.errstate(all="ignore"):
+        c = np.asarray(camera.project(f.s), float)
+    if not np.all(np.isfinite(c)):
+        return 0.0
+    u = c - p
+    L = np.linalg.norm(u, axis=1)
+    u /= np.maximum(L, 1e-9)[:, None]
+    deep = max(3.0, 0.2 * float(np.median(L)))
+    q = np.concatenate([p + deep * u, p + 1.5 * u, p - 2.0 * u])
+    H, W = img.image.shape[:2]
+    x0, y0 = (int(max(0, math.floor(v) - 1)) for v in q.min(0))
+    x1, y1 = int(min(W, math.ceil(q[:, 0].max()) + 2)), int(min(H, math.ceil(q[:, 1].max()) + 2))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return 0.0
+    q = (np.clip(q, 0, (W - 1, H - 1)) - (x0, y0)).astype(np.float32)
+    v = cv2.remap(img.gray(x0, y0, x1, y1), q[:, 0].reshape(1, -1), q[:, 1].reshape(1, -1),
+                  cv2.INTER_LINEAR).reshape(3, -1)
+    return float(np.mean((v[0] > v[2]) | (v[0] > v[1])))
 
 
 def _size(s):
