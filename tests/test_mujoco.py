@@ -241,3 +241,26 @@ def test_report_row_has_the_claims_fields(tmp_path):
     assert m["room"] == "textured" and "cluttered room: " in m["loops_lost"] and m["plant"] == "free-flying camera"
     assert m["detection_other_rooms"].startswith("cluttered room ")
     assert (tmp_path / row["figure_file"]).exists()
+
+
+def test_six_dof_frame_before_a_box_edge_in_the_cluttered_room():
+    """The six-DOF row's frame that lost a mark at k = 25 in the cluttered room: the CC target in
+    front of a box's edge (dark above, lighter below), so the window's threshold merges the ball with
+    the lighter part and the region route alone finds no ellipse. The limb fit's region, cut at the
+    fitted limb, gives both marks; s within 1e-3 of the pose's and each mark's pixel within 0.5 px of
+    the projection of the mark's true direction (the target's geometry)."""
+    from spherevs.experiments.mujoco_loop import _render_options, load, sixdof_mujoco
+    M = np.array([[0.991719001566913, 0.126038211936336, 0.024653418890996, -0.015761043047817],
+                  [-0.119018415239578, 0.974095463191967, -0.192282722631773, -0.000565864430885],
+                  [-0.048249754040649, 0.187756218860306, 0.981029848431890, 0.564543321141491],
+                  [0.0, 0.0, 0.0, 1.0]])
+    sc = load(sixdof_mujoco("cluttered"))
+    ro, mo = _render_options(sc, "cluttered")
+    img = render_mujoco(sc.camera, M, sc.target, ro)
+    r = measure(img, sc.camera, None, mo)
+    s = M[:3, 3] / sc.target.radius
+    assert r.ok and np.linalg.norm(r.s - s) / np.linalg.norm(s) < 1e-3, (r.reason, r.message)
+    assert len(r.marks) == 2
+    P = np.asarray(sc.target.marks, float) @ M[:3, :3].T + M[:3, 3]      # the marks in the camera frame
+    for mk, p in zip(r.marks, P):
+        assert np.linalg.norm(mk.pixel - sc.camera.project(p / np.linalg.norm(p))) < 0.5

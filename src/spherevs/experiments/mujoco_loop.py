@@ -19,12 +19,12 @@ All three use ``lambda T = 0.1`` per frame (``lambda = 2.5``, T = 0.04 s; Fig 7 
 0.004) so that a run is about 70 rendered frames; the six-DOF ones saturate the twist at 0.25 m/s
 and 0.5 rad/s (the UR5's joints follow it within their velocity limits).
 
-Rooms: each loop is first closed in the ``"cluttered"`` room (boxes, cylinders, a shelf and a table;
-two spot lights casting shadows); when today's detector loses the ball there, the attempt (status,
-frame, reason) is reported in the row and the row's loop is the one in :data:`FALLBACK_ROOM`
-(Fig 7: ``"textured"``, checkered floor and walls; six DOF: ``"uniform"``, plain walls and floor,
-since looking down at the checkered floor the detector loses the ball in some frames). Every room is
-lit by two spot lights from above, the key one casting shadows, and the camera's headlight.
+Rooms: each row's loop is closed in the ``"cluttered"`` room (:data:`ROOM_ORDER`: boxes, cylinders,
+a shelf and a table; two spot lights from above, the key one casting shadows, and the camera's
+headlight); the row reports the room it ran in, and a loop that loses the ball there is reported as
+not converged (status, frame, reason). :func:`run_in_rooms` closes a loop in several rooms in turn
+(until one converges), every attempt kept for the row. The other rooms (``"textured"``: checkered
+floor and walls; ``"uniform"``: plain walls and floor) are used for the detection statistics.
 
 Each run stops at ``|e| <= 1e-3 |e_0|`` (Table I's success test). Detection statistics: every frame
 of a run is measured before it is used and a lost frame stops the run, so "frames measured ok /
@@ -45,7 +45,7 @@ from .claims import claim
 from .table1 import Table1Config, table1_scenario_dict
 
 __all__ = ["claims_mujoco", "fig7_mujoco", "sixdof_mujoco", "detection_along", "load", "run", "DETECTION_EVERY",
-           "ROOM_ORDER", "FALLBACK_ROOM", "UR5_PLANT"]
+           "ROOM_ORDER", "UR5_PLANT"]
 
 #: every how many poses of a run the detection is re-checked in each other room
 DETECTION_EVERY = 5
@@ -54,9 +54,8 @@ STOP_RELATIVE = 1e-3
 GAIN = 2.5
 #: the six-DOF twist saturation (m/s, rad/s)
 SIX_DOF_SATURATION = (0.25, 0.5)
-#: the room tried first, then the fallback of each set-up
+#: the rooms each row's loop is closed in, in turn until one converges
 ROOM_ORDER = ("cluttered",)
-FALLBACK_ROOM = {"fig7": "textured", "sixdof": "uniform"}
 #: the arm of the UR5 row: the shipped UR5, an elbow-up configuration, the camera 5 cm along the flange's z
 UR5_PLANT = {"kind": "arm", "urdf": "ur5", "q0": [0.0, -1.9, 1.9, -1.57, -1.57, 0.0],
              "eMc": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.05], [0, 0, 0, 1]]}
@@ -66,7 +65,7 @@ def _images(room="textured"):
     return {"renderer": "mujoco", "background": room, "background_seed": 0}
 
 
-def fig7_mujoco(room="textured"):
+def fig7_mujoco(room="cluttered"):
     """Fig 7's scenario dictionary closed through MuJoCo images (lambda = 2.5)."""
     d = setups.fig7()
     d["control"]["stop_relative"] = STOP_RELATIVE
@@ -94,7 +93,7 @@ def _look_at(centre, roll_deg, tilt_deg=4.0):
     return M
 
 
-def sixdof_mujoco(room="uniform", arm=False):
+def sixdof_mujoco(room="cluttered", arm=False):
     """A Table-I-like six-DOF scenario dictionary (CC target, sn) closed through MuJoCo images; with
     ``arm``, the camera is carried by the UR5 (:data:`UR5_PLANT`)."""
     cfg = Table1Config(gain=GAIN)
@@ -271,15 +270,15 @@ def _row(key, title, paper, attempts, out, six_dof, figure_label=None):
                  figure_file=fig)
 
 
-#: the rows: key, title, paper, scenario dictionary builder, fallback room, six DOF
+#: the rows: key, title, paper, scenario dictionary builder (of the room), six DOF
 ROWS = (
     ("fig7_mujoco", "Fig 7 (perspective camera, ping-pong ball, s, R^ = R, lambda = 2.5)",
-     "s converges with exponentially decreasing error and a straight camera path", fig7_mujoco, "fig7", False),
+     "s converges with exponentially decreasing error and a straight camera path", fig7_mujoco, False),
     ("sixdof_cc_sn_mujoco", "Table-I-like six DOF (CC target R = 3 cm, sn, lambda = 2.5, saturated)",
-     "sn converges from Table I's starts (six DOF, CC target)", sixdof_mujoco, "sixdof", True),
+     "sn converges from Table I's starts (six DOF, CC target)", sixdof_mujoco, True),
     ("sixdof_ur5_sn_mujoco", "Table-I-like six DOF on the UR5 (the arm carries the camera; CC target, sn, "
      "lambda = 2.5, saturated)", "sn converges from Table I's starts (six DOF, CC target)",
-     lambda room: sixdof_mujoco(room, arm=True), "sixdof", True),
+     lambda room: sixdof_mujoco(room, arm=True), True),
 )
 
 
@@ -298,12 +297,12 @@ def claims_mujoco(out, quick=False):
         return []
     out = pathlib.Path(out)
     rows = []
-    for key, title, paper, make, setup, six in ROWS:
+    for key, title, paper, make, six in ROWS:
         if six and key.startswith("sixdof_ur5"):
             import importlib.util
             if importlib.util.find_spec("pinocchio") is None:
                 warnings.warn("MuJoCo UR5 row skipped: needs the extra 'robot' (pinocchio)", stacklevel=2)
                 continue
-        attempts = run_in_rooms(make(FALLBACK_ROOM[setup]), ROOM_ORDER + (FALLBACK_ROOM[setup],))
+        attempts = run_in_rooms(make(ROOM_ORDER[0]), ROOM_ORDER)
         rows.append(_row(key, title, paper, attempts, out, six))
     return rows

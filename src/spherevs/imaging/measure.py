@@ -1514,23 +1514,28 @@ def _search(seeds, img, camera, tab, opt):
 
 
 def _search_ok(f, img, camera, tab, opt):
-    """The search's fit ``f`` (or its refit near its own limb) when acceptable, else None."""
+    """The search's fit ``f`` or its refit near its own limb (both signs, 3 px: the wide search's
+    candidates per segment can miss a weaker limb beside a background edge): the acceptable one that
+    uses more of the limb, or None."""
+    def accept(g):
+        if g.s is None or not float(g.s @ g.s) > 1.0:
+            return None
+        if g.falling < 0.8:
+            g = replace(g, falling=max(g.falling, _ball_side(g, img, camera)))
+        return g if _limb_ok(g, opt) else None
     if f.s is None or not float(f.s @ f.s) > 1.0:
         return None
-    for k in range(2):
-        if f.s is None or not float(f.s @ f.s) > 1.0:
-            return None
-        if f.falling < 0.8:
-            f = replace(f, falling=max(f.falling, _ball_side(f, img, camera)))
-        if _limb_ok(f, opt):
-            return f
-        if k == 0:
-            sc, _ = _px_scale(camera, f.s)
-            if not math.isfinite(sc):
-                return None
-            f = fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
-                         hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
-    return None
+    a = accept(f)
+    if a is not None and a.used >= opt.clear_limb:
+        return a
+    sc, _ = _px_scale(camera, f.s)
+    if not math.isfinite(sc):
+        return a
+    b = accept(fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
+                        hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma))
+    if a is None or (b is not None and b.used > a.used):
+        return b
+    return a
 
 
 def _ball_side(f, img, camera):
@@ -1610,7 +1615,9 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
 
 
 def _region_at(f, img, image, camera, tab, radius, opt):
-    """The region route in a window around the limb fit ``f`` (or None)."""
+    """The region route in a window around the limb fit ``f``: its result when it agrees with ``f``
+    (:func:`_agrees`), on the window's own threshold, and when marks are asked for, then cut at the
+    fitted limb (:func:`_region_cut`; without marks the limb fit itself is the better result); or None."""
     H, W = image.shape[:2]
     p = f.points
     pad = 6 + int(math.ceil(3 * opt.psf_sigma))
@@ -1625,13 +1632,47 @@ def _region_at(f, img, image, camera, tab, radius, opt):
     Fin = float(np.median(roi[inside]))
     Bout = float(np.median(roi[~cv2.dilate(inside.view(np.uint8), _disk(3)).view(bool)]))
     reg = _region(img, (x0, y0, x1, y1), 0.5 * (Fin + Bout), opt)
-    if reg is None or reg.area < opt.min_area:
+    for k in range(2 if opt.marks else 1):  # marks: only the region route finds them, so the region
+        if k:                      # cut at the fitted limb + 1 px (a brighter background beside it)
+            reg = _region_cut(reg, p - (x0, y0))
+        if reg is None or reg.area < opt.min_area:
+            continue
+        pts = _valid_contour_points(reg, tab, opt.clip_margin + 1)
+        if len(pts) < 0.25 * len(reg.contour) or not _shape_ok(pts, opt):
+            continue
+        r = _finish(reg, img, camera, tab, radius, opt)
+        if r.ok and _agrees(f.s, r.s, camera, opt):
+            if k:              # the cut region's marks, and s from the limb fit (the cut edge is the fit's)
+                return replace(r, s=f.s, O=None if radius is None else radius * f.s, moments=None,
+                               contour=f.points, route="limb",
+                               message=f"limb fit on {f.used:.0%} of the limb, rms {f.rms:.2f} px; marks from "
+                                       "the region cut at the fitted limb")
+            return r
+    return None
+
+
+def _region_cut(reg, p):
+    """``reg`` with its above-threshold pixels limited to the disc of the limb points ``p`` (k, 2,
+    window px) dilated by 1 px: where the background beside the ball is above the region's threshold
+    (the edge of a brighter object behind it), the region's edge is then the limb's, within 1 px, and
+    the coverage band (2 px either side) still holds the limb; or None."""
+    if reg is None or len(p) < 5:
         return None
-    pts = _valid_contour_points(reg, tab, opt.clip_margin + 1)
-    if len(pts) < 0.25 * len(reg.contour) or not _shape_ok(pts, opt):
+    c = p.mean(0)
+    order = np.argsort(np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0]))
+    m = np.zeros(reg.raw.shape, np.uint8)
+    cv2.fillPoly(m, [np.round(p[order]).astype(np.int32)], 1)
+    raw = reg.raw & cv2.dilate(m, _disk(1))
+    contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
         return None
-    r = _finish(reg, img, camera, tab, radius, opt)
-    return r if r.ok else None
+    cc = max(contours, key=cv2.contourArea)
+    if len(cc) < 5:
+        return None
+    filled = np.zeros_like(raw)
+    cv2.drawContours(filled, [cc], -1, 1, thickness=cv2.FILLED)
+    return _Region(reg.x0, reg.y0, reg.roi, raw, filled, cc[:, 0, :], float(np.count_nonzero(filled)), reg.mid,
+                   reg.background)
 
 
 def _poly_inside(p, shape):
