@@ -264,3 +264,14 @@ def test_six_dof_frame_before_a_box_edge_in_the_cluttered_room():
     P = np.asarray(sc.target.marks, float) @ M[:3, :3].T + M[:3, 3]      # the marks in the camera frame
     for mk, p in zip(r.marks, P):
         assert np.linalg.norm(mk.pixel - sc.camera.project(p / np.linalg.norm(p))) < 0.5
+
+
+def test_mujoco_scene_set_detection():
+    """MuJoCo's cluttered scenes (spherevs.imaging.scenes, one seed of each type: a matte ball whose
+    limb is darker than the wall, shadows, objects touching or hiding it): never ``ok`` with an error
+    above 1e-2 against the pose's s, and at least 3 of the 5 found, within 8e-3."""
+    from spherevs.imaging.scenes import RAYCAST_TYPES, evaluate, make_scene
+    tab = evaluate(make_scene(kind, 1, "mujoco") for kind in RAYCAST_TYPES)
+    assert sum(row["bad_ok"] for row in tab.values()) == 0
+    assert sum(row["ok"] for row in tab.values()) >= 3, {k: [r.reason for _, r in v["results"]] for k, v in tab.items()}
+    assert all(row["max"] < 8e-3 for row in tab.values() if row["ok"])
