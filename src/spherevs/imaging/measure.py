@@ -67,12 +67,15 @@ Pipeline (:func:`measure`):
    largest inscribed discs (two thresholds) start RANSAC limb fits over a wide search, and a second
    one on the rising edges only out to 3.5 times the seed's cone angle (a matte ball whose limb is
    darker than the wall, ``mu -> 0``: its bright blob is only the lit cap), each refitted near its
-   own limb when not acceptable; acceptable
-   fits (``min_limb`` of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of
-   the points by the edge's sign or the ball's own shading rising inwards, misses in one or two arcs, at least ``min_area``, no concentric edge 1 to 0.3 r px
-   outside on 15 % of the limb: the inside of a dark limb) are ranked largest first (``ambiguous`` when the second is
-   as large within ``ambiguity``); the region route is run again in a window around the best fit and
-   kept when it agrees, else the fit itself is the result (``route="limb"``). ``occlusion`` is
+   own limb when it is not acceptable or uses less than ``clear_limb``; acceptable fits (``min_limb``
+   of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of the points by the
+   edge's sign or by the ball's own shading rising inwards, misses in one or two arcs, at least
+   ``min_area``, no concentric edge 1 to 0.3 r px outside on 15 % of the limb: the inside of a dark
+   limb) are ranked largest first (``ambiguous`` when the second is as large within ``ambiguity``);
+   the region route is run again in a window around the best fit and
+   kept when it agrees (with marks asked for, also with its region cut at the fitted limb, a brighter
+   object behind the ball: the marks from that region, ``s`` from the fit), else the fit itself is
+   the result (``route="limb"``). ``occlusion`` is
    ``"clear"`` (at least ``clear_limb`` of the limb used) or ``"partly_occluded"``, ``limb_fraction``
    the fraction used. A region result whose own edge (the ellipse of its pixel moments, or its
    contour) lies on image edges on ``clear_limb`` of its normals stands when no limb fit is found or

@@ -1,4 +1,5 @@
-"""Cluttered test scenes with known truth, and the detection table (``python -m spherevs.imaging.scenes``).
+"""Cluttered test scenes with known truth, and the detection table (``python -m spherevs.imaging.scenes [N] [--lost]``:
+N seeds per type and renderer; ``--lost`` lists the scenes not found and why).
 
 Each scene is one image of a plain ball of radius ``R`` with its true ``s = O/R`` and the true
 fraction of its limb hidden by objects in front of it. Three renderers:
@@ -36,7 +37,7 @@ from .measure import MeasureOptions, measure
 from .render import RenderOptions, render
 
 __all__ = ["limb_timings", "SCENE_TYPES", "RAYCAST_TYPES", "RENDERERS", "TestScene", "make_scene", "raycast", "evaluate",
-           "detection_table", "scene_set", "relative",
+           "detection_table", "lost_scenes", "scene_set", "relative",
            "scene_cameras"]
 
 SCENE_TYPES = ("clutter", "textured", "soft_blob", "touching", "occluded", "uneven_light", "coloured", "blur",
@@ -653,6 +654,18 @@ def detection_table(seeds=range(8), renderers=("render", "raycast"), file=None):
     return tab
 
 
+def lost_scenes(tab, file=None):
+    """Print the scenes of a :func:`detection_table` / :func:`evaluate` table that are not ``ok``: the
+    renderer, type and seed, the reason and message, and the truth (image centre and radius, px)."""
+    for (rd, kind), row in tab.items():
+        for sc, res in row["results"]:
+            if res.ok:
+                continue
+            c, _, r = _ball_geometry(sc.camera, sc.s)
+            print(f"{rd:9s} {kind:13s} seed {sc.seed}: {res.reason} ({res.message}); truth centre "
+                  f"({c[0]:.0f}, {c[1]:.0f}) px, radius {r:.1f} px, hidden {sc.hidden:.0%}", file=file)
+
+
 def limb_timings(number=50, file=None):
     """Time :func:`measure` on a 640 x 480 frame of a 100 px ball (perspective): the region route alone
     (``limb=False``), with the limb check (default) and in tracking mode; best of 5, wall and CPU ms."""
@@ -685,6 +698,9 @@ if __name__ == "__main__":
     if "--timing" in sys.argv:
         limb_timings()
     else:
-        n = int(sys.argv[1]) if len(sys.argv) > 1 else 8
+        args = [a for a in sys.argv[1:] if not a.startswith("--")]
+        n = int(args[0]) if args else 8
         rds = ("render", "raycast") + (("mujoco",) if _mujoco_renders() else ())
-        detection_table(range(n), rds)
+        tab = detection_table(range(n), rds)
+        if "--lost" in sys.argv:                                  # the scenes not found, and why
+            lost_scenes(tab)
