@@ -64,12 +64,18 @@ Pipeline (:func:`measure`):
    derivations §2, eqs 5-7); it stands when the fit uses at least ``clear_limb`` of the limb and
    agrees within ``limb_agree_px`` and 5e-3. Otherwise (clutter merged with the ball, a touching
    object, an occluder, a clipped ball, a region result that disagrees) seeds from the bright blobs'
-   largest inscribed discs (two thresholds) start RANSAC limb fits over a wide search; acceptable
-   fits (``min_limb`` of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of
-   the points, misses in one or two arcs, at least ``min_area``, no concentric edge 1 to 0.3 r px
-   outside on 15 % of the limb: the inside of a dark limb) are ranked largest first (``ambiguous`` when the second is
-   as large within ``ambiguity``); the region route is run again in a window around the best fit and
-   kept when it agrees, else the fit itself is the result (``route="limb"``). ``occlusion`` is
+   largest inscribed discs (two thresholds) start RANSAC limb fits over a wide search, and a second
+   one on the rising edges only out to 3.5 times the seed's cone angle (a matte ball whose limb is
+   darker than the wall, ``mu -> 0``: its bright blob is only the lit cap), each refitted near its
+   own limb when it is not acceptable or uses less than ``clear_limb``; acceptable fits (``min_limb``
+   of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of the points by the
+   edge's sign or by the ball's own shading rising inwards, misses in one or two arcs, at least
+   ``min_area``, no concentric edge 1 to 0.3 r px outside on 15 % of the limb: the inside of a dark
+   limb) are ranked largest first (``ambiguous`` when the second is as large within ``ambiguity``);
+   the region route is run again in a window around the best fit and
+   kept when it agrees (with marks asked for, also with its region cut at the fitted limb, a brighter
+   object behind the ball: the marks from that region, ``s`` from the fit), else the fit itself is
+   the result (``route="limb"``). ``occlusion`` is
    ``"clear"`` (at least ``clear_limb`` of the limb used) or ``"partly_occluded"``, ``limb_fraction``
    the fraction used. A region result whose own edge (the ellipse of its pixel moments, or its
    contour) lies on image edges on ``clear_limb`` of its normals stands when no limb fit is found or
@@ -92,7 +98,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -1463,19 +1469,81 @@ def _seeds(image, img, camera, tab, opt):
 
 
 def _search(seeds, img, camera, tab, opt):
-    """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first."""
+    """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first.
+
+    Each seed is searched twice: with both edge signs over ``0.4`` to ``2`` times its cone angle, and
+    with the rising edges only (darker inside, outwards) out to ``3.5`` times it, which finds the limb
+    of a matte ball whose limb is darker than its background (``mu -> 0`` at the occluding contour,
+    derivations §2) when the seed is only its highlight. A fit that is not acceptable is fitted again
+    near its own limb (both signs, as :func:`_verify`). Brighter inside (``falling``) is the edge's sign
+    or, where that fails, the ball's own shading (:func:`_ball_side`)."""
     fits = []
     for k, s0 in enumerate(seeds):
         a0 = math.asin(1.0 / math.sqrt(float(s0 @ s0)))
-        f = fit_limb(_window_fn(img), camera, tab.valid, s0, 0.6 * a0, 1.0 * a0, n_rays=opt.limb_rays,
-                     hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
-        if not _limb_ok(f, opt):
-            continue
-        if any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
-            continue
-        fits.append(f)
+        for sign, inner, outer in ((None, 0.6 * a0, 1.0 * a0), (1, 0.5 * a0, min(2.5 * a0, 1.2 - a0))):
+            if outer <= 0:
+                continue
+            f = fit_limb(_window_fn(img), camera, tab.valid, s0, inner, outer, n_rays=opt.limb_rays,
+                         hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
+                         sign=sign)
+            f = _search_ok(f, img, camera, tab, opt)
+            if f is None or any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
+                continue
+            fits.append(f)
     fits.sort(key=lambda g: (-_size(g.s), -g.used))                # the largest first (as the region route)
     return fits
+
+
+def _search_ok(f, img, camera, tab, opt):
+    """The search's fit ``f`` or its refit near its own limb (both signs, 3 px: the wide search's
+    candidates per segment can miss a weaker limb beside a background edge): the acceptable one that
+    uses more of the limb, or None."""
+    def accept(g):
+        if g.s is None or not float(g.s @ g.s) > 1.0:
+            return None
+        if g.falling < 0.8:
+            g = replace(g, falling=max(g.falling, _ball_side(g, img, camera)))
+        return g if _limb_ok(g, opt) else None
+    if f.s is None or not float(f.s @ f.s) > 1.0:
+        return None
+    a = accept(f)
+    if a is not None and a.used >= opt.clear_limb:
+        return a
+    sc, _ = _px_scale(camera, f.s)
+    if not math.isfinite(sc):
+        return a
+    b = accept(fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
+                        hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma))
+    if a is None or (b is not None and b.used > a.used):
+        return b
+    return a
+
+
+def _ball_side(f, img, camera):
+    """Fraction of the limb points of the fit ``f`` whose inner side looks like a ball's: brighter
+    ``max(3, 0.2 r)`` px inside than 2 px outside, or than 1.5 px inside (a matte ball's shading rises
+    inwards from its limb, ``mu ~ sqrt(depth)``, whatever the background: derivations §2)."""
+    p = np.asarray(f.points, float)
+    if len(p) < 5:
+        return 0.0
+    with np.errstate(all="ignore"):
+        c = np.asarray(camera.project(f.s), float)
+    if not np.all(np.isfinite(c)):
+        return 0.0
+    u = c - p
+    L = np.linalg.norm(u, axis=1)
+    u /= np.maximum(L, 1e-9)[:, None]
+    deep = max(3.0, 0.2 * float(np.median(L)))
+    q = np.concatenate([p + deep * u, p + 1.5 * u, p - 2.0 * u])
+    H, W = img.image.shape[:2]
+    x0, y0 = (int(max(0, math.floor(v) - 1)) for v in q.min(0))
+    x1, y1 = int(min(W, math.ceil(q[:, 0].max()) + 2)), int(min(H, math.ceil(q[:, 1].max()) + 2))
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return 0.0
+    q = (np.clip(q, 0, (W - 1, H - 1)) - (x0, y0)).astype(np.float32)
+    v = cv2.remap(img.gray(x0, y0, x1, y1), q[:, 0].reshape(1, -1), q[:, 1].reshape(1, -1),
+                  cv2.INTER_LINEAR).reshape(3, -1)
+    return float(np.mean((v[0] > v[2]) | (v[0] > v[1])))
 
 
 def _size(s):
@@ -1528,7 +1596,9 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
 
 
 def _region_at(f, img, image, camera, tab, radius, opt):
-    """The region route in a window around the limb fit ``f`` (or None)."""
+    """The region route in a window around the limb fit ``f``: its result when it agrees with ``f``
+    (:func:`_agrees`), on the window's own threshold, and when marks are asked for, then cut at the
+    fitted limb (:func:`_region_cut`; without marks the limb fit itself is the better result); or None."""
     H, W = image.shape[:2]
     p = f.points
     pad = 6 + int(math.ceil(3 * opt.psf_sigma))
@@ -1543,13 +1613,47 @@ def _region_at(f, img, image, camera, tab, radius, opt):
     Fin = float(np.median(roi[inside]))
     Bout = float(np.median(roi[~cv2.dilate(inside.view(np.uint8), _disk(3)).view(bool)]))
     reg = _region(img, (x0, y0, x1, y1), 0.5 * (Fin + Bout), opt)
-    if reg is None or reg.area < opt.min_area:
+    for k in range(2 if opt.marks else 1):  # marks: only the region route finds them, so the region
+        if k:                      # cut at the fitted limb + 1 px (a brighter background beside it)
+            reg = _region_cut(reg, p - (x0, y0))
+        if reg is None or reg.area < opt.min_area:
+            continue
+        pts = _valid_contour_points(reg, tab, opt.clip_margin + 1)
+        if len(pts) < 0.25 * len(reg.contour) or not _shape_ok(pts, opt):
+            continue
+        r = _finish(reg, img, camera, tab, radius, opt)
+        if r.ok and _agrees(f.s, r.s, camera, opt):
+            if k:              # the cut region's marks, and s from the limb fit (the cut edge is the fit's)
+                return replace(r, s=f.s, O=None if radius is None else radius * f.s, moments=None,
+                               contour=f.points, route="limb",
+                               message=f"limb fit on {f.used:.0%} of the limb, rms {f.rms:.2f} px; marks from "
+                                       "the region cut at the fitted limb")
+            return r
+    return None
+
+
+def _region_cut(reg, p):
+    """``reg`` with its above-threshold pixels limited to the disc of the limb points ``p`` (k, 2,
+    window px) dilated by 1 px: where the background beside the ball is above the region's threshold
+    (the edge of a brighter object behind it), the region's edge is then the limb's, within 1 px, and
+    the coverage band (2 px either side) still holds the limb; or None."""
+    if reg is None or len(p) < 5:
         return None
-    pts = _valid_contour_points(reg, tab, opt.clip_margin + 1)
-    if len(pts) < 0.25 * len(reg.contour) or not _shape_ok(pts, opt):
+    c = p.mean(0)
+    order = np.argsort(np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0]))
+    m = np.zeros(reg.raw.shape, np.uint8)
+    cv2.fillPoly(m, [np.round(p[order]).astype(np.int32)], 1)
+    raw = reg.raw & cv2.dilate(m, _disk(1))
+    contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
         return None
-    r = _finish(reg, img, camera, tab, radius, opt)
-    return r if r.ok else None
+    cc = max(contours, key=cv2.contourArea)
+    if len(cc) < 5:
+        return None
+    filled = np.zeros_like(raw)
+    cv2.drawContours(filled, [cc], -1, 1, thickness=cv2.FILLED)
+    return _Region(reg.x0, reg.y0, reg.roi, raw, filled, cc[:, 0, :], float(np.count_nonzero(filled)), reg.mid,
+                   reg.background)
 
 
 def _poly_inside(p, shape):
