@@ -1,0 +1,102 @@
+"""First-use compile time of the QP-law kernel (spherevs.fastqp) and the batched arm kinematics.
+
+Run with an empty numba cache, e.g.::
+
+    NUMBA_CACHE_DIR=$(mktemp -d) PYTHONPATH=src python tools/compile_times.py [--step] [--six]
+
+Prints the wall seconds of each stage (a tiny free-camera batch, a tiny arm batch, the single step)
+and, per compiled function, its inclusive and exclusive compile seconds (numba's "numba:compile"
+events; exclusive = inclusive minus the nested compiles of its callees).
+"""
+import argparse
+import sys
+import time
+from collections import defaultdict
+
+import numpy as np
+from numba.core import event
+
+
+class Recorder(event.Listener):
+    """Exclusive thread-CPU seconds of the nested events of one kind (``key`` names an event)."""
+
+    def __init__(self, key):
+        self.key, self.stack = key, []
+        self.incl, self.excl, self.count = defaultdict(float), defaultdict(float), defaultdict(int)
+
+    def on_start(self, ev):
+        self.stack.append([self.key(ev), time.thread_time(), 0.0])
+
+    def on_end(self, ev):
+        name, t0, inner = self.stack.pop()
+        dt = time.thread_time() - t0
+        self.incl[name] += dt
+        self.excl[name] += dt - inner
+        self.count[name] += 1
+        if self.stack:
+            self.stack[-1][2] += dt
+
+
+def _fname(ev):
+    f = ev.data["dispatcher"].py_func
+    return f"{f.__module__.split('.')[-1]}.{f.__name__}"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--six", action="store_true", help="compile the classical six-DOF kernel first")
+    ap.add_argument("--step", action="store_true", help="also the single compiled QP step (bench)")
+    ap.add_argument("--top", type=int, default=25)
+    a = ap.parse_args()
+    rec, passes, llvm = Recorder(_fname), Recorder(lambda ev: ev.data["name"].split(" [")[0]), Recorder(lambda ev: "llvm")
+    event.register("numba:compile", rec)
+    event.register("numba:run_pass", passes)
+    event.register("numba:llvm_lock", llvm)
+    from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
+    from spherevs.scenario import load_scenario
+    from spherevs.simulation import run_batch
+    stages = []
+
+    def stage(name, fn):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        fn()
+        stages.append((name, time.perf_counter() - t0, time.thread_time() - c0))
+
+    cfg = Table1Config(runs=2, iterations=3)
+    starts = draw_starts(cfg)
+    if a.six:
+        stage("fast6 kernel (classical sn)", lambda: run_batch(table1_scenario(cfg, "sn"), starts))
+    sc = table1_scenario(cfg.replace(law="qp"), "sn").replace(control={"margin_px": 200.0})
+    stage("fastqp kernel, free camera", lambda: run_batch(sc, starts))
+    arm = load_scenario("examples/arm_ur5.toml").replace(control={"iterations": 3})
+    stage("fastqp kernel, arm", lambda: run_batch(arm, arm.start_cMo[None]))
+    plant = arm.plant
+    stage("ArmPlant.kinematics (batched)", lambda: plant.kinematics(np.array(plant.q0, float)[None]))
+    if a.step:
+        from spherevs import fastqp
+        from spherevs.projection import pixel_moments
+        from spherevs.scenario import feature_set_of
+        from spherevs.simulation import RunParams, goal_view, observe
+        ref, star = goal_view(sc, RunParams.of(sc, 1).camera_hat, 1)
+        cMo = starts[0]
+        img = observe(sc, cMo[None], True)
+        c = sc.control
+        stage("fastqp step (bench)", lambda: fastqp.qp_step(
+            pixel_moments(cMo[:3, 3], sc.target.radius, sc.camera), img.marks[0], sc.camera_hat,
+            feature_set_of(sc), ref[0], star.f[0], c.radius_estimate, c.gain_law, c, sc.target.on_surface))
+    print(f"{'wall s':>8} {'cpu s':>8}")
+    for name, dt, dc in stages:
+        print(f"{dt:8.2f} {dc:8.2f}  {name}")
+    print(f"{sum(s[1] for s in stages):8.2f} {sum(s[2] for s in stages):8.2f}  total")
+    print(f"  of which LLVM (numba:llvm_lock, cpu): {sum(llvm.incl.values()):.2f} s")
+    print("\ncompiler passes (exclusive cpu s):")
+    for name in sorted(passes.excl, key=passes.excl.get, reverse=True)[:12]:
+        print(f"{passes.excl[name]:8.2f}  {name}")
+    print(f"\n{'incl s':>8} {'excl s':>8}  n  function (cpu)")
+    for name in sorted(rec.excl, key=rec.excl.get, reverse=True)[:a.top]:
+        print(f"{rec.incl[name]:8.2f} {rec.excl[name]:8.2f} {rec.count[name]:2d}  {name}")
+    print(f"{sum(rec.excl.values()):8.2f}  sum of exclusive")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
