@@ -46,6 +46,7 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import _gain_of, _record, _s_of, _sphere_image, _verdict, gain_args, trace_arrays, trace_of
 from .fast6 import _control6, _edot, _interaction, _mark_code, _move, _scratch
+from . import plants
 from .plants import arm_kinematics
 
 __all__ = ["applies", "available", "run", "qp_step"]
@@ -838,8 +839,14 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
     return -2 if code < 0 else code
 
 
-_HELPERS = ("_svd", "_task", "_slacks", "_chol_solve", "_elastic", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist", "_resolution",
-            "_arm_step", "_inv_times", "_centre")
+#: the helpers compiled as functions of their own. Each is one more library that its callers link and
+#: optimise again, with its own CPython wrapper unless it is called from the jitted code only
+#: (``_svd`` is also called from Python, by the tests).
+_HELPERS = ("_svd", "_law", "_project", "_contour_point", "_rows", "_qp_twist", "_resolution", "_arm_step",
+            "_inv_times", "_centre")
+#: the helpers inlined into their one caller (numba ``inline="always"``): ``_task``, ``_elastic``,
+#: ``_slacks``, ``_chol_solve`` into :func:`_qp_twist`, ``_sphere_extremes``, ``_pixel_row`` into :func:`_rows`
+_INLINED = ("_task", "_slacks", "_chol_solve", "_elastic", "_sphere_extremes", "_pixel_row")
 _compiled = {}
 
 
@@ -856,10 +863,13 @@ def _get():
         for name in _SHARED:
             g[name] = getattr(fast6, name)
         g["_gi"] = qp_solver.compiled()
-        g["arm_kinematics"] = numba.njit(cache=True, nogil=True)(arm_kinematics)
+        g["arm_kinematics"] = plants.compiled_kinematics()     # the one ArmPlant.kinematics calls
         opts = {"cache": True, "nogil": True, "error_model": "numpy"}
+        inner = dict(opts, no_cpython_wrapper=True, no_cfunc_wrapper=True)
         for name in _HELPERS:
-            g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
+            g[name] = numba.njit(**(opts if name == "_svd" else inner))(getattr(g[name], "py_func", g[name]))
+        for name in _INLINED:
+            g[name] = numba.njit(inline="always", **inner)(getattr(g[name], "py_func", g[name]))
         _compiled["kernel"] = numba.njit(parallel=PARALLEL, **opts)(_kernel)
         _compiled["step"] = numba.njit(**opts)(_step)
     return _compiled

@@ -81,12 +81,8 @@ from .fileio import read_text
 
 try:                                                            # optional: spherevs[fast]
     import numba
-    from numba.extending import register_jitable as _jitable
 except ImportError:                                             # pragma: no cover - depends on extras
     numba = None
-
-    def _jitable(f):
-        return f
 
 __all__ = ["Plant", "FreeCamera", "ArmPlant", "PLANT_STATUSES", "ur5_urdf_path", "arm_kinematics"]
 
@@ -167,7 +163,6 @@ class FreeCamera:
         return np.asarray(x, float) @ exp_se3(v_camera, T), "ok"
 
 
-@_jitable
 def arm_kinematics(q, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base, pose, J, oM):
     """Camera pose ``wMc`` and LOCAL camera Jacobian (P1) of one configuration, by (P4).
 
@@ -258,11 +253,22 @@ def arm_kinematics(q, parents, placements, axes, prismatic, cols, frame_joint, f
 def _kinematics_loop(Q, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base, poses, Js):
     oM = np.zeros((parents.shape[0] + 2, 4, 4))
     for k in range(Q.shape[0]):
-        arm_kinematics(Q[k], parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base,
-                       poses[k], Js[k], oM)
+        _kin(Q[k], parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base, poses[k], Js[k], oM)
 
 
+_kin = arm_kinematics           # the compiled arm_kinematics once numba has compiled it (_kinematics_core)
 _compiled_loops = {}
+
+
+def compiled_kinematics():
+    """:func:`arm_kinematics` compiled (one dispatcher: the batched loop here and the compiled QP loop of
+    :mod:`spherevs.fastqp` call the same compiled function, with the same argument types), or None
+    without numba."""
+    if numba is None:
+        return None
+    if "arm" not in _compiled_loops:
+        _compiled_loops["arm"] = numba.njit(cache=True, nogil=True, error_model="numpy")(arm_kinematics)
+    return _compiled_loops["arm"]
 
 
 def _kinematics_core():
@@ -270,7 +276,9 @@ def _kinematics_core():
     if numba is None:
         return _kinematics_loop
     if "kin" not in _compiled_loops:
-        _compiled_loops["kin"] = numba.njit(cache=True, nogil=True)(_kinematics_loop)
+        global _kin
+        _kin = compiled_kinematics()
+        _compiled_loops["kin"] = numba.njit(cache=True, nogil=True, error_model="numpy")(_kinematics_loop)
     return _compiled_loops["kin"]
 
 

@@ -343,7 +343,7 @@ def compiled():
     if numba is None:
         return None
     if "gi" not in _jit:
-        _jit["gi"] = numba.njit(cache=True, nogil=True)(_gi_solve)
+        _jit["gi"] = numba.njit(cache=True, nogil=True, error_model="numpy")(_gi_solve)
     return _jit["gi"]
 
 
