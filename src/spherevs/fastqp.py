@@ -842,11 +842,11 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 #: the helpers compiled as functions of their own. Each is one more library that its callers link and
 #: optimise again, with its own CPython wrapper unless it is called from the jitted code only
 #: (``_svd`` is also called from Python, by the tests).
-_HELPERS = ("_svd", "_law", "_project", "_contour_point", "_rows", "_qp_twist", "_resolution", "_arm_step",
-            "_inv_times", "_centre")
-#: the helpers inlined into their one caller (numba ``inline="always"``): ``_task``, ``_elastic``,
-#: ``_slacks``, ``_chol_solve`` into :func:`_qp_twist`, ``_sphere_extremes``, ``_pixel_row`` into :func:`_rows`
-_INLINED = ("_task", "_slacks", "_chol_solve", "_elastic", "_sphere_extremes", "_pixel_row")
+_HELPERS = ("_svd", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist",
+            "_resolution", "_arm_step", "_inv_times", "_centre")
+#: the helpers inlined into their one caller, :func:`_qp_twist` (numba ``inline="always"``: measured, that
+#: saves more than numba's inliner costs here; inlining into larger callers, or nested, costs more than it saves)
+_INLINED = ("_task", "_slacks", "_chol_solve", "_elastic")
 _compiled = {}
 
 
