@@ -308,99 +308,6 @@ def _svd(A, m, n, U, S, V):
 
 
 # -- the law (Q1)-(Q2) (control_qp.solve_velocity_qp) -----------------------------------------------------------
-def _qp_twist(L, nf, e, v0, A, b, hard, m, lam, ag, warm, nwarm, v):
-    """The twist of the QP law into ``v`` (6,), from ``L^`` ``L[:nf]``, ``e[:nf]``, the classical twist
-    ``v0`` and the rows ``A[:m] v <= b[:m]`` (normalised in place); returns 0 unconstrained, 1 (Q1),
-    2 (Q2, relaxed), 3 failed (zero twist). ``warm[:nwarm[0]]`` holds the rows of the last (Q1) active
-    set and is updated (``nwarm[0] = -1``: no warm start)."""
-    tol = TOL
-    mk = 0
-    for r in range(m):                                          # unit rows; zero rows dropped
-        nr = math.sqrt(A[r, 0] * A[r, 0] + A[r, 1] * A[r, 1] + A[r, 2] * A[r, 2]
-                       + A[r, 3] * A[r, 3] + A[r, 4] * A[r, 4] + A[r, 5] * A[r, 5])
-        if nr > 1e-12:
-            for q in range(6):
-                A[mk, q] = A[r, q] / nr
-            b[mk] = b[r] / nr
-            hard[mk] = hard[r]
-            mk += 1
-    ok = True
-    for r in range(mk):
-        s = -b[r]
-        for q in range(6):
-            s += A[r, q] * v0[q]
-        if not s <= tol:
-            ok = False
-            break
-    if ok:
-        for q in range(6):
-            v[q] = v0[q]
-        return 0
-    Tm = np.empty((6, 6))                                       # v = Tm x
-    cx = np.empty(6)
-    _task(L, nf, e, lam, ag, Tm, cx)
-    Ax = np.empty((mk, 6))
-    bx = np.empty(mk)
-    nx = np.empty(mk)
-    hq = np.empty(mk)
-    bmax = 0.0
-    for r in range(mk):
-        s2 = 0.0
-        for q in range(6):
-            s = 0.0
-            for p in range(6):
-                s += A[r, p] * Tm[p, q]
-            Ax[r, q] = s
-            s2 += s * s
-        nr = math.sqrt(s2)
-        nx[r] = nr if nr > 0 else 1.0
-        for q in range(6):
-            Ax[r, q] /= nx[r]
-        bx[r] = b[r] / nx[r]
-        hq[r] = bx[r] - tol
-        bmax = max(bmax, abs(bx[r]))
-    Axc = Ax
-    x = np.empty(6)
-    mult = np.empty(mk)
-    act = np.zeros(6, np.int64)
-    info = np.zeros(3, np.int64)
-    wv = np.empty(max(nwarm[0], 0), np.int64)
-    for j in range(wv.shape[0]):
-        wv[j] = warm[j]
-    I6 = np.zeros((6, 6))
-    for j in range(6):
-        I6[j, j] = 1.0
-    _gi(I6, cx, Axc, hq, wv, 1e-12, 1e-10, 10 * (mk + 6) + 20, x, mult, act, info)
-    if nwarm[0] >= 0:
-        nwarm[0] = info[1] if info[0] == 0 else 0
-        for j in range(info[1]):
-            warm[j] = act[j]
-    fin = True
-    for q in range(6):
-        fin = fin and math.isfinite(x[q])
-    code = 3
-    if info[0] == 0 and fin:
-        worst = -math.inf if mk else 0.0
-        for r in range(mk):
-            s = -bx[r]
-            for q in range(6):
-                s += Axc[r, q] * x[q]
-            worst = max(worst, s)
-        if worst <= 10 * tol * max(1.0, bmax):
-            code = 1
-    # else (Q2) on 6 unknowns, else (Q2) as written (slacks as unknowns), else the zero twist
-    if code == 3 and (_elastic(cx, Axc, hq, nx, hard, Axc.shape[0], x) == 0
-                      or _slacks(cx, Axc, bx, nx, hard, Axc.shape[0], x) == 0):
-        code = 2
-    for p in range(6):                  # the twist v = T x of the solved problem's variables
-        s = 0.0
-        if code != 3:
-            for q in range(6):
-                s += Tm[p, q] * x[q]
-        v[p] = s
-    return code
-
-
 def _task(L, nf, e, lam, ag, Tm, cx):
     """The variables of (Q1) where the task Hessian is the identity: from the SVD ``L^ = U Sigma V^T``,
     ``Tm = V D^-1/2`` (``v = Tm x``) and ``cx = lambda D^-1/2 Sigma U^T e`` (``D = Sigma^2 + eps``), as
@@ -813,7 +720,98 @@ def _law(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e
     v0 = np.empty(6)
     for j in range(6):
         v0[j] = v[j]
-    return _qp_twist(L, nf, e, v0, Ar, br, hard, m, lam, ag, warm, nwarm, v)
+    # the law (Q1)-(Q2) (control_qp.solve_velocity_qp), written here rather than in a function of its own
+    # (one library less for numba to optimise again): the rows normalised in place, 0 when the classical
+    # twist keeps them, else (Q1) in the variables where the task Hessian is the identity (_task), else the
+    # elastic (Q2) (_elastic), else (Q2) with slacks (_slacks), else the zero twist; ``warm[:nwarm[0]]``
+    # holds the rows of the last (Q1) active set and is updated (``nwarm[0] = -1``: no warm start)
+    A, b = Ar, br
+    tol = TOL
+    mk = 0
+    for r in range(m):                                          # unit rows; zero rows dropped
+        nr = math.sqrt(A[r, 0] * A[r, 0] + A[r, 1] * A[r, 1] + A[r, 2] * A[r, 2]
+                       + A[r, 3] * A[r, 3] + A[r, 4] * A[r, 4] + A[r, 5] * A[r, 5])
+        if nr > 1e-12:
+            for q in range(6):
+                A[mk, q] = A[r, q] / nr
+            b[mk] = b[r] / nr
+            hard[mk] = hard[r]
+            mk += 1
+    ok = True
+    for r in range(mk):
+        s = -b[r]
+        for q in range(6):
+            s += A[r, q] * v0[q]
+        if not s <= tol:
+            ok = False
+            break
+    if ok:
+        for q in range(6):
+            v[q] = v0[q]
+        return 0
+    Tm = np.empty((6, 6))                                       # v = Tm x
+    cx = np.empty(6)
+    _task(L, nf, e, lam, ag, Tm, cx)
+    Ax = np.empty((mk, 6))
+    bx = np.empty(mk)
+    nx = np.empty(mk)
+    hq = np.empty(mk)
+    bmax = 0.0
+    for r in range(mk):
+        s2 = 0.0
+        for q in range(6):
+            s = 0.0
+            for p in range(6):
+                s += A[r, p] * Tm[p, q]
+            Ax[r, q] = s
+            s2 += s * s
+        nr = math.sqrt(s2)
+        nx[r] = nr if nr > 0 else 1.0
+        for q in range(6):
+            Ax[r, q] /= nx[r]
+        bx[r] = b[r] / nx[r]
+        hq[r] = bx[r] - tol
+        bmax = max(bmax, abs(bx[r]))
+    Axc = Ax
+    x = np.empty(6)
+    mult = np.empty(mk)
+    act = np.zeros(6, np.int64)
+    info = np.zeros(3, np.int64)
+    wv = np.empty(max(nwarm[0], 0), np.int64)
+    for j in range(wv.shape[0]):
+        wv[j] = warm[j]
+    I6 = np.zeros((6, 6))
+    for j in range(6):
+        I6[j, j] = 1.0
+    _gi(I6, cx, Axc, hq, wv, 1e-12, 1e-10, 10 * (mk + 6) + 20, x, mult, act, info)
+    if nwarm[0] >= 0:
+        nwarm[0] = info[1] if info[0] == 0 else 0
+        for j in range(info[1]):
+            warm[j] = act[j]
+    fin = True
+    for q in range(6):
+        fin = fin and math.isfinite(x[q])
+    code = 3
+    if info[0] == 0 and fin:
+        worst = -math.inf if mk else 0.0
+        for r in range(mk):
+            s = -bx[r]
+            for q in range(6):
+                s += Axc[r, q] * x[q]
+            worst = max(worst, s)
+        if worst <= 10 * tol * max(1.0, bmax):
+            code = 1
+    # else (Q2) on 6 unknowns, else (Q2) as written (slacks as unknowns), else the zero twist
+    if code == 3 and (_elastic(cx, Axc, hq, nx, hard, Axc.shape[0], x) == 0
+                      or _slacks(cx, Axc, bx, nx, hard, Axc.shape[0], x) == 0):
+        code = 2
+    for p in range(6):                  # the twist v = T x of the solved problem's variables
+        s = 0.0
+        if code != 3:
+            for q in range(6):
+                s += Tm[p, q] * x[q]
+        v[p] = s
+    return code
 
 
 def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax, qpp, n_contour, on_surf, v):
@@ -842,9 +840,9 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 #: the helpers compiled as functions of their own. Each is one more library that its callers link and
 #: optimise again, with its own CPython wrapper unless it is called from the jitted code only
 #: (``_svd`` is also called from Python, by the tests).
-_HELPERS = ("_svd", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows", "_qp_twist",
+_HELPERS = ("_svd", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows",
             "_resolution", "_arm_step", "_inv_times", "_centre")
-#: the helpers inlined into their one caller, :func:`_qp_twist` (numba ``inline="always"``: measured, that
+#: the helpers inlined into their one caller, :func:`_law` (numba ``inline="always"``: measured, that
 #: saves more than numba's inliner costs here; inlining into larger callers, or nested, costs more than it saves)
 _INLINED = ("_task", "_slacks", "_chol_solve", "_elastic")
 _compiled = {}
