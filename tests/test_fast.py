@@ -182,8 +182,9 @@ def test_compiled_sphere_visibility_equals_measurement(dz):
     O = np.stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.2, 0.6, n)], 1)
     O[:20] *= 0.015 / np.linalg.norm(O[:20], axis=1, keepdims=True)         # the camera inside the sphere
     want = visibility(cam, O, R)
-    got = np.array([fast._sphere_image(*o, o @ o, np.sqrt(o @ o), R, cam.xi, cam.xi ** 2 - 1, cam.ax, cam.ay,
-                                       cam.u0, cam.v0, 640.0, 480.0, dz, csd)[0] for o in O])
+    sphere_image = fast.python_callable(fast._sphere_image)
+    got = np.array([sphere_image(*o, o @ o, np.sqrt(o @ o), R, cam.xi, cam.xi ** 2 - 1, cam.ax, cam.ay,
+                                 cam.u0, cam.v0, 640.0, 480.0, dz, csd)[0] for o in O])
     assert set(want.tolist()) >= ({0, 1, 2, 3, 4} if dz else {0, 1, 2, 3})
     np.testing.assert_array_equal(got, want)
 
@@ -220,12 +221,13 @@ def test_compiled_plane_fit_equals_s_from_directions():
     hat = cam.with_errors(px=0.05, u0=-0.03, xi=-0.1)
     rng = np.random.default_rng(8)
     W, A, V = np.empty((8, 64)), np.empty((3, 3)), np.empty((3, 3))
+    s_of_contour = fast.python_callable(fast._s_of_contour)
     for _ in range(200):
         O = np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1), rng.uniform(0.2, 0.8)])
         uv = cam.project(contour_on_sphere(O, 0.02, 64)) + rng.normal(0, 0.3, (64, 2))
         W[0], W[1] = uv[:, 0], uv[:, 1]
         want = s_from_directions(hat.lift(uv))
-        got = fast._s_of_contour(W, 64, hat.u0, hat.v0, hat.ax, hat.ay, hat.xi, A, V)
+        got = s_of_contour(W, 64, hat.u0, hat.v0, hat.ax, hat.ay, hat.xi, A, V)
         # s = n / sqrt(1 - d^2), d = cos(dome half-angle) near 1: the rounding of n (eigh's or Jacobi's)
         # grows by |s|^2 ~ 1e3 here
         np.testing.assert_allclose(got, want, rtol=1e-10)
@@ -236,9 +238,10 @@ def test_pairwise_sum_is_numpys(n):
     from spherevs import fast
     fast._get()
     rng = np.random.default_rng(n)
+    pairwise_sum = fast.python_callable(fast._pairwise_sum)
     for _ in range(20):
         x = rng.standard_normal(n) * 10.0 ** rng.uniform(-4, 4, n)
-        assert fast._pairwise_sum(x, n, np.empty((64, 4))) == x.sum()
+        assert pairwise_sum(x, n, np.empty((64, 4))) == x.sum()
 
 
 def test_kernel_does_not_apply_outside_its_case():

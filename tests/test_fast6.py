@@ -191,7 +191,7 @@ def test_lost_sphere_and_marks_give_the_numpy_reasons():
 def test_compiled_mark_visibility_equals_numpy(camera):
     from helpers import PERSPECTIVE
 
-    from spherevs import fast6
+    from spherevs import fast, fast6
     from spherevs.cameras import camera_from_config
     from spherevs.measurement import mark_visibility
     cam = camera_from_config(camera or PERSPECTIVE)
@@ -206,7 +206,8 @@ def test_compiled_mark_visibility_equals_numpy(camera):
     P = O + R * u * np.where(on, 1.0, rng.uniform(1.0, 2.0, n))[:, None]     # on the sphere, or off it
     want = np.array([mark_visibility(cam, O[i], R, P[i][None], [bool(on[i])])[0] for i in range(n)])
     uv = np.zeros(2)
-    got = np.array([fast6._mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), cam.u0, cam.v0, cam.xi,
+    mark_code = fast.python_callable(fast6._mark_code)
+    got = np.array([mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), cam.u0, cam.v0, cam.xi,
                                      cam.ax, cam.ay, float(cam.width), float(cam.height),
                                      float(cam.dead_zone_radius), uv)
                     for i in range(n)])

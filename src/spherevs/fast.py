@@ -301,9 +301,9 @@ def _pairwise_sum(a, n, stack):
     """``a[:n].sum()`` in NumPy's order: its pairwise summation (blocks of up to 128 as
     :func:`_pairwise_block`, longer pieces halved at a multiple of 8, left + right), the halving
     walked with ``stack`` ``(64, 4)`` rows ``(start, length, stage, left sum)`` (compiled code: no recursion)."""
-    if n <= 128:
-        return _pairwise_block(a, 0, n)
     sp, val = 0, 0.0
+    if n <= 128:                                    # (sp, not a literal 0: one signature of the block)
+        return _pairwise_block(a, sp, n)
     stack[0, 0], stack[0, 1], stack[0, 2] = 0.0, n, 0.0
     while sp >= 0:
         lo, m, stage = int(stack[sp, 0]), int(stack[sp, 1]), stack[sp, 2]
@@ -445,6 +445,10 @@ _compiled = {}
 #: the options of every compiled function of both kernels (one set: a helper shared by the two
 #: kernels is compiled once); NumPy's inf/nan rather than Python exceptions
 JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
+#: the options of the helpers, called only from compiled code: no CPython or C wrapper (each is one more
+#: function to lower per helper, about a quarter of the first-use compile) and no cache of their own (the
+#: kernels' cached code holds them)
+HELPER_OPTIONS = {"nogil": True, "error_model": "numpy", "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
 SHARED = ("_coeffs", "_s_of_h2", "_s_of", "_s_of_lmin", "_adaptive", "_gain_of", "_law_pinv_s", "_law_s", "_law_sp",
           "_record", "_sphere_image", "_verdict", "_edot",
@@ -457,10 +461,17 @@ def _get():
     batched loop of every feature set is :mod:`spherevs.fast6`'s kernel."""
     if "k" not in _compiled:
         g = globals()
-        for name in SHARED + ("_control",):
-            g[name] = numba.njit(**JIT_OPTIONS)(getattr(g[name], "py_func", g[name]))
+        for name in SHARED:
+            g[name] = numba.njit(**HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
+        g["_control"] = numba.njit(**JIT_OPTIONS)(getattr(_control, "py_func", _control))
         _compiled["k"] = True
     return _compiled["k"]
+
+
+def python_callable(helper):
+    """A compiled helper (after :func:`_get`) callable from Python, as the tests call them: the same
+    function compiled once more with a CPython wrapper (the helpers have none)."""
+    return numba.njit(nogil=True, error_model="numpy")(helper.py_func)
 
 
 _pool = []

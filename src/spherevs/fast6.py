@@ -511,15 +511,20 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     c = xi * xi - 1.0
     noisy, sig, cs, Zc, Zm, rows = noise
     contour, lmin = route == 1, route == 2
+    nc = cs.shape[1]
+    buf = np.zeros(8 * nc + 256 + 7 + 7 + 42 + 42 + 36 + 6 + 153 + 6 + 4 + 3)   # the scratch of a slice
+    Wn = buf[:8 * nc].reshape((8, nc))
+    Sn = buf[8 * nc:8 * nc + 256].reshape((64, 4))
+    o = 8 * nc + 256
+    f, e = buf[o:o + 7], buf[o + 7:o + 14]
+    L, L2 = buf[o + 14:o + 56].reshape((7, 6)), buf[o + 56:o + 98].reshape((7, 6))
+    A, b = buf[o + 98:o + 134].reshape((6, 6)), buf[o + 134:o + 140]
+    Q = buf[o + 140:o + 293].reshape((17, 3, 3))
+    v, mk, P = buf[o + 293:o + 299], buf[o + 299:o + 303].reshape((2, 2)), buf[o + 303:o + 306]
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
-        Wn = np.empty((8, cs.shape[1]))
-        Sn = np.empty((64, 4))
-        f, e, L, L2, A, b, Q, v = _scratch()
-        mk = np.zeros((2, 2))
-        P = np.zeros(3)
-        codes = np.zeros(2, np.int64)
+        code0, code1 = 0, 0
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         M = cMo[i]
@@ -546,11 +551,14 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
             for j in range(0 if three else 2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
-            if codes[0] != 0 or codes[1] != 0:
-                m = 0 if codes[0] != 0 else 1
+                cj = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
+                if j == 0:
+                    code0 = cj
+                else:
+                    code1 = cj
+            if code0 != 0 or code1 != 0:
                 status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
+                why[i, 0], why[i, 1], why[i, 2] = 2, (code0 if code0 != 0 else 10 + code1), k
                 break
             if noisy or contour:        # the sampled contour (observe), noisy or not
                 _contour_pixels(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs, noisy, sig[i], Zc, rows[i], Wn)
@@ -638,12 +646,8 @@ def _get():
             g[name if name != "_coeffs" else "_so3_coeffs"] = getattr(fast, name)
         g["_fma"] = _fma_llvm
         opts = fast.JIT_OPTIONS
-        for name in _HELPERS:
-            if name == "_solve":        # one signature: n is 3 or 6, not a literal compiled twice
-                g[name] = numba.njit("void(float64[:, ::1], float64[::1], int64)", **opts)(
-                    getattr(g[name], "py_func", g[name]))
-            else:
-                g[name] = numba.njit(**opts)(getattr(g[name], "py_func", g[name]))
+        for name in _HELPERS:           # (n of _solve is a plain int64: one signature for 3 and 6)
+            g[name] = numba.njit(**fast.HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
         _compiled["kernel"] = numba.njit(**opts)(_kernel)      # serial: fast.run_chunks threads it
         _compiled["step"] = numba.njit(**opts)(_step)
     return _compiled
