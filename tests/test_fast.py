@@ -26,13 +26,13 @@ def _batch_case(camera, control, N=120):
     return sc, starts, prm
 
 
-def _assert_same_summary(a, b):
+def _assert_same_summary(a, b, tol=1e-12):
     np.testing.assert_array_equal(a.status, b.status)
     np.testing.assert_array_equal(a.iterations, b.iterations)
     assert a.reason == b.reason
     for k in ("final_error_norm", "initial_error_norm", "path_length", "final_cMo"):
         x, y = getattr(a, k), getattr(b, k)
-        np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True)
+        np.testing.assert_allclose(y, x, rtol=tol, atol=tol * np.nanmax(np.abs(x)), equal_nan=True)
 
 
 CONTROLS = [dict(stop_relative=1e-3), dict(stop_tolerance=1e-4, max_linear_velocity=0.05, max_angular_velocity=0.2)]
@@ -67,12 +67,12 @@ def test_compiled_trace_equals_numpy(camera, control):
     assert np.all(b.v[last, np.arange(60)] == 0) and np.all(b.valid[last[b.status != 3], np.nonzero(b.status != 3)[0]])
 
 
-def _assert_same_trace(a, b):
+def _assert_same_trace(a, b, tol=1e-12):
     np.testing.assert_array_equal(b.valid, a.valid)
     for k in ("f", "e", "v", "cMo", "centre"):
         x, y = getattr(a, k), getattr(b, k)
         np.testing.assert_array_equal(np.isnan(y), np.isnan(x))       # the same rows are unset
-        np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-12 * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
+        np.testing.assert_allclose(y, x, rtol=tol, atol=tol * np.nanmax(np.abs(x)), equal_nan=True, err_msg=k)
 
 
 @pytest.mark.parametrize("interaction,adaptive", [("desired", False), ("mean", False), ("current", True),
@@ -120,12 +120,38 @@ def test_compiled_pixel_noise_equals_numpy(camera, control):
 @pytest.mark.parametrize("camera,control,noise", [
     (None, dict(stop_relative=1e-3), False),
     (UNIFIED, dict(stop_tolerance=1e-4, interaction="desired", max_linear_velocity=0.05), False),
-    (UNIFIED, dict(stop_relative=1e-3), True)])
+    (UNIFIED, dict(stop_relative=1e-3), True),
+    (None, dict(stop_relative=1e-3, interaction="mean"), False),
+    (UNIFIED, dict(stop_relative=1e-2, interaction="mean", max_angular_velocity=0.2), True)])
 def test_compiled_sp_equals_numpy(camera, control, noise):
-    # sp = (rho, theta, sz) (eq 17), theta's error wrapped, Lsp^+ = Ls^+ Tp^-1 at sp or sp*
+    # sp = (rho, theta, sz) (eq 17), theta's error wrapped, Lsp^+ = Ls^+ Tp^-1 at sp or sp*; with the
+    # mean L^ = (Lsp(sp) + Lsp(sp*)) / 2, L^T (L L^T)^-1 e (LAPACK's solve there, an LU here: the
+    # twists differ by rounding, ~3e-16 relative, the poses by ~1e-16, which the image and s = O/R^
+    # (R^ down to 0.005) turn into ~4e-12 in the next features; the loop keeps it near 1e-10, 1e-8
+    # with noise; the outcomes exactly)
     sc, starts, prm = _batch_case(camera, dict(control, features="sp"), N=60)
     if noise:
         prm.noise_px, prm.seed = np.full(60, 0.3), 4
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    b = run_batch(sc, starts, prm, record="trace")
+    assert len(set(a.status.tolist())) >= 2
+    tol = (1e-8 if noise else 1e-10) if control.get("interaction") == "mean" else 1e-12
+    _assert_same_summary(a, b, tol)
+    _assert_same_trace(a, b, tol)
+
+
+@pytest.mark.parametrize("camera,control,noise", [
+    (None, dict(stop_relative=1e-3), False),
+    (UNIFIED, dict(stop_tolerance=1e-4, interaction="desired", max_linear_velocity=0.05), False),
+    (UNIFIED, dict(stop_relative=1e-2), True)])
+def test_compiled_sr_equals_numpy(camera, control, noise):
+    # Cowan and Chang's sr = (r, os): Lsr^+ = Ls^+ T^+ (features.sr.sr_error_to_s, then eq 21), the
+    # same closed form on both paths (tests/test_features.py checks it against the SVD pseudo-inverse)
+    from spherevs import fast6
+    sc, starts, prm = _batch_case(camera, dict(control, features="sr"), N=60)
+    if noise:
+        prm.noise_px, prm.seed = np.full(60, 0.3), 4
+    assert fast6.applies(sc, prm, "trace")
     a = run_batch(sc, starts, prm, record="trace", compiled=False)
     b = run_batch(sc, starts, prm, record="trace")
     assert len(set(a.status.tolist())) >= 2

@@ -246,8 +246,9 @@ def test_kernel_does_not_apply_outside_its_case():
     assert fast6.applies(sc, noisy, "summary")
     assert fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")   # one engine
     assert fast6.applies(scenario_from_dict(scenario_dict(features="sp")), prm, "summary")
-    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sp", interaction="mean")), prm, "summary")
-    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sr")), prm, "summary")
+    assert fast6.applies(scenario_from_dict(scenario_dict(features="sp", interaction="mean")), prm, "summary")
+    assert fast6.applies(scenario_from_dict(scenario_dict(features="sr")), prm, "summary")
+    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sr", interaction="mean")), prm, "summary")
 
 
 @pytest.mark.parametrize("features", ["sn", "st", "scc"])

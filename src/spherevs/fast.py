@@ -15,6 +15,8 @@ import math
 import numpy as np
 
 from .control import adaptive_gain as _adaptive      # vpAdaptiveGain: one description, compiled here
+from .features.sphere import lsp_terms as _lsp_terms  # eq 18: one description, compiled here
+from .features.sr import sr_error_to_s as _sr_error_to_s  # Lsr^+ = Ls^+ T^+: one description, compiled here
 
 try:
     import numba
@@ -99,7 +101,8 @@ def _gain_of(u, n, lam, ag):
         return lam
     x = 0.0
     for j in range(n):
-        x = max(x, abs(u[j]))
+        a = abs(u[j])
+        x = a if a > x else x                       # max(x, a), without numba's overload of max
     return _adaptive(x, ag[1], ag[2], ag[3])
 
 
@@ -131,31 +134,89 @@ def _law_pinv_s(tx, ty, tz, ex, ey, ez, R_, lam, ag, vmax, v):
     v[3] = b_ * (ty * ez - tz * ey)
     v[4] = b_ * (tz * ex - tx * ez)
     v[5] = b_ * (tx * ey - ty * ex)
+    _law_tail(v, lam, ag, vmax)
+
+
+def _law_tail(v, lam, ag, vmax):
+    """``v <- -lambda v`` (the law (19), ``v = L^+ e`` on entry), the gain of :func:`_gain_of`, then
+    ViSP's saturation (every component scaled by one factor); shared by every law of the kernels."""
     g = _gain_of(v, 6, lam, ag)
     scale = 1.0
     for j in range(6):
         v[j] = -g * v[j]                            # (19)
         aj = abs(v[j])
         if aj > vmax[j]:
-            scale = min(scale, vmax[j] / aj)
+            r = vmax[j] / aj
+            scale = r if r < scale else scale       # min(scale, r)
     for j in range(6):
         v[j] *= scale
 
 
-def _law_sp(sx, sy, sz, f, e, fst, mode, R_, lam, ag, vmax, v):
+def _lsp_into(sp, R_, L, r0):
+    """Rows ``r0:r0 + 3`` of ``L`` get ``Lsp`` (eq 18) at ``sp`` (``features.sphere.lsp_terms``)."""
+    a00, a01, a03, a04, a10, a11, a13, a14, a22, a23, a24 = _lsp_terms(
+        sp[0], math.cos(sp[1]), math.sin(sp[1]), sp[2], 1.0 / R_)
+    L[r0, 0], L[r0, 1], L[r0, 2], L[r0, 3], L[r0, 4], L[r0, 5] = a00, a01, 0.0, a03, a04, 0.0
+    L[r0 + 1, 0], L[r0 + 1, 1], L[r0 + 1, 2], L[r0 + 1, 3], L[r0 + 1, 4], L[r0 + 1, 5] = a10, a11, 0.0, a13, a14, -1.0
+    L[r0 + 2, 0], L[r0 + 2, 1], L[r0 + 2, 2], L[r0 + 2, 3], L[r0 + 2, 4], L[r0 + 2, 5] = 0.0, 0.0, a22, a23, a24, 0.0
+
+
+def _law_sp_mean(f, e, fst, R_, lam, ag, vmax, L, A, v):
+    """The law (19) for sp with ``L^ = (Lsp(sp) + Lsp(sp*)) / 2`` (ViSP's MEAN; not a product
+    ``Ls^+ Tp^-1`` any more): ``L^+ e = L^T (L L^T)^-1 e`` as ``features.full_rank_pinv_times`` (the
+    3x3 solve by LU with partial pivoting, as LAPACK's); writes v (6,)."""
+    _lsp_into(f, R_, L, 0)
+    _lsp_into(fst, R_, L, 3)
+    for q in range(6):
+        for p in range(3):
+            L[p, q] = 0.5 * (L[p, q] + L[3 + p, q])
+    for p in range(3):                              # L L^T (NumPy's @: fused multiply-adds), y = e
+        v[p] = e[p]
+        for q in range(3):
+            acc = L[p, 0] * L[q, 0]
+            for j in range(1, 6):
+                acc = _fma(L[p, j], L[q, j], acc)
+            A[p, q] = acc
+    _solve(A, v, 3)
+    y0, y1, y2 = v[0], v[1], v[2]
+    for q in range(6):                              # L^T y
+        v[q] = _fma(L[2, q], y2, _fma(L[1, q], y1, L[0, q] * y0))
+    _law_tail(v, lam, ag, vmax)
+
+
+def _law_sp(sx, sy, sz, f, e, fst, mode, R_, lam, ag, vmax, L, A, v):
     """The law (19) for ``sp = (rho, theta, sz)`` (eq 17; ``features.SphereSp``): ``f``, ``e`` (>= 3,)
     get sp and its error (theta's wrapped to (-pi, pi], ``features.sphere.wrap_angle``), ``Lsp^+ e =
-    Ls^+ Tp^-1 e`` in closed form at sp (``mode`` 0) or sp* (1) (``pinv_sp_times``, derivations §6);
+    Ls^+ Tp^-1 e`` in closed form at sp (``mode`` 0) or sp* (1) (``pinv_sp_times``, derivations §6), or
+    with the mean of both (2: :func:`_law_sp_mean`, ``L`` (>= 6, 6) and ``A`` (>= 3, >= 3) scratch);
     writes v (6,), returns |e|."""
     f[0], f[1], f[2] = math.hypot(sx, sy), math.atan2(sy, sx), sz
     e[0], e[1], e[2] = f[0] - fst[0], f[1] - fst[1], f[2] - fst[2]
     w = math.pi - (math.pi - e[1]) % (2 * math.pi)
     e[1] = w + 2 * math.pi * (1.0 if w <= -math.pi else 0.0)
+    if mode == 2:
+        _law_sp_mean(f, e, fst, R_, lam, ag, vmax, L, A, v)
+        return math.sqrt(_edot(e[0], e[1], e[2], e[0], e[1], e[2]))
     rho, th, tz = (f[0], f[1], f[2]) if mode == 0 else (fst[0], fst[1], fst[2])
     c, sn = math.cos(th), math.sin(th)
     ex, ey = c * e[0] - rho * sn * e[1], sn * e[0] + rho * c * e[1]
     _law_pinv_s(rho * c, rho * sn, tz, ex, ey, e[2], R_, lam, ag, vmax, v)
     return math.sqrt(_edot(e[0], e[1], e[2], e[0], e[1], e[2]))
+
+
+def _law_sr(sx, sy, sz, f, e, fst, mode, R_, lam, ag, vmax, v):
+    """The law (19) for Cowan and Chang's ``sr = (r, os)`` (``features.CowanChangSr``): ``f``, ``e``
+    (>= 4,) get sr (``features.sr_from_s``) and its error, ``Lsr^+ e = Ls^+ T^+ e`` in closed form at
+    sr (``mode`` 0) or sr* (1) (``features.sr.sr_error_to_s``, then (21)); writes v (6,), returns |e|."""
+    n = math.sqrt((sx * sx + sy * sy) + sz * sz)                  # np.linalg.norm
+    f[0], f[1], f[2], f[3] = 1.0 / n, sx / n, sy / n, sz / n
+    for j in range(4):
+        e[j] = f[j] - fst[j]
+    t = f if mode == 0 else fst
+    r, o0, o1, o2 = t[0], t[1], t[2], t[3]
+    x0, x1, x2 = _sr_error_to_s(r, o0, o1, o2, e[0], e[1], e[2], e[3])
+    _law_pinv_s(o0 / r, o1 / r, o2 / r, x0, x1, x2, R_, lam, ag, vmax, v)
+    return math.sqrt((e[0] * e[0] + e[2] * e[2]) + (e[1] * e[1] + e[3] * e[3]))   # einsum's two lanes
 
 
 def _control(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, s0, s1, s2, mode, R_, lam, ag, vmax, v):
@@ -208,7 +269,7 @@ def _verdict(en, v, e0, k, K, stop_tol, stop_rel, div_factor):
     finite = math.isfinite(en)
     for j in range(6):
         finite = finite and math.isfinite(v[j])
-    if (not finite) or en > div_factor * max(e0, 1e-300):
+    if (not finite) or en > div_factor * (1e-300 if 1e-300 > e0 else e0):
         return 4
     return 2 if k == K else 0
 
@@ -223,9 +284,15 @@ def _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz, csd):
     code (1 inside the sphere, 2 behind, msz + xi <= 0, 3 outside the image, 4 dead zone)."""
     if math.sqrt(dd) <= R:
         return 1, 0.0, 0.0, 0.0, 0.0, 0.0
-    beta = math.acos(min(1.0, max(-1.0, Oz / dc)))
-    alpha = math.asin(min(1.0, max(0.0, R / dc)))
-    if math.cos(min(beta + alpha, math.pi)) + xi <= 0:
+    # min and max written out as Python's (b if b < a else a): numba's overloads of them cost compile time
+    c_ = Oz / dc
+    c_ = c_ if c_ > -1.0 else -1.0
+    beta = math.acos(c_ if c_ < 1.0 else 1.0)
+    r_ = R / dc
+    r_ = r_ if r_ > 0.0 else 0.0
+    alpha = math.asin(r_ if r_ < 1.0 else 1.0)
+    ba = beta + alpha
+    if math.cos(math.pi if math.pi < ba else ba) + xi <= 0:
         return 2, 0.0, 0.0, 0.0, 0.0, 0.0
     KO = math.sqrt(dd - R * R)                                      # eq 12
     D = KO + xi * Oz
@@ -259,12 +326,14 @@ def _in_dead_zone(gu, gv, m20, m11, m02, u0, v0, dz, csd):
     centre, or the centre inside the ellipse."""
     a11 = math.sqrt(4 * m20)
     a21 = 4 * m11 / a11
-    a22 = math.sqrt(max(4 * m02 - a21 * a21, 0.0))
+    d22 = 4 * m02 - a21 * a21
+    a22 = math.sqrt(0.0 if 0.0 > d22 else d22)
     near = math.inf
     for j in range(csd.shape[1]):
         x = gu + a11 * csd[0, j]
         y = (gv + a21 * csd[0, j]) + a22 * csd[1, j]
-        near = min(near, math.hypot(x - u0, y - v0))
+        h = math.hypot(x - u0, y - v0)
+        near = h if h < near else near
     du, dv = u0 - gu, v0 - gv
     q = (m02 * du * du - 2 * m11 * du * dv + m20 * dv * dv) / (4 * (m20 * m02 - m11 * m11))   # < 1: centre inside
     return near <= dz or q < 1
@@ -439,7 +508,50 @@ def _s_of_contour(W, n, hu0, hv0, hax, hay, hxi, A, V):
     return n0 / h, n1 / h, n2 / h
 
 
+def _fma(a, b, c):
+    """``a b + c`` (rounded once where compiled: ``llvm.fma``, as OpenBLAS's kernels behind NumPy's ``@``)."""
+    return a * b + c
+
+
+def _solve(A, b, n):
+    """``b <- A^-1 b`` by LU with partial pivoting (what np.linalg.solve does); A is overwritten."""
+    for j in range(n):
+        p, best = j, abs(A[j, j])
+        for r in range(j + 1, n):
+            if abs(A[r, j]) > best:
+                p, best = r, abs(A[r, j])
+        if p != j:
+            for q in range(n):
+                A[j, q], A[p, q] = A[p, q], A[j, q]
+            b[j], b[p] = b[p], b[j]
+        for r in range(j + 1, n):
+            m = A[r, j] / A[j, j]
+            for q in range(j + 1, n):
+                A[r, q] -= m * A[j, q]
+            b[r] -= m * b[j]
+    for r in range(n - 1, -1, -1):
+        acc = b[r]
+        for q in range(r + 1, n):
+            acc -= A[r, q] * b[q]
+        b[r] = acc / A[r, r]
+
+
 _compiled = {}
+
+if numba is not None:
+    from llvmlite import ir as _ir
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def _fma_llvm(typingctx, a, b, c):
+        """``llvm.fma.f64``: ``a b + c`` with one rounding."""
+        sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
+
+        def codegen(context, builder, signature, args):
+            d = _ir.DoubleType()
+            fn = builder.module.declare_intrinsic("llvm.fma", [d], _ir.FunctionType(d, [d, d, d]))
+            return builder.call(fn, args)
+        return sig, codegen
 
 
 #: the options of every compiled function of both kernels (one set: a helper shared by the two
@@ -450,10 +562,11 @@ JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: kernels' cached code holds them)
 HELPER_OPTIONS = {"nogil": True, "error_model": "numpy", "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
-SHARED = ("_coeffs", "_s_of_h2", "_s_of", "_s_of_lmin", "_adaptive", "_gain_of", "_law_pinv_s", "_law_s", "_law_sp",
+SHARED = ("_coeffs", "_s_of_h2", "_s_of", "_s_of_lmin", "_adaptive", "_gain_of", "_law_tail", "_law_pinv_s", "_law_s",
+          "_lsp_terms", "_lsp_into", "_law_sp_mean", "_law_sp", "_sr_error_to_s", "_law_sr",
           "_record", "_sphere_image", "_verdict", "_edot",
           "_pairwise_block", "_pairwise_sum", "_contour_pixels", "_polygon_moments", "_s_of_contour",
-          "_in_dead_zone")
+          "_in_dead_zone", "_solve")
 
 
 def _get():
@@ -461,6 +574,7 @@ def _get():
     batched loop of every feature set is :mod:`spherevs.fast6`'s kernel."""
     if "k" not in _compiled:
         g = globals()
+        g["_fma"] = _fma_llvm
         for name in SHARED:
             g[name] = numba.njit(**HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
         g["_control"] = numba.njit(**JIT_OPTIONS)(getattr(_control, "py_func", _control))

@@ -23,10 +23,11 @@ target or a special sphere:
   update of ``vpSimulatorCamera``.
 
 Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone
-or none), the classical law, a free camera. Not covered (the NumPy path runs them): the feature
-sets ``ellipse`` and ``sr`` and ``sp`` with the mean ``L^``, distorted unified cameras and the
-contour cameras (fisheye, double sphere, EUCM), ``h2 != "paper"``, the QP law, the arm plant and the
-image loop. ``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fast6.py`` and
+or none), the classical law, a free camera; ``sp`` with the mean ``L^`` by ``L^T (L L^T)^-1 e``.
+``sr`` (Cowan and Chang's, current or desired ``L^``) by ``Lsr^+ = Ls^+ T^+`` in closed form.
+Not covered (the NumPy path runs them): the feature set ``ellipse``, ``sr`` with the mean, distorted unified
+cameras and the contour cameras (fisheye, double sphere, EUCM), the QP law (:mod:`spherevs.fastqp`),
+the arm plant and the image loop. ``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fast6.py`` and
 ``tests/test_fast.py`` check it against the NumPy path (to 1e-12; 1e-10 where the NumPy path's
 LAPACK calls, eigh or solve, round otherwise and the loop carries it).
 
@@ -53,16 +54,16 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _contour_pixels, _edot, _gain_of, _law_s, _law_sp, _polygon_moments, _record, _s_of,
-                   _s_of_contour, _s_of_lmin, _sphere_image, _verdict, camera_args, common_case, gain_args,
+from .fast import (MODES, _contour_pixels, _edot, _fma, _law_s, _law_sp, _law_sr, _law_tail, _polygon_moments, _record, _s_of,
+                   _s_of_contour, _solve, _s_of_lmin, _sphere_image, _verdict, camera_args, common_case, gain_args,
                    noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
-FEATURES = ("sn", "st", "scc", "s", "sp")
+FEATURES = ("sn", "st", "scc", "s", "sp", "sr")
 KINDS = ("cc", "special")
-SN, ST, SCC, S, SP = 0, 1, 2, 3, 4
+SN, ST, SCC, S, SP, SR = 0, 1, 2, 3, 4, 5
 CC, SPECIAL = 0, 1
 CURRENT, DESIRED, MEAN = 0, 1, 2
 
@@ -87,16 +88,11 @@ def applies(scenario, params, record):
     """
     c = scenario.control
     return (common_case(scenario, params, record) and c.features in FEATURES and c.interaction in MODES
-            and not (c.features == "sp" and c.interaction == "mean")     # (L^ of the mean: a solve)
-            and (c.features in ("s", "sp") or getattr(scenario.target, "kind", None) in KINDS))
+            and not (c.features == "sr" and c.interaction == "mean")     # (the SVD pseudo-inverse)
+            and (c.features in ("s", "sp", "sr") or getattr(scenario.target, "kind", None) in KINDS))
 
 
 # -- small pieces (compiled by _get; plain Python otherwise) ---------------------------------------------
-def _fma(a, b, c):
-    """``a b + c`` (rounded once where compiled: ``llvm.fma``, as OpenBLAS's kernels behind NumPy's ``@``)."""
-    return a * b + c
-
-
 def _skew_into(a0, a1, a2, out):
     """``out = [a]x`` (3x3)."""
     out[0, 0], out[0, 1], out[0, 2] = 0.0, -a2, a1
@@ -126,7 +122,9 @@ def _thetau(Rm):
     w1 = 0.5 * (Rm[0, 2] - Rm[2, 0])
     w2 = 0.5 * (Rm[1, 0] - Rm[0, 1])                     # sin(theta) u
     sin_t = math.sqrt(_edot(w0, w1, w2, w0, w1, w2))
-    cos_t = min(1.0, max(-1.0, 0.5 * (tr - 1.0)))
+    cos_t = 0.5 * (tr - 1.0)
+    cos_t = cos_t if cos_t > -1.0 else -1.0        # min(1, max(-1, .)) as Python's
+    cos_t = cos_t if cos_t < 1.0 else 1.0
     theta = math.atan2(sin_t, cos_t)
     ratio = 1.0 + theta * theta / 6.0 if sin_t < 1e-12 else theta / sin_t
     if not cos_t < -0.9:
@@ -141,7 +139,7 @@ def _thetau(Rm):
     c0 = d0 if i == 0 else 0.5 * (Rm[0, i] + Rm[i, 0]) / den
     c1 = d1 if i == 1 else 0.5 * (Rm[1, i] + Rm[i, 1]) / den
     c2 = d2 if i == 2 else 0.5 * (Rm[2, i] + Rm[i, 2]) / den
-    q = math.sqrt(max(dg, 1e-300))
+    q = math.sqrt(1e-300 if 1e-300 > dg else dg)
     u0, u1, u2 = c0 / q, c1 / q, c2 / q
     sg = -1.0 if _edot(u0, u1, u2, w0, w1, w2) < 0 else 1.0
     return theta * (u0 * sg), theta * (u1 * sg), theta * (u2 * sg)
@@ -167,29 +165,6 @@ def _exp_so3_into(t0, t1, t2, K, KK, out):
     for r in range(3):
         for q in range(3):
             out[r, q] = ((1.0 if r == q else 0.0) + a * K[r, q]) + b * KK[r, q]
-
-
-def _solve(A, b, n):
-    """``b <- A^-1 b`` by LU with partial pivoting (what np.linalg.solve does); A is overwritten."""
-    for j in range(n):
-        p, best = j, abs(A[j, j])
-        for r in range(j + 1, n):
-            if abs(A[r, j]) > best:
-                p, best = r, abs(A[r, j])
-        if p != j:
-            for q in range(n):
-                A[j, q], A[p, q] = A[p, q], A[j, q]
-            b[j], b[p] = b[p], b[j]
-        for r in range(j + 1, n):
-            m = A[r, j] / A[j, j]
-            for q in range(j + 1, n):
-                A[r, q] -= m * A[j, q]
-            b[r] -= m * b[j]
-    for r in range(n - 1, -1, -1):
-        acc = b[r]
-        for q in range(r + 1, n):
-            acc -= A[r, q] * b[q]
-        b[r] = acc / A[r, r]
 
 
 def _lift(u, v, hu0, hv0, hax, hay, hxi):
@@ -429,15 +404,9 @@ def _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, s
             for p in range(3):
                 u[p] = R_ * (E[0, p] * e[0] + E[1, p] * e[1] + E[2, p] * e[2])
     # -- the law (19) (constant or adaptive gain) and ViSP's saturation
-    g = _gain_of(u, 6, lam, ag)
-    scale = 1.0
     for j in range(6):
-        v[j] = -g * u[j]
-        aj = abs(v[j])
-        if aj > vmax[j]:
-            scale = min(scale, vmax[j] / aj)
-    for j in range(6):
-        v[j] *= scale
+        v[j] = u[j]
+    _law_tail(v, lam, ag, vmax)
     return -1, math.sqrt(lane0 + lane1)
 
 
@@ -455,7 +424,7 @@ def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, dz, uv):
         hidden = not (_edot(P[0], P[1], P[2], P[0] - O0, P[1] - O1, P[2] - O2) < 0)   # faces the camera
     else:                                       # the segment camera-mark crosses the sphere
         disc = PO * PO - PP * (((O0 * O0 + O1 * O1) + O2 * O2) - R * R)
-        t1 = (PO - math.sqrt(max(disc, 0.0))) / PP
+        t1 = (PO - math.sqrt(0.0 if 0.0 > disc else disc)) / PP
         hidden = not (disc <= 0 or t1 >= 1 or t1 <= 0)
     if hidden:
         return 1
@@ -512,7 +481,9 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     noisy, sig, cs, Zc, Zm, rows = noise
     contour, lmin = route == 1, route == 2
     nc = cs.shape[1]
-    buf = np.zeros(8 * nc + 256 + 7 + 7 + 42 + 42 + 36 + 6 + 153 + 6 + 4 + 3)   # the scratch of a slice
+    buf = np.empty(8 * nc + 256 + 7 + 7 + 42 + 42 + 36 + 6 + 153 + 6 + 4 + 3)   # the scratch of a slice
+    for j in range(buf.size):          # (zeroed by hand: np.zeros is one more overload to compile)
+        buf[j] = 0.0
     Wn = buf[:8 * nc].reshape((8, nc))
     Sn = buf[8 * nc:8 * nc + 256].reshape((64, 4))
     o = 8 * nc + 256
@@ -530,8 +501,8 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
         M = cMo[i]
         # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
         # image whose root is invalid with this run's intrinsics)
-        three = fsid == S or fsid == SP                 # the 3-DOF sets
-        nf = 3 if three else (7 if fsid == SCC else 6)
+        three = fsid == S or fsid == SP or fsid == SR   # the 3-DOF sets
+        nf = (4 if fsid == SR else 3) if three else (7 if fsid == SCC else 6)
         if k0 == 0:
             z = 0.0
             for j in range(nf):
@@ -580,7 +551,10 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 e[0], e[1], e[2] = s0 - fstar[i, 0], s1 - fstar[i, 1], s2 - fstar[i, 2]
                 bad = -1
             elif fsid == SP:            # sp (eq 17) and the law (19) with Lsp^+ = Ls^+ Tp^-1
-                en = _law_sp(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, v)
+                en = _law_sp(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, L, A, v)
+                bad = -1
+            elif fsid == SR:            # Cowan and Chang's sr, Lsr^+ = Ls^+ T^+ (features.sr)
+                en = _law_sr(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, v)
                 bad = -1
             else:
                 bad, en = _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
@@ -615,26 +589,10 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
     return v
 
 
-_HELPERS = ("_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into", "_solve",
+_HELPERS = ("_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into",
             "_lift", "_depth", "_omega_translation", "_interaction", "_control6s", "_control6", "_mark_code",
             "_move", "_scratch")
 _compiled = {}
-
-if numba is not None:
-    from llvmlite import ir as _ir
-    from numba.extending import intrinsic as _intrinsic
-
-    @_intrinsic
-    def _fma_llvm(typingctx, a, b, c):
-        """``llvm.fma.f64``: ``a b + c`` with one rounding."""
-        sig = numba.types.float64(numba.types.float64, numba.types.float64, numba.types.float64)
-
-        def codegen(context, builder, signature, args):
-            d = _ir.DoubleType()
-            fn = builder.module.declare_intrinsic("llvm.fma", [d], _ir.FunctionType(d, [d, d, d]))
-            return builder.call(fn, args)
-        return sig, codegen
-
 
 def _get():
     """The compiled kernel and step (compiled once, cached on disk by numba)."""
@@ -644,7 +602,7 @@ def _get():
         g = globals()
         for name in fast.SHARED:
             g[name if name != "_coeffs" else "_so3_coeffs"] = getattr(fast, name)
-        g["_fma"] = _fma_llvm
+        g["_fma"] = fast._fma           # llvm.fma (fast._get)
         opts = fast.JIT_OPTIONS
         for name in _HELPERS:           # (n of _solve is a plain int64: one signature for 3 and 6)
             g[name] = numba.njit(**fast.HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
@@ -689,7 +647,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
     fsid, mode = FEATURES.index(c.features), MODES.index(c.interaction)
-    three = fsid in (S, SP)
+    three = fsid in (S, SP, SR)
     kind = 0 if three else KINDS.index(tg.kind)
     hat = params.camera_hat
     Hh = np.empty((N, 6))
@@ -712,7 +670,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     final = np.full(N, np.nan)
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
-    buffers = trace_arrays(record, int(c.iterations), N, 3 if three else (7 if fsid == SCC else 6))
+    buffers = trace_arrays(record, int(c.iterations), N, {SR: 4, SCC: 7}.get(fsid, 3 if three else 6))
     nm = 0 if three else len(tg.marks)
     marks = np.zeros((2, 3)) if three else np.ascontiguousarray(tg.marks, float)   # one signature
     on_surf = np.zeros(2, np.int64) if three else np.array(tg.on_surface, np.int64)

@@ -16,7 +16,7 @@ from .sphere import (interaction_s, interaction_sp, pinv_s_times, pinv_sp_times,
                      s_from_moments, sp_error, sp_from_s)
 from .sixdof import (cowan_chang_V, cRo_from_marks, interaction_scc, interaction_sn, interaction_st,
                      L_omega, mark_depths, points_over_R, zeta_of)
-from .sr import interaction_sr, sr_from_s
+from .sr import interaction_sr, pinv_sr_times, sr_from_s
 from ..geometry import cross, thetau
 
 __all__ = ["FeatureSet", "get_feature_set", "FEATURE_SETS", "s_from_moments", "s_from_directions",
@@ -169,6 +169,13 @@ class CowanChangSr(FeatureSet):
 
     def interaction(self, f, R, aux=None):
         return interaction_sr(f, R)
+
+    def pinv_times(self, f, f_star, e, R, mode="current", aux=None, aux_star=None):
+        # Lsr = T Ls with T = d sr / d s of full column rank: Lsr^+ = Ls^+ T^+ in closed form (the
+        # mean of two Lsr is no such product: the SVD pseudo-inverse there)
+        if mode in ("current", "desired"):
+            return pinv_sr_times(f if mode == "current" else f_star, R, e)
+        return super().pinv_times(f, f_star, e, R, mode)
 
 
 class SixDof(FeatureSet):

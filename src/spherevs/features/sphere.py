@@ -129,19 +129,26 @@ def sp_error(sp, sp_star):
     return e
 
 
+def lsp_terms(rho, c, sn, sz, iR):
+    """The entries of ``Lsp`` (eq 18) that are neither 0 nor -1, from ``rho``, ``cos(theta)``,
+    ``sin(theta)``, ``sz`` and ``1/R``: row 0 ``(-c/R, -sn/R, ., sn sz, -c sz, .)``, row 1
+    ``(sn/(R rho), -c/(R rho), ., c sz/rho, sn sz/rho, -1)``, row 2 ``(., ., -1/R, -rho sn, rho c, .)``.
+    Plain arithmetic: the one description of eq 18 for :func:`interaction_sp` (arrays) and the
+    compiled kernel (floats)."""
+    return (-c * iR, -sn * iR, sn * sz, -c * sz,
+            sn * iR / rho, -c * iR / rho, c * sz / rho, sn * sz / rho,
+            -iR, -rho * sn, rho * c)
+
+
 def interaction_sp(sp, R):
     """``Lsp`` (eq 18) at ``sp = (rho, theta, sz)``. ``(..., 3) -> (..., 3, 6)``."""
     sp = np.asarray(sp, float)
     R = np.asarray(R, float)
     rho, th, sz = np.moveaxis(sp, -1, 0)
-    c, sn = np.cos(th), np.sin(th)
     z = np.zeros_like(rho)
-    iR = np.broadcast_to(1.0 / R, rho.shape)
-    rows = [
-        [-c * iR, -sn * iR, z, sn * sz, -c * sz, z],
-        [sn * iR / rho, -c * iR / rho, z, c * sz / rho, sn * sz / rho, z - 1],
-        [z, z, -iR, -rho * sn, rho * c, z],
-    ]
+    a00, a01, a03, a04, a10, a11, a13, a14, a22, a23, a24 = lsp_terms(
+        rho, np.cos(th), np.sin(th), sz, np.broadcast_to(1.0 / R, rho.shape))
+    rows = [[a00, a01, z, a03, a04, z], [a10, a11, z, a13, a14, z - 1], [z, z, a22, a23, a24, z]]
     return np.stack([np.stack(r, -1) for r in rows], -2)
 
 

@@ -5,7 +5,7 @@ import numpy as np
 
 from ..geometry import skew
 
-__all__ = ["sr_from_s", "interaction_sr"]
+__all__ = ["sr_from_s", "interaction_sr", "pinv_sr_times", "sr_error_to_s"]
 
 
 def sr_from_s(s):
@@ -30,3 +30,24 @@ def interaction_sr(sr, R):
     L[..., 1:, :3] = -(r / R) * P
     L[..., 1:, 3:] = skew(os)
     return L
+
+
+def sr_error_to_s(r, o0, o1, o2, e0, e1, e2, e3):
+    """``T^+ e`` for ``Lsr = T Ls`` (derivations §9): ``T = d sr / d s = [-r^2 os^T; r (I - os os^T)]``
+    (4x3, full column rank) at ``sr = (r, os)``, so ``Lsr^+ = Ls^+ T^+`` and
+    ``T^+ e = -(e_r / r^2) os + (e_os - os (os . e_os)) / r``. Plain arithmetic: the one description
+    for :func:`pinv_sr_times` (arrays) and the compiled kernel (floats). Returns 3 values."""
+    d = (o0 * e1 + o1 * e2) + o2 * e3
+    a = -e0 / (r * r)
+    return a * o0 + (e1 - o0 * d) / r, a * o1 + (e2 - o1 * d) / r, a * o2 + (e3 - o2 * d) / r
+
+
+def pinv_sr_times(sr, R, e):
+    """``Lsr(sr, R)^+ e`` in closed form, ``Ls^+ T^+ e`` (:func:`sr_error_to_s`, then eq 21 at
+    ``s = os / r``), the SVD pseudo-inverse's value without the SVD. ``(..., 4) -> (..., 6)``."""
+    from .sphere import pinv_s_times
+    sr = np.asarray(sr, float)
+    e = np.asarray(e, float)
+    es = np.stack(sr_error_to_s(sr[..., 0], sr[..., 1], sr[..., 2], sr[..., 3],
+                                e[..., 0], e[..., 1], e[..., 2], e[..., 3]), -1)
+    return pinv_s_times(sr[..., 1:] / sr[..., 0:1], R, es)
