@@ -33,7 +33,12 @@ LAPACK calls, eigh or solve, round otherwise and the loop carries it).
 
 The kernel is serial over a slice of runs (``fast.run_chunks`` threads the slices: a numba parfor
 doubles the first-use compile time) and every helper has one call site per caller where it could
-(each call site is one more inlined copy to compile).
+(each call site is one more inlined copy to compile). The first-use compile is mostly numba's
+lowering and typing, in proportion to the code (array subscripts cost most, about three scalar
+operations each); so the helpers have no CPython or C wrapper and no cache of their own
+(``fast.HELPER_OPTIONS``), a slice allocates one flat scratch array, no call passes a literal int
+(a literal is a signature of its own), and min/max/np.zeros are written out (numba compiles an
+overload for each).
 
 The sums follow NumPy's own order (``einsum``'s two SIMD lanes, the fused multiply-adds of the
 BLAS behind ``@``, in-order sums over strided views), so that the image and the features at a pose
