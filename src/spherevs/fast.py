@@ -6,8 +6,9 @@ and its polygon's moments in NumPy's summation order (derivations §4, §12.4), 
 (eqs 13-16) or from the lifted contour (derivations §12.2), the laws for s, sp (eqs 19, 21; eq 18
 from ``features.sphere.lsp_terms`` for the mean ``L^``) and sr (``features.sr.sr_error_to_s``), the
 gain (``control.adaptive_gain``, compiled here), the verdict of a step and the trace rows, the LU
-solve and ``llvm.fma`` of both kernels, and the runners: :func:`run_chunks` (slices of runs on threads) and :func:`run_steps` (one call, or one
-step at a time with the NumPy path's noise draws between the steps).
+solve and ``llvm.fma`` of both kernels, and the runners: :func:`run_chunks` (slices of runs on
+threads) and :func:`run_steps` (one call, or one step at a time with the NumPy path's noise draws
+between the steps).
 """
 from __future__ import annotations
 

@@ -23,13 +23,14 @@ target or a special sphere:
   update of ``vpSimulatorCamera``.
 
 Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone
-or none), the classical law, a free camera; ``sp`` with the mean ``L^`` by ``L^T (L L^T)^-1 e``.
+or none), the classical law, a free camera; ``sp`` with the mean ``L^`` by ``L^T (L L^T)^-1 e``;
 ``sr`` (Cowan and Chang's, current or desired ``L^``) by ``Lsr^+ = Ls^+ T^+`` in closed form.
-Not covered (the NumPy path runs them): the feature set ``ellipse``, ``sr`` with the mean, distorted unified
-cameras and the contour cameras (fisheye, double sphere, EUCM), the QP law (:mod:`spherevs.fastqp`),
-the arm plant and the image loop. ``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fast6.py`` and
-``tests/test_fast.py`` check it against the NumPy path (to 1e-12; 1e-10 where the NumPy path's
-LAPACK calls, eigh or solve, round otherwise and the loop carries it).
+Not covered (the NumPy path runs them): the feature set ``ellipse``, ``sr`` with the mean, distorted
+unified cameras and the contour cameras (fisheye, double sphere, EUCM), the QP law
+(:mod:`spherevs.fastqp`), the arm plant and the image loop. ``run_batch`` dispatches here when
+:func:`applies` says so; ``tests/test_fast6.py`` and ``tests/test_fast.py`` check it against the
+NumPy path (to 1e-12; 1e-10 where the NumPy path's LAPACK calls, eigh or solve, round otherwise and
+the loop carries it; sp with the mean ``L^`` to 1e-10, 1e-8 with noise).
 
 The kernel is serial over a slice of runs (``fast.run_chunks`` threads the slices: a numba parfor
 doubles the first-use compile time) and every helper has one call site per caller where it could
@@ -59,9 +60,9 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _contour_pixels, _edot, _fma, _law_s, _law_sp, _law_sr, _law_tail, _polygon_moments, _record, _s_of,
-                   _s_of_contour, _solve, _s_of_lmin, _sphere_image, _verdict, camera_args, common_case, gain_args,
-                   noise_args, run_steps, trace_arrays, trace_of)
+from .fast import (MODES, _contour_pixels, _edot, _fma, _law_s, _law_sp, _law_sr, _law_tail, _polygon_moments,
+                   _record, _s_of, _s_of_contour, _s_of_lmin, _solve, _sphere_image, _verdict, camera_args,
+                   common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
