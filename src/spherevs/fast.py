@@ -579,7 +579,10 @@ def _get():
         g["_fma"] = _fma_llvm
         for name in SHARED:
             g[name] = numba.njit(**HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
-        g["_control"] = numba.njit(**JIT_OPTIONS)(getattr(_control, "py_func", _control))
+        from . import control, jitcache
+        from .features import sphere, sr
+        g["_control"] = jitcache.track(numba.njit(**JIT_OPTIONS)(getattr(_control, "py_func", _control)),
+                                       control, sphere, sr)   # (helpers of other files: numba tracks only this one)
         _compiled["k"] = True
     return _compiled["k"]
 

@@ -612,8 +612,11 @@ def _get():
         opts = fast.JIT_OPTIONS
         for name in _HELPERS:           # (n of _solve is a plain int64: one signature for 3 and 6)
             g[name] = numba.njit(**fast.HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
-        _compiled["kernel"] = numba.njit(**opts)(_kernel)      # serial: fast.run_chunks threads it
-        _compiled["step"] = numba.njit(**opts)(_step)
+        from . import control, jitcache
+        from .features import sphere, sr
+        deps = (fast, control, sphere, sr)   # the files of the helpers it links (numba tracks only this one)
+        _compiled["kernel"] = jitcache.track(numba.njit(**opts)(_kernel), *deps)   # serial: fast.run_chunks threads it
+        _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled
 
 

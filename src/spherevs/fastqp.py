@@ -868,8 +868,11 @@ def _get():
             g[name] = numba.njit(**(opts if name == "_svd" else inner))(getattr(g[name], "py_func", g[name]))
         for name in _INLINED:
             g[name] = numba.njit(inline="always", **inner)(getattr(g[name], "py_func", g[name]))
-        _compiled["kernel"] = numba.njit(parallel=PARALLEL, **opts)(_kernel)
-        _compiled["step"] = numba.njit(**opts)(_step)
+        from . import control, fast, jitcache
+        from .features import sphere, sr
+        deps = (fast, fast6, qp_solver, plants, control, sphere, sr)   # the files of the helpers it links
+        _compiled["kernel"] = jitcache.track(numba.njit(parallel=PARALLEL, **opts)(_kernel), *deps)
+        _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled
 
 

@@ -739,8 +739,9 @@ def _get():
         inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)   # (called from compiled code
         for name in _HELPERS:                                                      # only: no wrapper to compile)
             g[name] = inner(g[name])
-        _compiled["track"] = jit(g["_near"])
-        _compiled["box"] = jit(g["_limb_box"])
+        from .. import jitcache
+        _compiled["track"] = jitcache.track(jit(g["_near"]), _MK)   # (it links _measure_kernels' _lift)
+        _compiled["box"] = jitcache.track(jit(g["_limb_box"]), _MK)
     return _compiled
 
 
