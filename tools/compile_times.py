@@ -1,10 +1,15 @@
-"""First-use compile time of the QP-law kernel (spherevs.fastqp) and the batched arm kinematics.
+"""First-use compile time of the QP-law kernel (spherevs.fastqp) and the batched arm kinematics, or
+(``--imaging``) of the image kernels (spherevs.imaging: render, measure, limb).
 
 Run with an empty numba cache, e.g.::
 
     NUMBA_CACHE_DIR=$(mktemp -d) PYTHONPATH=src python tools/compile_times.py [--step] [--six]
+    NUMBA_CACHE_DIR=$(mktemp -d) PYTHONPATH=src python tools/compile_times.py --imaging
 
-Prints the wall seconds of each stage (a tiny free-camera batch, a tiny arm batch, the single step)
+Prints the wall seconds of each stage (a tiny free-camera batch, a tiny arm batch, the single step;
+with ``--imaging``: per camera of ``imaging.bench.BENCH_CAMERAS``, the render of a ball and of the CC
+target with 2 marks, and the measure of the ball by the region route alone, by default (the limb
+check), of the CC target's 2 marks and by the contour route)
 and, per compiled function, its inclusive and exclusive compile seconds (numba's "numba:compile"
 events; exclusive = inclusive minus the nested compiles of its callees).
 """
@@ -46,15 +51,13 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--six", action="store_true", help="compile the classical six-DOF kernel first")
     ap.add_argument("--step", action="store_true", help="also the single compiled QP step (bench)")
+    ap.add_argument("--imaging", action="store_true", help="the image kernels instead (render, measure)")
     ap.add_argument("--top", type=int, default=25)
     a = ap.parse_args()
     rec, passes, llvm = Recorder(_fname), Recorder(lambda ev: ev.data["name"].split(" [")[0]), Recorder(lambda ev: "llvm")
     event.register("numba:compile", rec)
     event.register("numba:run_pass", passes)
     event.register("numba:llvm_lock", llvm)
-    from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
-    from spherevs.scenario import load_scenario
-    from spherevs.simulation import run_batch
     stages = []
 
     def stage(name, fn):
@@ -62,6 +65,41 @@ def main():
         fn()
         stages.append((name, time.perf_counter() - t0, time.thread_time() - c0))
 
+    if a.imaging:
+        _imaging_stages(stage)
+    else:
+        _control_stages(stage, a)
+
+    _print(stages, rec, passes, llvm, a.top)
+
+
+def _imaging_stages(stage):
+    from spherevs.imaging.bench import BENCH_CAMERAS, R, bench_pose
+    from spherevs.imaging.measure import MeasureOptions, measure
+    from spherevs.imaging.render import RenderOptions, render
+    from spherevs.targets import CCTarget
+    tg = CCTarget(R, marks=np.array([[0.0, 0.0, -R], [R / 2, 0.0, -R]])).validate()
+    noisy = RenderOptions(noise_sigma=2.0)
+    res = []
+    for name, cam in BENCH_CAMERAS.items():
+        M = bench_pose(cam)
+        img, img_cc = [], []
+        stage(f"{name}: render ball", lambda: img.append(render(cam, M, R)))
+        stage(f"{name}: render CC, noise", lambda: img_cc.append(render(cam, M, tg, noisy)))
+        for what, im, opt in (("ball, region route", img, MeasureOptions(limb=False)),
+                              ("ball, default (limb)", img, MeasureOptions()),
+                              ("CC, 2 marks", img_cc, MeasureOptions(marks=2)),
+                              ("ball, contour route", img, MeasureOptions(route="contour", limb=False))):
+            stage(f"{name}: measure {what}", lambda: res.append((name, what, measure(im[0], cam, R, opt))))
+    bad = [f"{n} {w}: {r.reason}" for n, w, r in res if not r.ok]
+    if bad:
+        raise RuntimeError("not measured: " + "; ".join(bad))
+
+
+def _control_stages(stage, a):
+    from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
+    from spherevs.scenario import load_scenario
+    from spherevs.simulation import run_batch
     cfg = Table1Config(runs=2, iterations=3)
     starts = draw_starts(cfg)
     if a.six:
@@ -84,6 +122,9 @@ def main():
         stage("fastqp step (bench)", lambda: fastqp.qp_step(
             pixel_moments(cMo[:3, 3], sc.target.radius, sc.camera), img.marks[0], sc.camera_hat,
             feature_set_of(sc), ref[0], star.f[0], c.radius_estimate, c.gain_law, c, sc.target.on_surface))
+
+
+def _print(stages, rec, passes, llvm, top):
     print(f"{'wall s':>8} {'cpu s':>8}")
     for name, dt, dc in stages:
         print(f"{dt:8.2f} {dc:8.2f}  {name}")
@@ -93,9 +134,14 @@ def main():
     for name in sorted(passes.excl, key=passes.excl.get, reverse=True)[:12]:
         print(f"{passes.excl[name]:8.2f}  {name}")
     print(f"\n{'incl s':>8} {'excl s':>8}  n  function (cpu)")
-    for name in sorted(rec.excl, key=rec.excl.get, reverse=True)[:a.top]:
+    for name in sorted(rec.excl, key=rec.excl.get, reverse=True)[:top]:
         print(f"{rec.incl[name]:8.2f} {rec.excl[name]:8.2f} {rec.count[name]:2d}  {name}")
     print(f"{sum(rec.excl.values()):8.2f}  sum of exclusive")
+    mods = defaultdict(float)
+    for name, t in rec.excl.items():
+        mods[name.split(".")[0]] += t
+    print("\nper module (sum of exclusive cpu s): " + ", ".join(f"{m} {t:.2f}" for m, t in
+                                                          sorted(mods.items(), key=lambda kv: -kv[1])))
 
 
 if __name__ == "__main__":
