@@ -17,8 +17,8 @@ numba is installed and :data:`ENABLED` is true; compiled on first use and cached
   contour's deviation from an ellipse) in one call for a ball that is not clipped.
 
 Compile time: every helper has one specialisation (int64 counters and indices, no literal
-arguments), only a few small helpers are inlined at the Numba IR level, and the mean-levels pass is
-its own small kernel.
+arguments), none is inlined at the Numba IR level, the helpers have no CPython or C wrapper and no
+cache of their own (see ``_get``), and the mean-levels pass is its own small kernel.
 * :func:`marks` — the marks' candidates and directions.
 
 Pixel lists (``lists``): ``(L, n_fit, n_background, n_band)`` with ``L`` an int32 ``(6, n)`` array of
@@ -389,10 +389,10 @@ def _blobs(s8):
     rb = np.empty(cap, np.int32)
     par = np.empty(cap, np.int64)
     n = np.int64(0)
-    prev0, prev1 = 0, 0                                        # runs of the previous row
-    for y in range(h):
+    prev0, prev1 = n, n                                        # runs of the previous row (int64, not
+    for y in range(h):                                         # literals: one signature of _link_runs)
         cur0 = n
-        x = 0
+        x = n - n
         j = prev0
         while x < w:
             if s8[y, x] > t:
@@ -1274,9 +1274,12 @@ def _marks(I, holes, raw, rays, x0, y0, s, amin, min_contrast, min_mark_area, hw
     (see ``measure._mark_direction``)."""
     h, w = raw.shape
     n = holes.shape[0]
-    ry, ra, rb = holes[:, 0], holes[:, 1], holes[:, 2]
+    ry = holes[:, 0]
+    ra, rb = np.empty(n, np.int32), np.empty(n, np.int32)     # (contiguous, as _blobs' runs: one
+    for i in range(n):                                         # signature of _link_runs)
+        ra[i], rb[i] = holes[i, 1], holes[i, 2]
     par = np.empty(n, np.int64)
-    prev0, prev1, cur0 = 0, 0, 0
+    prev0 = prev1 = cur0 = np.int64(0)
     for i in range(n):                                         # 8-connected components of the runs
         if i == 0 or ry[i] != ry[i - 1]:
             if i > 0 and ry[i] == ry[i - 1] + 1:
@@ -1286,7 +1289,7 @@ def _marks(I, holes, raw, rays, x0, y0, s, amin, min_contrast, min_mark_area, hw
             cur0 = i
             j = prev0
         par[i] = i
-        j = _link_runs(par, ra, rb, j, prev1, ra[i], rb[i], i)
+        j = _link_runs(par, ra, rb, j, prev1, np.int64(ra[i]), np.int64(rb[i]), i)
     for i in range(n):
         par[i] = _find(par, i)
     s2 = s[0] * s[0] + s[1] * s[1] + s[2] * s[2]
@@ -1398,29 +1401,32 @@ def _marks(I, holes, raw, rays, x0, y0, s, amin, min_contrast, min_mark_area, hw
 
 # --------------------------------------------------------------------------------------------------
 _compiled = {}
-#: helpers inlined at the Numba IR level (none: LLVM inlines the small ones anyway, and IR inlining
-#: multiplies the compile time)
-_INLINE = ("_geom", "_radial", "_sobel", "_shade")
+#: the helpers, called only from compiled code: no CPython or C wrapper and no cache of their own (the
+#: kernels' cached code holds them), as ``spherevs.fast.HELPER_OPTIONS``; no inlining at the Numba IR
+#: level (LLVM inlines the small ones anyway, and IR inlining multiplies the compile time)
 _HELPERS = ("_kth_smallest", "_sift", "_sorted", "_median_sorted", "_otsu", "_find", "_link_runs", "_band_sums", "_mask_runs", "_intersect", "_subtract", "_erode",
-            "_dilate", "_binop", "_radial", "_chol_solve", "_lit_fit", "_sin_cos", "_atan2", "_run_point", "_ray",
-            "_stamp", "_covered", "_covered_moments", "_shade", "_geom", "_px", "_sobel", "_ellipse_dev", "_lift",
-            "_plane_s", "_contour_list", "_set_band")
+            "_dilate", "_binop", "_radial", "_chol_solve", "_gram", "_lit_fit", "_sin_cos", "_atan2", "_run_point", "_ray",
+            "_stamp", "_covered", "_covered_moments", "_shade", "_geom", "_px", "_sobel", "_ellipse_dev")
+#: helpers that are kernels too (called from Python as well, and from ``_limb_kernels``' compiled code)
+_SHARED = ("_lift", "_plane_s", "_contour_list", "_set_band")
 
 
 def _get():
     if not _compiled:
-        kw = dict(cache=True, nogil=True, error_model="numpy")    # x / 0 gives inf or nan, as NumPy
-        jit = numba.njit(**kw)
+        kw = dict(nogil=True, error_model="numpy")               # x / 0 gives inf or nan, as NumPy
+        jit = numba.njit(cache=True, **kw)
+        inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)
         g = globals()
-        g["_gram"] = numba.njit(fastmath={"reassoc", "contract"}, **kw)(g["_gram"])
-        inl = numba.njit(inline="always", **kw)
         for name in _HELPERS:
-            g[name] = (inl if name in _INLINE else jit)(g[name])
+            g[name] = (numba.njit(fastmath={"reassoc", "contract"}, no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)
+                       if name == "_gram" else inner)(g[name])
+        for name in _SHARED:
+            g[name] = jit(g[name])
         for key, name in (("levels", "_region_levels"), ("shape", "_shape_dev"), ("clist", "_contour_list"), ("lift", "_lift"), ("plane", "_plane_s"),
                           ("setband", "_set_band"), ("marks", "_marks"), ("blobs", "_blobs"), ("zone", "_zone"),
                           ("pass", "_coverage_pass"), ("levpass", "_levels_pass"),
                           ("cfit", "_contour_fit")):
-            _compiled[key] = g[name] if name in _HELPERS else jit(g[name])   # (one dispatcher each)
+            _compiled[key] = g[name] if name in _SHARED else jit(g[name])   # (one dispatcher each)
     return _compiled
 
 

@@ -56,9 +56,13 @@ def kernels():
             _STATE["k"] = None
         else:
             jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+            # the helpers are called from compiled code only: no CPython or C wrapper, no cache of their
+            # own (the kernels' cached code holds them), as spherevs.fast.HELPER_OPTIONS; but _lift1,
+            # which the tests call from Python too
+            inner = numba.njit(nogil=True, error_model="numpy", no_cpython_wrapper=True, no_cfunc_wrapper=True)
             g = globals()
             for name in ("_shade1", "_lift1", "_theta_d", "_dtheta_d", "_silhouette1"):
-                g[name] = jit(g["_py" + name])
+                g[name] = (jit if name == "_lift1" else inner)(g["_py" + name])
             _STATE["k"] = (jit(_py_ball_pass), jit(_py_ball_edges))
     return _STATE["k"]
 
