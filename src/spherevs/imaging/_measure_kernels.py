@@ -17,8 +17,9 @@ numba is installed and :data:`ENABLED` is true; compiled on first use and cached
   contour's deviation from an ellipse) in one call for a ball that is not clipped.
 
 Compile time: every helper has one specialisation (int64 counters and indices, no literal
-arguments), none is inlined at the Numba IR level, the helpers have no CPython or C wrapper and no
-cache of their own (see ``_get``), and the mean-levels pass is its own small kernel.
+arguments), only the per-pixel geometry of the coverage pass is inlined at the Numba IR level, the
+helpers have no CPython or C wrapper and no cache of their own (see ``_get``), and the mean-levels
+pass is its own small kernel.
 * :func:`marks` — the marks' candidates and directions.
 
 Pixel lists (``lists``): ``(L, n_fit, n_background, n_band)`` with ``L`` an int32 ``(6, n)`` array of
@@ -1402,11 +1403,13 @@ def _marks(I, holes, raw, rays, x0, y0, s, amin, min_contrast, min_mark_area, hw
 # --------------------------------------------------------------------------------------------------
 _compiled = {}
 #: the helpers, called only from compiled code: no CPython or C wrapper and no cache of their own (the
-#: kernels' cached code holds them), as ``spherevs.fast.HELPER_OPTIONS``; no inlining at the Numba IR
-#: level (LLVM inlines the small ones anyway, and IR inlining multiplies the compile time)
+#: kernels' cached code holds them), as ``spherevs.fast.HELPER_OPTIONS``
 _HELPERS = ("_kth_smallest", "_sift", "_sorted", "_median_sorted", "_otsu", "_find", "_link_runs", "_band_sums", "_mask_runs", "_intersect", "_subtract", "_erode",
             "_dilate", "_binop", "_radial", "_chol_solve", "_gram", "_lit_fit", "_sin_cos", "_atan2", "_run_point", "_ray",
             "_stamp", "_covered", "_covered_moments", "_shade", "_geom", "_px", "_sobel", "_ellipse_dev")
+#: the helpers inlined at the Numba IR level (it multiplies their compile time by their call sites):
+#: the per-pixel geometry of the coverage pass only; without it the region route is 3-5 % slower
+_INLINE = ("_geom", "_radial")
 #: helpers that are kernels too (called from Python as well, and from ``_limb_kernels``' compiled code)
 _SHARED = ("_lift", "_plane_s", "_contour_list", "_set_band")
 
@@ -1417,9 +1420,10 @@ def _get():
         jit = numba.njit(cache=True, **kw)
         inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)
         g = globals()
+        inl = numba.njit(inline="always", no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)
         for name in _HELPERS:
             g[name] = (numba.njit(fastmath={"reassoc", "contract"}, no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)
-                       if name == "_gram" else inner)(g[name])
+                       if name == "_gram" else inl if name in _INLINE else inner)(g[name])
         for name in _SHARED:
             g[name] = jit(g[name])
         for key, name in (("levels", "_region_levels"), ("shape", "_shape_dev"), ("clist", "_contour_list"), ("lift", "_lift"), ("plane", "_plane_s"),
