@@ -59,23 +59,17 @@ def test_limb_fit_on_clean_renders(name):
 
 @pytest.mark.parametrize("name", list(ACCURACY_CAMERAS))
 def test_compiled_limb_fit_equals_the_numpy_path(name, monkeypatch):
-    """The compiled fit near a known limb (_limb_kernels.fit_near) gives the NumPy path's numbers: s to
-    1e-11, the same fractions, span and grouping, rms and strength to 1e-9; on a blurred noisy ball, an
+    """The compiled fit near a known limb (fit_limb without RANSAC: _limb_kernels.near) gives the
+    NumPy path's numbers: s to 1e-11, the same fractions, span and grouping, rms and strength to 1e-9; on a blurred noisy ball, an
     occluded one (a dark bar over a third of it) and with a tracking prediction 4 px off."""
     from spherevs.imaging import _limb_kernels, _measure_kernels
     if not _limb_kernels.available():
         pytest.skip("numba is not installed")
+    from test_limb_track import limb_frames
     cam = ACCURACY_CAMERAS[name]
-    tab = tables(cam)
-    M = bench_pose(cam, (300.0, 220.0), 90.0, radius=R, facing=False)
-    s = M[:3, 3] / R
-    img = render(cam, M, R, RenderOptions(noise_sigma=1.5, blur_sigma=1.0)).astype(np.float32)
-    occ = img.copy()
-    c = cam.project(s)
-    occ[:, int(c[0]) + 25:] = 20.0
+    tab, s, img, occ, moved = limb_frames(cam)
     a = math.asin(1 / np.linalg.norm(s))
     sc = a / (0.5 * 90.0)                                        # about one px of cone angle
-    moved = bench_pose(cam, (296.0, 222.0), 90.0, radius=R, facing=False)[:3, 3] / R
     cases = [(img, s * 1.003, 3 * sc, None), (occ, s * 0.998, 3 * sc, None),
              (img, moved, 8 * sc, (8.0, 4.0, 2.0, 1.0))]
     for im, s0, w, passes in cases:

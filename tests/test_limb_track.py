@@ -49,6 +49,19 @@ def _assert_same(a, b):
     np.testing.assert_allclose(f.points, g.points, atol=1e-9)
 
 
+def limb_frames(cam):
+    """The camera's tables, the truth s, a blurred noisy 90 px ball, the same ball with a dark bar over
+    a third of it, and a prediction of the ball 4 px away."""
+    tab = tables(cam)
+    M = bench_pose(cam, (300.0, 220.0), 90.0, radius=R, facing=False)
+    s = M[:3, 3] / R
+    img = render(cam, M, R, RenderOptions(noise_sigma=1.5, blur_sigma=1.0)).astype(np.float32)
+    occ = img.copy()
+    occ[:, int(cam.project(s)[0]) + 25:] = 20.0
+    moved = bench_pose(cam, (296.0, 222.0), 90.0, radius=R, facing=False)[:3, 3] / R
+    return tab, s, img, occ, moved
+
+
 @pytest.mark.parametrize("name", list(ACCURACY_CAMERAS))
 def test_compiled_near_fit_equals_the_numpy_route(name, monkeypatch):
     """One compiled call (pixel scale, segments, fit, short refit, clipping) gives the NumPy route's
@@ -59,13 +72,7 @@ def test_compiled_near_fit_equals_the_numpy_route(name, monkeypatch):
     if not _limb_kernels.available():
         pytest.skip("numba is not installed")
     cam = ACCURACY_CAMERAS[name]
-    tab = tables(cam)
-    M = bench_pose(cam, (300.0, 220.0), 90.0, radius=R, facing=False)
-    s = M[:3, 3] / R
-    img = render(cam, M, R, RenderOptions(noise_sigma=1.5, blur_sigma=1.0)).astype(np.float32)
-    occ = img.copy()
-    occ[:, int(cam.project(s)[0]) + 25:] = 20.0
-    moved = bench_pose(cam, (296.0, 222.0), 90.0, radius=R, facing=False)[:3, 3] / R
+    tab, s, img, occ, moved = limb_frames(cam)
     Me = bench_pose(cam, (600.0, 240.0), 90.0, radius=R, facing=False)
     se = Me[:3, 3] / R
     edge = render(cam, Me, R, RenderOptions(noise_sigma=1.5, blur_sigma=1.0)).astype(np.float32)

@@ -1612,6 +1612,22 @@ def contour_fit(flags, lists, ab, x0, y0, lp, epar=None):
     return pts, s, float(dev), alpha
 
 
+_LIFT_PARAMS = {}
+
+
+def cached_lift_params(camera):
+    """:func:`lift_params` of ``camera``, remembered for the last few camera objects (frozen dataclasses;
+    the object is kept so that its id is not reused): the per-frame calls of measure and the limb fit."""
+    hit = _LIFT_PARAMS.get(id(camera))
+    if hit is not None and hit[0] is camera:
+        return hit[1]
+    lp = lift_params(camera)
+    _LIFT_PARAMS[id(camera)] = (camera, lp)
+    if len(_LIFT_PARAMS) > 8:
+        _LIFT_PARAMS.pop(next(iter(_LIFT_PARAMS)))
+    return lp
+
+
 def lift_params(camera):
     """``(kind, p)`` of :func:`_lift` for a unified camera without distortion or a fisheye, else None."""
     from ..cameras import FisheyeCamera, UnifiedCamera

@@ -504,7 +504,6 @@ def _near_compiled(gray, camera, valid, edge_distance, s0, width_px, passes, mod
 
 
 _TT = {}
-_LIFT_PARAMS = {}
 
 
 def _tt(half):
@@ -515,17 +514,7 @@ def _tt(half):
     return tt
 
 
-def _lift_params(camera):
-    """``_measure_kernels.lift_params(camera)`` remembered for the last few camera objects (frozen
-    dataclasses; the object is kept so that its id is not reused)."""
-    hit = _LIFT_PARAMS.get(id(camera))
-    if hit is not None and hit[0] is camera:
-        return hit[1]
-    lp = _MK.lift_params(camera)
-    _LIFT_PARAMS[id(camera)] = (camera, lp)
-    if len(_LIFT_PARAMS) > 8:
-        _LIFT_PARAMS.pop(next(iter(_LIFT_PARAMS)))
-    return lp
+_lift_params = _MK.cached_lift_params
 
 
 def _outer_support(X, ray, scale, strength, n, d, n_rays, contrast, rpx):

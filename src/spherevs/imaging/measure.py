@@ -801,19 +801,7 @@ def _alpha_map(z, ab):
     return z.alpha
 
 
-_LIFT = {}
-
-
-def _lift_params(camera):
-    """:func:`_measure_kernels.lift_params` of ``camera``, remembered for the last few camera objects."""
-    hit = _LIFT.get(id(camera))
-    if hit is not None and hit[0] is camera:
-        return hit[1]
-    lp = _K.lift_params(camera)
-    _LIFT[id(camera)] = (camera, lp)
-    if len(_LIFT) > 8:
-        _LIFT.pop(next(iter(_LIFT)))
-    return lp
+_lift_params = _K.cached_lift_params
 
 
 def _s_from_pixel_moments(mom, camera, h2):
