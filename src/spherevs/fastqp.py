@@ -386,18 +386,8 @@ def _chol_solve(H, g, x):
     """``x = -H^-1 g`` for a symmetric positive definite ``H`` (6, 6), by Cholesky; False if it is not."""
     n = g.shape[0]
     Lc = np.zeros((n, n))
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s -= Lc[j, k] * Lc[j, k]
-        if not s > 0.0:
-            return False
-        Lc[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            t = H[i, j]
-            for k in range(j):
-                t -= Lc[i, k] * Lc[j, k]
-            Lc[i, j] = t / Lc[j, j]
+    if not qp_solver._cholesky(H, Lc, n):
+        return False
     for i in range(n):                                          # L y = -g
         s = -g[i]
         for k in range(i):

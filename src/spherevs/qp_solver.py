@@ -132,6 +132,25 @@ def _back(R, q, y, r):
         r[j] = s / R[j, j]
 
 
+@_jitable
+def _cholesky(H, L, n):
+    """``H = L L^T``: the lower factor into ``L`` (n, n) (the upper triangle is not written); False when
+    ``H`` is not positive definite (``L`` then partly written). Also fastqp's equality-free step."""
+    for j in range(n):
+        s = H[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        L[j, j] = math.sqrt(s)
+        for i in range(j + 1, n):
+            t = H[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / L[j, j]
+    return True
+
+
 def _gi_solve(H, g, A, b, warm, tol, dep_tol, max_iter, x, lam, act, info):
     """Goldfarb-Idnani dual active set for (QP) without bounds (module docstring, steps 1-5).
 
@@ -155,23 +174,13 @@ def _gi_solve(H, g, A, b, warm, tol, dep_tol, max_iter, x, lam, act, info):
     m = b.shape[0]
     # 1. Cholesky H = L L^T (lower L)
     L = np.zeros((n, n))
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:
-            info[0] = NOT_CONVEX
-            info[1] = 0
-            info[2] = 0
-            for i in range(n):
-                x[i] = np.nan
-            return
-        L[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            t = H[i, j]
-            for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t / L[j, j]
+    if not _cholesky(H, L, n):
+        info[0] = NOT_CONVEX
+        info[1] = 0
+        info[2] = 0
+        for i in range(n):
+            x[i] = np.nan
+        return
     gt = np.empty(n)                                            # L^-1 g
     for i in range(n):
         s = g[i]
