@@ -36,8 +36,9 @@ def _same(a, b, tol=1e-9):
             assert np.max(np.abs(x[ok] - y[ok]) / scale, initial=0.0) <= tol, name
 
 
-def _constrained_share(scenario, starts):
-    """Fraction of the steps where the classical twist broke a row (the QP was solved), NumPy path."""
+def _constrained_share(scenario, starts, params=None):
+    """The NumPy path's traced runs and the fraction of their steps where the classical twist broke a
+    row (the QP was solved)."""
     from spherevs import control_qp as cq
     real, seen = cq.solve_velocity_qp, []
 
@@ -47,7 +48,7 @@ def _constrained_share(scenario, starts):
         return sol
     cq.solve_velocity_qp = spy
     try:
-        res = run_batch(scenario, starts, record="trace", compiled=False)
+        res = run_batch(scenario, starts, params, record="trace", compiled=False)
     finally:
         cq.solve_velocity_qp = real
     return res, float(np.mean(seen))
@@ -210,17 +211,6 @@ def test_adaptive_gain_and_per_run_estimates_equal_the_numpy_path():
     prm.camera_hat = dataclasses.replace(hat, px=hat.px * np.array([[1.0], [1.05], [0.95], [1.02]]),
                                          u0=hat.u0 + np.array([[0.0], [5.0], [-4.0], [2.0]]))
     assert fastqp.applies(sc, prm, "trace")
-    from spherevs import control_qp as cq
-    real, seen = cq.solve_velocity_qp, []
-
-    def spy(*a, **kw):
-        sol = real(*a, **kw)
-        seen.append(sol.status != "unconstrained")
-        return sol
-    cq.solve_velocity_qp = spy
-    try:
-        ref = run_batch(sc, starts, prm, record="trace", compiled=False)
-    finally:
-        cq.solve_velocity_qp = real
-    assert np.mean(seen) > 0.1
+    ref, share = _constrained_share(sc, starts, prm)
+    assert share > 0.1
     _same(run_batch(sc, starts, prm, record="trace"), ref)
