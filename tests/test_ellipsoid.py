@@ -309,15 +309,21 @@ def test_example_file_is_the_claims_scenario():
 
 def test_simulate_balloon_from_images_converges(tmp_path):
     """Fig 19: the ellipsoid (semi-axes 15% apart), the sphere model with R^ = 6.5 cm and sn, closed
-    through rendered images: |e| falls by more than 100x and the camera reaches the goal."""
+    through rendered images: |e| falls by more than 100x and the camera reaches the goal. The example's
+    300 steps at lambda T = 0.02 are run here as 55 steps at lambda T = 0.1 (the same decay per second
+    of the image loop's cost: each step renders the ellipsoid); `spherevs reproduce` runs Fig 19 itself."""
+    text = open(EXAMPLE).read()
+    assert "\ngain = 0.5\n" in text and "\niterations = 300\n" in text
+    example = tmp_path / "fig19_fast.toml"
+    example.write_text(text.replace("\ngain = 0.5\n", "\ngain = 2.5\n").replace("\niterations = 300\n", "\niterations = 55\n"))
     out = tmp_path / "o"
-    r = runner.invoke(app, ["simulate", str(EXAMPLE), "--out", str(out)])
+    r = runner.invoke(app, ["simulate", str(example), "--out", str(out)])
     assert r.exit_code == 0, r.output
     rows = list(csv.DictReader(open(out / "trace.csv")))
     e = np.array([[float(row[f"e_{i}"]) for i in range(1, 7)] for row in rows])
     o = np.array([[float(row[f"o_{c}"]) for c in "xyz"] for row in rows])
     en = np.linalg.norm(e, axis=1)
-    assert len(rows) == 301
+    assert len(rows) == 56
     assert en[-1] < en[0] / 100
     assert np.linalg.norm(o[-1] - [0, 0, 0.6]) < 2e-3
     assert np.linalg.norm(o[0] - [0, 0, 0.6]) > 0.1

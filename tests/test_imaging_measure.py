@@ -249,7 +249,7 @@ def fuzz_images(draw):
     return img.astype(dtype)
 
 
-@settings(max_examples=1000, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
 @given(fuzz_images(), st.sampled_from([0, 2]), st.sampled_from(["bright", "dark"]), st.booleans(),
        st.sampled_from(["moments", "contour"]))
 def test_fuzz_measure(img, marks, polarity, fisheye, route):

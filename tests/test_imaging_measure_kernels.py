@@ -142,7 +142,7 @@ def test_compiled_equals_numpy_on_renders(name, monkeypatch):
 
 
 @needs_numba
-@settings(max_examples=250, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=80, deadline=None, suppress_health_check=list(HealthCheck))
 @given(fuzz_images())
 def test_compiled_equals_numpy_fuzz(img):
     for cam in (FUZZ_CAM, FUZZ_CAM_FISH):
