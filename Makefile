@@ -12,7 +12,7 @@ OUT ?= results
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,cluster,robot,qp,fast,ros,tables,mujoco]'
+	$(PY) -m pip install -q -e '.[test,cluster,robot,qp,fast,ros,ros-node,tables,mujoco]'
 	$(PY) -c "import importlib.metadata as m, sys; sys.exit(any((d.metadata['Name'] or '').lower() in \
 	('opencv-python', 'opencv-python-headless', 'opencv-contrib-python') for d in m.distributions()))" || \
 	{ $(PY) -m pip uninstall -q -y opencv-python opencv-python-headless opencv-contrib-python; \

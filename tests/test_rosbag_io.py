@@ -395,11 +395,10 @@ def test_node_core_on_messages_equals_servo(tmp_path):
 
 
 def test_node_without_ros2_exits_2_with_one_line():
-    import importlib.util
-    if importlib.util.find_spec("rclpy") is not None:
-        pytest.skip("ROS 2 is installed here")
     src = pathlib.Path(rb.__file__).parents[1]
-    r = subprocess.run([sys.executable, "-m", "spherevs.ros2"], capture_output=True, text=True, timeout=120,
+    code = ("import sys, runpy; sys.modules['rclpy'] = None; "        # as if ROS 2 were not installed
+            "runpy.run_module('spherevs.ros2', run_name='__main__')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                        env={"PYTHONPATH": str(src), "PATH": "/usr/bin:/bin"})
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and err[0].startswith("error:") and "rclpy" in err[0], r.stderr

@@ -13,6 +13,7 @@ no ROS 2 install.
 from __future__ import annotations
 
 import pathlib
+import signal
 import sys
 
 import numpy as np
@@ -117,7 +118,10 @@ def main(argv=None):
     try:
         import rclpy                                      # the only import of rclpy in spherevs
         from rclpy.node import Node
+        from rclpy.duration import Duration
+        from rclpy.executors import ExternalShutdownException
         from rclpy.qos import qos_profile_sensor_data
+        from rclpy.signals import SignalHandlerOptions
         from sensor_msgs.msg import CameraInfo, Image
         types = _rclpy_types()
     except ImportError as exc:
@@ -146,10 +150,12 @@ def main(argv=None):
                 self.get_logger().error(str(exc), throttle_duration_sec=5.0)
 
         def stop(self):
-            try:                                         # the robot stops with the node
+            """The robot stops with the node: a zero twist, delivered before the node goes."""
+            try:
                 self.cmd.publish(rb.twist_to_msg(np.zeros(6), self.get_clock().now().nanoseconds, "", types))
-            except Exception:                            # the context may already be shut down (SIGINT)
-                pass
+                self.cmd.wait_for_all_acked(Duration(seconds=1.0))
+            except Exception as exc:                     # e.g. the context was shut down from outside
+                print(f"warning: spherevs.ros2: the stopping zero twist was not sent: {exc}", file=sys.stderr)
 
         def on_image(self, msg):
             try:
@@ -165,7 +171,13 @@ def main(argv=None):
             self.status.publish(rb.status_to_msg(status, types))
 
     from .imaging.calibration_io import CalibrationError
-    rclpy.init(args=argv)
+    # rclpy's own SIGINT handler shuts the context down before the node can send its zero twist:
+    # SIGINT and SIGTERM (what `ros2 launch` sends) end the spin here instead
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         node = SpherevsServo()
     except (ServoError, CalibrationError, ValueError) as exc:   # bad parameters: one line, no traceback
@@ -173,8 +185,9 @@ def main(argv=None):
         rclpy.try_shutdown()
         return 2
     try:
-        rclpy.spin(node)
-    except KeyboardInterrupt:
+        while rclpy.ok():                  # short waits: the Python signal handlers run between them
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         node.stop()
