@@ -253,7 +253,7 @@ def test_compiled_plane_fit_equals_s_from_directions():
         uv = cam.project(contour_on_sphere(O, 0.02, 64)) + rng.normal(0, 0.3, (64, 2))
         W[0], W[1] = uv[:, 0], uv[:, 1]
         want = s_from_directions(hat.lift(uv))
-        got = s_of_contour(W, 64, hat.u0, hat.v0, hat.ax, hat.ay, hat.xi, A, V)
+        got = s_of_contour(W, 64, fast.camera_vector(hat), A, V)
         # s = n / sqrt(1 - d^2), d = cos(dome half-angle) near 1: the rounding of n (eigh's or Jacobi's)
         # grows by |s|^2 ~ 1e3 here
         np.testing.assert_allclose(got, want, rtol=1e-10)

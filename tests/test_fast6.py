@@ -207,10 +207,8 @@ def test_compiled_mark_visibility_equals_numpy(camera):
     want = np.array([mark_visibility(cam, O[i], R, P[i][None], [bool(on[i])])[0] for i in range(n)])
     uv = np.zeros(2)
     mark_code = fast.python_callable(fast6._mark_code)
-    got = np.array([mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), cam.u0, cam.v0, cam.xi,
-                                     cam.ax, cam.ay, float(cam.width), float(cam.height),
-                                     float(cam.dead_zone_radius), uv)
-                    for i in range(n)])
+    camv = fast.camera_vector(cam)
+    got = np.array([mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), camv, uv) for i in range(n)])
     assert set(want.tolist()) == {0, 1, 2}
     np.testing.assert_array_equal(got, want)
 

@@ -27,6 +27,7 @@ are :class:`ContourCamera` s, measured by lifting the image contour and fitting 
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import math
@@ -38,9 +39,205 @@ __all__ = ["UnifiedCamera", "PerspectiveCamera", "FisheyeCamera", "DoubleSphereC
            "ContourCamera", "camera_from_config", "CameraError"]
 
 
+# -- the equations, one description each ---------------------------------------------------------------
+# Plain elementwise arithmetic: the classes below call them on arrays (broadcasting), and the compiled
+# engine (spherevs.fast) registers them with numba (register_jitable) and calls them per point, so that
+# NumPy and the compiled loop run the same operations in the same order (the Newton loops included:
+# each point iterates until its own step is negligible, in both). Branches are written with
+# :func:`_where` and :func:`_any`, which fast.py overloads for scalars.
+
+def _where(c, a, b):
+    """``np.where(c, a, b)`` (for scalars, compiled: ``a if c else b``)."""
+    return np.where(c, a, b)
+
+
+def _any(c):
+    """``np.any(c)`` (for a scalar, compiled: ``c``)."""
+    return np.any(c)
+
+
+def unit_direction(x, y, z):
+    """``X / |X|`` (the norm summed as ``np.linalg.norm``: ``(x^2 + y^2) + z^2``)."""
+    n = np.sqrt((x * x + y * y) + z * z)
+    return x / n, y / n, z / n
+
+
+def rt_radial(r2, k1, k2, k3, k4, k5, k6):
+    """``(R, dR/dr2)`` of OpenCV's rational radial factor ``R = (1 + k1 r2 + k2 r2^2 + k3 r2^3) /
+    (1 + k4 r2 + k5 r2^2 + k6 r2^3)``."""
+    num = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    den = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
+    dnum = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+    dden = k4 + r2 * (2 * k5 + 3 * k6 * r2)
+    return num / den, (dnum * den - num * dden) / (den * den)
+
+
+def rt_distort(x, y, k1, k2, p1, p2, k3, k4, k5, k6):
+    """Radial-tangential distortion of a normalised point (OpenCV's model, :class:`UnifiedCamera`)."""
+    r2 = x * x + y * y
+    radial = rt_radial(r2, k1, k2, k3, k4, k5, k6)[0]
+    xy = x * y
+    return (x * radial + 2 * p1 * xy + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * xy)
+
+
+def rt_undistort(xd, yd, k1, k2, p1, p2, k3, k4, k5, k6, iterations=50):
+    """Inverse of :func:`rt_distort` by Newton's method on its 2x2 Jacobian, from ``(xd, yd)``; each
+    point stops once its step is below ``1e-15 (1 + |m|)`` in both coordinates."""
+    x, y = xd, yd
+    active = x == x                                   # (all True, NaN points aside)
+    for _ in range(iterations):
+        r2 = x * x + y * y
+        radial, drad = rt_radial(r2, k1, k2, k3, k4, k5, k6)       # R and dR / d r2
+        dx, dy = rt_distort(x, y, k1, k2, p1, p2, k3, k4, k5, k6)
+        rx, ry = dx - xd, dy - yd
+        a = radial + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x       # d xd / dx
+        b = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y                # d xd / dy = d yd / dx
+        d = radial + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x       # d yd / dy
+        det = a * d - b * b
+        sx, sy = (d * rx - b * ry) / det, (a * ry - b * rx) / det
+        x = _where(active, x - sx, x)
+        y = _where(active, y - sy, y)
+        active = active & ((np.abs(sx) > 1e-15 * (1 + np.abs(x))) | (np.abs(sy) > 1e-15 * (1 + np.abs(y))))
+        if not _any(active):
+            break
+    return x, y
+
+
+def unified_image(x, y, z, xi, ax, ay, u0, v0, distorted, k1, k2, p1, p2, k3, k4, k5, k6):
+    """Pixel ``(u, v)`` of the point ``(x, y, z)`` (camera frame) by the unified model, and whether its
+    direction is imaged at all (``msz + xi > 0``): ``ms = X/|X|``, ``m = (msx, msy)/(msz + xi)`` (eq 10),
+    distorted when ``distorted`` (:func:`rt_distort`), ``u = u0 + ax mx`` (inverse of eq 20)."""
+    s0, s1, s2 = unit_direction(x, y, z)
+    den = s2 + xi
+    mx, my = s0 / den, s1 / den
+    if distorted:
+        mx, my = rt_distort(mx, my, k1, k2, p1, p2, k3, k4, k5, k6)
+    return u0 + ax * mx, v0 + ay * my, den > 0
+
+
+def unified_lift_normalised(mx, my, xi):
+    """Unit-sphere point of the normalised point ``(mx, my)`` (exact inverse of eq 10)."""
+    rho2 = mx * mx + my * my
+    w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)
+    return w * mx, w * my, w - xi
+
+
+def unified_lift(u, v, xi, ax, ay, u0, v0, distorted, k1, k2, p1, p2, k3, k4, k5, k6):
+    """Unit ray through pixel ``(u, v)`` by the unified model: eq (20), :func:`rt_undistort` when
+    ``distorted``, then :func:`unified_lift_normalised`."""
+    mx, my = (u - u0) / ax, (v - v0) / ay
+    if distorted:
+        mx, my = rt_undistort(mx, my, k1, k2, p1, p2, k3, k4, k5, k6)
+    return unified_lift_normalised(mx, my, xi)
+
+
+def fisheye_theta_d(t, k1, k2, k3, k4):
+    """Kannala-Brandt ``theta_d(theta) = theta (1 + k1 t^2 + k2 t^4 + k3 t^6 + k4 t^8)``."""
+    t2 = t * t
+    return t * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+
+
+def fisheye_dtheta_d(t, k1, k2, k3, k4):
+    """``d theta_d / d theta``."""
+    t2 = t * t
+    return 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+
+
+def fisheye_image(x, y, z, px, py, u0, v0, k1, k2, k3, k4, theta_max):
+    """Pixel of ``(x, y, z)`` by the Kannala-Brandt model (``cv2.fisheye``) and whether its incidence
+    angle ``theta = atan2(|(x, y)|, z)`` is below ``theta_max``."""
+    rxy = np.hypot(x, y)
+    theta = np.arctan2(rxy, z)
+    td = fisheye_theta_d(theta, k1, k2, k3, k4)
+    pos = rxy > 0
+    scale = _where(pos, td / _where(pos, rxy, 1.0), 0.0)
+    return u0 + px * scale * x, v0 + py * scale * y, theta < theta_max
+
+
+def fisheye_lift(u, v, px, py, u0, v0, k1, k2, k3, k4, theta_max, iterations=30):
+    """Unit ray through pixel ``(u, v)`` (Kannala-Brandt): Newton on ``theta_d(theta) = r`` from
+    ``min(r, theta_max)``, each point until its step is below 1e-15."""
+    x, y = (u - u0) / px, (v - v0) / py
+    rr = np.hypot(x, y)
+    theta = _where(rr < theta_max, rr, theta_max)
+    active = theta == theta
+    for _ in range(iterations):
+        step = (fisheye_theta_d(theta, k1, k2, k3, k4) - rr) / fisheye_dtheta_d(theta, k1, k2, k3, k4)
+        theta = _where(active, theta - step, theta)
+        active = active & (np.abs(step) >= 1e-15)
+        if not _any(active):
+            break
+    ph = np.arctan2(y, x)
+    st = np.sin(theta)
+    return st * np.cos(ph), st * np.sin(ph), np.cos(theta)
+
+
+def into_disc(mx, my, r2, r2_max):
+    """Normalised pixels ``(mx, my)`` (``r2 = mx^2 + my^2``) beyond the valid disc ``r^2 <= r2_max``
+    moved onto its edge, in their direction (DS and EUCM lifts); ``(mx, my, r2)``."""
+    out = r2 > r2_max
+    shrink = _where(out, np.sqrt(r2_max / r2), 1.0)
+    return mx * shrink, my * shrink, _where(out, r2_max, r2)
+
+
+def ds_image(x, y, z, px, py, u0, v0, xi, alpha, c_min):
+    """Pixel of ``(x, y, z)`` by the double sphere model and whether its direction is valid
+    (``z > c_min |X|``, :class:`DoubleSphereCamera`)."""
+    d1 = np.sqrt((x * x + y * y) + z * z)
+    zeta = xi * d1 + z
+    d2 = np.sqrt(x * x + y * y + zeta * zeta)
+    k = 1.0 / (alpha * d2 + (1.0 - alpha) * zeta)
+    return u0 + px * k * x, v0 + py * k * y, z > c_min * d1
+
+
+def ds_lift(u, v, px, py, u0, v0, xi, alpha, r2_max):
+    """Unit ray through pixel ``(u, v)`` by the double sphere model (the paper's closed form; a pixel
+    beyond the valid disc gets the ray of the disc's edge in its direction)."""
+    mx, my = (u - u0) / px, (v - v0) / py
+    r2 = mx * mx + my * my
+    mx, my, r2 = into_disc(mx, my, r2, r2_max)
+    q = 1.0 - (2 * alpha - 1) * r2
+    mz = (1.0 - alpha * alpha * r2) / (alpha * np.sqrt(_where(q > 0.0, q, 0.0)) + 1.0 - alpha)
+    k = (mz * xi + np.sqrt(mz * mz + (1.0 - xi * xi) * r2)) / (mz * mz + r2)
+    return unit_direction(k * mx, k * my, k * mz - xi)
+
+
+def eucm_image(x, y, z, px, py, u0, v0, alpha, beta, w):
+    """Pixel of ``(x, y, z)`` by the extended unified model and whether its direction is valid
+    (``z > -w d``, :class:`EUCMCamera`)."""
+    d = np.sqrt(beta * (x * x + y * y) + z * z)
+    k = 1.0 / (alpha * d + (1.0 - alpha) * z)
+    return u0 + px * k * x, v0 + py * k * y, z > -w * d
+
+
+def eucm_lift(u, v, px, py, u0, v0, alpha, beta, r2_max):
+    """Unit ray through pixel ``(u, v)`` by the extended unified model (closed form; a pixel beyond the
+    valid disc gets the ray of the disc's edge in its direction)."""
+    mx, my = (u - u0) / px, (v - v0) / py
+    r2 = mx * mx + my * my
+    mx, my, r2 = into_disc(mx, my, r2, r2_max)
+    q = 1.0 - (2 * alpha - 1) * beta * r2
+    mz = (1.0 - beta * alpha * alpha * r2) / (alpha * np.sqrt(_where(q > 0.0, q, 0.0)) + 1.0 - alpha)
+    return unit_direction(mx, my, mz)
+
+
+def in_box(u, v, width, height):
+    """Pixels inside ``[0, width] x [0, height]``."""
+    return (u >= 0) & (u <= width) & (v >= 0) & (v <= height)
+
+
+#: the shared functions above, in dependency order (what spherevs.fast registers with numba)
+EQUATIONS = ("_where", "_any", "unit_direction", "rt_radial", "rt_distort", "rt_undistort", "unified_image",
+             "unified_lift_normalised", "unified_lift", "fisheye_theta_d", "fisheye_dtheta_d", "fisheye_image",
+             "fisheye_lift", "into_disc", "ds_image", "ds_lift", "eucm_image", "eucm_lift", "in_box")
+
+
 class CameraError(ValueError):
     """Invalid camera parameters (the message names the field)."""
 
+
+_NO_CONTEXT = contextlib.nullcontext()
 
 #: largest magnitude (px) accepted for a focal length or a principal point coordinate
 MAX_PIXEL_VALUE = 1e8
@@ -131,12 +328,13 @@ class UnifiedCamera:
         return self
 
     def _radial(self, r2):
-        """``(R, dR/dr2)`` of the radial factor at ``r2``."""
-        num = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-        den = 1 + r2 * (self.k4 + r2 * (self.k5 + r2 * self.k6))
-        dnum = self.k1 + r2 * (2 * self.k2 + 3 * self.k3 * r2)
-        dden = self.k4 + r2 * (2 * self.k5 + 3 * self.k6 * r2)
-        return num / den, (dnum * den - num * dden) / (den * den)
+        """``(R, dR/dr2)`` of the radial factor at ``r2`` (:func:`rt_radial`)."""
+        return rt_radial(r2, self.k1, self.k2, self.k3, self.k4, self.k5, self.k6)
+
+    @property
+    def _rt(self):
+        """The distortion coefficients in :func:`rt_distort`'s order."""
+        return self.k1, self.k2, self.p1, self.p2, self.k3, self.k4, self.k5, self.k6
 
     def _check_radial_map(self):
         """The radial map ``r -> r R(r^2)`` must increase, with a positive denominator, from the
@@ -168,33 +366,14 @@ class UnifiedCamera:
     def distort(self, m):
         """Radial-tangential distortion of normalised points (OpenCV's model). ``(..., 2) -> (..., 2)``."""
         m = np.asarray(m, float)
-        x, y = m[..., 0], m[..., 1]
-        r2 = x * x + y * y
-        radial = self._radial(r2)[0]
-        xy = x * y
-        return np.stack([x * radial + 2 * self.p1 * xy + self.p2 * (r2 + 2 * x * x),
-                         y * radial + self.p1 * (r2 + 2 * y * y) + 2 * self.p2 * xy], -1)
+        return np.stack(rt_distort(m[..., 0], m[..., 1], *self._rt), -1)
 
     def undistort(self, md, iterations=50):
-        """Inverse of :meth:`distort` by Newton's method on the 2x2 Jacobian. ``(..., 2) -> (..., 2)``."""
+        """Inverse of :meth:`distort` by Newton's method on the 2x2 Jacobian (:func:`rt_undistort`).
+        ``(..., 2) -> (..., 2)``."""
         md = np.asarray(md, float)
-        m = md.copy()
-        p1, p2 = self.p1, self.p2
-        for _ in range(iterations):
-            x, y = m[..., 0], m[..., 1]
-            r2 = x * x + y * y
-            radial, drad = self._radial(r2)                  # R and dR / d r2
-            res = self.distort(m) - md
-            a = radial + 2 * x * x * drad + 2 * p1 * y + 6 * p2 * x       # d xd / dx
-            b = 2 * x * y * drad + 2 * p1 * x + 2 * p2 * y                # d xd / dy = d yd / dx
-            d = radial + 2 * y * y * drad + 6 * p1 * y + 2 * p2 * x       # d yd / dy
-            det = a * d - b * b
-            step = np.stack([(d * res[..., 0] - b * res[..., 1]) / det,
-                             (a * res[..., 1] - b * res[..., 0]) / det], -1)
-            m = m - step
-            if not np.any(np.abs(step) > 1e-15 * (1 + np.abs(m))):
-                break
-        return m
+        with np.errstate(all="ignore"):
+            return np.stack(rt_undistort(md[..., 0], md[..., 1], *self._rt, iterations), -1)
 
     def with_errors(self, px=0.0, py=0.0, u0=0.0, v0=0.0, xi=0.0):
         """The same camera with each listed intrinsic multiplied by ``1 + error``."""
@@ -232,32 +411,37 @@ class UnifiedCamera:
     def project_normalised(self, X):
         """Normalised image point of 3-D points, eq (10). ``(..., 3) -> (..., 2)``."""
         X = np.asarray(X, float)
-        ms = X / np.linalg.norm(X, axis=-1, keepdims=True)
-        return ms[..., :2] / (ms[..., 2:3] + self.xi)
+        s0, s1, s2 = unit_direction(X[..., 0], X[..., 1], X[..., 2])
+        den = s2 + self.xi
+        return np.stack([s0 / den, s1 / den], -1)
+
+    def _image(self, X):
+        """:func:`unified_image` of 3-D points ``(..., 3)``: ``(u, v, direction imaged)``."""
+        X = np.asarray(X, float)
+        return unified_image(X[..., 0], X[..., 1], X[..., 2], self.xi, self.ax, self.ay, self.u0, self.v0,
+                             self.distorted, *self._rt)
 
     def project(self, X):
         """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
-        m = self.project_normalised(X)
-        return self.normalised_to_pixel(self.distort(m) if self.distorted else m)
+        u, v, _ = self._image(X)
+        return np.stack([u, v], -1)
 
     def lift_normalised(self, m):
         """Unit-sphere point of normalised image points (exact inverse of eq 10). ``(..., 2) -> (..., 3)``."""
         m = np.asarray(m, float)
-        xi = self.xi
-        rho2 = m[..., 0] ** 2 + m[..., 1] ** 2
-        w = (xi + np.sqrt(1.0 + (1.0 - xi * xi) * rho2)) / (rho2 + 1.0)
-        return np.stack([w * m[..., 0], w * m[..., 1], w - xi], -1)
+        return np.stack(unified_lift_normalised(m[..., 0], m[..., 1], self.xi), -1)
 
     def lift(self, uv):
-        """Unit vectors (camera frame) of the rays through pixels. ``(..., 2) -> (..., 3)``."""
-        m = self.pixel_to_normalised(uv)
-        return self.lift_normalised(self.undistort(m) if self.distorted else m)
+        """Unit vectors (camera frame) of the rays through pixels (:func:`unified_lift`). ``(..., 2) -> (..., 3)``."""
+        uv = np.asarray(uv, float)
+        with np.errstate(all="ignore") if self.distorted else _NO_CONTEXT:
+            return np.stack(unified_lift(uv[..., 0], uv[..., 1], self.xi, self.ax, self.ay, self.u0, self.v0,
+                                         self.distorted, *self._rt), -1)
 
     def visible_directions(self, ms):
         """Directions that the camera can image at all: ``msz + xi > 0``. ``(..., 3) -> (...)``."""
         ms = np.asarray(ms, float)
-        ms = ms / np.linalg.norm(ms, axis=-1, keepdims=True)
-        return ms[..., 2] + self.xi > 0
+        return unit_direction(ms[..., 0], ms[..., 1], ms[..., 2])[2] + self.xi > 0
 
     def in_image(self, uv):
         """Pixels inside ``[0, width] x [0, height]`` and outside the dead zone. ``(..., 2) -> (...)``."""
@@ -269,11 +453,9 @@ class UnifiedCamera:
 
     def sees(self, X):
         """Points that project inside the image. ``(..., 3) -> (...)`` bool."""
-        X = np.asarray(X, float)
-        ok = self.visible_directions(X)
         with np.errstate(divide="ignore", invalid="ignore"):
-            uv = self.project(X)
-        return ok & self.in_image(uv)
+            u, v, ok = self._image(X)
+        return ok & self.in_image(np.stack([u, v], -1))
 
     def to_config(self):
         """The ``[camera]`` table of a scenario file for this camera (zero distortion terms omitted)."""
@@ -339,21 +521,32 @@ class ContourCamera:
         uv = np.asarray(uv, float)
         return (uv[..., 0] - self.u0) / self.px, (uv[..., 1] - self.v0) / self.py
 
+    def _image(self, X):
+        """The model's ``*_image`` function of 3-D points ``(..., 3)``: ``(u, v, direction valid)``."""
+        raise NotImplementedError
+
+    def project(self, X):
+        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u, v, _ = self._image(X)
+        return np.stack([u, v], -1)
+
     def visible_directions(self, ms):
-        """Directions within the lens's field: incidence angle below ``theta_max``. ``(..., 3) -> (...)``."""
-        ms = np.asarray(ms, float)
-        theta = np.arctan2(np.hypot(ms[..., 0], ms[..., 1]), ms[..., 2])
-        return theta < self.theta_max
+        """Directions within the lens's field (below ``theta_max``; DS and EUCM: their valid region).
+        ``(..., 3) -> (...)``."""
+        with np.errstate(all="ignore"):
+            return self._image(ms)[2]
 
     def in_image(self, uv):
         """Pixels inside ``[0, width] x [0, height]``. ``(..., 2) -> (...)``."""
         uv = np.asarray(uv, float)
-        return (uv[..., 0] >= 0) & (uv[..., 0] <= self.width) & (uv[..., 1] >= 0) & (uv[..., 1] <= self.height)
+        return in_box(uv[..., 0], uv[..., 1], self.width, self.height)
 
     def sees(self, X):
         """Points that project inside the image. ``(..., 3) -> (...)`` bool."""
         with np.errstate(all="ignore"):
-            return self.visible_directions(X) & self.in_image(self.project(X))
+            u, v, ok = self._image(X)
+            return ok & in_box(u, v, self.width, self.height)
 
     def valid_pixels(self, uv):
         """Pixels that image the scene: in the lift's domain (``r^2 < r2_max``) with a ray in the valid
@@ -427,39 +620,20 @@ class FisheyeCamera(ContourCamera):
         return float(t[bad[0]]) if bad.size else math.pi
 
     def _theta_d(self, t):
-        t2 = t * t
-        return t * (1 + t2 * (self.k1 + t2 * (self.k2 + t2 * (self.k3 + t2 * self.k4))))
+        return fisheye_theta_d(t, self.k1, self.k2, self.k3, self.k4)
 
-    def _dtheta_d(self, t):
-        t2 = t * t
-        return 1 + t2 * (3 * self.k1 + t2 * (5 * self.k2 + t2 * (7 * self.k3 + t2 * 9 * self.k4)))
-
-    def project(self, X):
-        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+    def _image(self, X):
         X = np.asarray(X, float)
-        rxy = np.hypot(X[..., 0], X[..., 1])
-        theta = np.arctan2(rxy, X[..., 2])
-        td = self._theta_d(theta)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            scale = np.where(rxy > 0, td / np.where(rxy > 0, rxy, 1.0), 0.0)
-        return np.stack([self.u0 + self.px * scale * X[..., 0],
-                         self.v0 + self.py * scale * X[..., 1]], -1)
+        return fisheye_image(X[..., 0], X[..., 1], X[..., 2], self.px, self.py, self.u0, self.v0,
+                             self.k1, self.k2, self.k3, self.k4, self.theta_max)
 
     def lift(self, uv, iterations=30):
-        """Unit vectors of the rays through pixels (Newton on ``theta_d(theta) = r``). ``(..., 2) -> (..., 3)``."""
+        """Unit vectors of the rays through pixels (Newton on ``theta_d(theta) = r``, :func:`fisheye_lift`).
+        ``(..., 2) -> (..., 3)``."""
         uv = np.asarray(uv, float)
-        x = (uv[..., 0] - self.u0) / self.px
-        y = (uv[..., 1] - self.v0) / self.py
-        rr = np.hypot(x, y)
-        theta = np.minimum(rr, self.theta_max)
-        for _ in range(iterations):
-            step = (self._theta_d(theta) - rr) / self._dtheta_d(theta)
-            theta = theta - step
-            if np.all(np.abs(step) < 1e-15):
-                break
-        ph = np.arctan2(y, x)
-        st = np.sin(theta)
-        return np.stack([st * np.cos(ph), st * np.sin(ph), np.cos(theta)], -1)
+        with np.errstate(all="ignore"):
+            return np.stack(fisheye_lift(uv[..., 0], uv[..., 1], self.px, self.py, self.u0, self.v0, self.k1,
+                                         self.k2, self.k3, self.k4, self.theta_max, iterations), -1)
 
     def valid_pixels(self, uv):
         """Pixels whose ray is within the field (``r < theta_d(theta_max)``). ``(..., 2) -> (...)``."""
@@ -478,16 +652,6 @@ def _check_params(cam, names):
         v = getattr(cam, f)
         if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
             raise CameraError(f"camera.{f} must be a finite number, got {v!r}")
-
-
-def _into_disc(mx, my, r2, r2_max):
-    """Normalised pixels ``(mx, my)`` (``r2 = mx^2 + my^2``) beyond the valid disc ``r^2 <= r2_max``
-    moved onto its edge, in their direction (DS and EUCM lifts); ``(mx, my, r2)``."""
-    if not math.isfinite(r2_max):
-        return mx, my, r2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        shrink = np.where(r2 > r2_max, np.sqrt(r2_max / r2), 1.0)
-    return mx * shrink, my * shrink, np.minimum(r2, r2_max)
 
 
 @dataclass(frozen=True)
@@ -572,33 +736,19 @@ class DoubleSphereCamera(ContourCamera):
         """Largest valid ``r^2`` of the normalised pixel, ``1 / (2 alpha - 1)`` (inf for alpha <= 1/2)."""
         return 1.0 / (2 * self.alpha - 1) if self.alpha > 0.5 else math.inf
 
-    def project(self, X):
-        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+    def _image(self, X):
+        """:func:`ds_image`: pixels and the valid directions ``z > c_min |X|`` (the paper's region, made exact)."""
         X = np.asarray(X, float)
-        x, y, z = X[..., 0], X[..., 1], X[..., 2]
-        d1 = np.sqrt(x * x + y * y + z * z)
-        zeta = self.xi * d1 + z
-        d2 = np.sqrt(x * x + y * y + zeta * zeta)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k = 1.0 / (self.alpha * d2 + (1.0 - self.alpha) * zeta)
-        return np.stack([self.u0 + self.px * k * x, self.v0 + self.py * k * y], -1)
+        return ds_image(X[..., 0], X[..., 1], X[..., 2], self.px, self.py, self.u0, self.v0, self.xi, self.alpha,
+                        self.c_min)
 
     def lift(self, uv):
-        """Unit rays through pixels, the paper's closed form; a pixel beyond the valid disc gets the
-        ray of the disc's edge in its direction. ``(..., 2) -> (..., 3)``."""
-        mx, my = self._normalised(uv)
-        r2 = mx * mx + my * my
-        a, xi = self.alpha, self.xi
-        mx, my, r2 = _into_disc(mx, my, r2, self.r2_max)
-        mz = (1.0 - a * a * r2) / (a * np.sqrt(np.maximum(1.0 - (2 * a - 1) * r2, 0.0)) + 1.0 - a)
-        k = (mz * xi + np.sqrt(mz * mz + (1.0 - xi * xi) * r2)) / (mz * mz + r2)
-        ray = np.stack([k * mx, k * my, k * mz - xi], -1)
-        return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
-
-    def visible_directions(self, ms):
-        """Valid directions ``z > c_min |X|`` (the paper's region, made exact). ``(..., 3) -> (...)``."""
-        ms = np.asarray(ms, float)
-        return ms[..., 2] > self.c_min * np.linalg.norm(ms, axis=-1)
+        """Unit rays through pixels, the paper's closed form (:func:`ds_lift`); a pixel beyond the valid
+        disc gets the ray of the disc's edge in its direction. ``(..., 2) -> (..., 3)``."""
+        uv = np.asarray(uv, float)
+        with np.errstate(all="ignore"):
+            return np.stack(ds_lift(uv[..., 0], uv[..., 1], self.px, self.py, self.u0, self.v0, self.xi, self.alpha,
+                                    self.r2_max), -1)
 
 
 
@@ -660,31 +810,19 @@ class EUCMCamera(ContourCamera):
         """Largest valid ``r^2``, ``1 / (beta (2 alpha - 1))`` (inf for alpha <= 1/2)."""
         return 1.0 / (self.beta * (2 * self.alpha - 1)) if self.alpha > 0.5 else math.inf
 
-    def project(self, X):
-        """Pixel coordinates of 3-D points (camera frame). ``(..., 3) -> (..., 2)``."""
+    def _image(self, X):
+        """:func:`eucm_image`: pixels and the paper's valid directions ``z > -w d``."""
         X = np.asarray(X, float)
-        x, y, z = X[..., 0], X[..., 1], X[..., 2]
-        d = np.sqrt(self.beta * (x * x + y * y) + z * z)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            k = 1.0 / (self.alpha * d + (1.0 - self.alpha) * z)
-        return np.stack([self.u0 + self.px * k * x, self.v0 + self.py * k * y], -1)
+        return eucm_image(X[..., 0], X[..., 1], X[..., 2], self.px, self.py, self.u0, self.v0, self.alpha,
+                          self.beta, self.w)
 
     def lift(self, uv):
-        """Unit rays through pixels (closed form); a pixel beyond the valid disc gets the ray of the
-        disc's edge in its direction. ``(..., 2) -> (..., 3)``."""
-        mx, my = self._normalised(uv)
-        r2 = mx * mx + my * my
-        a, b = self.alpha, self.beta
-        mx, my, r2 = _into_disc(mx, my, r2, self.r2_max)
-        mz = (1.0 - b * a * a * r2) / (a * np.sqrt(np.maximum(1.0 - (2 * a - 1) * b * r2, 0.0)) + 1.0 - a)
-        ray = np.stack([mx, my, mz], -1)
-        return ray / np.linalg.norm(ray, axis=-1, keepdims=True)
-
-    def visible_directions(self, ms):
-        """The paper's valid directions ``z > -w d``. ``(..., 3) -> (...)``."""
-        ms = np.asarray(ms, float)
-        d = np.sqrt(self.beta * (ms[..., 0] ** 2 + ms[..., 1] ** 2) + ms[..., 2] ** 2)
-        return ms[..., 2] > -self.w * d
+        """Unit rays through pixels (closed form, :func:`eucm_lift`); a pixel beyond the valid disc gets
+        the ray of the disc's edge in its direction. ``(..., 2) -> (..., 3)``."""
+        uv = np.asarray(uv, float)
+        with np.errstate(all="ignore"):
+            return np.stack(eucm_lift(uv[..., 0], uv[..., 1], self.px, self.py, self.u0, self.v0, self.alpha,
+                                      self.beta, self.r2_max), -1)
 
 
 

@@ -1,7 +1,10 @@
 """Compiled scalar helpers (numba, extra ``spherevs[fast]``) shared by the batched engine of
 :mod:`spherevs.fast6` and the compiled 3-DOF step :func:`step_s`.
 
-The sphere's image and visibility (eqs 12, 20, the dead zone), the sampled contour with pixel noise
+The camera vector of every model (:func:`camera_vector`) and the per-point projection and lift
+(:func:`_cam_image`, :func:`_cam_lift`: the camera classes' own equations, ``cameras.EQUATIONS``,
+registered with numba), the sphere's image and visibility (eqs 12, 20, the dead zone; the contour
+cameras' field and image), the sampled contour with pixel noise
 and its polygon's moments in NumPy's summation order (derivations §4, §12.4), s from the moments
 (eqs 13-16) or from the lifted contour (derivations §12.2), the laws for s, sp (eqs 19, 21; eq 18
 from ``features.sphere.lsp_terms`` for the mean ``L^``) and sr (``features.sr.sr_error_to_s``), the
@@ -12,10 +15,14 @@ between the steps).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 
+from . import cameras as _cameras
+from .cameras import (ds_image, ds_lift, eucm_image, eucm_lift, fisheye_image, fisheye_lift, in_box,  # the
+                      unified_image, unified_lift)          # camera models' equations: one description, compiled here
 from .control import adaptive_gain as _adaptive      # vpAdaptiveGain: one description, compiled here
 from .features.sphere import lsp_terms as _lsp_terms  # eq 18: one description, compiled here
 from .features.sr import sr_error_to_s as _sr_error_to_s  # Lsr^+ = Ls^+ T^+: one description, compiled here
@@ -43,16 +50,30 @@ def applies(scenario, params, record):
 
 def common_case(scenario, params, record):
     """What the compiled engine (:mod:`spherevs.fast6`) needs: numba, summary or trace recording, the
-    classical law on the moment route (h2 of the paper or lambda_min) or the contour route, undistorted
-    unified (or perspective) true and estimated cameras (a dead zone or none), a free camera, no images
-    (a constant, per-run or adaptive gain; pixel noise or none)."""
-    from .cameras import UnifiedCamera
-    c, cam, hat = scenario.control, scenario.camera, params.camera_hat
+    classical law on the moment route (h2 of the paper or lambda_min) or the contour route, a free
+    camera, no images (a constant, per-run or adaptive gain; pixel noise or none). Every camera model
+    runs (:func:`camera_vector`: unified or perspective with or without distortion and dead zone,
+    fisheye, double sphere, EUCM), the estimated camera of the true one's model, with per-run
+    ``px, py, u0, v0`` (and ``xi``) but one value of its other parameters."""
+    c = scenario.control
     return (numba is not None and record in ("summary", "trace")
             and c.law == "classical" and c.route in ("moments", "contour") and c.h2 in ("paper", "lambda_min")
-            and isinstance(cam, UnifiedCamera) and not cam.distorted
-            and isinstance(hat, UnifiedCamera) and not hat.distorted
+            and cameras_apply(scenario.camera, params.camera_hat)
             and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
+
+
+def cameras_apply(cam, hat):
+    """Whether :func:`camera_vector` describes the true camera ``cam`` and the estimated one ``hat``:
+    the same model, the true camera's fields scalars, the estimated one's per-run arrays only in
+    ``px, py, u0, v0, xi``."""
+    model = getattr(cam, "model", None)
+    same = {"perspective": "unified"}.get(model, model) == {"perspective": "unified"}.get(
+        getattr(hat, "model", None), getattr(hat, "model", None))
+    if not same or model not in CAMERA_MODELS + ("perspective",):
+        return False
+    fixed = [f.name for f in dataclasses.fields(hat) if f.name not in ("px", "py", "u0", "v0", "xi")]
+    return (all(np.ndim(getattr(cam, f.name)) == 0 for f in dataclasses.fields(cam))
+            and all(np.ndim(getattr(hat, f)) == 0 for f in fixed))
 
 
 def _coeffs(theta):
@@ -398,33 +419,96 @@ def _pairwise_sum(a, n, stack):
     return val
 
 
-def _contour_pixels(Ox, Oy, Oz, d, R, xi, ax, ay, u0, v0, cs, noisy, sig, Z, row, W):
-    """The image contour as ``simulation.observe`` has it, into ``W[0], W[1]`` (u, v px): the dome-hat
-    contour sampled at ``cs = (cos t_j, sin t_j)`` (2, n) (``projection.contour_on_sphere``, eq 6),
-    projected by the unified model (eq 10, then eq 20) and, with ``noisy``, each point moved by
-    ``sig Z[row, j]`` px; in NumPy's order of operations. ``d`` is ``|O|``."""
-    n = cs.shape[1]
+def _contour_frame(Ox, Oy, Oz, d, R, F):
+    """Into ``F`` (>= 10,): the frame of the dome-hat contour (``projection.contour_on_sphere``, eq 6)
+    of the sphere ``(O, R)``, ``d = |O|`` summed as the caller's NumPy path sums it: ``F[0:3]`` its
+    centre ``sqrt(1 - r^2) os``, ``F[3:6]`` ``r e1``-direction ``e1``, ``F[6:9]`` ``e2``, ``F[9]`` ``r = R/d``;
+    its point at ``(c, s) = (cos t, sin t)`` is :func:`_contour_point`."""
     o0, o1, o2 = Ox / d, Oy / d, Oz / d
     r = R / d
     a0, a1 = (1.0, 0.0) if abs(o0) < 0.9 else (0.0, 1.0)
     e0, e1, e2 = o1 * 0.0 - o2 * a1, o2 * a0 - o0 * 0.0, o0 * a1 - o1 * a0        # os x a
     ne = math.sqrt(_edot(e0, e1, e2, e0, e1, e2))
     e0, e1, e2 = e0 / ne, e1 / ne, e2 / ne
-    f0, f1, f2 = o1 * e2 - o2 * e1, o2 * e0 - o0 * e2, o0 * e1 - o1 * e0          # os x e1
     q = math.sqrt(1 - r * r)
-    b0, b1, b2 = q * o0, q * o1, q * o2
+    F[0], F[1], F[2] = q * o0, q * o1, q * o2
+    F[3], F[4], F[5] = e0, e1, e2
+    F[6], F[7], F[8] = o1 * e2 - o2 * e1, o2 * e0 - o0 * e2, o0 * e1 - o1 * e0    # os x e1
+    F[9] = r
+
+
+def _contour_point(F, c, s):
+    """The contour point ``sqrt(1 - r^2) os + r (c e1 + s e2)`` of the frame ``F`` (:func:`_contour_frame`)."""
+    r = F[9]
+    return (F[0] + r * (c * F[3] + s * F[6]), F[1] + r * (c * F[4] + s * F[7]), F[2] + r * (c * F[5] + s * F[8]))
+
+
+def _cam_image(cam, x, y, z):
+    """``(u, v, direction valid)`` of the point ``(x, y, z)`` (camera frame) by the camera ``cam``
+    (:func:`camera_args`' vector): the model's ``cameras.*_image`` equation."""
+    m = cam[9]
+    if m == 0.0:
+        return unified_image(x, y, z, cam[4], cam[10], cam[11], cam[2], cam[3], cam[12] != 0.0, cam[13], cam[14],
+                             cam[15], cam[16], cam[17], cam[18], cam[19], cam[20])
+    if m == 1.0:
+        return fisheye_image(x, y, z, cam[0], cam[1], cam[2], cam[3], cam[13], cam[14], cam[15], cam[16], cam[17])
+    if m == 2.0:
+        return ds_image(x, y, z, cam[0], cam[1], cam[2], cam[3], cam[13], cam[14], cam[15])
+    return eucm_image(x, y, z, cam[0], cam[1], cam[2], cam[3], cam[13], cam[14], cam[15])
+
+
+def _cam_lift(cam, u, v):
+    """The unit ray through pixel ``(u, v)`` by the camera ``cam`` (:func:`camera_args`' vector): the
+    model's ``cameras.*_lift`` equation (Newton loops included)."""
+    m = cam[9]
+    if m == 0.0:
+        return unified_lift(u, v, cam[4], cam[10], cam[11], cam[2], cam[3], cam[12] != 0.0, cam[13], cam[14],
+                            cam[15], cam[16], cam[17], cam[18], cam[19], cam[20])
+    if m == 1.0:
+        return fisheye_lift(u, v, cam[0], cam[1], cam[2], cam[3], cam[13], cam[14], cam[15], cam[16], cam[17], 30)
+    if m == 2.0:
+        return ds_lift(u, v, cam[0], cam[1], cam[2], cam[3], cam[13], cam[14], cam[16])
+    return eucm_lift(u, v, cam[0], cam[1], cam[2], cam[3], cam[13], cam[14], cam[16])
+
+
+def _contour_visibility(Ox, Oy, Oz, d, R, cam, csd, F):
+    """``measurement.visibility`` of a contour camera (fisheye, double sphere, EUCM) for a sphere
+    outside which the camera is: 5 when a point of the dome-hat contour at ``csd`` (2, 128) lies out
+    of the lens's field, else 3 when one projects outside the image, else 0. ``d = |O|`` as
+    ``projection.contour_on_sphere`` sums it there (``F`` (>= 10,) scratch)."""
+    _contour_frame(Ox, Oy, Oz, d, R, F)
+    field, img = True, True
+    for j in range(csd.shape[1]):
+        X0, X1, X2 = _contour_point(F, csd[0, j], csd[1, j])
+        u, v, ok = _cam_image(cam, X0, X1, X2)
+        field = field and ok
+        img = img and in_box(u, v, cam[6], cam[7])
+    return 5 if not field else (3 if not img else 0)
+
+
+def _contour_pixels(Ox, Oy, Oz, d, R, cam, cs, noisy, sig, Z, row, W, F):
+    """The image contour as ``simulation.observe`` has it, into ``W[0], W[1]`` (u, v px): the dome-hat
+    contour sampled at ``cs = (cos t_j, sin t_j)`` (2, n) (``projection.contour_on_sphere``, eq 6),
+    projected by the camera ``cam`` (:func:`_cam_image`) and, with ``noisy``, each point moved by
+    ``sig Z[row, j]`` px; in NumPy's order of operations. ``d`` is ``|O|``; ``F`` (>= 10,) is scratch."""
+    n = cs.shape[1]
+    _contour_frame(Ox, Oy, Oz, d, R, F)
     for j in range(n):
-        c, s = cs[0, j], cs[1, j]
-        X0 = b0 + r * (c * e0 + s * f0)
-        X1 = b1 + r * (c * e1 + s * f1)
-        X2 = b2 + r * (c * e2 + s * f2)
-        nx = math.sqrt((X0 * X0 + X1 * X1) + X2 * X2)
-        m0, m1, m2 = X0 / nx, X1 / nx, X2 / nx
-        W[0, j] = u0 + ax * (m0 / (m2 + xi))
-        W[1, j] = v0 + ay * (m1 / (m2 + xi))
+        X0, X1, X2 = _contour_point(F, cs[0, j], cs[1, j])
+        W[0, j], W[1, j], _ = _cam_image(cam, X0, X1, X2)
         if noisy:
             W[0, j] += sig * Z[row, j, 0]
             W[1, j] += sig * Z[row, j, 1]
+
+
+def _contour_centre(W, n):
+    """The centre ``(gu, gv)`` of the contour ``W[0:2, :n]`` (``SphereImage.centre``: NumPy's mean over
+    the points, a strided axis: summed in order)."""
+    a, b = 0.0, 0.0
+    for j in range(n):
+        a += W[0, j]
+        b += W[1, j]
+    return a / n, b / n
 
 
 def _polygon_moments(W, n, S):
@@ -452,19 +536,16 @@ def _polygon_moments(W, n, S):
     return gx, gy, m20 - gx * gx, m11 - gx * gy, m02 - gy * gy
 
 
-def _s_of_contour(W, n, hu0, hv0, hax, hay, hxi, A, V):
+def _s_of_contour(W, n, hat, A, V):
     """s from the contour pixels ``W[0:2, :n]`` by the contour route (``measurement.controller_measurement``
-    with ``route="contour"``, derivations §12.2): each pixel lifted to the unit sphere with the
-    estimated intrinsics (eq 20, inverse of eq 10), the total least squares plane ``n^T ms = d``
+    with ``route="contour"``, derivations §12.2): each pixel lifted to the unit sphere by the
+    estimated camera ``hat`` (:func:`_cam_lift`), the total least squares plane ``n^T ms = d``
     (``features.s_from_directions``: the scatter's eigenvector of least eigenvalue, here by Jacobi
     rotations where NumPy calls LAPACK, so equal to rounding), ``s = n / sqrt(1 - d^2)``.
     ``A``, ``V`` (3, 3) are scratch."""
     c0, c1, c2 = 0.0, 0.0, 0.0
     for j in range(n):                      # lift, in place in rows 2-4 (camera.lift)
-        mx, my = (W[0, j] - hu0) / hax, (W[1, j] - hv0) / hay
-        rho2 = mx * mx + my * my
-        w = (hxi + math.sqrt(1.0 + (1.0 - hxi * hxi) * rho2)) / (rho2 + 1.0)
-        W[2, j], W[3, j], W[4, j] = w * mx, w * my, w - hxi
+        W[2, j], W[3, j], W[4, j] = _cam_lift(hat, W[0, j], W[1, j])
         c0, c1, c2 = c0 + W[2, j], c1 + W[3, j], c2 + W[4, j]
     c0, c1, c2 = c0 / n, c1 / n, c2 / n     # the mean (NumPy sums over the points in order)
     for p in range(3):
@@ -567,14 +648,41 @@ HELPER_OPTIONS = {"nogil": True, "error_model": "numpy", "no_cpython_wrapper": T
 SHARED = ("_coeffs", "_s_of_h2", "_s_of", "_s_of_lmin", "_adaptive", "_gain_of", "_law_tail", "_law_pinv_s", "_law_s",
           "_lsp_terms", "_lsp_into", "_law_sp_mean", "_law_sp", "_sr_error_to_s", "_law_sr",
           "_record", "_sphere_image", "_verdict", "_edot",
-          "_pairwise_block", "_pairwise_sum", "_contour_pixels", "_polygon_moments", "_s_of_contour",
+          "_pairwise_block", "_pairwise_sum", "_contour_frame", "_contour_point", "_cam_image", "_cam_lift",
+          "_contour_visibility", "_contour_pixels", "_contour_centre", "_polygon_moments", "_s_of_contour",
           "_in_dead_zone", "_solve")
+
+
+def _register_cameras():
+    """The camera models' equations (``cameras.EQUATIONS``) made callable from compiled code, once per
+    process (numba's ``register_jitable``: they stay the plain functions the camera classes call), with
+    ``cameras._where`` and ``cameras._any`` overloaded for scalars."""
+    if "cameras" in _compiled:
+        return
+    from numba.extending import overload, register_jitable
+
+    @overload(_cameras._where, jit_options=HELPER_OPTIONS)
+    def _where_scalar(c, a, b):
+        def impl(c, a, b):
+            return a if c else b
+        return impl
+
+    @overload(_cameras._any, jit_options=HELPER_OPTIONS)
+    def _any_scalar(c):
+        def impl(c):
+            return c
+        return impl
+
+    for name in _cameras.EQUATIONS[2:]:
+        register_jitable(**HELPER_OPTIONS)(getattr(_cameras, name))
+    _compiled["cameras"] = True
 
 
 def _get():
     """Jit the shared helpers and the 3-DOF step (compiled on first use, cached on disk by numba); the
     batched loop of every feature set is :mod:`spherevs.fast6`'s kernel."""
     if "k" not in _compiled:
+        _register_cameras()
         g = globals()
         g["_fma"] = _fma_llvm
         for name in SHARED:
@@ -646,13 +754,53 @@ def run_steps(kernel, N, K, noise, seed, head, tail):
         run_chunks(kernel, N, k, k + 1, *head, (True, sig, cs, Zc, Zm, rows), *tail, per_thread=1)   # one step
 
 
+#: the camera models of the kernels (their codes are the indices; "perspective" is "unified")
+CAMERA_MODELS = ("unified", "fisheye", "double_sphere", "eucm")
+#: length of a camera vector (:func:`camera_vector`)
+CAMERA_SIZE = 21
+#: the model parameters in slots 13.. of a camera vector, per model (slot 12: unified's ``distorted``)
+_CAMERA_SLOTS = {"unified": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
+                 "fisheye": ("k1", "k2", "k3", "k4", "theta_max"),
+                 "double_sphere": ("xi", "alpha", "c_min", "r2_max"),
+                 "eucm": ("alpha", "beta", "w", "r2_max")}
+
+
+def camera_vector(cam, N=None):
+    """A camera as the kernels' parameter vector ``(21,)``, or ``(N, 21)`` rows for a camera whose fields
+    are per run (arrays of N, or (N, 1), values): slots 0-8 ``px, py, u0, v0, xi, phi, width, height,
+    dead zone radius`` (``xi, phi = 0, 1`` and no dead zone for the contour cameras), 9 the model's index
+    in :data:`CAMERA_MODELS`, 10-11 ``ax, ay`` of eq (20) (``px, py`` for the contour cameras), 12 1.0
+    when a unified camera is distorted, 13.. the model's parameters (``_CAMERA_SLOTS``: distortion;
+    ``k1..k4, theta_max``; ``xi, alpha, c_min, r2_max``; ``alpha, beta, w, r2_max``)."""
+    model = "unified" if cam.model == "perspective" else cam.model
+    unified = model == "unified"
+    shape = () if N is None else (N,)
+
+    def col(x):
+        return np.broadcast_to(np.ravel(np.asarray(x, float)) if np.ndim(x) else np.asarray(x, float), shape)
+
+    v = np.zeros(shape + (CAMERA_SIZE,))
+    for j, name in enumerate(("px", "py", "u0", "v0")):
+        v[..., j] = col(getattr(cam, name))
+    v[..., 4], v[..., 5] = (col(cam.xi), col(cam.phi)) if unified else (0.0, 1.0)
+    v[..., 6], v[..., 7] = cam.width, cam.height
+    v[..., 8] = col(cam.dead_zone_radius) if unified else 0.0
+    v[..., 9] = CAMERA_MODELS.index(model)
+    v[..., 10], v[..., 11] = (col(cam.ax), col(cam.ay)) if unified else (col(cam.px), col(cam.py))
+    v[..., 12] = 1.0 if unified and cam.distorted else 0.0
+    for j, name in enumerate(_CAMERA_SLOTS[model]):
+        if name in ("c_min", "w") and N is not None:    # (the direction test: the true camera's only)
+            continue
+        v[..., 13 + j] = col(getattr(cam, name))
+    return v
+
+
 def camera_args(cam):
-    """The kernels' true-camera arguments: ``(px, py, u0, v0, xi, phi, width, height, dead zone radius)``
-    and the cosines and sines (2, 128) of the ellipse points the dead zone is tested at
-    (``measurement.visibility``)."""
+    """The kernels' true-camera arguments: its vector (:func:`camera_vector`) and the cosines and sines
+    (2, 128) of the contour points ``measurement.visibility`` tests (the dead zone's ellipse points, the
+    contour cameras' field and image)."""
     t = 2 * np.pi * np.arange(128) / 128
-    return (np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height, cam.dead_zone_radius],
-                     float), np.ascontiguousarray(np.stack([np.cos(t), np.sin(t)])))
+    return camera_vector(cam), np.ascontiguousarray(np.stack([np.cos(t), np.sin(t)]))
 
 
 def gain_args(gain, N):

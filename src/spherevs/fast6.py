@@ -6,9 +6,12 @@ It runs the same step as :func:`spherevs.simulation.run_batch` for the 3-DOF fea
 six-DOF sets ``sn``, ``st`` (eqs 27-28, 38-40) and ``scc`` (eqs 25-26, derivations §9) on a CC
 target or a special sphere:
 
-* the analytic image of the sphere by the unified model (eqs 12, 20) and the pixels of the two
-  marks, with the visibility of the sphere and of each mark exactly as ``spherevs.measurement``
-  decides it (hidden, outside the image, in the dead zone);
+* the analytic image of the sphere by the unified model (eqs 12, 20), or for the contour cameras
+  (fisheye, double sphere, EUCM) its sampled contour, and the pixels of the two marks, every point
+  projected (and lifted) by the camera classes' own equations (``cameras.unified_image``,
+  ``fisheye_image``, ...: ``fast._cam_image``, ``fast._cam_lift``), with the visibility of the sphere
+  and of each mark exactly as ``spherevs.measurement`` decides it (hidden, outside the image or the
+  lens's field, in the dead zone);
 * optional pixel noise (``fast.run_steps`` draws what ``simulation.observe`` draws): the contour
   sampled (eq 6), each point and mark moved, the noisy polygon's moments (derivations §12.4);
 * s from the moments with the estimated intrinsics (eqs 20, 13-16, the paper's h2), or by the
@@ -22,11 +25,11 @@ target or a special sphere:
 * the law (19), a constant, per-run or adaptive gain, optional ViSP saturation, and the SE(3)
   update of ``vpSimulatorCamera``.
 
-Covered: summary or trace recording, a unified or perspective camera without distortion (dead zone
-or none), the classical law, a free camera; ``sp`` with the mean ``L^`` by ``L^T (L L^T)^-1 e``;
+Covered: summary or trace recording, every camera model (unified or perspective with or without
+radial-tangential distortion and dead zone, fisheye, double sphere, EUCM: ``fast.camera_vector``),
+the classical law, a free camera; ``sp`` with the mean ``L^`` by ``L^T (L L^T)^-1 e``;
 ``sr`` (Cowan and Chang's, current or desired ``L^``) by ``Lsr^+ = Ls^+ T^+`` in closed form.
-Not covered (the NumPy path runs them): the feature set ``ellipse``, ``sr`` with the mean, distorted
-unified cameras and the contour cameras (fisheye, double sphere, EUCM), the QP law
+Not covered (the NumPy path runs them): the feature set ``ellipse``, ``sr`` with the mean, the QP law
 (:mod:`spherevs.fastqp`), the arm plant and the image loop. ``run_batch`` dispatches here when
 :func:`applies` says so; ``tests/test_fast6.py`` and ``tests/test_fast.py`` check it against the
 NumPy path (to 1e-12; 1e-10 where the NumPy path's LAPACK calls, eigh or solve, round otherwise and
@@ -59,10 +62,12 @@ try:
 except ImportError:           # the NumPy path serves everywhere
     numba = None
 
+from .cameras import unified_lift
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
-from .fast import (MODES, _contour_pixels, _edot, _fma, _law_s, _law_sp, _law_sr, _law_tail, _polygon_moments,
-                   _record, _s_of, _s_of_contour, _s_of_lmin, _solve, _sphere_image, _verdict, camera_args,
-                   common_case, gain_args, noise_args, run_steps, trace_arrays, trace_of)
+from .fast import (MODES, _cam_image, _cam_lift, _contour_centre, _contour_pixels, _contour_visibility, _edot,
+                   _fma, _law_s, _law_sp, _law_sr, _law_tail, _polygon_moments, _record, _s_of, _s_of_contour,
+                   _s_of_lmin, _solve, _sphere_image, _verdict, camera_args, camera_vector, common_case, gain_args,
+                   in_box, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
@@ -174,11 +179,9 @@ def _exp_so3_into(t0, t1, t2, K, KK, out):
 
 
 def _lift(u, v, hu0, hv0, hax, hay, hxi):
-    """Unit vector of the ray through pixel (u, v) with the estimated intrinsics (eq 20, inverse of eq 10)."""
-    mx, my = (u - hu0) / hax, (v - hv0) / hay
-    rho2 = mx * mx + my * my
-    w = (hxi + math.sqrt(1.0 + (1.0 - hxi * hxi) * rho2)) / (rho2 + 1.0)
-    return w * mx, w * my, w - hxi
+    """Unit vector of the ray through pixel (u, v) with the estimated undistorted unified intrinsics
+    (``cameras.unified_lift``: eq 20, inverse of eq 10)."""
+    return unified_lift(u, v, hxi, hax, hay, hu0, hv0, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def _depth(s0, s1, s2, p0, p1, p2):
@@ -294,15 +297,19 @@ def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mo
     The other arrays are scratch.
     """
     s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-    return _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag,
+    ms = Q[0]
+    ms[0, 0], ms[0, 1], ms[0, 2] = _lift(mk[0, 0], mk[0, 1], hu0, hv0, hax, hay, hxi)
+    ms[1, 0], ms[1, 1], ms[1, 2] = _lift(mk[1, 0], mk[1, 1], hu0, hv0, hax, hay, hxi)
+    return _control6s(s0, s1, s2, ms, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag,
                       vmax, f, e, L, L2, A, b, Q, v)
 
 
-def _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag, vmax, f,
+def _control6s(s0, s1, s2, ms, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag, vmax, f,
                e, L, L2, A, b, Q, v):
-    """:func:`_control6` from the controller's ``s`` (by the moment or the contour route)."""
-    a0, a1, a2 = _lift(mk[0, 0], mk[0, 1], hu0, hv0, hax, hay, hxi)
-    c0, c1, c2 = _lift(mk[1, 0], mk[1, 1], hu0, hv0, hax, hay, hxi)
+    """:func:`_control6` from the controller's ``s`` (by the moment or the contour route) and the
+    marks' rays ``ms`` (2, 3) lifted with its intrinsics (it may be ``Q[0]``: read first)."""
+    a0, a1, a2 = ms[0, 0], ms[0, 1], ms[0, 2]
+    c0, c1, c2 = ms[1, 0], ms[1, 1], ms[1, 2]
     ok1, d1 = _depth(s0, s1, s2, a0, a1, a2)
     if not ok1:
         return 0, math.nan
@@ -416,16 +423,13 @@ def _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, s
     return -1, math.sqrt(lane0 + lane1)
 
 
-def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, dz, uv):
+def _mark_code(P, O0, O1, O2, R, on_surface, cam, uv):
     """Reason code of a mark at ``P`` (camera frame) as ``measurement.mark_visibility``: 1 hidden by
-    the sphere, 2 outside the image (or in the dead zone of radius ``dz`` px), else 0; writes its
-    pixel (eq 10, inverse of eq 20) into ``uv``."""
+    the sphere, 2 outside the image (or the lens's field, or in the dead zone), else 0; writes its
+    pixel by the camera ``cam`` (``fast.camera_vector``; ``fast._cam_image``) into ``uv``."""
     PO = (P[0] * O0 + P[1] * O1) + P[2] * O2                                  # O: a strided view in NumPy
     PP = _edot(P[0], P[1], P[2], P[0], P[1], P[2])
-    nP = math.sqrt((P[0] * P[0] + P[1] * P[1]) + P[2] * P[2])                 # np.linalg.norm
-    ms0, ms1, ms2 = P[0] / nP, P[1] / nP, P[2] / nP
-    uv[0] = u0 + ax * (ms0 / (ms2 + xi))
-    uv[1] = v0 + ay * (ms1 / (ms2 + xi))
+    uv[0], uv[1], ok = _cam_image(cam, P[0], P[1], P[2])
     if on_surface:
         hidden = not (_edot(P[0], P[1], P[2], P[0] - O0, P[1] - O1, P[2] - O2) < 0)   # faces the camera
     else:                                       # the segment camera-mark crosses the sphere
@@ -434,8 +438,8 @@ def _mark_code(P, O0, O1, O2, R, on_surface, u0, v0, xi, ax, ay, W, H, dz, uv):
         hidden = not (disc <= 0 or t1 >= 1 or t1 <= 0)
     if hidden:
         return 1
-    sees = (ms2 + xi > 0 and uv[0] >= 0 and uv[0] <= W and uv[1] >= 0 and uv[1] <= H
-            and (dz <= 0 or math.hypot(uv[0] - u0, uv[1] - v0) > dz))
+    dz = cam[8]                                 # camera.sees: the direction, the image, the dead zone
+    sees = ok and in_box(uv[0], uv[1], cam[6], cam[7]) and (dz <= 0 or math.hypot(uv[0] - cam[2], uv[1] - cam[3]) > dz)
     return 0 if sees else 2
 
 
@@ -487,7 +491,9 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     noisy, sig, cs, Zc, Zm, rows = noise
     contour, lmin = route == 1, route == 2
     nc = cs.shape[1]
-    buf = np.empty(8 * nc + 256 + 7 + 7 + 42 + 42 + 36 + 6 + 153 + 6 + 4 + 3)   # the scratch of a slice
+    model = cam[9]                     # fast.CAMERA_MODELS: 0 unified, else a contour camera
+    contour = contour or model != 0.0  # (their image is not a conic: the contour route)
+    buf = np.empty(8 * nc + 256 + 7 + 7 + 42 + 42 + 36 + 6 + 153 + 6 + 4 + 3 + 10)   # the scratch of a slice
     for j in range(buf.size):          # (zeroed by hand: np.zeros is one more overload to compile)
         buf[j] = 0.0
     Wn = buf[:8 * nc].reshape((8, nc))
@@ -498,6 +504,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     A, b = buf[o + 98:o + 134].reshape((6, 6)), buf[o + 134:o + 140]
     Q = buf[o + 140:o + 293].reshape((17, 3, 3))
     v, mk, P = buf[o + 293:o + 299], buf[o + 299:o + 303].reshape((2, 2)), buf[o + 303:o + 306]
+    F = buf[o + 306:o + 316]
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
@@ -519,7 +526,11 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
             # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
             dd = (Ox * Ox + Oy * Oy) + Oz * Oz
             dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz, csd)
+            if model == 0.0:            # the conic of eq (12) (a distorted camera's too, as the NumPy path)
+                code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz,
+                                                            csd)
+            else:                       # the contour's points in the field and in the image
+                code = 1 if math.sqrt(dd) <= R else _contour_visibility(Ox, Oy, Oz, dc, R, cam, csd, F)
             if code != 0:               # visibility of the sphere (measurement.visibility)
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 1, code, k
@@ -528,7 +539,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
             for j in range(0 if three else 2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                cj = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, dz, mk[j])
+                cj = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], cam, mk[j])
                 if j == 0:
                     code0 = cj
                 else:
@@ -538,11 +549,14 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 why[i, 0], why[i, 1], why[i, 2] = 2, (code0 if code0 != 0 else 10 + code1), k
                 break
             if noisy or contour:        # the sampled contour (observe), noisy or not
-                _contour_pixels(Ox, Oy, Oz, math.sqrt(dd), R, xi, ax, ay, u0, v0, cs, noisy, sig[i], Zc, rows[i], Wn)
+                _contour_pixels(Ox, Oy, Oz, math.sqrt(dd), R, cam, cs, noisy, sig[i], Zc, rows[i], Wn, F)
+                if model != 0.0:        # no moments: the image's centre is the contour's
+                    gu, gv = _contour_centre(Wn, nc)
             if contour:                 # s by the plane through the lifted contour (derivations §12.2)
-                s0, s1, s2 = _s_of_contour(Wn, cs.shape[1], hu0, hv0, hax, hay, hxi, Q[0], Q[1])
+                s0, s1, s2 = _s_of_contour(Wn, nc, hat[i], Q[0], Q[1])
             if noisy:                   # the noisy polygon's moments, noisy marks
-                gu, gv, m20, m11, m02 = _polygon_moments(Wn, cs.shape[1], Sn)
+                if model == 0.0:
+                    gu, gv, m20, m11, m02 = _polygon_moments(Wn, nc, Sn)
                 for j in range(0 if three else 2):
                     mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
                     mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
@@ -562,9 +576,12 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
             elif fsid == SR:            # Cowan and Chang's sr, Lsr^+ = Ls^+ T^+ (features.sr)
                 en = _law_sr(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, v)
                 bad = -1
-            else:
-                bad, en = _control6s(s0, s1, s2, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
-                                     sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
+            else:                       # the marks' rays by the estimated camera (camera_hat.lift)
+                ms = Q[0]
+                ms[0, 0], ms[0, 1], ms[0, 2] = _cam_lift(hat[i], mk[0, 0], mk[0, 1])
+                ms[1, 0], ms[1, 1], ms[1, 2] = _cam_lift(hat[i], mk[1, 0], mk[1, 1])
+                bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref[i], sref[i], fstar[i], astar[i], Rh[i],
+                                     gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
@@ -612,9 +629,9 @@ def _get():
         opts = fast.JIT_OPTIONS
         for name in _HELPERS:           # (n of _solve is a plain int64: one signature for 3 and 6)
             g[name] = numba.njit(**fast.HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
-        from . import control, jitcache
+        from . import cameras, control, jitcache
         from .features import sphere, sr
-        deps = (fast, control, sphere, sr)   # the files of the helpers it links (numba tracks only this one)
+        deps = (fast, control, sphere, sr, cameras)   # the files of the helpers it links (numba tracks only this one)
         _compiled["kernel"] = jitcache.track(numba.njit(**opts)(_kernel), *deps)   # serial: fast.run_chunks threads it
         _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled
@@ -659,9 +676,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     three = fsid in (S, SP, SR)
     kind = 0 if three else KINDS.index(tg.kind)
     hat = params.camera_hat
-    Hh = np.empty((N, 6))
-    for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
-        Hh[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))   # scalar or per run
+    Hh = camera_vector(hat, N)                          # (N, 21): scalar or per-run intrinsics
     camv, csd = camera_args(cam)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity

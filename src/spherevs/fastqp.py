@@ -44,7 +44,7 @@ except ImportError:           # the NumPy path serves everywhere
     prange = range
 
 from . import fast6, qp_solver
-from .fast import _gain_of, _record, _s_of, _sphere_image, _verdict, gain_args, trace_arrays, trace_of
+from .fast import _gain_of, _record, _s_of, _sphere_image, _verdict, camera_vector, gain_args, trace_arrays, trace_of
 from .fast6 import _control6, _edot, _interaction, _mark_code, _move, _scratch
 from . import plants
 from .plants import arm_kinematics
@@ -619,7 +619,7 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
             for j in range(2):
                 for r in range(3):
                     P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], u0, v0, xi, ax, ay, W, H, 0.0, mk[j])
+                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], cam, mk[j])
             if codes[0] != 0 or codes[1] != 0:
                 m = 0 if codes[0] != 0 else 1
                 status[i] = 3
@@ -858,9 +858,9 @@ def _get():
             g[name] = numba.njit(**(opts if name == "_svd" else inner))(getattr(g[name], "py_func", g[name]))
         for name in _INLINED:
             g[name] = numba.njit(inline="always", **inner)(getattr(g[name], "py_func", g[name]))
-        from . import control, fast, jitcache
+        from . import cameras, control, fast, jitcache
         from .features import sphere, sr
-        deps = (fast, fast6, qp_solver, plants, control, sphere, sr)   # the files of the helpers it links
+        deps = (fast, fast6, qp_solver, plants, control, sphere, sr, cameras)   # the files of the helpers it links
         _compiled["kernel"] = jitcache.track(numba.njit(parallel=PARALLEL, **opts)(_kernel), *deps)
         _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled
@@ -894,7 +894,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
     for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
         Hh[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))
     hatwh = np.array([float(hat.width), float(hat.height)])
-    camv = np.array([cam.px, cam.py, cam.u0, cam.v0, cam.xi, cam.phi, cam.width, cam.height], float)
+    camv = camera_vector(cam)            # (fast.camera_vector: px, py, u0, v0, xi, phi, width, height first)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
