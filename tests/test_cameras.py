@@ -394,3 +394,17 @@ def test_rational_distortion_matches_cv2_and_lifts():
     assert camera_from_config(cam.to_config()) == cam
     with pytest.raises(CameraError, match="folds back"):
         dataclasses.replace(cam, k1=-3.0, k4=0.0).validate()
+
+
+@pytest.mark.parametrize("model", ["distorted", "fisheye"])
+def test_newton_lifts_iterate_each_point_on_its_own(model):
+    # undistort and the fisheye lift stop per point (the compiled engine lifts one point at a time
+    # with the same functions): a batch gives each point's own result, to the bit
+    cam = (UnifiedCamera(300.0, 300.0, 320.0, 240.0, xi=0.8, phi=1.6, k1=-0.05, k2=0.01, p1=1e-3, p2=-6e-4)
+           if model == "distorted" else FisheyeCamera(250.0, 250.0, 320.0, 240.0, k1=0.05, k2=-0.01).validate())
+    rng = np.random.default_rng(4)
+    uv = np.stack([rng.uniform(0, 640, 300), rng.uniform(0, 480, 300)], 1)
+    uv[:5] = cam.u0, cam.v0                       # (the centre: converged at once)
+    batch = cam.lift(uv)
+    np.testing.assert_array_equal(batch, np.stack([cam.lift(p) for p in uv]))
+    np.testing.assert_allclose(cam.project(batch), uv, atol=1e-9)

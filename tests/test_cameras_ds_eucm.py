@@ -288,9 +288,15 @@ def test_qp_law_projection_jacobian_is_generic():
 
 
 @pytest.mark.parametrize("cam", [DS, EUCM])
-def test_compiled_kernels_leave_these_cameras_to_numpy(cam):
-    from spherevs import fast, fast6
-    from spherevs.simulation import RunParams
+def test_compiled_kernel_runs_these_cameras_as_numpy(cam):
+    # the compiled engine runs them with the classes' own equations (tests/test_fast_cameras.py has the
+    # batches): one run's summary equals the NumPy path's
+    pytest.importorskip("numba")
+    from spherevs import fast6
+    from spherevs.simulation import RunParams, run_batch
     sc = scenario_from_dict(scenario_dict(camera=cam, iterations=10))
     prm = RunParams.of(sc, 1)
-    assert not fast.applies(sc, prm, "summary") and not fast6.applies(sc, prm, "summary")
+    assert fast6.applies(sc, prm, "summary")
+    a, b = run_batch(sc, params=prm, record="summary", compiled=False), run_batch(sc, params=prm, record="summary")
+    assert a.status.tolist() == b.status.tolist() and a.iterations.tolist() == b.iterations.tolist()
+    np.testing.assert_allclose(b.final_cMo, a.final_cMo, rtol=1e-10, atol=1e-12)

@@ -24,6 +24,13 @@ papers' validity region (a cone of half-angle ``theta_max`` about the optical ax
 sphere through the fisheye, the double sphere and the extended unified cameras is not a conic: they
 are :class:`ContourCamera` s, measured by lifting the image contour and fitting its plane
 (derivations §12.2).
+
+Each model's projection and lift is written once, as plain elementwise functions of coordinates and
+parameters (:data:`EQUATIONS`: ``unified_image``, ``unified_lift``, ``rt_distort``, ``rt_undistort``,
+``fisheye_image``, ``fisheye_lift``, ``ds_*``, ``eucm_*``): the classes call them on arrays and the
+compiled engine (``spherevs.fast``) calls the same functions per point, compiled by numba. Their
+Newton loops (``rt_undistort``, ``fisheye_lift``) stop each point on its own step, so that a batch
+and a single point give the same bits.
 """
 from __future__ import annotations
 
@@ -621,6 +628,9 @@ class FisheyeCamera(ContourCamera):
 
     def _theta_d(self, t):
         return fisheye_theta_d(t, self.k1, self.k2, self.k3, self.k4)
+
+    def _dtheta_d(self, t):
+        return fisheye_dtheta_d(t, self.k1, self.k2, self.k3, self.k4)
 
     def _image(self, X):
         X = np.asarray(X, float)
