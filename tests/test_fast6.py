@@ -239,14 +239,18 @@ def test_kernel_does_not_apply_outside_its_case():
     prm = RunParams.of(sc, 1)
     assert fast6.applies(sc, prm, "summary")
     assert fast6.applies(sc, prm, "trace")
-    assert not fast6.applies(sc.replace(control={"law": "qp"}), prm, "summary")
+    from spherevs import fastqp
+    assert not fastqp.applies(sc, prm, "summary")
+    assert fastqp.applies(sc.replace(control={"law": "qp"}), prm, "summary")       # fastqp runs it
+    assert not fast6.applies(scenario_from_dict(scenario_dict(features="s", law="qp")), prm, "summary")
     noisy = RunParams(prm.radius_estimate, prm.gain, prm.camera_hat, noise_px=np.ones(1))
     assert fast6.applies(sc, noisy, "summary")
     assert fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")   # one engine
     assert fast6.applies(scenario_from_dict(scenario_dict(features="sp")), prm, "summary")
     assert fast6.applies(scenario_from_dict(scenario_dict(features="sp", interaction="mean")), prm, "summary")
     assert fast6.applies(scenario_from_dict(scenario_dict(features="sr")), prm, "summary")
-    assert not fast6.applies(scenario_from_dict(scenario_dict(features="sr", interaction="mean")), prm, "summary")
+    assert fast6.applies(scenario_from_dict(scenario_dict(features="sr", interaction="mean")), prm, "summary")
+    assert fast6.applies(scenario_from_dict(scenario_dict(features="ellipse")), prm, "summary")
 
 
 @pytest.mark.parametrize("features", ["sn", "st", "scc"])

@@ -180,7 +180,9 @@ def test_one_step_equals_the_numpy_step_and_proxsuite():
 
 
 def test_small_svd_equals_lapack():
-    from spherevs.fastqp import _svd
+    from spherevs import fast, fast6
+    fast6._get()
+    _svd = fast.python_callable(fast6._svd)      # (compiled without a CPython wrapper: the kernels' helper)
     rng = np.random.default_rng(5)
     for m, n in ((6, 6), (7, 6), (9, 6), (6, 3)):
         for rank in (n, n - 2):

@@ -45,21 +45,23 @@ def available():
 def applies(scenario, params, record):
     """Whether the compiled kernel can run this batch exactly like the NumPy path."""
     c = scenario.control
-    return common_case(scenario, params, record) and c.features == "s" and c.interaction in MODES
+    return (common_case(scenario, params, record) and c.features == "s" and c.interaction in MODES
+            and c.law == "classical" and scenario.plant_config.get("kind", "free") == "free")
 
 
 def common_case(scenario, params, record):
-    """What the compiled engine (:mod:`spherevs.fast6`) needs: numba, summary or trace recording, the
-    classical law on the moment route (h2 of the paper or lambda_min) or the contour route, a free
-    camera, no images (a constant, per-run or adaptive gain; pixel noise or none). Every camera model
-    runs (:func:`camera_vector`: unified or perspective with or without distortion and dead zone,
-    fisheye, double sphere, EUCM), the estimated camera of the true one's model, with per-run
-    ``px, py, u0, v0`` (and ``xi``) but one value of its other parameters."""
+    """What the compiled engine (:mod:`spherevs.fast6`, :mod:`spherevs.fastqp`) needs: numba, summary or
+    trace recording, the moment route (h2 of the paper or lambda_min) or the contour route, no images
+    (a constant, per-run or adaptive gain; pixel noise or none). Every camera model runs
+    (:func:`camera_vector`: unified or perspective with or without distortion and dead zone, fisheye,
+    double sphere, EUCM), the estimated camera of the true one's model, with per-run ``px, py, u0, v0``
+    (and ``xi``) but one value of its other parameters. The law and the plant are each kernel's own
+    check (:func:`spherevs.fast6.applies`, :func:`spherevs.fastqp.applies`)."""
     c = scenario.control
     return (numba is not None and record in ("summary", "trace")
-            and c.law == "classical" and c.route in ("moments", "contour") and c.h2 in ("paper", "lambda_min")
+            and c.route in ("moments", "contour") and c.h2 in ("paper", "lambda_min")
             and cameras_apply(scenario.camera, params.camera_hat)
-            and scenario.plant_config.get("kind", "free") == "free" and scenario.images_config is None)
+            and scenario.images_config is None)
 
 
 def cameras_apply(cam, hat):

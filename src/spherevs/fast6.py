@@ -27,10 +27,18 @@ target or a special sphere:
 
 Covered: summary or trace recording, every camera model (unified or perspective with or without
 radial-tangential distortion and dead zone, fisheye, double sphere, EUCM: ``fast.camera_vector``),
-the classical law, a free camera; ``sp`` with the mean ``L^`` by ``L^T (L L^T)^-1 e``;
-``sr`` (Cowan and Chang's, current or desired ``L^``) by ``Lsr^+ = Ls^+ T^+`` in closed form.
-Not covered (the NumPy path runs them): the feature set ``ellipse``, ``sr`` with the mean, the QP law
-(:mod:`spherevs.fastqp`), the arm plant and the image loop. ``run_batch`` dispatches here when
+the classical law; ``sp`` with the mean ``L^`` by ``L^T (L L^T)^-1 e``; ``sr`` (Cowan and Chang's,
+current or desired ``L^``) by ``Lsr^+ = Ls^+ T^+`` in closed form; the ``ellipse`` moments
+(``features.ellipse.ellipse_terms``, the same scalar function as the NumPy path) and ``sr`` with the
+mean ``L^`` by the SVD pseudo-inverse (a one-sided Jacobi SVD, :func:`_svd`, where NumPy calls LAPACK:
+equal to rounding times the condition number).
+The plant: a free camera (``vpSimulatorCamera``) or an arm (:class:`spherevs.plants.ArmPlant`, eye-in-hand,
+whose chain ``ArmPlant.chain`` reads): the joints move by ``ArmPlant.step`` (``q_dot = alpha M v``,
+``M = J^+`` (P2) or the DLS inverse (P3) by the Jacobi SVD, the scale ``alpha`` keeping the velocity and
+position limits, the joint_limit and singular statuses), ``J`` and the camera pose by
+:func:`spherevs.plants.arm_kinematics` (P4) where the NumPy path asks pinocchio (equal to rounding).
+Not covered (the NumPy path runs them): the QP law with the 3-DOF sets (:mod:`spherevs.fastqp` runs
+the six-DOF ones) and the image loop. ``run_batch`` dispatches here when
 :func:`applies` says so; ``tests/test_fast6.py`` and ``tests/test_fast.py`` check it against the
 NumPy path (to 1e-12; 1e-10 where the NumPy path's LAPACK calls, eigh or solve, round otherwise and
 the loop carries it; sp with the mean ``L^`` to 1e-10, 1e-8 with noise).
@@ -64,19 +72,25 @@ except ImportError:           # the NumPy path serves everywhere
 
 from .cameras import unified_lift
 from .fast import _coeffs as _so3_coeffs  # helpers jitted below
+from .features.ellipse import ellipse_terms as _ellipse_terms  # one description, compiled here
+from .features.sr import lsr_terms as _lsr_terms                # one description, compiled here
+from . import plants
+from .plants import arm_kinematics
 from .fast import (MODES, _cam_image, _cam_lift, _contour_centre, _contour_pixels, _contour_visibility, _edot,
-                   _fma, _law_s, _law_sp, _law_sr, _law_tail, _polygon_moments, _record, _s_of, _s_of_contour,
-                   _s_of_lmin, _solve, _sphere_image, _verdict, camera_args, camera_vector, common_case, gain_args,
-                   in_box, noise_args, run_steps, trace_arrays, trace_of)
+                   _fma, _law_s, _law_sp, _law_sr, _law_tail, _lsp_into, _polygon_moments, _record, _s_of,
+                   _s_of_contour, _s_of_lmin, _solve, _sphere_image, _verdict, camera_args, camera_vector,
+                   common_case, gain_args, in_box, noise_args, run_steps, trace_arrays, trace_of)
 
 __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_summary", "step_6dof"]
 
 #: feature sets, target kinds and interaction modes of the kernel (its integer codes are the indices)
-FEATURES = ("sn", "st", "scc", "s", "sp", "sr")
+FEATURES = ("sn", "st", "scc", "s", "sp", "sr", "ellipse")
 KINDS = ("cc", "special")
-SN, ST, SCC, S, SP, SR = 0, 1, 2, 3, 4, 5
+SN, ST, SCC, S, SP, SR, ELL = 0, 1, 2, 3, 4, 5, 6
 CC, SPECIAL = 0, 1
 CURRENT, DESIRED, MEAN = 0, 1, 2
+#: the sets without marks (3-DOF)
+THREE = ("s", "sp", "sr", "ellipse")
 
 
 def available():
@@ -85,7 +99,19 @@ def available():
 
 
 def applies(scenario, params, record):
-    """Whether the compiled six-DOF kernel runs this batch exactly like the NumPy path.
+    """Whether the compiled engine runs this batch exactly as the NumPy path: this kernel (the classical
+    law) or :mod:`spherevs.fastqp` (the QP law), as ``run_batch`` dispatches.
+
+    Covered: summary or trace recording, every feature set (s, sp, sr, ellipse, and sn, st, scc on a CC
+    target or a special sphere) under the classical law, the six-DOF sets under the QP law, current,
+    desired or mean ``L^``, a constant, per-run or adaptive gain, saturation, pixel noise, the moment route
+    with either h2 or the contour route, a dead zone, a free camera or an arm (the chain
+    :meth:`~spherevs.plants.ArmPlant.chain` reads), and the cameras :func:`spherevs.fast.common_case`
+    names. What remains on the NumPy path: the cameras ``common_case`` does not name, the image loop
+    (``[images]``), the QP law with the 3-DOF sets (its reference is ill-conditioned there: the NumPy
+    law regularises the null space of the rank-3 ``L^`` by 1e-10, so that a 1e-15 change of the input
+    moves its twist by ~1e-7 and whole runs part), an arm with a joint other than a revolute or
+    prismatic one about a fixed axis, and running without numba.
 
     Parameters
     ----------
@@ -98,9 +124,11 @@ def applies(scenario, params, record):
     bool
     """
     c = scenario.control
-    return (common_case(scenario, params, record) and c.features in FEATURES and c.interaction in MODES
-            and not (c.features == "sr" and c.interaction == "mean")     # (the SVD pseudo-inverse)
-            and (c.features in ("s", "sp", "sr") or getattr(scenario.target, "kind", None) in KINDS))
+    marked = c.features in FEATURES[:3] and getattr(scenario.target, "kind", None) in KINDS   # sn, st, scc
+    plant = scenario.plant_config.get("kind", "free")
+    return (common_case(scenario, params, record) and c.interaction in MODES
+            and (marked or (c.law == "classical" and c.features in THREE))
+            and (plant == "free" or (plant == "arm" and scenario.plant.chain() is not None)))
 
 
 # -- small pieces (compiled by _get; plain Python otherwise) ---------------------------------------------
@@ -287,6 +315,180 @@ def _interaction(fsid, f, R, P1, P2, L, Q):
             L[3 + p, 3 + q] = J[p, q]
 
 
+# -- a small SVD -------------------------------------------------------------------------------------------------
+def _svd(A, m, n, U, S, V):
+    """Thin SVD ``A[:m, :n] = U S V^T`` (``m >= n``; ``U`` (m, n), ``S`` (n,) decreasing, ``V`` (n, n)) by
+    one-sided Jacobi rotations (Hestenes): columns rotated pairwise until orthogonal to 1e-15 relative;
+    the singular values are their norms. Zero singular values get zero ``U`` columns."""
+    for i in range(m):
+        for j in range(n):
+            U[i, j] = A[i, j]
+    for i in range(n):
+        for j in range(n):
+            V[i, j] = 1.0 if i == j else 0.0
+    for _ in range(60):
+        rotated = False
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                alpha, beta, gamma = 0.0, 0.0, 0.0
+                for i in range(m):
+                    alpha += U[i, p] * U[i, p]
+                    beta += U[i, q] * U[i, q]
+                    gamma += U[i, p] * U[i, q]
+                if gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                sn = c * t
+                for i in range(m):
+                    up, uq = U[i, p], U[i, q]
+                    U[i, p], U[i, q] = c * up - sn * uq, sn * up + c * uq
+                for i in range(n):
+                    vp, vq = V[i, p], V[i, q]
+                    V[i, p], V[i, q] = c * vp - sn * vq, sn * vp + c * vq
+        if not rotated:
+            break
+    for j in range(n):
+        nr = 0.0
+        for i in range(m):
+            nr += U[i, j] * U[i, j]
+        S[j] = math.sqrt(nr)
+    for j in range(n):                                          # decreasing order (selection sort)
+        k = j
+        for jj in range(j + 1, n):
+            if S[jj] > S[k]:
+                k = jj
+        if k != j:
+            S[j], S[k] = S[k], S[j]
+            for i in range(m):
+                U[i, j], U[i, k] = U[i, k], U[i, j]
+            for i in range(n):
+                V[i, j], V[i, k] = V[i, k], V[i, j]
+    for j in range(n):
+        for i in range(m):
+            U[i, j] = U[i, j] / S[j] if S[j] > 0 else 0.0
+
+
+# -- the 3-DOF sets whose L^+ is the SVD pseudo-inverse: ellipse (5 moments, rank 3), sr with the mean L^
+def _lsr_into(f, R_, L, r0):
+    """Rows ``r0:r0 + 4`` of ``L`` get ``Lsr`` at ``sr = f[:4]`` (``features.sr.interaction_sr``: its
+    ``lsr_terms``, then ``[os]x``)."""
+    o0, o1, o2 = f[1], f[2], f[3]
+    t = _lsr_terms(f[0], o0, o1, o2, R_)
+    for q in range(3):
+        L[r0, q] = t[q]
+        L[r0, 3 + q] = 0.0
+        for p in range(3):
+            L[r0 + 1 + p, q] = t[3 + 3 * p + q]
+    L[r0 + 1, 3], L[r0 + 1, 4], L[r0 + 1, 5] = 0.0, -o2, o1                 # [os]x
+    L[r0 + 2, 3], L[r0 + 2, 4], L[r0 + 2, 5] = o2, 0.0, -o0
+    L[r0 + 3, 3], L[r0 + 3, 4], L[r0 + 3, 5] = -o1, o0, 0.0
+
+
+def _lell_into(mn, R_, L, r0):
+    """Rows ``r0:r0 + 5`` of ``L`` get the ellipse moments' interaction matrix at ``mn = f[:5]``
+    (``features.ellipse.interaction_ellipse``: the limb plane from ``s`` of eq 16 with xi = 0, then
+    ``ellipse_terms``)."""
+    s0, s1, s2 = _s_of(mn[0], mn[1], mn[2], mn[3], mn[4], 0.0, 0.0, 1.0, 1.0, 0.0)   # (x - 0) / 1: exact
+    d = R_ * (_edot(s0, s1, s2, s0, s1, s2) - 1.0)                                 # limb_plane
+    t = _ellipse_terms(mn[0], mn[1], mn[2], mn[3], mn[4], s0 / d, s1 / d, s2 / d)
+    for p in range(5):
+        for q in range(6):
+            L[r0 + p, q] = t[6 * p + q]
+
+
+def _interaction3(fsid, f, R_, L):
+    """Rows ``0:nf`` of ``L`` get the interaction matrix of a 3-DOF set at ``f``: ``Ls`` (eq 8,
+    ``features.sphere.interaction_s``), ``Lsp`` (eq 18), ``Lsr`` or the ellipse moments'."""
+    if fsid == S:
+        for p in range(3):
+            for q in range(3):
+                L[p, q] = -1.0 / R_ if p == q else 0.0
+        L[0, 3], L[0, 4], L[0, 5] = 0.0, -f[2], f[1]                         # [s]x
+        L[1, 3], L[1, 4], L[1, 5] = f[2], 0.0, -f[0]
+        L[2, 3], L[2, 4], L[2, 5] = -f[1], f[0], 0.0
+    elif fsid == SP:
+        _lsp_into(f, R_, L, 0)
+    elif fsid == SR:
+        _lsr_into(f, R_, L, 0)
+    else:
+        _lell_into(f, R_, L, 0)
+
+
+def _estimate3(fsid, f, fst, mode, R_, nf, L, L2):
+    """``L^`` of a 3-DOF set (``FeatureSet.interaction_estimate``) into ``L``: at f, at f* or their mean."""
+    for t in range(2 if mode == MEAN else 1):                             # L at f, at f*, or both
+        star = mode == DESIRED or t == 1
+        _interaction3(fsid, fst if star else f, R_, L2 if t == 1 else L)
+    if mode == MEAN:                                                      # ViSP's MEAN
+        for p in range(nf):
+            for q in range(6):
+                L[p, q] = 0.5 * (L[p, q] + L2[p, q])
+
+
+def _law3(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fst, mode, R_, lam, ag, vmax, L, L2,
+          A, Z, v):
+    """The classical law (19) of a 3-DOF set from the controller's s (and the pixel moments, ellipse):
+    ``f``, ``e`` get the features and the error; writes v (6,), returns |e|."""
+    if fsid == S:               # the law (19) with Ls^+ in closed form (21)
+        en = _law_s(s0, s1, s2, fst[0], fst[1], fst[2], mode, R_, lam, ag, vmax, v)
+        f[0], f[1], f[2] = s0, s1, s2
+        e[0], e[1], e[2] = s0 - fst[0], s1 - fst[1], s2 - fst[2]
+        return en
+    if fsid == SP:              # sp (eq 17) and the law (19) with Lsp^+ = Ls^+ Tp^-1
+        return _law_sp(s0, s1, s2, f, e, fst, mode, R_, lam, ag, vmax, L, A, v)
+    if fsid == SR and mode != MEAN:   # Cowan and Chang's sr, Lsr^+ = Ls^+ T^+ (features.sr)
+        return _law_sr(s0, s1, s2, f, e, fst, mode, R_, lam, ag, vmax, v)
+    # ellipse, sr with the mean L^: the SVD pseudo-inverse
+    return _law_svd(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fst, mode, R_, lam, ag, vmax,
+                    L, L2, Z, v)
+
+
+def _law_svd(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fst, mode, R_, lam, ag, vmax,
+             L, L2, Z, v):
+    """The law (19) with ``L^+`` the SVD pseudo-inverse (``np.linalg.pinv`` with ``FeatureSet.pinv_rtol``
+    1e-6) for ``ellipse`` (``f`` the normalised moments, eq 20, with the estimated intrinsics) and ``sr``
+    (``features.sr_from_s``; the closed form :func:`fast._law_sr` serves the current and desired
+    ``L^``); ``L^`` at f, f* or their mean; ``Z`` (6 + 6 + 1 + 6, 7) scratch; writes v (6,), returns |e|."""
+    if fsid == SR:
+        n = math.sqrt((s0 * s0 + s1 * s1) + s2 * s2)                      # np.linalg.norm
+        f[0], f[1], f[2], f[3] = 1.0 / n, s0 / n, s1 / n, s2 / n
+        nf = 4
+    else:                                                                 # projection.moments_to_normalised
+        f[0], f[1], f[2] = (gu - hu0) / hax, (gv - hv0) / hay, m20 / (hax * hax)
+        f[3], f[4] = m11 / (hax * hay), m02 / (hay * hay)
+        nf = 5
+    lane0, lane1 = 0.0, 0.0                     # |e| as geometry.norm (einsum's two lanes: even, odd)
+    for j in range(nf):
+        e[j] = f[j] - fst[j]
+        if j % 2 == 0:
+            lane0 += e[j] * e[j]
+        else:
+            lane1 += e[j] * e[j]
+    _estimate3(fsid, f, fst, mode, R_, nf, L, L2)
+    # L^T = U S W^T (Hestenes on the 6 x nf transpose), so L^+ e = U S^+ W^T e
+    Lt, U, S, Wm = Z[0:6], Z[6:12], Z[12], Z[13:20]
+    for p in range(6):
+        for j in range(nf):
+            Lt[p, j] = L[j, p]
+    _svd(Lt, Lt.shape[0], nf, U, S, Wm)                      # (no literal: one signature)
+    cut = 1e-6 * S[0]                           # np.linalg.pinv's rtol * max(S) (FeatureSet.pinv_rtol)
+    for k in range(nf):
+        acc = 0.0
+        for j in range(nf):
+            acc += Wm[j, k] * e[j]
+        S[k] = acc / S[k] if S[k] > cut else 0.0
+    for p in range(6):
+        acc = 0.0
+        for k in range(nf):
+            acc += U[p, k] * S[k]
+        v[p] = acc
+    _law_tail(v, lam, ag, vmax)
+    return math.sqrt(lane0 + lane1)
+
+
 def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast,
               R_, lam, ag, vmax, f, e, L, L2, A, b, Q, v):
     """One six-DOF control step from the pixel moments and the marks' pixels ``mk`` ``(2, 2)``.
@@ -443,6 +645,62 @@ def _mark_code(P, O0, O1, O2, R, on_surface, cam, uv):
     return 0 if sees else 2
 
 
+def _observe(M, R, cam, csd, marks, on_surf, nm, hat, route, noisy, sig, cs, Zc, Zm, row, Wn, Sn, Q, P, mk, F, ms):
+    """What the controller measures of one run at one step (:func:`_kernel` and :mod:`spherevs.fastqp`
+    call it): the sphere's image and visibility (the conic of eq (12) for a unified camera, a distorted
+    one's too as the NumPy path; the contour's points in the lens's field and the image for the contour
+    cameras), the ``nm`` marks' pixels into ``mk`` and their visibility, the sampled contour with pixel
+    noise (``sig Zc[row]``, ``sig Zm[row]``), s by the moments (``route`` 0: eq 13's h2, 2: lambda_min) or
+    by the contour (route 1, and every contour camera: derivations §12.2) with the estimated camera
+    ``hat`` (``fast.camera_vector``), and the marks' rays lifted by it into ``ms`` (nm, 3). Returns
+    ``(lost, detail, gu, gv, m20, m11, m02, s0, s1, s2)``: ``lost`` 0, 1 (the sphere; ``detail`` its
+    visibility code) or 2 (a mark; ``detail`` as run_batch's ``why``: 10 j + code)."""
+    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
+    ax, ay, c, dz, model = px * (phi - xi), py * (phi - xi), xi * xi - 1.0, cam[8], cam[9]
+    contour, lmin = route == 1 or model != 0.0, route == 2     # (a contour camera's image is not a conic)
+    Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
+    # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
+    dd = (Ox * Ox + Oy * Oy) + Oz * Oz
+    dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
+    gu, gv, m20, m11, m02 = 0.0, 0.0, 0.0, 0.0, 0.0
+    if model == 0.0:
+        code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz, csd)
+    else:
+        code = 1 if math.sqrt(dd) <= R else _contour_visibility(Ox, Oy, Oz, dc, R, cam, csd, F)
+    if code != 0:                           # the sphere (measurement.visibility)
+        return 1, code, gu, gv, m20, m11, m02, 0.0, 0.0, 0.0
+    for j in range(nm):                     # the marks (measurement.image_marks): P = cRo P_o + t
+        for r in range(3):
+            P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
+        cj = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], cam, mk[j])
+        if cj != 0:                         # the first mark lost
+            return 2, 10 * j + cj, gu, gv, m20, m11, m02, 0.0, 0.0, 0.0
+    n = cs.shape[1]
+    s0, s1, s2 = 0.0, 0.0, 0.0
+    if noisy or contour:                    # the sampled contour (observe), noisy or not
+        _contour_pixels(Ox, Oy, Oz, math.sqrt(dd), R, cam, cs, noisy, sig, Zc, row, Wn, F)
+        if model != 0.0:                    # no moments: the image's centre is the contour's
+            gu, gv = _contour_centre(Wn, n)
+    if contour:                             # s by the plane through the lifted contour
+        s0, s1, s2 = _s_of_contour(Wn, n, hat, Q[0], Q[1])
+    if noisy:                               # the noisy polygon's moments, noisy marks
+        if model == 0.0:
+            gu, gv, m20, m11, m02 = _polygon_moments(Wn, n, Sn)
+        for j in range(nm):
+            mk[j, 0] += sig * Zm[row, j, 0]
+            mk[j, 1] += sig * Zm[row, j, 1]
+    if not contour:                         # s from the moments (eqs 20, 13-16; h2 of eq 13 or derivations §5)
+        hxi = hat[4]
+        hax, hay = hat[0] * (hat[5] - hxi), hat[1] * (hat[5] - hxi)
+        if lmin:
+            s0, s1, s2 = _s_of_lmin(gu, gv, m20, m11, m02, hat[2], hat[3], hax, hay, hxi)
+        else:
+            s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hat[2], hat[3], hax, hay, hxi)
+    for j in range(nm):                     # the marks' rays by the estimated camera (camera_hat.lift)
+        ms[j, 0], ms[j, 1], ms[j, 2] = _cam_lift(hat, mk[j, 0], mk[j, 1])
+    return 0, 0, gu, gv, m20, m11, m02, s0, s1, s2
+
+
 def _move(M, v, T):
     """``M <- exp_SE3(v T)^-1 M`` (``[Rd^T R, Rd^T (t - td)]``, geometry.apply_inverse_twist); returns |td|."""
     p0, p1, p2 = v[3] * T, v[4] * T, v[5] * T
@@ -472,6 +730,122 @@ def _move(M, v, T):
     return math.sqrt(_edot(td0, td1, td2, td0, td1, td2))
 
 
+# -- the arm plant (plants.ArmPlant, eye-in-hand; shared with spherevs.fastqp) ----------------------------
+def _resolution(J, method, pinv_rtol, damping, Mres):
+    """``M`` (P2) or (P3) of ``J`` ``(6, n)`` into ``Mres`` ``(n, 6)``; returns ``sigma_min`` (the
+    ``min(6, n)``-th singular value)."""
+    n = J.shape[1]
+    k = min(6, n)
+    S = np.empty(k)
+    if n <= 6:                                                  # J = U S V^T, U (6, n), V (n, n)
+        U = np.empty((6, n))
+        V = np.empty((n, n))
+        _svd(J, J.shape[0], n, U, S, V)
+    else:                                                       # J^T = V S U^T
+        Jt = np.empty((n, 6))
+        for i in range(n):
+            for q in range(6):
+                Jt[i, q] = J[q, i]
+        U = np.empty((6, 6))
+        V = np.empty((n, 6))
+        _svd(Jt, n, J.shape[0], V, S, U)
+    for i in range(n):
+        for q in range(6):
+            acc = 0.0
+            for j in range(k):
+                if method == 0:
+                    inv = 1.0 / S[j] if S[j] > pinv_rtol * S[0] else 0.0
+                else:
+                    inv = S[j] / (S[j] * S[j] + damping * damping)
+                acc += V[i, j] * inv * U[q, j]
+            Mres[i, q] = acc
+    return S[k - 1]
+
+
+def _arm_step(q, v, T, Mres, smin, lower, upper, vlim, singular_threshold, limit_tolerance, q_next):
+    """:meth:`ArmPlant.step` with the resolution ``Mres`` at ``q``: ``q_next`` and the status (0 ok,
+    1 joint_limit, 2 singular)."""
+    n = q.shape[0]
+    raw = np.empty(n)
+    finite = True
+    for i in range(n):
+        s = 0.0
+        for p in range(6):
+            s += Mres[i, p] * v[p]
+        raw[i] = s
+        finite = finite and math.isfinite(s)
+    if not finite:
+        for i in range(n):
+            q_next[i] = min(max(q[i], lower[i]), upper[i])
+        return 2
+    alpha = 1.0
+    for i in range(n):
+        a = abs(raw[i])
+        if a > 0:
+            ratio = vlim[i] / a
+            if T > 0:
+                room = upper[i] - q[i] if raw[i] > 0 else lower[i] - q[i]
+                ratio = min(ratio, max(room / (raw[i] * T), 0.0))
+            alpha = min(alpha, ratio)
+    for i in range(n):
+        q_next[i] = min(max(q[i] + alpha * raw[i] * T, lower[i]), upper[i])
+    if smin < singular_threshold:
+        return 2
+    if alpha < 1.0 - limit_tolerance:
+        return 1
+    return 0
+
+
+def _inv_times(C, W, out):
+    """``out = C^-1 W`` for poses ``C``, ``W`` (4, 4)."""
+    for r in range(3):
+        for k in range(4):
+            acc = 0.0
+            for t in range(3):
+                acc += C[t, r] * W[t, k]
+            if k == 3:
+                for t in range(3):
+                    acc -= C[t, r] * C[t, 3]
+            out[r, k] = acc
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+def _centre(M):
+    """Norm-ready camera centre ``-R^T t`` of a pose (target frame)."""
+    return (-(M[0, 0] * M[0, 3] + M[1, 0] * M[1, 3] + M[2, 0] * M[2, 3]),
+            -(M[0, 1] * M[0, 3] + M[1, 1] * M[1, 3] + M[2, 1] * M[2, 3]),
+            -(M[0, 2] * M[0, 3] + M[1, 2] * M[1, 3] + M[2, 2] * M[2, 3]))
+
+
+def _arm_pose(q, arm, wMc, Jc, oM, Mres):
+    """``wMc(q)`` (``plants.arm_kinematics``, (P4)) and the resolution ``Mres`` (P2)/(P3) at ``q``; returns
+    ``sigma_min``. ``arm`` is the kernel's arm tuple (:func:`_arm_args`)."""
+    chain_i, placements, axes, prismatic, fpl, base, armp = arm[1], arm[2], arm[3], arm[4], arm[5], arm[6], arm[10]
+    arm_kinematics(q, chain_i[0], placements, axes, prismatic, chain_i[1], chain_i[2, 0], fpl, base, wMc, Jc, oM)
+    return _resolution(Jc, int(armp[0]), armp[1], armp[2], Mres)
+
+
+def _arm_start(q, M, wMo, arm, wMc, Jc, oM, Mres):
+    """At the start (``q = q0``, ``M = cMo(0)``): ``wMo = wMc(q0) M`` (where the target sits), ``Mres`` at
+    ``q``; returns ``sigma_min``."""
+    smin = _arm_pose(q, arm, wMc, Jc, oM, Mres)
+    for r in range(4):
+        for k in range(4):
+            wMo[r, k] = ((wMc[r, 0] * M[0, k] + wMc[r, 1] * M[1, k]) + wMc[r, 2] * M[2, k]) + wMc[r, 3] * M[3, k]
+    return smin
+
+
+def _arm_follow(q, M, wMo, arm, wMc, Jc, oM, Mres):
+    """After the joints moved to ``q``: ``M <- wMc(q)^-1 wMo`` (the target seen from the camera), ``Mres``
+    at ``q``; returns ``(sigma_min, |c' - c|)``, the camera centre's move (run_batch's path)."""
+    c00, c01, c02 = _centre(M)
+    smin = _arm_pose(q, arm, wMc, Jc, oM, Mres)
+    _inv_times(wMc, wMo, M)
+    c10, c11, c12 = _centre(M)
+    d0, d1, d2 = c10 - c00, c11 - c01, c12 - c02
+    return smin, math.sqrt(_edot(d0, d1, d2, d0, d1, d2))
+
+
 def _scratch():
     """The scratch arrays of :func:`_control6`: f, e (7,), L, L2 (7, 6), A (6, 6), b, v (6,), Q (17, 3, 3)."""
     return (np.zeros(7), np.zeros(7), np.zeros((7, 6)), np.zeros((7, 6)), np.zeros((6, 6)), np.zeros(6),
@@ -480,20 +854,14 @@ def _scratch():
 
 def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, route, ref, sref, fstar, astar,
             Rh, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor, noise, status, why, iterations, final, e0, path,
-            trace, TF, TE, TV, TP, TG, TOK):
+            trace, TF, TE, TV, TP, TG, TOK, arm):
     """In place over the runs ``lo:hi`` of N still going (``status`` 0), steps ``k0:k1``: cMo (N,4,4)
     ends as the final pose; why (N,3) as in run_batch; with ``trace``, the rows of each run go into
-    the buffers of ``fast.trace_arrays``; ``noise`` as ``fast.noise_args`` gives (pixel noise on)."""
-    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
-    dz = cam[8]
-    ax, ay = px * (phi - xi), py * (phi - xi)
-    c = xi * xi - 1.0
+    the buffers of ``fast.trace_arrays``; ``noise`` as ``fast.noise_args`` gives (pixel noise on);
+    ``arm`` as :func:`_arm_args` gives (``arm[0]``: the camera on the arm, its state per run in ``arm[11:]``)."""
     noisy, sig, cs, Zc, Zm, rows = noise
-    contour, lmin = route == 1, route == 2
     nc = cs.shape[1]
-    model = cam[9]                     # fast.CAMERA_MODELS: 0 unified, else a contour camera
-    contour = contour or model != 0.0  # (their image is not a conic: the contour route)
-    buf = np.empty(8 * nc + 256 + 7 + 7 + 42 + 42 + 36 + 6 + 153 + 6 + 4 + 3 + 10)   # the scratch of a slice
+    buf = np.empty(8 * nc + 256 + 7 + 7 + 42 + 42 + 36 + 6 + 153 + 6 + 4 + 3 + 10 + 140)   # the scratch of a slice
     for j in range(buf.size):          # (zeroed by hand: np.zeros is one more overload to compile)
         buf[j] = 0.0
     Wn = buf[:8 * nc].reshape((8, nc))
@@ -505,82 +873,44 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     Q = buf[o + 140:o + 293].reshape((17, 3, 3))
     v, mk, P = buf[o + 293:o + 299], buf[o + 299:o + 303].reshape((2, 2)), buf[o + 303:o + 306]
     F = buf[o + 306:o + 316]
+    Z = buf[o + 316:o + 456].reshape((20, 7))
+    on_arm, Qa, MR, SM, WMO = arm[0], arm[11], arm[12], arm[13], arm[14]
+    lower, upper, vlim, armp = arm[7], arm[8], arm[9], arm[10]
+    nj = Qa.shape[1]
+    abuf = np.empty(6 * nj + 16 + 16 * (nj + 2) + nj)            # the arm's scratch
+    Jc, wMc = abuf[:6 * nj].reshape((6, nj)), abuf[6 * nj:6 * nj + 16].reshape((4, 4))
+    oM, qn = abuf[6 * nj + 16:6 * nj + 16 + 16 * (nj + 2)].reshape((nj + 2, 4, 4)), abuf[6 * nj + 16 + 16 * (nj + 2):]
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
-        code0, code1 = 0, 0
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         M = cMo[i]
         # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
         # image whose root is invalid with this run's intrinsics)
-        three = fsid == S or fsid == SP or fsid == SR   # the 3-DOF sets
-        nf = (4 if fsid == SR else 3) if three else (7 if fsid == SCC else 6)
+        three = fsid == S or fsid == SP or fsid == SR or fsid == ELL   # the 3-DOF sets
+        nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
+        if k0 == 0 and on_arm:          # eye-in-hand: the target sits at wMo = wMc(q0) cMo(0)
+            SM[i] = _arm_start(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
         if k0 == 0:
             z = 0.0
             for j in range(nf):
                 z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
             e0[i] = math.sqrt(z)
         for k in range(k0, k1):
-            Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
-            # NumPy sums |O|^2 of the strided view cMo[:, :3, 3] in order, that of a copy by einsum's lanes
-            dd = (Ox * Ox + Oy * Oy) + Oz * Oz
-            dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
-            if model == 0.0:            # the conic of eq (12) (a distorted camera's too, as the NumPy path)
-                code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H, dz,
-                                                            csd)
-            else:                       # the contour's points in the field and in the image
-                code = 1 if math.sqrt(dd) <= R else _contour_visibility(Ox, Oy, Oz, dc, R, cam, csd, F)
-            if code != 0:               # visibility of the sphere (measurement.visibility)
+            lost, detail, gu, gv, m20, m11, m02, s0, s1, s2 = _observe(
+                M, R, cam, csd, marks, on_surf, 0 if three else 2, hat[i], route, noisy, sig[i], cs, Zc, Zm, rows[i],
+                Wn, Sn, Q, P, mk, F, Q[0])
+            if lost != 0:               # the sphere or a mark out of view (measurement.visibility)
                 status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, code, k
+                why[i, 0], why[i, 1], why[i, 2] = lost, detail, k
                 break
-            # the marks (measurement.image_marks): P = cRo P_o + t, pixel and visibility
-            for j in range(0 if three else 2):
-                for r in range(3):
-                    P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                cj = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], cam, mk[j])
-                if j == 0:
-                    code0 = cj
-                else:
-                    code1 = cj
-            if code0 != 0 or code1 != 0:
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 2, (code0 if code0 != 0 else 10 + code1), k
-                break
-            if noisy or contour:        # the sampled contour (observe), noisy or not
-                _contour_pixels(Ox, Oy, Oz, math.sqrt(dd), R, cam, cs, noisy, sig[i], Zc, rows[i], Wn, F)
-                if model != 0.0:        # no moments: the image's centre is the contour's
-                    gu, gv = _contour_centre(Wn, nc)
-            if contour:                 # s by the plane through the lifted contour (derivations §12.2)
-                s0, s1, s2 = _s_of_contour(Wn, nc, hat[i], Q[0], Q[1])
-            if noisy:                   # the noisy polygon's moments, noisy marks
-                if model == 0.0:
-                    gu, gv, m20, m11, m02 = _polygon_moments(Wn, nc, Sn)
-                for j in range(0 if three else 2):
-                    mk[j, 0] += sig[i] * Zm[rows[i], j, 0]
-                    mk[j, 1] += sig[i] * Zm[rows[i], j, 1]
-            if not contour:             # s from the moments (eqs 20, 13-16; h2 of eq 13 or derivations §5)
-                if lmin:
-                    s0, s1, s2 = _s_of_lmin(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-                else:
-                    s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
-            if fsid == S:               # 3-DOF: the law (19) with Ls^+ in closed form (21)
-                en = _law_s(s0, s1, s2, fstar[i, 0], fstar[i, 1], fstar[i, 2], mode, Rh[i], gain[i], ag, vmax, v)
-                f[0], f[1], f[2] = s0, s1, s2
-                e[0], e[1], e[2] = s0 - fstar[i, 0], s1 - fstar[i, 1], s2 - fstar[i, 2]
+            if three:                   # s, sp, sr, ellipse: the law (19) with their L^+ (_law3)
+                en = _law3(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fstar[i], mode, Rh[i],
+                           gain[i], ag, vmax, L, L2, A, Z, v)
                 bad = -1
-            elif fsid == SP:            # sp (eq 17) and the law (19) with Lsp^+ = Ls^+ Tp^-1
-                en = _law_sp(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, L, A, v)
-                bad = -1
-            elif fsid == SR:            # Cowan and Chang's sr, Lsr^+ = Ls^+ T^+ (features.sr)
-                en = _law_sr(s0, s1, s2, f, e, fstar[i], mode, Rh[i], gain[i], ag, vmax, v)
-                bad = -1
-            else:                       # the marks' rays by the estimated camera (camera_hat.lift)
-                ms = Q[0]
-                ms[0, 0], ms[0, 1], ms[0, 2] = _cam_lift(hat[i], mk[0, 0], mk[0, 1])
-                ms[1, 0], ms[1, 1], ms[1, 2] = _cam_lift(hat[i], mk[1, 0], mk[1, 1])
-                bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref[i], sref[i], fstar[i], astar[i], Rh[i],
+            else:                       # six-DOF: the marks' rays in Q[0] (_observe)
+                bad, en = _control6s(s0, s1, s2, Q[0], fsid, kind, mode, ref[i], sref[i], fstar[i], astar[i], Rh[i],
                                      gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
                 status[i] = 3
@@ -590,15 +920,30 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 e0[i] = en
             final[i] = en
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
+            going = verdict == 0
+            if going and on_arm:        # ArmPlant.step: q_dot = alpha M v within the limits, or the run ends
+                st = _arm_step(Qa[i], v, T, MR[i], SM[i], lower, upper, vlim, armp[3], armp[4], qn)
+                if st != 0:
+                    status[i] = 5 if st == 1 else 6
+                    why[i, 0], why[i, 1], why[i, 2] = 5, status[i], k
+                    going = False
             if trace:
-                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, verdict == 0)
+                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, going)
             if verdict != 0:
                 status[i] = verdict
                 if verdict == 4:
                     why[i, 0], why[i, 2] = 4, k
                 break
+            if not going:
+                break
             iterations[i] += 1
-            path[i] += _move(M, v, T)  # vpSimulatorCamera: wMc <- wMc exp(v T)
+            if on_arm:                  # the joints move; the camera is where the arm puts it
+                for j in range(nj):
+                    Qa[i, j] = qn[j]
+                SM[i], dp = _arm_follow(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
+                path[i] += dp
+            else:
+                path[i] += _move(M, v, T)  # vpSimulatorCamera: wMc <- wMc exp(v T)
 
 
 def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag, vmax):
@@ -612,9 +957,10 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
     return v
 
 
-_HELPERS = ("_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into",
+_HELPERS = ("_ellipse_terms", "_lsr_terms", "_svd", "_lsr_into", "_lell_into", "_interaction3", "_estimate3", "_law_svd", "_law3",
+            "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into",
             "_lift", "_depth", "_omega_translation", "_interaction", "_control6s", "_control6", "_mark_code",
-            "_move", "_scratch")
+            "_move", "_observe", "_scratch", "_resolution", "_arm_step", "_inv_times", "_centre", "_arm_pose", "_arm_start", "_arm_follow")
 _compiled = {}
 
 def _get():
@@ -626,12 +972,13 @@ def _get():
         for name in fast.SHARED:
             g[name if name != "_coeffs" else "_so3_coeffs"] = getattr(fast, name)
         g["_fma"] = fast._fma           # llvm.fma (fast._get)
+        g["arm_kinematics"] = plants.compiled_kinematics()     # the one ArmPlant.kinematics calls
         opts = fast.JIT_OPTIONS
         for name in _HELPERS:           # (n of _solve is a plain int64: one signature for 3 and 6)
             g[name] = numba.njit(**fast.HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
         from . import cameras, control, jitcache
-        from .features import sphere, sr
-        deps = (fast, control, sphere, sr, cameras)   # the files of the helpers it links (numba tracks only this one)
+        from .features import ellipse, sphere, sr
+        deps = (fast, control, sphere, sr, ellipse, plants, cameras)   # the files of the helpers it links (numba tracks only this one)
         _compiled["kernel"] = jitcache.track(numba.njit(**opts)(_kernel), *deps)   # serial: fast.run_chunks threads it
         _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled
@@ -640,6 +987,29 @@ def _get():
 def _per_run(x, shape):
     """A writable C-contiguous float copy of ``x`` broadcast to ``shape`` (one compiled signature)."""
     return np.array(np.broadcast_to(np.asarray(x, float), shape), float, order="C")
+
+
+def _arm_args(arm, N):
+    """The kernels' arm argument: ``(on, chain_i (3, nj), placements, axes, prismatic, frame placement, base,
+    lower, upper, velocity limits, (method, pinv_rtol, damping, singular threshold, limit tolerance),
+    q (N, nj), M (N, nj, 6), sigma_min (N,), wMo (N, 4, 4))`` for an :class:`~spherevs.plants.ArmPlant`
+    (``ArmPlant.chain``; the last four are the state of each run, q starting at q0), or the same
+    types with no joints for a free camera (None): one compiled signature."""
+    if arm is None:
+        z = np.zeros(0)
+        return (False, np.zeros((3, 1), np.int64), np.zeros((0, 4, 4)), np.zeros((0, 3)), np.zeros(0, np.bool_),
+                np.eye(4), np.eye(4), z, z, z, np.zeros(5), np.zeros((N, 0)), np.zeros((N, 0, 6)), np.zeros(N),
+                np.zeros((N, 4, 4)))
+    parents, placements, axes, prismatic, cols, fj, fpl, base = arm.chain()
+    nj = len(parents)
+    chain_i = np.zeros((3, nj), np.int64)
+    chain_i[0], chain_i[1], chain_i[2, 0] = parents, cols, fj
+    armp = np.array([0.0 if arm.method == "pinv" else 1.0, arm.pinv_rtol, arm.damping, arm.singular_threshold,
+                     arm.limit_tolerance])
+    f = lambda x: np.ascontiguousarray(x, float)       # noqa: E731
+    return (True, chain_i, f(placements), f(axes), np.ascontiguousarray(prismatic, np.bool_), f(fpl), f(base),
+            f(arm.lower), f(arm.upper), f(arm.velocity_limits), armp, np.tile(np.asarray(arm.q0, float), (N, 1)),
+            np.zeros((N, nj, 6)), np.zeros(N), np.zeros((N, 4, 4)))
 
 
 def run_summary(scenario, cMo, params, ref, f_star, aux_star=None):
@@ -673,7 +1043,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
     fsid, mode = FEATURES.index(c.features), MODES.index(c.interaction)
-    three = fsid in (S, SP, SR)
+    three = fsid in (S, SP, SR, ELL)
     kind = 0 if three else KINDS.index(tg.kind)
     hat = params.camera_hat
     Hh = camera_vector(hat, N)                          # (N, 21): scalar or per-run intrinsics
@@ -694,7 +1064,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     final = np.full(N, np.nan)
     e0 = np.full(N, np.nan)
     path = np.zeros(N)
-    buffers = trace_arrays(record, int(c.iterations), N, {SR: 4, SCC: 7}.get(fsid, 3 if three else 6))
+    buffers = trace_arrays(record, int(c.iterations), N, {SR: 4, ELL: 5, SCC: 7}.get(fsid, 3 if three else 6))
     nm = 0 if three else len(tg.marks)
     marks = np.zeros((2, 3)) if three else np.ascontiguousarray(tg.marks, float)   # one signature
     on_surf = np.zeros(2, np.int64) if three else np.array(tg.on_surface, np.int64)
@@ -705,7 +1075,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
             -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
             -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
     run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, nm, params.noise_px), params.seed, head,
-              (status, why, iterations, final, e0, path, record == "trace", *buffers))
+              (status, why, iterations, final, e0, path, record == "trace", *buffers, _arm_args(scenario.plant, N)))
     tr = trace_of(buffers, iterations) if record == "trace" else None
     return status, why, iterations, final, e0, path, M, tr
 

@@ -5,8 +5,10 @@ feature sets ``sn``, ``st``, ``scc`` on a CC target or a special sphere, with a 
 (:class:`spherevs.plants.ArmPlant` whose joints are revolute or prismatic), summary or trace recording:
 
 * the image, the marks, the features, ``L^`` and the classical twist of one step are those of the
-  compiled six-DOF kernel (:mod:`spherevs.fast6`'s ``_sphere_image``, ``_mark_code``, ``_control6``,
-  ``_interaction``), the move of the free camera its ``_move``;
+  compiled six-DOF kernel: :mod:`spherevs.fast6`'s ``_observe`` (the sphere's image and the marks with
+  their visibility, the dead zone, pixel noise drawn as the NumPy path draws it, s by the moments with
+  either h2 or by the contour route), ``_control6s`` and ``_interaction``; the move of the free camera
+  its ``_move``;
 * the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (its module
   docstring, (a)-(d), (C1)-(C4)): the sphere's four image extremes (C2) (exact
   for a perspective estimated camera, sampled on the contour and refined by a parabola for a unified
@@ -24,11 +26,17 @@ feature sets ``sn``, ``st``, ``scc`` on a CC target or a special sphere, with a 
   solution (to rounding);
 * the arm's step is :meth:`spherevs.plants.ArmPlant.step` (joint velocities ``M v``, the common scale
   ``alpha`` keeping the velocity and position limits, the statuses), the camera pose from the new
-  joints, the path from the camera centres.
+  joints, the path from the camera centres (``fast6._arm_step``, ``_arm_follow``: the classical
+  kernel's).
+
+The kernel takes slices of runs and steps as ``fast6._kernel`` (``fast.run_steps``: one call, or one
+step at a time with the noise draws between the steps); each run's state between the calls (the arm's
+joints, the warm start) lives in per-run arrays.
 
 ``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fastqp.py`` checks it against
 the NumPy path (``compiled=False``) to 1e-9 (1e-7 over whole runs with many relaxed steps, whose
-penalty 1e6 amplifies rounding), one step against the NumPy step and proxsuite.
+penalty 1e6 amplifies rounding), one step against the NumPy step and proxsuite;
+``tests/test_fast_cover.py`` with noise, a dead zone, ``h2 = lambda_min`` and the contour route.
 """
 from __future__ import annotations
 
@@ -38,20 +46,18 @@ import numpy as np
 
 try:
     import numba
-    prange = numba.prange
 except ImportError:           # the NumPy path serves everywhere
     numba = None
-    prange = range
 
 from . import fast6, qp_solver
-from .fast import _gain_of, _record, _s_of, _sphere_image, _verdict, camera_vector, gain_args, trace_arrays, trace_of
-from .fast6 import _control6, _edot, _interaction, _mark_code, _move, _scratch
+from .fast import (_gain_of, _record, _s_of, _verdict, camera_args, camera_vector, gain_args, noise_args, run_steps,
+                   trace_arrays, trace_of)
+from .fast6 import (_arm_follow, _arm_start, _arm_step, _control6, _control6s, _interaction, _move, _observe,
+                    _scratch, _svd)
 from . import plants
-from .plants import arm_kinematics
 
 __all__ = ["applies", "available", "run", "qp_step"]
 
-PARALLEL = False    # parfor compiles slowly; runs are few under the QP law
 TOL, REGULARISATION, RELAX_PENALTY = 1e-9, 1e-10, 1e6     # control_qp.qp_velocity's defaults
 #: extra exit codes of the kernel's ``err`` (the NumPy path raises ValueError there)
 ERR_CONE, ERR_INSIDE = 1, 2
@@ -66,21 +72,15 @@ def available():
 
 
 def applies(scenario, params, record):
-    """Whether this kernel runs the batch exactly as the NumPy path: numba, ``law = "qp"``, summary or
-    trace, a six-DOF set (sn, st, scc) on a CC target or a special sphere, the moment route with the
-    paper's h2, undistorted unified (or perspective) cameras without dead zone, no noise, no images, a
-    free camera or an arm whose chain :meth:`~spherevs.plants.ArmPlant.chain` can read."""
+    """Whether this kernel runs the batch exactly as the NumPy path: :func:`spherevs.fast6.applies` (what
+    the compiled engine covers) under ``law = "qp"``, with undistorted unified (or perspective) true and
+    estimated cameras: the ones ``fast6._observe`` images and the rows (:func:`_rows`) model, whatever
+    other cameras ``fast.common_case`` names for the classical kernel."""
     from .cameras import UnifiedCamera
-    c, cam, hat = scenario.control, scenario.camera, params.camera_hat
-    if not (numba is not None and c.law == "qp" and record in ("summary", "trace")
-            and c.features in fast6.FEATURES and getattr(scenario.target, "kind", None) in fast6.KINDS
-            and c.interaction in fast6.MODES and c.route == "moments" and c.h2 == "paper"
-            and isinstance(cam, UnifiedCamera) and cam.dead_zone_radius == 0 and not cam.distorted
-            and isinstance(hat, UnifiedCamera) and not hat.distorted
-            and scenario.images_config is None and (params.noise_px is None or not np.any(params.noise_px > 0))):
-        return False
-    kind = scenario.plant_config.get("kind", "free")
-    return kind == "free" or (kind == "arm" and scenario.plant.chain() is not None)
+    cam, hat = scenario.camera, params.camera_hat
+    return (scenario.control.law == "qp" and fast6.applies(scenario, params, record)
+            and isinstance(cam, UnifiedCamera) and not cam.distorted
+            and isinstance(hat, UnifiedCamera) and not hat.distorted)
 
 
 # -- the constraint rows (control_qp, module docstring (a)-(d)) ------------------------------------------------
@@ -251,62 +251,6 @@ def _rows(O, R, Pm, surf, u0, v0, ax, ay, xi, W, H, margin_px, sin_margin, T, ga
     return m
 
 
-# -- a small SVD -------------------------------------------------------------------------------------------------
-def _svd(A, m, n, U, S, V):
-    """Thin SVD ``A[:m, :n] = U S V^T`` (``m >= n``; ``U`` (m, n), ``S`` (n,) decreasing, ``V`` (n, n)) by
-    one-sided Jacobi rotations (Hestenes): columns rotated pairwise until orthogonal to 1e-15 relative;
-    the singular values are their norms. Zero singular values get zero ``U`` columns."""
-    for i in range(m):
-        for j in range(n):
-            U[i, j] = A[i, j]
-    for i in range(n):
-        for j in range(n):
-            V[i, j] = 1.0 if i == j else 0.0
-    for _ in range(60):
-        rotated = False
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                alpha, beta, gamma = 0.0, 0.0, 0.0
-                for i in range(m):
-                    alpha += U[i, p] * U[i, p]
-                    beta += U[i, q] * U[i, q]
-                    gamma += U[i, p] * U[i, q]
-                if gamma == 0.0 or abs(gamma) <= 1e-15 * math.sqrt(alpha * beta):
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.sqrt(1.0 + zeta * zeta))
-                c = 1.0 / math.sqrt(1.0 + t * t)
-                sn = c * t
-                for i in range(m):
-                    up, uq = U[i, p], U[i, q]
-                    U[i, p], U[i, q] = c * up - sn * uq, sn * up + c * uq
-                for i in range(n):
-                    vp, vq = V[i, p], V[i, q]
-                    V[i, p], V[i, q] = c * vp - sn * vq, sn * vp + c * vq
-        if not rotated:
-            break
-    for j in range(n):
-        nr = 0.0
-        for i in range(m):
-            nr += U[i, j] * U[i, j]
-        S[j] = math.sqrt(nr)
-    for j in range(n):                                          # decreasing order (selection sort)
-        k = j
-        for jj in range(j + 1, n):
-            if S[jj] > S[k]:
-                k = jj
-        if k != j:
-            S[j], S[k] = S[k], S[j]
-            for i in range(m):
-                U[i, j], U[i, k] = U[i, k], U[i, j]
-            for i in range(n):
-                V[i, j], V[i, k] = V[i, k], V[i, j]
-    for j in range(n):
-        for i in range(m):
-            U[i, j] = U[i, j] / S[j] if S[j] > 0 else 0.0
-
-
 # -- the law (Q1)-(Q2) (control_qp.solve_velocity_qp) -----------------------------------------------------------
 def _task(L, nf, e, lam, ag, Tm, cx):
     """The variables of (Q1) where the task Hessian is the identity: from the SVD ``L^ = U Sigma V^T``,
@@ -470,164 +414,56 @@ def _elastic(cx, Ax, h, nx, hard, m, x):
     return 1
 
 
-def _resolution(J, method, pinv_rtol, damping, Mres):
-    """``M`` (P2) or (P3) of ``J`` ``(6, n)`` into ``Mres`` ``(n, 6)``; returns ``sigma_min`` (the
-    ``min(6, n)``-th singular value)."""
-    n = J.shape[1]
-    k = min(6, n)
-    S = np.empty(k)
-    if n <= 6:                                                  # J = U S V^T, U (6, n), V (n, n)
-        U = np.empty((6, n))
-        V = np.empty((n, n))
-        _svd(J, J.shape[0], n, U, S, V)
-    else:                                                       # J^T = V S U^T
-        Jt = np.empty((n, 6))
-        for i in range(n):
-            for q in range(6):
-                Jt[i, q] = J[q, i]
-        U = np.empty((6, 6))
-        V = np.empty((n, 6))
-        _svd(Jt, n, J.shape[0], V, S, U)
-    for i in range(n):
-        for q in range(6):
-            acc = 0.0
-            for j in range(k):
-                if method == 0:
-                    inv = 1.0 / S[j] if S[j] > pinv_rtol * S[0] else 0.0
-                else:
-                    inv = S[j] / (S[j] * S[j] + damping * damping)
-                acc += V[i, j] * inv * U[q, j]
-            Mres[i, q] = acc
-    return S[k - 1]
-
-
-def _arm_step(q, v, T, Mres, smin, lower, upper, vlim, singular_threshold, limit_tolerance, q_next):
-    """:meth:`ArmPlant.step` with the resolution ``Mres`` at ``q``: ``q_next`` and the status (0 ok,
-    1 joint_limit, 2 singular)."""
-    n = q.shape[0]
-    raw = np.empty(n)
-    finite = True
-    for i in range(n):
-        s = 0.0
-        for p in range(6):
-            s += Mres[i, p] * v[p]
-        raw[i] = s
-        finite = finite and math.isfinite(s)
-    if not finite:
-        for i in range(n):
-            q_next[i] = min(max(q[i], lower[i]), upper[i])
-        return 2
-    alpha = 1.0
-    for i in range(n):
-        a = abs(raw[i])
-        if a > 0:
-            ratio = vlim[i] / a
-            if T > 0:
-                room = upper[i] - q[i] if raw[i] > 0 else lower[i] - q[i]
-                ratio = min(ratio, max(room / (raw[i] * T), 0.0))
-            alpha = min(alpha, ratio)
-    for i in range(n):
-        q_next[i] = min(max(q[i] + alpha * raw[i] * T, lower[i]), upper[i])
-    if smin < singular_threshold:
-        return 2
-    if alpha < 1.0 - limit_tolerance:
-        return 1
-    return 0
-
-
-def _inv_times(C, W, out):
-    """``out = C^-1 W`` for poses ``C``, ``W`` (4, 4)."""
-    for r in range(3):
-        for k in range(4):
-            acc = 0.0
-            for t in range(3):
-                acc += C[t, r] * W[t, k]
-            if k == 3:
-                for t in range(3):
-                    acc -= C[t, r] * C[t, 3]
-            out[r, k] = acc
-    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
-
-
-def _centre(M):
-    """Norm-ready camera centre ``-R^T t`` of a pose (target frame)."""
-    return (-(M[0, 0] * M[0, 3] + M[1, 0] * M[1, 3] + M[2, 0] * M[2, 3]),
-            -(M[0, 1] * M[0, 3] + M[1, 1] * M[1, 3] + M[2, 1] * M[2, 3]),
-            -(M[0, 2] * M[0, 3] + M[1, 2] * M[1, 3] + M[2, 2] * M[2, 3]))
-
-
-def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref, fstar, astar, Rh, gain, ag, vmax,
-            K, T, stop_tol, stop_rel, div_factor, qpp, n_contour, warm_start, arm, chain_i, placements, axes,
-            prismatic, frame_placement, base, q0, lower, upper, vlim, armp, status, why, iterations, final, e0,
-            path, err, trace, TF, TE, TV, TP, TG, TOK):
-    """In place over N runs (as ``fast6._kernel``), under the QP law; ``arm`` selects the arm plant."""
-    px, py, u0, v0, xi, phi, W, H = cam[0], cam[1], cam[2], cam[3], cam[4], cam[5], cam[6], cam[7]
-    ax, ay = px * (phi - xi), py * (phi - xi)
-    c = xi * xi - 1.0
-    N = cMo.shape[0]
-    nj = q0.shape[0] if arm else 0
-    no_zone = np.zeros((2, 1))       # no dead zone under the QP law (applies): its ellipse points unused
-    parents, cols, frame_joint = chain_i[0], chain_i[1], chain_i[2, 0]
-    method = int(armp[0])
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, kind, mode, route, ref, sref, fstar,
+            astar, Rh, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor, qpp, n_contour, noise, status, why,
+            iterations, final, e0, path, err, trace, TF, TE, TV, TP, TG, TOK, arm, warm, nwarm):
+    """In place over the runs ``lo:hi`` still going, steps ``k0:k1`` (as ``fast6._kernel``, whose
+    observation ``fast6._observe`` and arm helpers it calls), under the QP law: ``err`` (N,) gets an
+    ``ERR_*`` code where the rows cannot be built; ``warm`` (N, 6), ``nwarm`` (N, 1) the warm start of
+    each run (``nwarm`` -1: none)."""
+    noisy, sig, cs, Zc, Zm, rows = noise
+    nc = cs.shape[1]
+    on_arm, Qa, MR, SM, WMO = arm[0], arm[11], arm[12], arm[13], arm[14]
+    lower, upper, vlim, armp = arm[7], arm[8], arm[9], arm[10]
+    nj = Qa.shape[1]
     nf = 7 if fsid == 2 else 6
     mmax = 4 + 4 * 2 + 2 + 12 + 2 * nj
-    for i in prange(N):
-        f, e, L, L2, A6, b6, Q, v = _scratch()
-        mk = np.zeros((2, 2))
-        P = np.zeros(3)
-        codes = np.zeros(2, np.int64)
-        Ar = np.zeros((mmax, 6))
-        br = np.zeros(mmax)
-        hard = np.zeros(mmax, np.bool_)
-        warm = np.zeros(6, np.int64)
-        nwarm = np.zeros(1, np.int64)
-        nwarm[0] = 0 if warm_start else -1
-        Mres = np.zeros((max(nj, 1), 6))
-        hi, lo = np.zeros(max(nj, 1)), np.zeros(max(nj, 1))
-        qc, qn = q0.copy(), q0.copy()
-        Jc = np.zeros((6, max(nj, 1)))
-        wMc, wMo = np.zeros((4, 4)), np.zeros((4, 4))
-        oM = np.zeros((max(nj, 1) + 2, 4, 4))
-        smin = 0.0
+    f, e, L, L2, A6, b6, Q, v = _scratch()
+    mk, ms = np.zeros((2, 2)), np.zeros((2, 3))    # the marks' pixels and rays
+    P, F = np.zeros(3), np.zeros(10)
+    Wn = np.zeros((8, nc))
+    Sn = np.zeros((64, 4))
+    Ar = np.zeros((mmax, 6))
+    br = np.zeros(mmax)
+    hard = np.zeros(mmax, np.bool_)
+    hi_, lo_ = np.zeros(max(nj, 1)), np.zeros(max(nj, 1))
+    qn = np.zeros(nj)
+    Jc = np.zeros((6, nj))
+    wMc = np.zeros((4, 4))
+    oM = np.zeros((nj + 2, 4, 4))
+    for i in range(lo, hi):
+        if status[i] != 0 or err[i] != 0:
+            continue
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         M = cMo[i]
-        if arm:                                 # the target at wMo = wMc(q0) cMo(0); M at q0
-            arm_kinematics(qc, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base,
-                           wMc, Jc, oM)
-            smin = _resolution(Jc, method, armp[1], armp[2], Mres)
-            for r in range(4):
-                for k2 in range(4):
-                    acc = 0.0
-                    for t in range(4):
-                        acc += wMc[r, t] * M[t, k2]
-                    wMo[r, k2] = acc
-        z = 0.0
-        for j in range(nf):
-            z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
-        e0[i] = math.sqrt(z)
-        for k in range(K + 1):
-            Ox, Oy, Oz = M[0, 3], M[1, 3], M[2, 3]
-            dd = (Ox * Ox + Oy * Oy) + Oz * Oz
-            dc = math.sqrt(_edot(Ox, Oy, Oz, Ox, Oy, Oz))
-            code, gu, gv, m20, m11, m02 = _sphere_image(Ox, Oy, Oz, dd, dc, R, xi, c, ax, ay, u0, v0, W, H,
-                                                        0.0, no_zone)
-            if code != 0:
+        if k0 == 0 and on_arm:                  # the target at wMo = wMc(q0) cMo(0)
+            SM[i] = _arm_start(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
+        if k0 == 0:
+            z = 0.0
+            for j in range(nf):
+                z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
+            e0[i] = math.sqrt(z)
+        for k in range(k0, k1):
+            lost, detail, gu, gv, m20, m11, m02, s0, s1, s2 = _observe(
+                M, R, cam, csd, marks, on_surf, marks.shape[0], hat[i], route, noisy, sig[i], cs, Zc, Zm, rows[i],
+                Wn, Sn, Q, P, mk, F, ms)
+            if lost != 0:
                 status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 1, code, k
+                why[i, 0], why[i, 1], why[i, 2] = lost, detail, k
                 break
-            for j in range(2):
-                for r in range(3):
-                    P[r] = _edot(M[r, 0], M[r, 1], M[r, 2], marks[j, 0], marks[j, 1], marks[j, 2]) + M[r, 3]
-                codes[j] = _mark_code(P, Ox, Oy, Oz, R, on_surf[j], cam, mk[j])
-            if codes[0] != 0 or codes[1] != 0:
-                m = 0 if codes[0] != 0 else 1
-                status[i] = 3
-                why[i, 0], why[i, 1], why[i, 2] = 2, m * 10 + codes[m], k
-                break
-            bad, en = _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref[i],
-                                      sref[i], fstar[i], astar[i], Rh[i], gain[i], ag, vmax, f, e, L, L2, A6, b6,
-                                      Q, v)
+            bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref[i], sref[i], fstar[i], astar[i], Rh[i],
+                                 gain[i], ag, vmax, f, e, L, L2, A6, b6, Q, v)
             if bad >= 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
@@ -638,18 +474,18 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
             going = verdict == 0
             if going:                           # the QP law (simulation._qp_step)
-                if arm:
+                if on_arm:
                     for j in range(nj):         # (C4) with margin 0, gamma 1
-                        hi[j] = min(vlim[j], max(0.0, (upper[j] - qc[j]) / T))
-                        lo[j] = max(-vlim[j], min(0.0, (lower[j] - qc[j]) / T))
-                m = _law(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fstar[i], astar[i],
-                         Rh[i], gain[i], ag, vmax, qpp, n_contour, on_surf, L, L2, Q, Mres, hi, lo, nj, Ar, br, hard,
-                         warm, nwarm, v)
+                        hi_[j] = min(vlim[j], max(0.0, (upper[j] - Qa[i, j]) / T))
+                        lo_[j] = max(-vlim[j], min(0.0, (lower[j] - Qa[i, j]) / T))
+                m = _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fstar[i], astar[i],
+                         Rh[i], gain[i], ag, vmax, qpp, n_contour, on_surf, L, L2, Q, MR[i], hi_, lo_, nj, Ar, br, hard,
+                         warm[i], nwarm[i], v)
                 if m < 0:
                     err[i] = -m
                     break
-                if arm:
-                    st = _arm_step(qc, v, T, Mres, smin, lower, upper, vlim, armp[3], armp[4], qn)
+                if on_arm:
+                    st = _arm_step(Qa[i], v, T, MR[i], SM[i], lower, upper, vlim, armp[3], armp[4], qn)
                     if st != 0:
                         status[i] = 5 if st == 1 else 6
                         why[i, 0], why[i, 1], why[i, 2] = 5, status[i], k
@@ -664,30 +500,23 @@ def _kernel(cMo, R, cam, marks, on_surf, hat, hatwh, fsid, kind, mode, ref, sref
             if not going:
                 break
             iterations[i] += 1
-            if arm:
-                c00, c01, c02 = _centre(M)
+            if on_arm:
                 for j in range(nj):
-                    qc[j] = qn[j]
-                arm_kinematics(qc, parents, placements, axes, prismatic, cols, frame_joint, frame_placement, base,
-                               wMc, Jc, oM)
-                smin = _resolution(Jc, method, armp[1], armp[2], Mres)
-                _inv_times(wMc, wMo, M)
-                c10, c11, c12 = _centre(M)
-                d0, d1, d2 = c10 - c00, c11 - c01, c12 - c02
-                path[i] += math.sqrt(_edot(d0, d1, d2, d0, d1, d2))
+                    Qa[i, j] = qn[j]
+                SM[i], dp = _arm_follow(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
+                path[i] += dp
             else:
                 path[i] += _move(M, v, T)
 
 
-def _law(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
+def _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
          n_contour, on_surf, L, L2, Q, Mres, hi, lo, nj, Ar, br, hard, warm, nwarm, v):
-    """The QP law after ``_control6`` (as ``simulation._qp_step``): ``O^ = R^ s`` (s from the moments),
+    """The QP law after ``_control6s`` (as ``simulation._qp_step``): ``O^ = R^ s`` (the controller's s),
     ``P^ = R^ (P/R)`` (``Q[14]``, left there by ``_control6``), ``L^`` at the current or desired features
     or their mean, the rows (the arm's joint rows from ``Mres``, ``lo``, ``hi``; ``nj = 0``: none) and the
     law. ``v`` holds the classical twist on entry, the QP law's on exit; returns the law's code (0-3) or
     ``-ERR_*`` when the rows cannot be built. ``qpp`` = (margin px, sin(mark margin), gamma, T)."""
     nf = 7 if fsid == 2 else 6
-    s0, s1, s2 = _s_of(gu, gv, m20, m11, m02, hu0, hv0, hax, hay, hxi)
     O = np.empty(3)
     O[0], O[1], O[2] = Rh * s0, Rh * s1, Rh * s2
     Pm = np.empty((2, 3))
@@ -819,7 +648,8 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
     nwarm[0] = -1
     z1 = np.zeros(1)
     none = np.zeros((1, 6))                  # no joint rows (a non-literal 0: the kernel's compiled _law)
-    code = _law(mp[0], mp[1], mp[2], mp[3], mp[4], hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, R_,
+    s0, s1, s2 = _s_of(mp[0], mp[1], mp[2], mp[3], mp[4], hu0, hv0, hax, hay, hxi)
+    code = _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, R_,
                 lam, ag, vmax, qpp, n_contour, on_surf, L, L2, Q, none, z1, z1, none.shape[0] - 1,
                 np.zeros((mmax, 6)), np.zeros(mmax), np.zeros(mmax, np.bool_), np.zeros(6, np.int64), nwarm, v0)
     for j in range(6):
@@ -828,10 +658,8 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 
 
 #: the helpers compiled as functions of their own. Each is one more library that its callers link and
-#: optimise again, with its own CPython wrapper unless it is called from the jitted code only
-#: (``_svd`` is also called from Python, by the tests).
-_HELPERS = ("_svd", "_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows",
-            "_resolution", "_arm_step", "_inv_times", "_centre")
+#: optimise again (no CPython wrapper: they are called from the jitted code only).
+_HELPERS = ("_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows")
 #: the helpers inlined into their one caller, :func:`_law` (numba ``inline="always"``: measured, that
 #: saves more than numba's inliner costs here; inlining into larger callers, or nested, costs more than it saves)
 _INLINED = ("_task", "_slacks", "_chol_solve", "_elastic")
@@ -839,8 +667,8 @@ _compiled = {}
 
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
-_SHARED = ("_gain_of", "_record", "_s_of", "_sphere_image", "_verdict", "_control6", "_edot", "_interaction",
-           "_mark_code", "_move", "_scratch")
+_SHARED = ("_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
+           "_scratch", "_svd", "_arm_step", "_arm_start", "_arm_follow")
 
 
 def _get():
@@ -851,17 +679,16 @@ def _get():
         for name in _SHARED:
             g[name] = getattr(fast6, name)
         g["_gi"] = qp_solver.compiled()
-        g["arm_kinematics"] = plants.compiled_kinematics()     # the one ArmPlant.kinematics calls
         opts = {"cache": True, "nogil": True, "error_model": "numpy"}
         inner = dict(opts, no_cpython_wrapper=True, no_cfunc_wrapper=True)
         for name in _HELPERS:
-            g[name] = numba.njit(**(opts if name == "_svd" else inner))(getattr(g[name], "py_func", g[name]))
+            g[name] = numba.njit(**inner)(getattr(g[name], "py_func", g[name]))
         for name in _INLINED:
             g[name] = numba.njit(inline="always", **inner)(getattr(g[name], "py_func", g[name]))
         from . import cameras, control, fast, jitcache
         from .features import sphere, sr
         deps = (fast, fast6, qp_solver, plants, control, sphere, sr, cameras)   # the files of the helpers it links
-        _compiled["kernel"] = jitcache.track(numba.njit(parallel=PARALLEL, **opts)(_kernel), *deps)
+        _compiled["kernel"] = jitcache.track(numba.njit(**opts)(_kernel), *deps)   # serial: fast.run_chunks threads it
         _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled
 
@@ -890,11 +717,9 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
     N = cMo.shape[0]
     fsid, kind, mode = fast6.FEATURES.index(c.features), fast6.KINDS.index(tg.kind), fast6.MODES.index(c.interaction)
     hat = params.camera_hat
-    Hh = np.empty((N, 6))
-    for j, name in enumerate(("px", "py", "u0", "v0", "xi", "phi")):
-        Hh[:, j] = np.broadcast_to(np.ravel(np.asarray(getattr(hat, name), float)), (N,))
+    Hh = camera_vector(hat, N)                          # (N, 21): scalar or per-run intrinsics
     hatwh = np.array([float(hat.width), float(hat.height)])
-    camv = camera_vector(cam)            # (fast.camera_vector: px, py, u0, v0, xi, phi, width, height first)
+    camv, csd = camera_args(cam)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
     vmax = np.array([vl] * 3 + [va] * 3, float)
@@ -905,21 +730,6 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
     ast = np.zeros((N, 2, 3))
     if aux_star is not None:
         ast[:, 0], ast[:, 1] = aux_star
-    arm = scenario.plant
-    if arm is not None:
-        parents, placements, axes, prismatic, cols, fj, fpl, base = arm.chain()
-        nj = len(parents)
-        chain_i = np.zeros((3, nj), np.int64)
-        chain_i[0], chain_i[1], chain_i[2, 0] = parents, cols, fj
-        q0, lower, upper, vlim = (np.array(x, float) for x in (arm.q0, arm.lower, arm.upper, arm.velocity_limits))
-        armp = np.array([0.0 if arm.method == "pinv" else 1.0, arm.pinv_rtol, arm.damping, arm.singular_threshold,
-                         arm.limit_tolerance])
-    else:
-        chain_i = np.zeros((3, 1), np.int64)
-        placements, axes, prismatic = np.zeros((1, 4, 4)), np.zeros((1, 3)), np.zeros(1, np.bool_)
-        fpl, base = np.eye(4), np.eye(4)
-        q0 = lower = upper = vlim = np.zeros(0)
-        armp = np.zeros(5)
     M = np.array(cMo, float, copy=True)
     status = np.zeros(N, np.int8)
     why = np.zeros((N, 3), np.int64)
@@ -929,17 +739,17 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
     path = np.zeros(N)
     err = np.zeros(N, np.int64)
     buffers = trace_arrays(record, int(c.iterations), N, nf)
-    _get()["kernel"](M, float(tg.radius), camv, np.ascontiguousarray(tg.marks, float),
-                     np.array(tg.on_surface, np.int64), Hh, hatwh, fsid, kind, mode, fast6._per_run(cdRo, (N, 3, 3)),
-                     fast6._per_run(s_ref, (N, 3)), fst, ast, fast6._per_run(params.radius_estimate, (N,)),
-                     *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
-                     -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
-                     -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
-                     _qp_args(scenario), int(c.n_contour), bool(warm), arm is not None, chain_i,
-                     np.ascontiguousarray(placements, float), np.ascontiguousarray(axes, float),
-                     np.ascontiguousarray(prismatic, np.bool_), np.ascontiguousarray(fpl, float),
-                     np.ascontiguousarray(base, float), q0, lower, upper, vlim, armp,
-                     status, why, iterations, final, e0, path, err, record == "trace", *buffers)
+    route = 1 if c.route == "contour" else (2 if c.h2 == "lambda_min" else 0)
+    head = (M, float(tg.radius), camv, csd, np.ascontiguousarray(tg.marks, float), np.array(tg.on_surface, np.int64),
+            Hh, hatwh, fsid, kind, mode, route, fast6._per_run(cdRo, (N, 3, 3)), fast6._per_run(s_ref, (N, 3)), fst,
+            ast, fast6._per_run(params.radius_estimate, (N,)), *gain_args(params.gain, N), vmax, int(c.iterations),
+            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
+            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
+            _qp_args(scenario), int(c.n_contour))
+    tail = (status, why, iterations, final, e0, path, err, record == "trace", *buffers,
+            fast6._arm_args(scenario.plant, N), np.zeros((N, 6), np.int64), np.full((N, 1), 0 if warm else -1, np.int64))
+    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, len(tg.marks), params.noise_px),
+              params.seed, head, tail)
     if err.any():
         raise ValueError(_ERRORS[int(err[np.nonzero(err)[0][0]])])
     tr = trace_of(buffers, iterations) if record == "trace" else None

@@ -247,8 +247,8 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
         Keep the full traces (memory ``O(N K)``) or only the per-run summary (``O(N)``).
     compiled : bool or None
         ``False`` forces the NumPy path; otherwise the numba kernels run the batch, summary or trace,
-        when they apply: :mod:`spherevs.fast6` the classical law (feature sets s, sp, sn, st, scc;
-        ``fast6.applies``), :mod:`spherevs.fastqp` the QP law (sn, st, scc; ``fastqp.applies``).
+        when ``fast6.applies`` says so (it names the few cases left to the NumPy path):
+        :mod:`spherevs.fast6` the classical law, :mod:`spherevs.fastqp` the QP law.
     progress : callable, optional
         ``progress(k, K)`` before step ``k`` of at most ``K`` on the NumPy path (the image loop runs
         there); the compiled kernels do not call it.
@@ -283,10 +283,8 @@ def run_batch(scenario, start_cMo=None, params=None, record="trace", chunk=50_00
     if compiled is not False:
         from . import fast6, fastqp
         out = None
-        if fast6.applies(scenario, params, record):     # the same step, compiled (spherevs[fast]): s, sp, sn, st, scc
-            out = fast6.run(scenario, cMo, params, ref, f_star, aux_star, record)
-        elif fastqp.applies(scenario, params, record):  # the QP law (sn, st, scc; free camera or arm)
-            out = fastqp.run(scenario, cMo, params, ref, f_star, aux_star, record)
+        if fast6.applies(scenario, params, record):     # the same loop, compiled (spherevs[fast]); the QP law in fastqp
+            out = (fastqp if c.law == "qp" else fast6).run(scenario, cMo, params, ref, f_star, aux_star, record)
         if out is not None:
             st, why, its, fin, e0, path, fM, tr = out
             res = BatchResult(st, [_reason(w, names, c.divergence_factor) if w[0] else "" for w in why],

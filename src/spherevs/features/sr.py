@@ -5,7 +5,7 @@ import numpy as np
 
 from ..geometry import skew
 
-__all__ = ["sr_from_s", "interaction_sr", "pinv_sr_times", "sr_error_to_s"]
+__all__ = ["sr_from_s", "lsr_terms", "interaction_sr", "pinv_sr_times", "sr_error_to_s"]
 
 
 def sr_from_s(s):
@@ -15,20 +15,32 @@ def sr_from_s(s):
     return np.concatenate([1.0 / n, s / n], -1)
 
 
+def lsr_terms(r, o0, o1, o2, R):
+    """The translational entries of ``Lsr`` at ``sr = (r, os)`` (derivations §9): the first row
+    ``(r^2/R) os^T`` (3 values), then ``-(r/R)(I3 - os os^T)`` row by row (9 values). Plain arithmetic:
+    the one description for :func:`interaction_sr` (arrays) and the compiled kernel (floats,
+    :mod:`spherevs.fast6`)."""
+    a = r * r / R
+    b = -(r / R)
+    return (a * o0, a * o1, a * o2,
+            b * (1.0 - o0 * o0), b * (0.0 - o0 * o1), b * (0.0 - o0 * o2),
+            b * (0.0 - o1 * o0), b * (1.0 - o1 * o1), b * (0.0 - o1 * o2),
+            b * (0.0 - o2 * o0), b * (0.0 - o2 * o1), b * (1.0 - o2 * o2))
+
+
 def interaction_sr(sr, R):
-    """``[[ (r^2/R) os^T, 0 ], [ -(r/R)(I3 - os os^T), [os]x ]]``, ``(..., 4) -> (..., 4, 6)``.
+    """``[[ (r^2/R) os^T, 0 ], [ -(r/R)(I3 - os os^T), [os]x ]]``, ``(..., 4) -> (..., 4, 6)``
+    (:func:`lsr_terms`, then ``[os]x``).
 
     Rank 3: the four features are bound by ``|os| = 1``.
     """
     sr = np.asarray(sr, float)
-    R = np.asarray(R, float)[..., None, None]
-    r = sr[..., 0, None, None]
-    os = sr[..., 1:]
-    L = np.zeros(sr.shape[:-1] + (4, 6))
-    L[..., 0:1, :3] = (r * r / R) * os[..., None, :]
-    P = np.eye(3) - os[..., :, None] * os[..., None, :]
-    L[..., 1:, :3] = -(r / R) * P
-    L[..., 1:, 3:] = skew(os)
+    R = np.asarray(R, float)
+    t = lsr_terms(sr[..., 0], sr[..., 1], sr[..., 2], sr[..., 3], R)
+    L = np.zeros(np.broadcast_shapes(sr.shape[:-1], R.shape) + (4, 6))
+    L[..., 0, :3] = np.stack(np.broadcast_arrays(*t[:3]), -1)
+    L[..., 1:, :3] = np.stack(np.broadcast_arrays(*t[3:]), -1).reshape(L.shape[:-2] + (3, 3))
+    L[..., 1:, 3:] = skew(sr[..., 1:])
     return L
 
 
