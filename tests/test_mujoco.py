@@ -275,3 +275,54 @@ def test_mujoco_scene_set_detection():
     assert sum(row["bad_ok"] for row in tab.values()) == 0
     assert sum(row["ok"] for row in tab.values()) >= 3, {k: [r.reason for _, r in v["results"]] for k, v in tab.items()}
     assert all(row["max"] < 8e-3 for row in tab.values() if row["ok"])
+
+
+# --------------------------------------------------------------------------------------------------
+# the cluttered MuJoCo scenes of spherevs.imaging.scenes that the detector used to miss (issue 12 item 1)
+def _mujoco_scene(kind, seed):
+    from spherevs.imaging.scenes import make_scene
+    return make_scene(kind, seed, "mujoco")
+
+
+def _rel(a, b):
+    return float(np.linalg.norm(np.asarray(a) - b) / np.linalg.norm(b))
+
+
+@pytest.mark.parametrize("kind,seed", [("clutter", 0), ("clutter", 4), ("coloured", 3)])
+def test_ball_joined_to_a_lit_wall_is_seeded_by_local_contrast(kind, seed):
+    """The wall's light falloff is as bright as the ball in the global Otsu threshold (one blob of
+    the ball and half the wall: the region route and the bright blobs' seeds fail) and shadow
+    speckle breaks the ball's blob: the local-contrast (top-hat) and Hough seeds find it. ``s``
+    within 2e-3 of the pose given to MuJoCo, the whole limb seen."""
+    sc = _mujoco_scene(kind, seed)
+    r = measure(sc.image, sc.camera, R, sc.options)
+    assert r.ok, (r.reason, r.message)
+    assert _rel(r.s, sc.s) < 2e-3 and r.occlusion == "clear" and r.limb_fraction > 0.85
+
+
+def test_limb_fit_beside_a_striped_wall_is_kept():
+    """A coloured ball before a wall striped by shadow aliasing: the edges of the stripes just outside
+    the limb look like the limb of a dark-rimmed ball (``outer``); no limb lies there (the rising-edge
+    search outside finds none), so the fit on the whole limb stands, within 2e-3 of the pose."""
+    sc = _mujoco_scene("coloured", 7)
+    r = measure(sc.image, sc.camera, R, sc.options)
+    assert r.ok, (r.reason, r.message)
+    assert _rel(r.s, sc.s) < 2e-3 and r.limb_fraction > 0.85
+
+
+def test_speckled_ball_touching_a_cylinder():
+    """A ball beside a lit cylinder, its limb points scattered by shadow speckle (rms about 0.4 px on
+    the whole limb, no concentric edge outside it): found within 5e-3 of the pose."""
+    sc = _mujoco_scene("touching", 1)
+    r = measure(sc.image, sc.camera, R, sc.options)
+    assert r.ok, (r.reason, r.message)
+    assert _rel(r.s, sc.s) < 5e-3
+
+
+def test_ball_whose_own_shadow_continues_its_dark_limb_is_not_ok_far_off():
+    """A ball partly hidden by a bar, its dark side next to its own shadow on the wall: a limb fit
+    on the shadow's edge is 3e-2 off; the answer is ``lost`` (two fits alike: ``ambiguous``) or
+    within 1e-2, never ``ok`` farther."""
+    sc = _mujoco_scene("occluded", 7)
+    r = measure(sc.image, sc.camera, R, sc.options)
+    assert (not r.ok and r.reason in ("ambiguous", "no_ball")) or _rel(r.s, sc.s) < 1e-2

@@ -72,7 +72,15 @@ Pipeline (:func:`measure`):
    edge's sign or by the ball's own shading rising inwards, misses in one or two arcs, at least
    ``min_area``, no concentric edge 1 to 0.3 r px outside on 15 % of the limb: the inside of a dark
    limb) are ranked largest first (``ambiguous`` when the second is as large within ``ambiguity``);
-   the region route is run again in a window around the best fit and
+   When no seed gives an acceptable fit, more seeds (:func:`_local_seeds`: blobs of local contrast, a
+   white top-hat that removes a lit wall's smooth falloff, and OpenCV's gradient Hough circles) are
+   each fitted first as a tracking prediction (narrowing searches around their limb), then as above;
+   there a fit with a concentric edge just outside is replaced by the limb found on the rising edges
+   0.5 to ``0.3 r`` px outside it (the inside of a dark limb or a one-pixel dark rim,
+   :func:`_ring`), or, when no limb lies there and its rms is at most 0.35 px, kept (the edges outside
+   are the background's texture). A fit on ``clear_limb`` of the limb without such an edge may have an
+   rms up to 0.45 px (shadow speckle).
+   The region route is run again in a window around the best fit and
    kept when it agrees (with marks asked for, also with its region cut at the fitted limb, a brighter
    object behind the ball: the marks from that region, ``s`` from the fit), else the fit itself is
    the result (``route="limb"``). ``occlusion`` is
@@ -1373,9 +1381,17 @@ def _limb_ok(f, opt):
     """An acceptable limb fit: enough of the limb, all around enough, small residuals, mostly
     brighter inside than outside (the working grey image is brighter on the ball), at least
     ``min_area`` large and no concentric edge just outside it."""
-    return (f.s is not None and f.used >= opt.min_limb and f.rms <= 0.35 and f.span >= opt.min_arc
+    return (f.s is not None and f.used >= opt.min_limb and f.rms <= _rms_max(f, opt) and f.span >= opt.min_arc
             and f.falling >= 0.8 and (f.used >= opt.clear_limb or f.grouped >= 0.7) and float(f.s @ f.s) > 1.0
             and math.pi * f.radius_px ** 2 >= opt.min_area and f.outer < 0.15)
+
+
+def _rms_max(f, opt):
+    """Largest rms residual (px) of an acceptable limb fit: 0.35 px, and 0.45 px for a fit on at least
+    ``clear_limb`` of the limb without a concentric edge just outside it (``outer < 0.15``: shadow speckle
+    scatters the edge points by some 0.4 px, and a wrong circle cannot meet the image edges all around
+    the limb; with such an edge, points on both sides of a one-pixel dark rim give the same rms)."""
+    return 0.45 if f.used >= opt.clear_limb and f.outer < 0.15 else 0.35
 
 
 def _edge_support(r, img, tab, opt, n=64):
@@ -1416,7 +1432,6 @@ def _seeds(image, img, camera, tab, opt):
     disc inside each (distance transform), lifted with the camera."""
     H, W = image.shape[:2]
     f = 4 if min(H, W) >= 240 else (2 if min(H, W) >= 60 else 1)
-    o = f // 2
     small = img.small(f)
     if not tab.all_valid:
         sv, bad = _small_valid(camera, tab, f)
@@ -1428,7 +1443,6 @@ def _seeds(image, img, camera, tab, opt):
         return []
     s8 = cv2.convertScaleAbs(small, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
     t8, _ = cv2.threshold(s8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    seeds = []
     amin = opt.min_area / (f * f)
     rmin = max(1.0, 0.5 * math.sqrt(amin / math.pi))
     picks = []
@@ -1444,7 +1458,16 @@ def _seeds(image, img, camera, tab, opt):
                    for a, b, m in picks):
                 continue
             picks.append((x, y, mx))
-    for x, y, mx in picks:
+    return _disc_seeds(camera, picks, f)
+
+
+def _disc_seeds(camera, discs, f):
+    """Seeds ``s0`` from discs ``(x, y, r)`` of an image subsampled by ``f`` (pixel ``i`` of it is pixel
+    ``f i + f // 2`` of the image): the centre and four rim points lifted with the camera, the mean
+    angle between them the cone angle."""
+    o = f // 2
+    seeds = []
+    for x, y, mx in discs:
         uv = np.array([x * f + o, y * f + o], float)
         r = mx * f
         ms = np.asarray(lift_points(camera, np.array([uv, uv + (r, 0.0), uv - (r, 0.0), uv + (0.0, r),
@@ -1456,7 +1479,52 @@ def _seeds(image, img, camera, tab, opt):
     return seeds
 
 
-def _search(seeds, img, camera, tab, opt):
+def _local_seeds(image, img, camera, tab, opt):
+    """More seeds, for a scene where those of :func:`_seeds` give no acceptable limb: (1) the largest
+    discs inside the blobs of local contrast (the image subsampled by 4 minus its morphological
+    opening by a disc of 20 px, i.e. 80 px at full resolution, box-smoothed: a white top-hat, which
+    removes the wall's smooth light falloff that joins the ball to a lit wall in the global Otsu
+    threshold), holes of shadow speckle closed; (2) circles of OpenCV's gradient Hough transform
+    (``HOUGH_GRADIENT_ALT``) on the image subsampled by 2, which need no polarity (a coloured ball
+    darker than its background in grey) and no closed blob (an occluded or touching ball)."""
+    H, W = image.shape[:2]
+    if min(H, W) < 60:
+        return []
+    rmin = max(1.0, 0.5 * math.sqrt(opt.min_area / 16.0 / math.pi))    # px of the image subsampled by 4
+    seeds = []
+    small = img.small(4)
+    if not tab.all_valid:
+        sv, bad = _small_valid(camera, tab, 4)
+        if sv.shape == small.shape and len(bad) < sv.size:
+            small = small.copy()
+            small.ravel()[bad] = cv2.minMaxLoc(small, sv.view(np.uint8))[0]
+    top = small - cv2.blur(cv2.morphologyEx(small, cv2.MORPH_OPEN, _disk(20)), (9, 9))
+    lo, hi = (float(v) for v in cv2.minMaxLoc(top)[:2])
+    if hi - lo >= opt.min_contrast:
+        t8 = cv2.convertScaleAbs(top, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
+        thr, _ = cv2.threshold(t8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        binary = cv2.morphologyEx((t8 > thr).view(np.uint8), cv2.MORPH_CLOSE, _rect(1))
+        d = cv2.distanceTransform(np.pad(binary, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        discs = []
+        for _ in range(6):
+            _, mx, _, (x, y) = cv2.minMaxLoc(d)
+            if mx < rmin:
+                break
+            cv2.circle(d, (x, y), int(math.ceil(mx)), 0, -1)
+            discs.append((x, y, mx))
+        seeds += _disc_seeds(camera, discs, 4)
+    half = img.small(2)
+    lo, hi = (float(v) for v in cv2.minMaxLoc(half)[:2])
+    if hi - lo >= opt.min_contrast:
+        h8 = cv2.convertScaleAbs(half, alpha=255.0 / (hi - lo), beta=-lo * 255.0 / (hi - lo))
+        cs = cv2.HoughCircles(h8, cv2.HOUGH_GRADIENT_ALT, dp=1.5, minDist=4, param1=150, param2=0.6,
+                              minRadius=int(max(2, 2 * rmin)), maxRadius=0)
+        if cs is not None:
+            seeds += _disc_seeds(camera, [tuple(c) for c in cs[0][:8].tolist()], 2)
+    return seeds
+
+
+def _search(seeds, img, camera, tab, opt, near=False):
     """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first.
 
     Each seed is searched twice: with both edge signs over ``0.4`` to ``2`` times its cone angle, and
@@ -1464,17 +1532,37 @@ def _search(seeds, img, camera, tab, opt):
     of a matte ball whose limb is darker than its background (``mu -> 0`` at the occluding contour,
     derivations §2) when the seed is only its highlight. A fit that is not acceptable is fitted again
     near its own limb (both signs, as :func:`_verify`). Brighter inside (``falling``) is the edge's sign
-    or, where that fails, the ball's own shading (:func:`_ball_side`)."""
+    or, where that fails, the ball's own shading (:func:`_ball_side`).
+
+    ``near``: each seed is first fitted as a prediction of the tracking mode (narrowing searches
+    ``max(4, 0.35 r)`` px, half of it, 2 and 1 px around its limb, then refitted on segments 3 px
+    wide): the seeds of :func:`_local_seeds` are close to the limb (within some 0.3 r) but the wide
+    RANSAC search around them can prefer the strong edges of shadow speckle or clutter."""
     fits = []
     for k, s0 in enumerate(seeds):
         a0 = math.asin(1.0 / math.sqrt(float(s0 @ s0)))
-        for sign, inner, outer in ((None, 0.6 * a0, 1.0 * a0), (1, 0.5 * a0, min(2.5 * a0, 1.2 - a0))):
+        tries = [(None, 0.6 * a0, 1.0 * a0), (1, 0.5 * a0, min(2.5 * a0, 1.2 - a0))]
+        if near:
+            tries.insert(0, ("near", 0.0, 1.0))
+        for sign, inner, outer in tries:
             if outer <= 0:
                 continue
-            f = fit_limb(_window_fn(img), camera, tab.valid, s0, inner, outer, n_rays=opt.limb_rays,
-                         hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
-                         sign=sign)
-            f = _search_ok(f, img, camera, tab, opt)
+            if sign == "near":
+                _, rpx = _px_scale(camera, s0)
+                if not math.isfinite(rpx):
+                    continue
+                w = max(4.0, 0.35 * rpx)
+                f, _, _ = fit_near_limb(_window_fn(img), camera, tab.valid, tab.edge_distance, s0, w,
+                                        passes=(w, 0.5 * w, 2.0, 1.0), refit_px=3.0, refit_passes=(1.5, 1.0),
+                                        n_rays=opt.limb_rays, min_step=0.5 * opt.min_contrast,
+                                        psf_sigma=opt.psf_sigma, clip_margin=opt.clip_margin)
+                if f is None:
+                    continue
+            else:
+                f = fit_limb(_window_fn(img), camera, tab.valid, s0, inner, outer, n_rays=opt.limb_rays,
+                             hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
+                             sign=sign)
+            f = _search_ok(f, img, camera, tab, opt, ring=near)
             if f is None or any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
                 continue
             fits.append(f)
@@ -1482,7 +1570,7 @@ def _search(seeds, img, camera, tab, opt):
     return fits
 
 
-def _search_ok(f, img, camera, tab, opt):
+def _search_ok(f, img, camera, tab, opt, ring=False):
     """The search's fit ``f`` or its refit near its own limb (both signs, 3 px: the wide search's
     candidates per segment can miss a weaker limb beside a background edge): the acceptable one that
     uses more of the limb, or None."""
@@ -1500,11 +1588,47 @@ def _search_ok(f, img, camera, tab, opt):
     sc, _ = _px_scale(camera, f.s)
     if not math.isfinite(sc):
         return a
-    b = accept(fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
-                        hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma))
+    g = fit_limb(_window_fn(img), camera, tab.valid, f.s, 3.0 * sc, 3.0 * sc, n_rays=opt.limb_rays,
+                 hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma)
+    b = accept(g)
+    if a is None and b is None and ring:                          # the inside of a dark limb?
+        for h in (f, g):
+            if h.s is not None and h.outer >= 0.15 and float(h.s @ h.s) > 1.0:
+                c = _ring(h, img, camera, tab, opt, accept)
+                if c is not None:
+                    return c
+        for h in (g, f):    # no limb outside: the concentric edges are the background's (texture, stripes)
+            if h.s is not None and h.outer >= 0.15 and h.rms <= 0.35 and float(h.s @ h.s) > 1.0:
+                c = accept(replace(h, outer=0.0))
+                if c is not None:
+                    return replace(c, outer=h.outer)
     if a is None or (b is not None and b.used > a.used):
         return b
     return a
+
+
+def _ring(f, img, camera, tab, opt, accept):
+    """The limb just outside a fit ``f`` that has a concentric edge 1 to ``0.3 r`` px outside it (its
+    ``outer``): a ball rendered or lit so that its limb is darker than the wall (``mu -> 0`` at the
+    occluding contour, derivations §2, or a one-pixel dark rim) shows a falling edge inside its limb
+    and a rising one on it. RANSAC on the rising edges (darker inside) 0.5 to ``max(4, 0.3 r)`` px
+    outside ``f``'s limb, refitted near its own limb (3 px, both signs) when that uses more of the
+    limb; the acceptable one (``accept``) or None."""
+    sc, rpx = _px_scale(camera, f.s)
+    if not (math.isfinite(sc) and math.isfinite(rpx)):
+        return None
+    r = fit_limb(_window_fn(img), camera, tab.valid, f.s, -0.5 * sc, max(4.0, 0.3 * rpx) * sc,
+                 n_rays=opt.limb_rays, hypotheses=128, rng=1, min_step=0.5 * opt.min_contrast,
+                 psf_sigma=opt.psf_sigma, sign=1)
+    if r.s is None or not float(r.s @ r.s) > 1.0:
+        return None
+    a = accept(r)
+    sc1, _ = _px_scale(camera, r.s)
+    if (a is not None and a.used >= opt.clear_limb) or not math.isfinite(sc1):
+        return a
+    b = accept(fit_limb(_window_fn(img), camera, tab.valid, r.s, 3.0 * sc1, 3.0 * sc1, n_rays=opt.limb_rays,
+                        hypotheses=0, refine_px=1.5, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma))
+    return b if a is None or (b is not None and b.used > a.used) else a
 
 
 def _ball_side(f, img, camera):
@@ -1552,6 +1676,8 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
             return r0
     seeds = ([r0.s] if r0.s is not None else []) + _seeds(image, img, camera, tab, opt)
     fits = _search(seeds, img, camera, tab, opt)
+    if not fits:                                                    # local contrast and circles
+        fits = _search(_local_seeds(image, img, camera, tab, opt), img, camera, tab, opt, near=True)
     if not fits:
         if r0.ok and v is not None and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # edges all
             r0.limb_fraction = math.nan                             # along the region's edge, not on a small
