@@ -192,3 +192,38 @@ def test_matte_ball_whose_limb_is_darker_than_the_wall(ambient, wall, light):
         assert img[int(c[1]), int(c[0] + diam / 2 - 2)] < img[int(c[1]), int(c[0] + diam / 2 + 3)] or light != "camera"
         r = measure(img, cam, R, LIMB)
         assert r.ok and rel(r.s, M[:3, 3] / R) < 2e-3, (diam, r.reason, r.route, r.s)
+
+
+def _lit_wall_scene(px, diam, seed, ambient, w0, w1, light=(0.5, -0.3, -1.0)):
+    """A matte ball before a wall lit by a broad spot (``w0`` at the corners, ``w1`` in the middle) as
+    bright as the ball's lit half, with shadow acne on the ball (short dark dashes, as MuJoCo's shadow
+    map draws them). Composed here: ``ball + (1 - alpha) wall`` with the renderer's coverage ``alpha``."""
+    import cv2
+    rng = np.random.default_rng(seed)
+    cam = PerspectiveCamera(600.0, 600.0, 320.0, 240.0)
+    M = bench_pose(cam, px, diam, radius=R, facing=False)
+    ball = render(cam, M, R, RenderOptions(ambient=ambient, background_colour=(0, 0, 0), light=light)).astype(float)
+    alpha = render(cam, M, R, RenderOptions(ambient=1.0, colour=(1, 1, 1), background_colour=(0, 0, 0))) / 255.0
+    yy, xx = np.mgrid[0:480, 0:640].astype(float)
+    img = ball + (1 - alpha) * (w0 + (w1 - w0) * np.exp(-((xx - 320) ** 2 + (yy - 240) ** 2) / (2 * 200.0 ** 2)))
+    dash = np.zeros((480, 640), np.uint8)
+    c = cam.project(M[:3, 3])
+    for _ in range(int(0.03 * diam * diam)):
+        p = rng.uniform(-0.5, 0.5, 2) * diam + c
+        cv2.line(dash, tuple(int(v) for v in p), tuple(int(v) for v in p + (rng.integers(1, 4), 0)), 1, 1)
+    img[(alpha > 0.99) & (dash > 0)] *= 0.55
+    img += rng.normal(0.0, 1.5, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), cam, M[:3, 3] / R
+
+
+@pytest.mark.parametrize("ambient,w0,w1", [(0.3, 90.0, 160.0), (0.2, 100.0, 150.0)])
+def test_ball_joined_to_a_lit_wall_and_speckled(ambient, w0, w1):
+    """The wall's lit middle is above the global Otsu threshold with the ball (subsampled by 4, the
+    ball's dark limb no longer parts them: one blob of the ball and the wall) and the speckle breaks
+    the ball's own bright blob, so neither the region route nor the bright blobs' seeds give a limb
+    (the MuJoCo misses of issue 12): the local-contrast and Hough seeds do. ok and within 2e-3 of
+    the pose's s for balls 60 to 120 px across."""
+    for x, y, d, sd in [(160, 290, 70, 0), (470, 200, 100, 1), (250, 150, 60, 2), (420, 330, 120, 3)]:
+        img, cam, s = _lit_wall_scene((x, y), d, sd, ambient, w0, w1)
+        r = measure(img, cam, R, LIMB)
+        assert r.ok and rel(r.s, s) < 2e-3, ((x, y, d), r.reason, r.message, r.s)

@@ -1,5 +1,5 @@
-"""Cluttered test scenes with known truth, and the detection table (``python -m spherevs.imaging.scenes [N] [--lost]``:
-N seeds per type and renderer; ``--lost`` lists the scenes not found and why).
+"""Cluttered test scenes with known truth, and the detection table (``python -m spherevs.imaging.scenes [N|A:B] [--lost]``:
+N seeds per type and renderer (0 to N-1; ``A:B``: seeds A to B-1); ``--lost`` lists the scenes not found and why).
 
 Each scene is one image of a plain ball of radius ``R`` with its true ``s = O/R`` and the true
 fraction of its limb hidden by objects in front of it. Three renderers:
@@ -699,8 +699,9 @@ if __name__ == "__main__":
         limb_timings()
     else:
         args = [a for a in sys.argv[1:] if not a.startswith("--")]
-        n = int(args[0]) if args else 8
+        a, _, b = (args[0] if args else "8").partition(":")       # N (seeds 0 to N-1) or A:B (A to B-1)
+        seeds = range(int(a), int(b)) if b else range(int(a))
         rds = ("render", "raycast") + (("mujoco",) if _mujoco_renders() else ())
-        tab = detection_table(range(n), rds)
+        tab = detection_table(seeds, rds)
         if "--lost" in sys.argv:                                  # the scenes not found, and why
             lost_scenes(tab)
