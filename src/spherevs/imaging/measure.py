@@ -1524,6 +1524,20 @@ def _local_seeds(image, img, camera, tab, opt):
     return seeds
 
 
+def _distinct(seeds, done, tol=0.1):
+    """The ``seeds`` that differ from those of ``done`` and from each other: axes more than ``tol`` of
+    the cone angle apart or cone angles more than ``tol`` (relative) apart (the same blob found twice
+    gives the same fits)."""
+    out = []
+    for s in seeds:
+        n = math.sqrt(float(s @ s))
+        a = math.asin(1.0 / n)
+        if not any(math.acos(min(1.0, float(s @ t) / (n * math.sqrt(float(t @ t))))) < tol * a and
+                   abs(math.asin(1.0 / math.sqrt(float(t @ t))) - a) < tol * a for t in list(done) + out):
+            out.append(s)
+    return out
+
+
 def _search(seeds, img, camera, tab, opt, near=False):
     """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first.
 
@@ -1677,7 +1691,8 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
     seeds = ([r0.s] if r0.s is not None else []) + _seeds(image, img, camera, tab, opt)
     fits = _search(seeds, img, camera, tab, opt)
     if not fits:                                                    # local contrast and circles
-        fits = _search(_local_seeds(image, img, camera, tab, opt), img, camera, tab, opt, near=True)
+        more = _distinct(_local_seeds(image, img, camera, tab, opt), seeds)
+        fits = _search(more, img, camera, tab, opt, near=True)
     if not fits:
         if r0.ok and v is not None and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # edges all
             r0.limb_fraction = math.nan                             # along the region's edge, not on a small
