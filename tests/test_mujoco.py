@@ -326,3 +326,18 @@ def test_ball_whose_own_shadow_continues_its_dark_limb_is_not_ok_far_off():
     sc = _mujoco_scene("occluded", 7)
     r = measure(sc.image, sc.camera, R, sc.options)
     assert (not r.ok and r.reason in ("ambiguous", "no_ball")) or _rel(r.s, sc.s) < 1e-2
+
+
+@pytest.mark.parametrize("kind,seed", [("occluded", 0), ("occluded", 3), ("touching", 8)])
+def test_speckled_ball_seeded_near_its_limb(kind, seed):
+    """A ball partly hidden by a box in front (33 and 38 % of its limb) or before a wall striped by
+    shadow aliasing: the seeds are some 0.1 r off and the wide RANSAC search around them prefers the
+    speckle's and the stripes' edges; the RANSAC within 0.3 times the seed's cone angle finds the
+    limb. ``s`` within 3e-3 of the pose; an occluded ball is ``partly_occluded`` with about the
+    visible fraction of its limb used."""
+    sc = _mujoco_scene(kind, seed)
+    r = measure(sc.image, sc.camera, R, sc.options)
+    assert r.ok, (r.reason, r.message)
+    assert _rel(r.s, sc.s) < 3e-3
+    if kind == "occluded":
+        assert r.occlusion == "partly_occluded" and 0.5 < r.limb_fraction <= 1 - sc.hidden + 0.05

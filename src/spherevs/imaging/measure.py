@@ -74,7 +74,8 @@ Pipeline (:func:`measure`):
    limb) are ranked largest first (``ambiguous`` when the second is as large within ``ambiguity``);
    When no seed gives an acceptable fit, more seeds (:func:`_local_seeds`: blobs of local contrast, a
    white top-hat that removes a lit wall's smooth falloff, and OpenCV's gradient Hough circles) are
-   each fitted first as a tracking prediction (narrowing searches around their limb), then as above;
+   each fitted first as a tracking prediction (narrowing searches around their limb) and by RANSAC
+   within 0.3 times their cone angle, then as above;
    there a fit with a concentric edge just outside is replaced by the limb found on the rising edges
    0.5 to ``0.3 r`` px outside it (the inside of a dark limb or a one-pixel dark rim,
    :func:`_ring`), or, when no limb lies there and its rms is at most 0.35 px, kept (the edges outside
@@ -1550,14 +1551,16 @@ def _search(seeds, img, camera, tab, opt, near=False):
 
     ``near``: each seed is first fitted as a prediction of the tracking mode (narrowing searches
     ``max(4, 0.35 r)`` px, half of it, 2 and 1 px around its limb, then refitted on segments 3 px
-    wide): the seeds of :func:`_local_seeds` are close to the limb (within some 0.3 r) but the wide
-    RANSAC search around them can prefer the strong edges of shadow speckle or clutter."""
+    wide) and by RANSAC within 0.3 times its cone angle of its limb: the seeds of :func:`_local_seeds`
+    are close to the limb (within some 0.3 r) but the wide RANSAC search around them can prefer the
+    strong edges of shadow speckle or clutter; ``_search_ok`` then looks outside a fit that has a
+    concentric edge just outside it (:func:`_ring`)."""
     fits = []
     for k, s0 in enumerate(seeds):
         a0 = math.asin(1.0 / math.sqrt(float(s0 @ s0)))
         tries = [(None, 0.6 * a0, 1.0 * a0), (1, 0.5 * a0, min(2.5 * a0, 1.2 - a0))]
         if near:
-            tries.insert(0, ("near", 0.0, 1.0))
+            tries[:0] = [("near", 0.0, 1.0), (None, 0.3 * a0, 0.3 * a0)]
         for sign, inner, outer in tries:
             if outer <= 0:
                 continue
