@@ -1,6 +1,8 @@
 """Shared builders for tests."""
 import copy
 
+import numpy as np
+
 PERSPECTIVE = {"model": "perspective", "px": 800.0, "py": 800.0, "u0": 320.0, "v0": 240.0,
                "width": 640, "height": 480}
 
@@ -16,3 +18,26 @@ def scenario_dict(camera=None, radius=0.02, start=(0.1, -0.08, 0.48), goal=(0.0,
          "start": {"cMo": pose(*start)}, "goal": {"cMo": pose(*goal)}}
     d["control"].update(control)
     return d
+
+
+def mark_codes(cam, half=(0.3, 0.2), n=4000, seed=1, R=0.02):
+    """Random marks near a sphere (on its surface or off it) seen by ``cam``: the visibility codes of
+    ``measurement.mark_visibility`` and of the compiled ``fast6._mark_code``, and the last pixel the
+    compiled one wrote with the NumPy projection of that mark: ``(want, got, uv, cam.project(P[-1]))``."""
+    from spherevs import fast, fast6
+    from spherevs.measurement import mark_visibility
+    fast6._get()
+    rng = np.random.default_rng(seed)
+    O = np.stack([rng.uniform(-half[0], half[0], n), rng.uniform(-half[1], half[1], n),
+                  rng.uniform(-0.1, 0.6, n)], 1)
+    u = rng.normal(size=(n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    on = rng.uniform(size=n) < 0.5
+    P = O + R * u * np.where(on, 1.0, rng.uniform(1.0, 2.0, n))[:, None]     # on the sphere, or off it
+    want = np.array([mark_visibility(cam, O[i], R, P[i][None], [bool(on[i])])[0] for i in range(n)])
+    uv = np.zeros(2)
+    mark_code = fast.python_callable(fast6._mark_code)
+    camv = fast.camera_vector(cam)
+    got = np.array([mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), camv, uv) for i in range(n)])
+    with np.errstate(all="ignore"):
+        return want, got, uv, cam.project(P[-1])

@@ -189,26 +189,10 @@ def test_lost_sphere_and_marks_give_the_numpy_reasons():
 
 @pytest.mark.parametrize("camera", [None, UNIFIED, dict(UNIFIED, dead_zone_radius=60.0)])
 def test_compiled_mark_visibility_equals_numpy(camera):
-    from helpers import PERSPECTIVE
+    from helpers import PERSPECTIVE, mark_codes
 
-    from spherevs import fast, fast6
     from spherevs.cameras import camera_from_config
-    from spherevs.measurement import mark_visibility
-    cam = camera_from_config(camera or PERSPECTIVE)
-    fast6._get()
-    rng = np.random.default_rng(1)
-    R = 0.02
-    n = 4000
-    O = np.stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.2, 0.2, n), rng.uniform(-0.1, 0.6, n)], 1)
-    u = rng.normal(size=(n, 3))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    on = rng.uniform(size=n) < 0.5
-    P = O + R * u * np.where(on, 1.0, rng.uniform(1.0, 2.0, n))[:, None]     # on the sphere, or off it
-    want = np.array([mark_visibility(cam, O[i], R, P[i][None], [bool(on[i])])[0] for i in range(n)])
-    uv = np.zeros(2)
-    mark_code = fast.python_callable(fast6._mark_code)
-    camv = fast.camera_vector(cam)
-    got = np.array([mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), camv, uv) for i in range(n)])
+    want, got, _, _ = mark_codes(camera_from_config(camera or PERSPECTIVE))
     assert set(want.tolist()) == {0, 1, 2}
     np.testing.assert_array_equal(got, want)
 

@@ -114,26 +114,11 @@ def test_compiled_contour_camera_visibility_equals_measurement(name):
 
 @pytest.mark.parametrize("name", list(CAMERAS))
 def test_compiled_mark_visibility_equals_measurement(name):
-    from spherevs import fast, fast6
-    from spherevs.measurement import mark_visibility
-    cam = _camera(name)
-    fast6._get()
-    rng = np.random.default_rng(1)
-    R, n = 0.02, 2000
-    O = np.stack([rng.uniform(-0.4, 0.4, n), rng.uniform(-0.3, 0.3, n), rng.uniform(-0.1, 0.6, n)], 1)
-    u = rng.normal(size=(n, 3))
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    on = rng.uniform(size=n) < 0.5
-    P = O + R * u * np.where(on, 1.0, rng.uniform(1.0, 2.0, n))[:, None]
-    want = np.array([mark_visibility(cam, O[i], R, P[i][None], [bool(on[i])])[0] for i in range(n)])
-    uv = np.zeros(2)
-    mark_code = fast.python_callable(fast6._mark_code)
-    camv = fast.camera_vector(cam)
-    got = np.array([mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), camv, uv) for i in range(n)])
+    from helpers import mark_codes
+    want, got, uv, uv_numpy = mark_codes(_camera(name), half=(0.4, 0.3), n=2000)
     assert set(want.tolist()) == {0, 1, 2}
     np.testing.assert_array_equal(got, want)
-    with np.errstate(all="ignore"):
-        np.testing.assert_array_equal(uv, cam.project(P[-1]))
+    np.testing.assert_array_equal(uv, uv_numpy)
 
 
 # -- whole loops: compiled=False against the compiled engine ------------------------------------------

@@ -417,6 +417,19 @@ def _interaction3(fsid, f, R_, L):
         _lell_into(f, R_, L, 0)
 
 
+def _error_into(f, fst, nf, e):
+    """``e = f - f*`` over the first ``nf`` features; returns ``|e|`` as geometry.norm sums it (einsum's
+    two lanes: even and odd indices)."""
+    lane0, lane1 = 0.0, 0.0
+    for j in range(nf):
+        e[j] = f[j] - fst[j]
+        if j % 2 == 0:
+            lane0 += e[j] * e[j]
+        else:
+            lane1 += e[j] * e[j]
+    return math.sqrt(lane0 + lane1)
+
+
 def _estimate3(fsid, f, fst, mode, R_, nf, L, L2):
     """``L^`` of a 3-DOF set (``FeatureSet.interaction_estimate``) into ``L``: at f, at f* or their mean."""
     for t in range(2 if mode == MEAN else 1):                             # L at f, at f*, or both
@@ -460,13 +473,7 @@ def _law_svd(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, 
         f[0], f[1], f[2] = (gu - hu0) / hax, (gv - hv0) / hay, m20 / (hax * hax)
         f[3], f[4] = m11 / (hax * hay), m02 / (hay * hay)
         nf = 5
-    lane0, lane1 = 0.0, 0.0                     # |e| as geometry.norm (einsum's two lanes: even, odd)
-    for j in range(nf):
-        e[j] = f[j] - fst[j]
-        if j % 2 == 0:
-            lane0 += e[j] * e[j]
-        else:
-            lane1 += e[j] * e[j]
+    en = _error_into(f, fst, nf, e)
     _estimate3(fsid, f, fst, mode, R_, nf, L, L2)
     # L^T = U S W^T (Hestenes on the 6 x nf transpose), so L^+ e = U S^+ W^T e
     Lt, U, S, Wm = Z[0:6], Z[6:12], Z[12], Z[13:20]
@@ -486,7 +493,7 @@ def _law_svd(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, 
             acc += U[p, k] * S[k]
         v[p] = acc
     _law_tail(v, lam, ag, vmax)
-    return math.sqrt(lane0 + lane1)
+    return en
 
 
 def _control6(gu, gv, m20, m11, m02, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast,
@@ -561,13 +568,7 @@ def _control6s(s0, s1, s2, ms, fsid, kind, mode, ref, sref, fst, ast, R_, lam, a
             for p in range(3):                                                 # (38) st = s* - c*Rc s
                 f[p] = sref[p] - _edot(D[p, 0], D[p, 1], D[p, 2], s0, s1, s2)
         nf = 6
-    lane0, lane1 = 0.0, 0.0                     # |e| as geometry.norm (einsum's two lanes: even, odd)
-    for j in range(nf):
-        e[j] = f[j] - fst[j]
-        if j % 2 == 0:
-            lane0 += e[j] * e[j]
-        else:
-            lane1 += e[j] * e[j]
+    en = _error_into(f, fst, nf, e)
     # -- u = L^+ e (one call site of each helper: every call site is one more inlined copy to compile)
     u = b
     block = fsid != SCC and mode == CURRENT     # sn, st at the current features: the block solve (40)
@@ -622,7 +623,7 @@ def _control6s(s0, s1, s2, ms, fsid, kind, mode, ref, sref, fst, ast, R_, lam, a
     for j in range(6):
         v[j] = u[j]
     _law_tail(v, lam, ag, vmax)
-    return -1, math.sqrt(lane0 + lane1)
+    return -1, en
 
 
 def _mark_code(P, O0, O1, O2, R, on_surface, cam, uv):
@@ -846,6 +847,19 @@ def _arm_follow(q, M, wMo, arm, wMc, Jc, oM, Mres):
     return smin, math.sqrt(_edot(d0, d1, d2, d0, d1, d2))
 
 
+def _run_start(i, M, fst, nf, arm, wMc, Jc, oM):
+    """A run's first step (``M = cMo(0)``): on the arm (eye-in-hand) the target's ``wMo = wMc(q0) M`` and
+    the resolution at ``q0`` into its state (:func:`_arm_start`); returns the error norm of a view lost
+    at k = 0, as the NumPy path's ``f* - f*`` (0, or NaN if f* is: a goal image whose root is invalid
+    with this run's intrinsics)."""
+    if arm[0]:
+        arm[13][i] = _arm_start(arm[11][i], M, arm[14][i], arm, wMc, Jc, oM, arm[12][i])
+    z = 0.0
+    for j in range(nf):
+        z += (fst[j] - fst[j]) * (fst[j] - fst[j])
+    return math.sqrt(z)
+
+
 def _scratch():
     """The scratch arrays of :func:`_control6`: f, e (7,), L, L2 (7, 6), A (6, 6), b, v (6,), Q (17, 3, 3)."""
     return (np.zeros(7), np.zeros(7), np.zeros((7, 6)), np.zeros((7, 6)), np.zeros((6, 6)), np.zeros(6),
@@ -886,17 +900,10 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         M = cMo[i]
-        # as the NumPy path, where a view lost at k = 0 has e = f* - f* (0, or NaN if f* is: a goal
-        # image whose root is invalid with this run's intrinsics)
         three = fsid == S or fsid == SP or fsid == SR or fsid == ELL   # the 3-DOF sets
         nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
-        if k0 == 0 and on_arm:          # eye-in-hand: the target sits at wMo = wMc(q0) cMo(0)
-            SM[i] = _arm_start(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
         if k0 == 0:
-            z = 0.0
-            for j in range(nf):
-                z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
-            e0[i] = math.sqrt(z)
+            e0[i] = _run_start(i, M, fstar[i], nf, arm, wMc, Jc, oM)
         for k in range(k0, k1):
             lost, detail, gu, gv, m20, m11, m02, s0, s1, s2 = _observe(
                 M, R, cam, csd, marks, on_surf, 0 if three else 2, hat[i], route, noisy, sig[i], cs, Zc, Zm, rows[i],
@@ -957,10 +964,10 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
     return v
 
 
-_HELPERS = ("_ellipse_terms", "_lsr_terms", "_svd", "_lsr_into", "_lell_into", "_interaction3", "_estimate3", "_law_svd", "_law3",
+_HELPERS = ("_ellipse_terms", "_lsr_terms", "_svd", "_lsr_into", "_lell_into", "_interaction3", "_error_into", "_estimate3", "_law_svd", "_law3",
             "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into",
             "_lift", "_depth", "_omega_translation", "_interaction", "_control6s", "_control6", "_mark_code",
-            "_move", "_observe", "_scratch", "_resolution", "_arm_step", "_inv_times", "_centre", "_arm_pose", "_arm_start", "_arm_follow")
+            "_move", "_observe", "_scratch", "_resolution", "_arm_step", "_inv_times", "_centre", "_arm_pose", "_arm_start", "_arm_follow", "_run_start")
 _compiled = {}
 
 def _get():

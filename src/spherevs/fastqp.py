@@ -52,8 +52,8 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import (_gain_of, _record, _s_of, _verdict, camera_args, camera_vector, gain_args, noise_args, run_steps,
                    trace_arrays, trace_of)
-from .fast6 import (_arm_follow, _arm_start, _arm_step, _control6, _control6s, _interaction, _move, _observe,
-                    _scratch, _svd)
+from .fast6 import (_arm_follow, _arm_step, _control6, _control6s, _interaction, _move, _observe,
+                    _run_start, _scratch, _svd)
 from . import plants
 
 __all__ = ["applies", "available", "run", "qp_step"]
@@ -447,13 +447,8 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, 
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         M = cMo[i]
-        if k0 == 0 and on_arm:                  # the target at wMo = wMc(q0) cMo(0)
-            SM[i] = _arm_start(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
-        if k0 == 0:
-            z = 0.0
-            for j in range(nf):
-                z += (fstar[i, j] - fstar[i, j]) * (fstar[i, j] - fstar[i, j])
-            e0[i] = math.sqrt(z)
+        if k0 == 0:                             # (the arm's start state, |f* - f*|)
+            e0[i] = _run_start(i, M, fstar[i], nf, arm, wMc, Jc, oM)
         for k in range(k0, k1):
             lost, detail, gu, gv, m20, m11, m02, s0, s1, s2 = _observe(
                 M, R, cam, csd, marks, on_surf, marks.shape[0], hat[i], route, noisy, sig[i], cs, Zc, Zm, rows[i],
@@ -668,7 +663,7 @@ _compiled = {}
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
 _SHARED = ("_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
-           "_scratch", "_svd", "_arm_step", "_arm_start", "_arm_follow")
+           "_scratch", "_svd", "_arm_step", "_arm_follow", "_run_start")
 
 
 def _get():
