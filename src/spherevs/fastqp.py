@@ -55,6 +55,7 @@ from .fast import (_gain_of, _record, _s_of, _verdict, camera_args, camera_vecto
 from .fast6 import (_arm_follow, _arm_step, _control6, _control6s, _interaction, _move, _observe,
                     _run_start, _scratch, _svd)
 from . import plants
+from .linalg import cholesky, cholesky_solve
 
 __all__ = ["applies", "available", "run", "qp_step"]
 
@@ -330,18 +331,11 @@ def _chol_solve(H, g, x):
     """``x = -H^-1 g`` for a symmetric positive definite ``H`` (6, 6), by Cholesky; False if it is not."""
     n = g.shape[0]
     Lc = np.zeros((n, n))
-    if not qp_solver._cholesky(H, Lc, n):
+    if not cholesky(H, Lc, n):
         return False
-    for i in range(n):                                          # L y = -g
-        s = -g[i]
-        for k in range(i):
-            s -= Lc[i, k] * x[k]
-        x[i] = s / Lc[i, i]
-    for i in range(n - 1, -1, -1):                              # L^T x = y
-        s = x[i]
-        for k in range(i + 1, n):
-            s -= Lc[k, i] * x[k]
-        x[i] = s / Lc[i, i]
+    for i in range(n):
+        x[i] = -g[i]
+    cholesky_solve(Lc, x, x, n)
     return True
 
 
@@ -680,9 +674,9 @@ def _get():
             g[name] = numba.njit(**inner)(getattr(g[name], "py_func", g[name]))
         for name in _INLINED:
             g[name] = numba.njit(inline="always", **inner)(getattr(g[name], "py_func", g[name]))
-        from . import cameras, control, fast, jitcache
+        from . import cameras, control, fast, jitcache, linalg
         from .features import sphere, sr
-        deps = (fast, fast6, qp_solver, plants, control, sphere, sr, cameras)   # the files of the helpers it links
+        deps = (fast, fast6, qp_solver, plants, control, sphere, sr, cameras, linalg)   # the files of the helpers it links
         _compiled["kernel"] = jitcache.track(numba.njit(**opts)(_kernel), *deps)   # serial: fast.run_chunks threads it
         _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled

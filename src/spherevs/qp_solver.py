@@ -53,6 +53,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .linalg import cholesky as _cholesky    # (the factor of step 1; fastqp's equality-free step too)
+
 try:                                                            # optional: spherevs[fast]
     import numba
     from numba.extending import register_jitable as _jitable    # plain Python, and compilable when called
@@ -130,25 +132,6 @@ def _back(R, q, y, r):
         for k in range(j + 1, q):
             s -= R[j, k] * r[k]
         r[j] = s / R[j, j]
-
-
-@_jitable
-def _cholesky(H, L, n):
-    """``H = L L^T``: the lower factor into ``L`` (n, n) (the upper triangle is not written); False when
-    ``H`` is not positive definite (``L`` then partly written). Also fastqp's equality-free step."""
-    for j in range(n):
-        s = H[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:
-            return False
-        L[j, j] = math.sqrt(s)
-        for i in range(j + 1, n):
-            t = H[i, j]
-            for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t / L[j, j]
-    return True
 
 
 def _gi_solve(H, g, A, b, warm, tol, dep_tol, max_iter, x, lam, act, info):
@@ -352,7 +335,8 @@ def compiled():
     if numba is None:
         return None
     if "gi" not in _jit:
-        _jit["gi"] = numba.njit(cache=True, nogil=True, error_model="numpy")(_gi_solve)
+        from . import jitcache, linalg
+        _jit["gi"] = jitcache.track(numba.njit(cache=True, nogil=True, error_model="numpy")(_gi_solve), linalg)
     return _jit["gi"]
 
 

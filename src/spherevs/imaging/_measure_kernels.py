@@ -39,6 +39,8 @@ import math
 
 import numpy as np
 
+from ..linalg import cholesky, cholesky_solve   # compiled into the kernels that call them
+
 try:
     import numba
 except ImportError:               # the NumPy/OpenCV path of measure serves everywhere
@@ -591,7 +593,8 @@ def _radial(mode, d, k, qs):
 
 def _chol_solve(A, b):
     """Least squares through the normal matrix ``A`` (m, m) and ``b`` (m,), with the tiny ridge of
-    ``measure._solve``; A is overwritten."""
+    ``measure._solve``, by :func:`spherevs.linalg.cholesky` in place (A is overwritten); NaN when A is
+    not positive definite."""
     m = A.shape[0]
     tr = 0.0
     for i in range(m):
@@ -599,33 +602,12 @@ def _chol_solve(A, b):
     ridge = 1e-9 * (tr / m + 1e-30)
     for i in range(m):
         A[i, i] += ridge
-    for j in range(m):                                        # Cholesky, lower triangle in place
-        s = A[j, j]
-        for p in range(j):
-            s -= A[j, p] * A[j, p]
-        if not s > 0.0:
-            x = np.empty(m)
-            for i in range(m):
-                x[i] = np.nan
-            return x
-        A[j, j] = math.sqrt(s)
-        for i in range(j + 1, m):
-            s = A[i, j]
-            for p in range(j):
-                s -= A[i, p] * A[j, p]
-            A[i, j] = s / A[j, j]
-    y = np.empty(m)
-    for i in range(m):
-        s = b[i]
-        for p in range(i):
-            s -= A[i, p] * y[p]
-        y[i] = s / A[i, i]
     x = np.empty(m)
-    for i in range(m - 1, -1, -1):
-        s = y[i]
-        for p in range(i + 1, m):
-            s -= A[p, i] * x[p]
-        x[i] = s / A[i, i]
+    if not cholesky(A, A, m):
+        for i in range(m):
+            x[i] = np.nan
+        return x
+    cholesky_solve(A, b, x, m)
     return x
 
 
@@ -1417,7 +1399,10 @@ _SHARED = ("_lift", "_plane_s", "_contour_list", "_set_band")
 def _get():
     if not _compiled:
         kw = dict(nogil=True, error_model="numpy")               # x / 0 gives inf or nan, as NumPy
-        jit = numba.njit(cache=True, **kw)
+        from .. import jitcache, linalg
+
+        def jit(f):                                             # (the brightness fits link linalg's Cholesky)
+            return jitcache.track(numba.njit(cache=True, **kw)(f), linalg)
         inner = numba.njit(no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)
         g = globals()
         inl = numba.njit(inline="always", no_cpython_wrapper=True, no_cfunc_wrapper=True, **kw)
