@@ -26,6 +26,7 @@ from .cameras import (ds_image, ds_lift, eucm_image, eucm_lift, fisheye_image, f
 from .control import adaptive_gain as _adaptive      # vpAdaptiveGain: one description, compiled here
 from .features.sphere import lsp_terms as _lsp_terms  # eq 18: one description, compiled here
 from .features.sr import sr_error_to_s as _sr_error_to_s  # Lsr^+ = Ls^+ T^+: one description, compiled here
+from .linalg import sym3_min_eigvec                  # the contour route's plane normal (also the image kernels')
 
 try:
     import numba
@@ -553,7 +554,6 @@ def _s_of_contour(W, n, hat, A, V):
     for p in range(3):
         for q in range(3):
             A[p, q] = 0.0
-            V[p, q] = 1.0 if p == q else 0.0
     for j in range(n):                      # the scatter sum_j X_j X_j^T, X = ms - c
         x0, x1, x2 = W[2, j] - c0, W[3, j] - c1, W[4, j] - c2
         A[0, 0] += x0 * x0
@@ -563,29 +563,7 @@ def _s_of_contour(W, n, hat, A, V):
         A[1, 2] += x1 * x2
         A[2, 2] += x2 * x2
     A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
-    for sweep in range(50):                 # cyclic Jacobi: A <- J^T A J, V <- V J
-        off = A[0, 1] * A[0, 1] + A[0, 2] * A[0, 2] + A[1, 2] * A[1, 2]
-        if off <= 1e-36 * (A[0, 0] * A[0, 0] + A[1, 1] * A[1, 1] + A[2, 2] * A[2, 2]) or off == 0.0:
-            break
-        for k in range(3):
-            p, q = (0, 1) if k == 0 else ((0, 2) if k == 1 else (1, 2))
-            if A[p, q] == 0.0:
-                continue
-            th = (A[q, q] - A[p, p]) / (2.0 * A[p, q])
-            t = (1.0 if th >= 0 else -1.0) / (abs(th) + math.sqrt(th * th + 1.0))
-            cj = 1.0 / math.sqrt(t * t + 1.0)
-            sj = t * cj
-            for r in range(3):
-                ap, aq = A[r, p], A[r, q]
-                A[r, p], A[r, q] = cj * ap - sj * aq, sj * ap + cj * aq
-            for r in range(3):
-                ap, aq = A[p, r], A[q, r]
-                A[p, r], A[q, r] = cj * ap - sj * aq, sj * ap + cj * aq
-            for r in range(3):
-                vp, vq = V[r, p], V[r, q]
-                V[r, p], V[r, q] = cj * vp - sj * vq, sj * vp + cj * vq
-    k = 0 if (A[0, 0] <= A[1, 1] and A[0, 0] <= A[2, 2]) else (1 if A[1, 1] <= A[2, 2] else 2)
-    n0, n1, n2 = V[0, k], V[1, k], V[2, k]
+    n0, n1, n2 = sym3_min_eigvec(A, V)      # its eigenvector of least eigenvalue (the plane's normal)
     dd = _edot(n0, n1, n2, c0, c1, c2)
     if dd < 0:
         n0, n1, n2, dd = -n0, -n1, -n2, -dd

@@ -983,9 +983,9 @@ def _get():
         opts = fast.JIT_OPTIONS
         for name in _HELPERS:           # (n of _solve is a plain int64: one signature for 3 and 6)
             g[name] = numba.njit(**fast.HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
-        from . import cameras, control, jitcache
+        from . import cameras, control, jitcache, linalg
         from .features import ellipse, sphere, sr
-        deps = (fast, control, sphere, sr, ellipse, plants, cameras)   # the files of the helpers it links (numba tracks only this one)
+        deps = (fast, control, sphere, sr, ellipse, plants, cameras, linalg)   # the files of the helpers it links (numba tracks only this one)
         _compiled["kernel"] = jitcache.track(numba.njit(**opts)(_kernel), *deps)   # serial: fast.run_chunks threads it
         _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled

@@ -39,7 +39,7 @@ import math
 
 import numpy as np
 
-from ..linalg import cholesky, cholesky_solve   # compiled into the kernels that call them
+from ..linalg import cholesky, cholesky_solve, sym3_min_eigvec   # compiled into the kernels that call them
 
 try:
     import numba
@@ -1124,7 +1124,8 @@ def _lift(u, v, kind, p):
 
 def _plane_s(ms):
     """``s`` from unit vectors on the contour: total-least-squares plane ``n^T ms = d`` (the scatter's
-    eigenvector of the smallest eigenvalue, by Jacobi rotations), ``s = n / sqrt(1 - d^2)`` (derivations §12.2)."""
+    eigenvector of the smallest eigenvalue: :func:`spherevs.linalg.sym3_min_eigvec`), ``s = n / sqrt(1 - d^2)``
+    (derivations §12.2)."""
     n = ms.shape[0]
     c0, c1, c2 = 0.0, 0.0, 0.0
     for i in range(n):
@@ -1142,35 +1143,7 @@ def _plane_s(ms):
         A[1, 2] += b * c
         A[2, 2] += c * c
     A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
-    V = np.zeros((3, 3))
-    V[0, 0], V[1, 1], V[2, 2] = 1.0, 1.0, 1.0
-    for _ in range(50):                                        # cyclic Jacobi
-        off = A[0, 1] ** 2 + A[0, 2] ** 2 + A[1, 2] ** 2
-        if off <= 1e-36 * (A[0, 0] ** 2 + A[1, 1] ** 2 + A[2, 2] ** 2) or off == 0.0:
-            break
-        for p in range(2):
-            for q in range(p + 1, 3):
-                if A[p, q] == 0.0:
-                    continue
-                th = 0.5 * (A[q, q] - A[p, p]) / A[p, q]
-                t = (1.0 if th >= 0 else -1.0) / (abs(th) + math.sqrt(th * th + 1.0))
-                co = 1.0 / math.sqrt(t * t + 1.0)
-                si = t * co
-                for k in range(3):                             # A <- J^T A J
-                    akp, akq = A[k, p], A[k, q]
-                    A[k, p], A[k, q] = co * akp - si * akq, si * akp + co * akq
-                for k in range(3):
-                    apk, aqk = A[p, k], A[q, k]
-                    A[p, k], A[q, k] = co * apk - si * aqk, si * apk + co * aqk
-                for k in range(3):
-                    vkp, vkq = V[k, p], V[k, q]
-                    V[k, p], V[k, q] = co * vkp - si * vkq, si * vkp + co * vkq
-    j = 0
-    if A[1, 1] < A[j, j]:
-        j = 1
-    if A[2, 2] < A[j, j]:
-        j = 2
-    n0, n1, n2 = V[0, j], V[1, j], V[2, j]
+    n0, n1, n2 = sym3_min_eigvec(A, np.empty((3, 3)))
     nn_ = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
     n0, n1, n2 = n0 / nn_, n1 / nn_, n2 / nn_
     d = n0 * c0 + n1 * c1 + n2 * c2
