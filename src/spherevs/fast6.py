@@ -860,6 +860,41 @@ def _run_start(i, M, fst, nf, arm, wMc, Jc, oM):
     return math.sqrt(z)
 
 
+def _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace, TF, TE, TV, TP,
+              TG, TOK, gu, gv, f, e, nf):
+    """The end of step ``k`` of run ``i`` under either law (the twist ``v`` computed, ``verdict`` of
+    ``fast._verdict``): on the arm ``ArmPlant.step`` (``q_dot = alpha M v`` within the limits, or the run
+    ends: joint_limit, singular), the trace row, the verdict, then the move (the arm's joints, the
+    camera where the arm puts it; or ``vpSimulatorCamera``'s ``wMc <- wMc exp(v T)``). Returns whether the
+    run goes on."""
+    going = verdict == 0
+    if going and arm[0]:
+        st = _arm_step(arm[11][i], v, T, arm[12][i], arm[13][i], arm[7], arm[8], arm[9], arm[10][3], arm[10][4], qn)
+        if st != 0:
+            status[i] = 5 if st == 1 else 6
+            why[i, 0], why[i, 1], why[i, 2] = 5, status[i], k
+            going = False
+    if trace:
+        _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, going)
+    if verdict != 0:
+        status[i] = verdict
+        if verdict == 4:
+            why[i, 0], why[i, 2] = 4, k
+        return False
+    if not going:
+        return False
+    iterations[i] += 1
+    if arm[0]:
+        Qa = arm[11]
+        for j in range(Qa.shape[1]):
+            Qa[i, j] = qn[j]
+        arm[13][i], dp = _arm_follow(Qa[i], M, arm[14][i], arm, wMc, Jc, oM, arm[12][i])
+        path[i] += dp
+    else:
+        path[i] += _move(M, v, T)
+    return True
+
+
 def _scratch():
     """The scratch arrays of :func:`_control6`: f, e (7,), L, L2 (7, 6), A (6, 6), b, v (6,), Q (17, 3, 3)."""
     return (np.zeros(7), np.zeros(7), np.zeros((7, 6)), np.zeros((7, 6)), np.zeros((6, 6)), np.zeros(6),
@@ -888,9 +923,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     v, mk, P = buf[o + 293:o + 299], buf[o + 299:o + 303].reshape((2, 2)), buf[o + 303:o + 306]
     F = buf[o + 306:o + 316]
     Z = buf[o + 316:o + 456].reshape((20, 7))
-    on_arm, Qa, MR, SM, WMO = arm[0], arm[11], arm[12], arm[13], arm[14]
-    lower, upper, vlim, armp = arm[7], arm[8], arm[9], arm[10]
-    nj = Qa.shape[1]
+    nj = arm[11].shape[1]
     abuf = np.empty(6 * nj + 16 + 16 * (nj + 2) + nj)            # the arm's scratch
     Jc, wMc = abuf[:6 * nj].reshape((6, nj)), abuf[6 * nj:6 * nj + 16].reshape((4, 4))
     oM, qn = abuf[6 * nj + 16:6 * nj + 16 + 16 * (nj + 2)].reshape((nj + 2, 4, 4)), abuf[6 * nj + 16 + 16 * (nj + 2):]
@@ -927,30 +960,9 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 e0[i] = en
             final[i] = en
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
-            going = verdict == 0
-            if going and on_arm:        # ArmPlant.step: q_dot = alpha M v within the limits, or the run ends
-                st = _arm_step(Qa[i], v, T, MR[i], SM[i], lower, upper, vlim, armp[3], armp[4], qn)
-                if st != 0:
-                    status[i] = 5 if st == 1 else 6
-                    why[i, 0], why[i, 1], why[i, 2] = 5, status[i], k
-                    going = False
-            if trace:
-                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, going)
-            if verdict != 0:
-                status[i] = verdict
-                if verdict == 4:
-                    why[i, 0], why[i, 2] = 4, k
+            if not _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace, TF, TE,
+                             TV, TP, TG, TOK, gu, gv, f, e, nf):
                 break
-            if not going:
-                break
-            iterations[i] += 1
-            if on_arm:                  # the joints move; the camera is where the arm puts it
-                for j in range(nj):
-                    Qa[i, j] = qn[j]
-                SM[i], dp = _arm_follow(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
-                path[i] += dp
-            else:
-                path[i] += _move(M, v, T)  # vpSimulatorCamera: wMc <- wMc exp(v T)
 
 
 def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast, R_, lam, ag, vmax):
@@ -967,7 +979,7 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
 _HELPERS = ("_ellipse_terms", "_lsr_terms", "_svd", "_lsr_into", "_lell_into", "_interaction3", "_error_into", "_estimate3", "_law_svd", "_law3",
             "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into",
             "_lift", "_depth", "_omega_translation", "_interaction", "_control6s", "_control6", "_mark_code",
-            "_move", "_observe", "_scratch", "_resolution", "_arm_step", "_inv_times", "_centre", "_arm_pose", "_arm_start", "_arm_follow", "_run_start")
+            "_move", "_observe", "_scratch", "_resolution", "_arm_step", "_inv_times", "_centre", "_arm_pose", "_arm_start", "_arm_follow", "_run_start", "_end_step")
 _compiled = {}
 
 def _get():

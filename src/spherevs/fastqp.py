@@ -52,8 +52,7 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import (_gain_of, _record, _s_of, _verdict, camera_args, camera_vector, gain_args, noise_args, run_steps,
                    trace_arrays, trace_of)
-from .fast6 import (_arm_follow, _arm_step, _control6, _control6s, _interaction, _move, _observe,
-                    _run_start, _scratch, _svd)
+from .fast6 import _control6, _control6s, _end_step, _interaction, _observe, _run_start, _scratch, _svd
 from . import plants
 from .linalg import cholesky, cholesky_solve
 
@@ -417,8 +416,8 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, 
     each run (``nwarm`` -1: none)."""
     noisy, sig, cs, Zc, Zm, rows = noise
     nc = cs.shape[1]
-    on_arm, Qa, MR, SM, WMO = arm[0], arm[11], arm[12], arm[13], arm[14]
-    lower, upper, vlim, armp = arm[7], arm[8], arm[9], arm[10]
+    on_arm, Qa, MR = arm[0], arm[11], arm[12]
+    lower, upper, vlim = arm[7], arm[8], arm[9]
     nj = Qa.shape[1]
     nf = 7 if fsid == 2 else 6
     mmax = 4 + 4 * 2 + 2 + 12 + 2 * nj
@@ -473,29 +472,9 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, 
                 if m < 0:
                     err[i] = -m
                     break
-                if on_arm:
-                    st = _arm_step(Qa[i], v, T, MR[i], SM[i], lower, upper, vlim, armp[3], armp[4], qn)
-                    if st != 0:
-                        status[i] = 5 if st == 1 else 6
-                        why[i, 0], why[i, 1], why[i, 2] = 5, status[i], k
-                        going = False
-            if trace:
-                _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, going)
-            if verdict != 0:
-                status[i] = verdict
-                if verdict == 4:
-                    why[i, 0], why[i, 2] = 4, k
+            if not _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace, TF, TE,
+                             TV, TP, TG, TOK, gu, gv, f, e, nf):
                 break
-            if not going:
-                break
-            iterations[i] += 1
-            if on_arm:
-                for j in range(nj):
-                    Qa[i, j] = qn[j]
-                SM[i], dp = _arm_follow(Qa[i], M, WMO[i], arm, wMc, Jc, oM, MR[i])
-                path[i] += dp
-            else:
-                path[i] += _move(M, v, T)
 
 
 def _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
@@ -657,7 +636,7 @@ _compiled = {}
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
 _SHARED = ("_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
-           "_scratch", "_svd", "_arm_step", "_arm_follow", "_run_start")
+           "_scratch", "_svd", "_run_start", "_end_step")
 
 
 def _get():
