@@ -41,3 +41,22 @@ def mark_codes(cam, half=(0.3, 0.2), n=4000, seed=1, R=0.02):
     got = np.array([mark_code(P[i], O[i, 0], O[i, 1], O[i, 2], R, int(on[i]), camv, uv) for i in range(n)])
     with np.errstate(all="ignore"):
         return want, got, uv, cam.project(P[-1])
+
+
+def constrained_share(scenario, starts, params=None):
+    """The NumPy path's traced runs and the fraction of their steps where the classical twist broke a
+    row (the QP was solved)."""
+    from spherevs import control_qp as cq
+    from spherevs.simulation import run_batch
+    real, seen = cq.solve_velocity_qp, []
+
+    def spy(*a, **kw):
+        sol = real(*a, **kw)
+        seen.append(sol.status != "unconstrained")
+        return sol
+    cq.solve_velocity_qp = spy
+    try:
+        res = run_batch(scenario, starts, params, record="trace", compiled=False)
+    finally:
+        cq.solve_velocity_qp = real
+    return res, float(np.mean(seen))

@@ -176,6 +176,27 @@ def test_contour_cameras_equal_numpy(name, features, record, noise):
         assert name != "fisheye" or any(r.startswith("sphere outside_field") for r in a.reason)
 
 
+@pytest.mark.parametrize("name", list(CAMERAS))
+def test_qp_law_on_every_camera_equals_numpy(name):
+    # the QP rows with the estimated camera's own projection (the contour cameras' pixel interaction by
+    # its central differences, as control_qp): margins wide enough that the QP is solved on many steps
+    from helpers import constrained_share
+
+    from spherevs import fastqp
+    contour = not name.startswith("distorted")
+    sc, starts, prm = _case(name, "sn", N=12, spread=0.3, xy=0.05, law="qp", margin_px=225.0, mark_margin_deg=30.0,
+                            route="contour" if contour else "moments")
+    assert fastqp.applies(sc, prm, "trace")
+    a, share = constrained_share(sc, starts, prm)
+    assert share > 0.03, share                 # (4.5 % of the steps for the distorted camera, 47 % for fisheye)
+    b = run_batch(sc, starts, prm, record="trace")
+    # measured: the distorted cameras' twists to 2.4e-12; the contour cameras' to 7.7e-8 (already at
+    # the first step): the central differences (steps 1e-7 |X|) divide the projections' last-bit
+    # differences (libm's atan / pow against NumPy's), and relaxed steps (the elastic (Q2), penalty 1e6)
+    # amplify that, as in test_fastqp
+    _assert_same(a, b, 5e-7 if contour else 1e-9)
+
+
 def test_field_loss_is_the_numpy_reason():
     # a fisheye whose lens images 0.9 rad: the sphere leaves the field (code 5) before the image
     sc, starts, prm = _case("fisheye", "s", route="contour", N=40, spread=0.1, xy=0.3)

@@ -138,7 +138,8 @@ def test_compiled_qp_law_noise_dead_zone_h2_contour_equal_numpy(features, margin
     from spherevs import fastqp
     from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
     from spherevs.simulation import RunParams
-    from test_fastqp import _constrained_share, _same
+    from helpers import constrained_share
+    from test_fastqp import _same
     starts = draw_starts(Table1Config(runs=6))
     sc = table1_scenario(Table1Config(runs=6, iterations=120, law="qp", gain=gain), features)
     sc = sc.replace(control={"margin_px": margin, "mark_margin_deg": 20.0, **control})
@@ -148,7 +149,7 @@ def test_compiled_qp_law_noise_dead_zone_h2_contour_equal_numpy(features, margin
     if noise:
         prm.noise_px, prm.seed = np.full(len(starts), noise), 4
     assert fastqp.applies(sc, prm, "trace")
-    ref, share = _constrained_share(sc, starts, prm)
+    ref, share = constrained_share(sc, starts, prm)
     assert share > 0.02                                                    # the QP is solved
     if dead_zone:
         assert any(r.startswith("sphere dead_zone") for r in ref.reason)
@@ -163,13 +164,14 @@ def test_compiled_qp_law_on_the_arm_with_noise_and_lambda_min_equals_numpy():
     from spherevs.geometry import exp_so3, make_pose
     from spherevs.scenario import load_scenario
     from spherevs.simulation import RunParams
-    from test_fastqp import _constrained_share, _same
+    from helpers import constrained_share
+    from test_fastqp import _same
     sc = load_scenario("examples/arm_ur5.toml")
     sc = sc.replace(control={"iterations": 60, "margin_px": 200.0, "h2": "lambda_min"})
     starts = np.stack([sc.start_cMo, make_pose(exp_so3([0.1, 0.2, -0.1]), [0.05, 0.02, 0.5])])
     prm = RunParams.of(sc, 2)
     prm.noise_px, prm.seed = np.full(2, 0.3), 7
     assert fastqp.applies(sc, prm, "trace")
-    ref, share = _constrained_share(sc, starts, prm)
+    ref, share = constrained_share(sc, starts, prm)
     assert share > 0.5
     _same(run_batch(sc, starts, prm, record="trace"), ref)

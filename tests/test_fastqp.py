@@ -2,6 +2,7 @@
 builds the rows with spherevs.control_qp and solves each step with solve_velocity_qp."""
 import numpy as np
 import pytest
+from helpers import constrained_share
 
 from spherevs import fastqp
 from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
@@ -36,29 +37,11 @@ def _same(a, b, tol=1e-9):
             assert np.max(np.abs(x[ok] - y[ok]) / scale, initial=0.0) <= tol, name
 
 
-def _constrained_share(scenario, starts, params=None):
-    """The NumPy path's traced runs and the fraction of their steps where the classical twist broke a
-    row (the QP was solved)."""
-    from spherevs import control_qp as cq
-    real, seen = cq.solve_velocity_qp, []
-
-    def spy(*a, **kw):
-        sol = real(*a, **kw)
-        seen.append(sol.status != "unconstrained")
-        return sol
-    cq.solve_velocity_qp = spy
-    try:
-        res = run_batch(scenario, starts, params, record="trace", compiled=False)
-    finally:
-        cq.solve_velocity_qp = real
-    return res, float(np.mean(seen))
-
-
 @pytest.mark.parametrize("features,margin,gain", [("scc", 60.0, 0.1), ("sn", 200.0, 0.5)])
 def test_table1_qp_runs_equal_the_numpy_path(features, margin, gain):
     sc = table1_scenario(CFG.replace(law="qp", gain=gain), features)
     sc = sc.replace(control={"margin_px": margin, "mark_margin_deg": 20.0})    # rows active on many steps
-    ref, share = _constrained_share(sc, STARTS)
+    ref, share = constrained_share(sc, STARTS)
     assert share > 0.1                                                     # the QP is really solved
     assert fastqp.applies(sc, RunParams.of(sc, len(STARTS)), "trace")
     _same(run_batch(sc, STARTS, record="trace"), ref)
@@ -80,7 +63,7 @@ def test_special_sphere_unified_camera_bounds_and_modes(features, interaction):
     rng = np.random.default_rng(3)
     starts = np.stack([make_pose(exp_so3(rng.normal(0, 0.3, 3)), [*rng.uniform(-0.05, 0.05, 2), rng.uniform(0.4, 0.6)])
                        for _ in range(4)])
-    ref, share = _constrained_share(sc, starts)
+    ref, share = constrained_share(sc, starts)
     assert share > 0.2
     # relaxed steps (the elastic (Q2), penalty 1e6) amplify rounding by up to ~1e6 over a run: the
     # twists agree to 1e-12 for most steps, to ~1e-8 after a few relaxed ones (one step: test_one_step_...)
@@ -113,7 +96,7 @@ def test_arm_qp_runs_equal_the_numpy_path(control, plant):
     sc = sc.replace(control={"iterations": 60, **control}, plant_config={**sc.plant_config, **plant})
     starts = np.stack([sc.start_cMo, make_pose(exp_so3([0.1, 0.2, -0.1]), [0.05, 0.02, 0.5])])
     assert fastqp.applies(sc, RunParams.of(sc, 2), "trace")
-    ref, share = _constrained_share(sc, starts)
+    ref, share = constrained_share(sc, starts)
     assert share > 0.5
     _same(run_batch(sc, starts, record="trace"), ref)
 
@@ -213,6 +196,6 @@ def test_adaptive_gain_and_per_run_estimates_equal_the_numpy_path():
     prm.camera_hat = dataclasses.replace(hat, px=hat.px * np.array([[1.0], [1.05], [0.95], [1.02]]),
                                          u0=hat.u0 + np.array([[0.0], [5.0], [-4.0], [2.0]]))
     assert fastqp.applies(sc, prm, "trace")
-    ref, share = _constrained_share(sc, starts, prm)
+    ref, share = constrained_share(sc, starts, prm)
     assert share > 0.1
     _same(run_batch(sc, starts, prm, record="trace"), ref)

@@ -10,9 +10,11 @@ feature sets ``sn``, ``st``, ``scc`` on a CC target or a special sphere, with a 
   either h2 or by the contour route), ``_control6s`` and ``_interaction``; the move of the free camera
   its ``_move``;
 * the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (its module
-  docstring, (a)-(d), (C1)-(C4)): the sphere's four image extremes (C2) (exact
-  for a perspective estimated camera, sampled on the contour and refined by a parabola for a unified
-  one) and each mark's pixel inside the margin box through the pixel interaction of a point (a), the
+  docstring, (a)-(d), (C1)-(C4)), for every camera model: the sphere's four image extremes (C2) (exact
+  for a perspective estimated camera, sampled on the contour through the estimated camera's projection,
+  ``fast._cam_image``, and refined by a parabola for the others) and each mark's pixel inside the
+  margin box through the pixel interaction of a point (a) (the unified closed form, or the contour
+  cameras' central differences of their projection, as ``control_qp``), the
   surface marks on the visible dome hat (C3), the twist bounds, and for an arm the joint rows (C4) over
   the plant's resolution ``M = J^+`` or the DLS inverse, ``J`` from :func:`spherevs.plants.arm_kinematics`
   (P4);
@@ -36,7 +38,8 @@ joints, the warm start) lives in per-run arrays.
 ``run_batch`` dispatches here when :func:`applies` says so; ``tests/test_fastqp.py`` checks it against
 the NumPy path (``compiled=False``) to 1e-9 (1e-7 over whole runs with many relaxed steps, whose
 penalty 1e6 amplifies rounding), one step against the NumPy step and proxsuite;
-``tests/test_fast_cover.py`` with noise, a dead zone, ``h2 = lambda_min`` and the contour route.
+``tests/test_fast_cover.py`` with noise, a dead zone, ``h2 = lambda_min`` and the contour route,
+``tests/test_fast_cameras.py`` on the distorted and contour cameras.
 """
 from __future__ import annotations
 
@@ -50,7 +53,7 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from . import fast6, qp_solver
-from .fast import (_gain_of, _record, _s_of, _verdict, camera_args, camera_vector, gain_args, noise_args, run_steps,
+from .fast import (_cam_image, _gain_of, _record, _s_of, _verdict, camera_args, camera_vector, gain_args, noise_args, run_steps,
                    trace_arrays, trace_of)
 from .fast6 import _control6, _control6s, _end_step, _interaction, _observe, _run_start, _scratch, _svd
 from . import plants
@@ -73,20 +76,34 @@ def available():
 
 def applies(scenario, params, record):
     """Whether this kernel runs the batch exactly as the NumPy path: :func:`spherevs.fast6.applies` (what
-    the compiled engine covers) under ``law = "qp"``, with undistorted unified (or perspective) true and
-    estimated cameras: the ones ``fast6._observe`` images and the rows (:func:`_rows`) model, whatever
-    other cameras ``fast.common_case`` names for the classical kernel."""
-    from .cameras import UnifiedCamera
-    cam, hat = scenario.camera, params.camera_hat
-    return (scenario.control.law == "qp" and fast6.applies(scenario, params, record)
-            and isinstance(cam, UnifiedCamera) and not cam.distorted
-            and isinstance(hat, UnifiedCamera) and not hat.distorted)
+    the compiled engine covers) under ``law = "qp"``: every camera model (the rows project and
+    differentiate with the estimated camera's own equations, :func:`_pixel_row`)."""
+    return scenario.control.law == "qp" and fast6.applies(scenario, params, record)
 
 
 # -- the constraint rows (control_qp, module docstring (a)-(d)) ------------------------------------------------
-def _pixel_row(X0, X1, X2, coord, u0, v0, ax, ay, xi, out):
-    """Row ``coord`` (0: u, 1: v) of the pixel interaction of the fixed point X (control_qp (a)) into ``out`` (6,)."""
-    if xi == 0.0:                                               # the classical L_x, times ax / ay
+def _pixel_row(X0, X1, X2, coord, hat, out):
+    """Row ``coord`` (0: u, 1: v) of the pixel interaction of the fixed point X (control_qp (a)) into ``out``
+    (6,), for the estimated camera ``hat`` (``fast.camera_vector``): ``d(u, v)/dX [-I3, [X]x]`` with the
+    unified model's closed form (a distorted one's too, as ``control_qp._projection_jacobian``) or, for
+    the contour cameras, its central differences of the camera's projection (steps ``1e-7 |X|``)."""
+    ax, ay, xi = hat[10], hat[11], hat[4]
+    if hat[9] != 0.0:                                           # a contour camera: central differences
+        h = 1e-7 * math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
+        d0, d1, d2 = 0.0, 0.0, 0.0
+        for k in range(3):
+            up, vp, _ = _cam_image(hat, X0 + (h if k == 0 else 0.0), X1 + (h if k == 1 else 0.0),
+                                   X2 + (h if k == 2 else 0.0))
+            um, vm, _ = _cam_image(hat, X0 - (h if k == 0 else 0.0), X1 - (h if k == 1 else 0.0),
+                                   X2 - (h if k == 2 else 0.0))
+            dk = ((up - um) if coord == 0 else (vp - vm)) / (2 * h)
+            if k == 0:
+                d0 = dk
+            elif k == 1:
+                d1 = dk
+            else:
+                d2 = dk
+    elif xi == 0.0:                                             # the classical L_x, times ax / ay
         iz = 1.0 / X2
         x, y = X0 * iz, X1 * iz
         if coord == 0:
@@ -98,24 +115,18 @@ def _pixel_row(X0, X1, X2, coord, u0, v0, ax, ay, xi, out):
             for q in range(6):
                 out[q] *= ay
         return
-    rho = math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
-    D = X2 + xi * rho
-    g0, g1, g2 = xi * X0 / rho, xi * X1 / rho, 1.0 + xi * X2 / rho
-    num, scale = (X0, ax) if coord == 0 else (X1, ay)
-    d0 = ((1.0 / D if coord == 0 else 0.0) - num * g0 / (D * D)) * scale     # dm/dX row
-    d1 = ((1.0 / D if coord == 1 else 0.0) - num * g1 / (D * D)) * scale
-    d2 = (0.0 - num * g2 / (D * D)) * scale
+    else:
+        rho = math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
+        D = X2 + xi * rho
+        g0, g1, g2 = xi * X0 / rho, xi * X1 / rho, 1.0 + xi * X2 / rho
+        num, scale = (X0, ax) if coord == 0 else (X1, ay)
+        d0 = ((1.0 / D if coord == 0 else 0.0) - num * g0 / (D * D)) * scale     # dm/dX row
+        d1 = ((1.0 / D if coord == 1 else 0.0) - num * g1 / (D * D)) * scale
+        d2 = (0.0 - num * g2 / (D * D)) * scale
     out[0], out[1], out[2] = -d0, -d1, -d2                                   # [-I3, [X]x]
     out[3] = d1 * X2 - d2 * X1
     out[4] = -d0 * X2 + d2 * X0
     out[5] = d0 * X1 - d1 * X0
-
-
-def _project(X0, X1, X2, u0, v0, ax, ay, xi):
-    """Pixel of a camera-frame point (eq 10, inverse of eq 20)."""
-    n = math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
-    m0, m1, m2 = X0 / n, X1 / n, X2 / n
-    return u0 + ax * (m0 / (m2 + xi)), v0 + ay * (m1 / (m2 + xi))
 
 
 def _contour_point(t, d, r, os, e1, e2, out):
@@ -126,10 +137,12 @@ def _contour_point(t, d, r, os, e1, e2, out):
         out[p] = k * (math.sqrt(1 - r * r) * os[p] + r * (ct * e1[p] + st * e2[p]))
 
 
-def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X):
+def _sphere_extremes(O, R, hat, n_contour, ext, X):
     """``(u_min, u_max, v_min, v_max)`` into ``ext`` (4,) and their tangent points into ``X`` (4, 3), as
-    ``control_qp.sphere_image_extremes``; returns 0 or an ``ERR_*`` code."""
-    if xi == 0.0:                                               # (C2), exact
+    ``control_qp.sphere_image_extremes`` (the estimated camera ``hat``: ``fast.camera_vector``); returns 0
+    or an ``ERR_*`` code."""
+    u0, v0, ax, ay = hat[2], hat[3], hat[10], hat[11]
+    if hat[9] == 0.0 and hat[4] == 0.0:                         # (C2), exact (a perspective camera)
         Oz = O[2]
         a = Oz * Oz - R * R
         if not a > 0 or not Oz > 0:
@@ -165,7 +178,7 @@ def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X):
     V = np.empty(n)
     for j in range(n):
         _contour_point(2 * math.pi * j / n, d, r, os, e1, e2, P)
-        U[j], V[j] = _project(P[0], P[1], P[2], u0, v0, ax, ay, xi)
+        U[j], V[j], _ = _cam_image(hat, P[0], P[1], P[2])
     for k in range(4):
         col = U if k < 2 else V
         sg = -1.0 if k % 2 == 0 else 1.0
@@ -178,20 +191,20 @@ def _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X):
         delta = 0.5 * (fm - fp) / curv if curv < 0 else 0.0    # parabolic refinement
         best = 2 * math.pi * j / n + min(1.0, max(-1.0, delta)) * (2 * math.pi / n)
         _contour_point(best, d, r, os, e1, e2, P)
-        uu, vv = _project(P[0], P[1], P[2], u0, v0, ax, ay, xi)
+        uu, vv, _ = _cam_image(hat, P[0], P[1], P[2])
         ext[k] = uu if k < 2 else vv
         for p in range(3):
             X[k, p] = P[p]
     return 0
 
 
-def _rows(O, R, Pm, surf, u0, v0, ax, ay, xi, W, H, margin_px, sin_margin, T, gamma, n_contour, vlin, vang,
+def _rows(O, R, Pm, surf, hat, margin_px, sin_margin, T, gamma, n_contour, vlin, vang,
           Mres, hi, lo, nj, A, b, hard):
     """The rows ``A v <= b`` of one step in ``control_qp``'s order (image: sphere, marks; mark visibility;
     twist bounds; joint limits (``nj`` joints, ``Mres`` ``(nj, 6)``)); returns their number, or ``-code``."""
     ext = np.empty(4)
     X = np.empty((4, 3))
-    code = _sphere_extremes(O, R, u0, v0, ax, ay, xi, n_contour, ext, X)
+    code = _sphere_extremes(O, R, hat, n_contour, ext, X)
     if code != 0:
         return -code
     m = 0
@@ -202,14 +215,14 @@ def _rows(O, R, Pm, surf, u0, v0, ax, ay, xi, W, H, margin_px, sin_margin, T, ga
         else:
             mk = (pt - 4) // 4
             X0, X1, X2 = Pm[mk, 0], Pm[mk, 1], Pm[mk, 2]
-            uu, vv = _project(X0, X1, X2, u0, v0, ax, ay, xi)
+            uu, vv, _ = _cam_image(hat, X0, X1, X2)
             val = uu if k < 2 else vv
         coord = 0 if k < 2 else 1
         side = -1.0 if k % 2 == 0 else 1.0
-        _pixel_row(X0, X1, X2, coord, u0, v0, ax, ay, xi, A[m])
+        _pixel_row(X0, X1, X2, coord, hat, A[m])
         for q in range(6):
             A[m, q] = T * side * A[m, q]
-        size = W if coord == 0 else H
+        size = hat[6] if coord == 0 else hat[7]                  # (the estimated camera's image size)
         b[m] = gamma * (val - margin_px) if side < 0 else gamma * (size - margin_px - val)
         hard[m] = False
         m += 1
@@ -407,7 +420,7 @@ def _elastic(cx, Ax, h, nx, hard, m, x):
     return 1
 
 
-def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, kind, mode, route, ref, sref, fstar,
+def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, mode, route, ref, sref, fstar,
             astar, Rh, gain, ag, vmax, K, T, stop_tol, stop_rel, div_factor, qpp, n_contour, noise, status, why,
             iterations, final, e0, path, err, trace, TF, TE, TV, TP, TG, TOK, arm, warm, nwarm):
     """In place over the runs ``lo:hi`` still going, steps ``k0:k1`` (as ``fast6._kernel``, whose
@@ -437,8 +450,6 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, 
     for i in range(lo, hi):
         if status[i] != 0 or err[i] != 0:
             continue
-        hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
-        hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         M = cMo[i]
         if k0 == 0:                             # (the arm's start state, |f* - f*|)
             e0[i] = _run_start(i, M, fstar[i], nf, arm, wMc, Jc, oM)
@@ -466,7 +477,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, 
                     for j in range(nj):         # (C4) with margin 0, gamma 1
                         hi_[j] = min(vlim[j], max(0.0, (upper[j] - Qa[i, j]) / T))
                         lo_[j] = max(-vlim[j], min(0.0, (lower[j] - Qa[i, j]) / T))
-                m = _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fstar[i], astar[i],
+                m = _law(s0, s1, s2, hat[i], fsid, mode, f, e, fstar[i], astar[i],
                          Rh[i], gain[i], ag, vmax, qpp, n_contour, on_surf, L, L2, Q, MR[i], hi_, lo_, nj, Ar, br, hard,
                          warm[i], nwarm[i], v)
                 if m < 0:
@@ -477,12 +488,12 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, hatwh, fsid, 
                 break
 
 
-def _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
+def _law(s0, s1, s2, hat, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
          n_contour, on_surf, L, L2, Q, Mres, hi, lo, nj, Ar, br, hard, warm, nwarm, v):
     """The QP law after ``_control6s`` (as ``simulation._qp_step``): ``O^ = R^ s`` (the controller's s),
     ``P^ = R^ (P/R)`` (``Q[14]``, left there by ``_control6``), ``L^`` at the current or desired features
     or their mean, the rows (the arm's joint rows from ``Mres``, ``lo``, ``hi``; ``nj = 0``: none) and the
-    law. ``v`` holds the classical twist on entry, the QP law's on exit; returns the law's code (0-3) or
+    law, for the estimated camera ``hat`` (``fast.camera_vector``). ``v`` holds the classical twist on entry, the QP law's on exit; returns the law's code (0-3) or
     ``-ERR_*`` when the rows cannot be built. ``qpp`` = (margin px, sin(mark margin), gamma, T)."""
     nf = 7 if fsid == 2 else 6
     O = np.empty(3)
@@ -500,7 +511,7 @@ def _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast,
             for p in range(nf):
                 for q in range(6):
                     L[p, q] = 0.5 * (L[p, q] + L2[p, q])
-    m = _rows(O, Rh, Pm, on_surf, hu0, hv0, hax, hay, hxi, hatwh[0], hatwh[1], qpp[0], qpp[1], qpp[3], qpp[2],
+    m = _rows(O, Rh, Pm, on_surf, hat, qpp[0], qpp[1], qpp[3], qpp[2],
               n_contour, vmax[0], vmax[3], Mres, hi, lo, nj, Ar, br, hard)
     if m < 0:
         return m
@@ -601,12 +612,12 @@ def _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast,
     return code
 
 
-def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax, qpp, n_contour, on_surf, v):
+def _step(mp, mk, hat, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax, qpp, n_contour, on_surf, v):
     """One free-camera QP-law step from the pixel moments ``mp`` (5,) and the marks' pixels ``mk`` (2, 2):
     the twist into ``v`` (6,); returns the law's status (0-3) or -1 (an invalid root), -2 (rows error)."""
     f, e, L, L2, A6, b6, Q, v0 = _scratch()
     ag = np.zeros(4)                           # a constant gain (an array, as the kernel's: one compiled _law)
-    hu0, hv0, hax, hay, hxi = hat[0], hat[1], hat[2], hat[3], hat[4]
+    hu0, hv0, hax, hay, hxi = hat[2], hat[3], hat[10], hat[11], hat[4]     # (fast.camera_vector)
     bad, _ = _control6(mp[0], mp[1], mp[2], mp[3], mp[4], mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode,
                        ref, sref, fst, ast, R_, lam, ag, vmax, f, e, L, L2, A6, b6, Q, v0)
     if bad >= 0:
@@ -617,7 +628,7 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
     z1 = np.zeros(1)
     none = np.zeros((1, 6))                  # no joint rows (a non-literal 0: the kernel's compiled _law)
     s0, s1, s2 = _s_of(mp[0], mp[1], mp[2], mp[3], mp[4], hu0, hv0, hax, hay, hxi)
-    code = _law(s0, s1, s2, hu0, hv0, hax, hay, hxi, hatwh, fsid, mode, f, e, fst, ast, R_,
+    code = _law(s0, s1, s2, hat, fsid, mode, f, e, fst, ast, R_,
                 lam, ag, vmax, qpp, n_contour, on_surf, L, L2, Q, none, z1, z1, none.shape[0] - 1,
                 np.zeros((mmax, 6)), np.zeros(mmax), np.zeros(mmax, np.bool_), np.zeros(6, np.int64), nwarm, v0)
     for j in range(6):
@@ -627,7 +638,7 @@ def _step(mp, mk, hat, hatwh, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vm
 
 #: the helpers compiled as functions of their own. Each is one more library that its callers link and
 #: optimise again (no CPython wrapper: they are called from the jitted code only).
-_HELPERS = ("_law", "_pixel_row", "_project", "_contour_point", "_sphere_extremes", "_rows")
+_HELPERS = ("_law", "_pixel_row", "_contour_point", "_sphere_extremes", "_rows")
 #: the helpers inlined into their one caller, :func:`_law` (numba ``inline="always"``: measured, that
 #: saves more than numba's inliner costs here; inlining into larger callers, or nested, costs more than it saves)
 _INLINED = ("_task", "_slacks", "_chol_solve", "_elastic")
@@ -635,7 +646,7 @@ _compiled = {}
 
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
-_SHARED = ("_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
+_SHARED = ("_cam_image", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
            "_scratch", "_svd", "_run_start", "_end_step")
 
 
@@ -686,7 +697,6 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
     fsid, kind, mode = fast6.FEATURES.index(c.features), fast6.KINDS.index(tg.kind), fast6.MODES.index(c.interaction)
     hat = params.camera_hat
     Hh = camera_vector(hat, N)                          # (N, 21): scalar or per-run intrinsics
-    hatwh = np.array([float(hat.width), float(hat.height)])
     camv, csd = camera_args(cam)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
@@ -709,7 +719,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
     buffers = trace_arrays(record, int(c.iterations), N, nf)
     route = 1 if c.route == "contour" else (2 if c.h2 == "lambda_min" else 0)
     head = (M, float(tg.radius), camv, csd, np.ascontiguousarray(tg.marks, float), np.array(tg.on_surface, np.int64),
-            Hh, hatwh, fsid, kind, mode, route, fast6._per_run(cdRo, (N, 3, 3)), fast6._per_run(s_ref, (N, 3)), fst,
+            Hh, fsid, kind, mode, route, fast6._per_run(cdRo, (N, 3, 3)), fast6._per_run(s_ref, (N, 3)), fst,
             ast, fast6._per_run(params.radius_estimate, (N,)), *gain_args(params.gain, N), vmax, int(c.iterations),
             float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
             -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
@@ -732,14 +742,13 @@ def qp_step(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, control, target
     period, contour samples); the rest as :func:`spherevs.fast6.step_6dof`."""
     fsid = fast6.FEATURES.index(fs.name)
     cdRo, s_ref = ref if fsid == fast6.ST else (ref, np.zeros(3))
-    hat = np.array([cam_hat.u0, cam_hat.v0, cam_hat.ax, cam_hat.ay, cam_hat.xi], float)
+    hat = camera_vector(cam_hat)
     qpp = np.array([control.margin_px, math.sin(np.radians(control.mark_margin_deg)), control.qp_gamma,
                     control.period], float)
     fst = np.zeros(7)
     fst[:len(f_star)] = f_star
     v = np.zeros(6)
-    code = _get()["step"](np.asarray(mp, float), np.asarray(marks_px, float), hat,
-                          np.array([float(cam_hat.width), float(cam_hat.height)]), fsid, fast6.KINDS.index(fs.kind),
+    code = _get()["step"](np.asarray(mp, float), np.asarray(marks_px, float), hat, fsid, fast6.KINDS.index(fs.kind),
                           fast6.MODES.index(interaction), np.asarray(cdRo, float), np.asarray(s_ref, float), fst,
                           np.zeros((2, 3)) if aux_star is None else np.array(aux_star, float), float(R_hat),
                           float(gain), np.full(6, np.inf) if vmax is None else np.asarray(vmax, float), qpp,
