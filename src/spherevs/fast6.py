@@ -106,8 +106,8 @@ def applies(scenario, params, record):
     target or a special sphere) under the classical law, the six-DOF sets under the QP law, current,
     desired or mean ``L^``, a constant, per-run or adaptive gain, saturation, pixel noise, the moment route
     with either h2 or the contour route, a dead zone, a free camera or an arm (the chain
-    :meth:`~spherevs.plants.ArmPlant.chain` reads), and the cameras :func:`spherevs.fast.common_case`
-    names. What remains on the NumPy path: the cameras ``common_case`` does not name, the image loop
+    :meth:`~spherevs.plants.ArmPlant.chain` reads), and every camera model (under both laws). What
+    remains on the NumPy path: the image loop
     (``[images]``), the QP law with the 3-DOF sets (its reference is ill-conditioned there: the NumPy
     law regularises the null space of the rank-3 ``L^`` by 1e-10, so that a 1e-15 change of the input
     moves its twist by ~1e-7 and whole runs part), an arm with a joint other than a revolute or
