@@ -289,13 +289,12 @@ def qp_step_us(number=300):
 def _compiled_qp_step(sc, fs, ref, f_star, mp, px):
     """A no-argument call of the compiled QP-law step (spherevs.fastqp) on this view, its arguments built once."""
     import math
-    from . import fast6, fastqp
+    from . import fast, fast6, fastqp
     c, hat = sc.control, sc.camera_hat
     fsid = fast6.FEATURES.index(fs.name)
     fst = np.zeros(7)
     fst[:fs.size] = f_star
-    args = (np.asarray(mp, float), np.asarray(px, float), np.array([hat.u0, hat.v0, hat.ax, hat.ay, hat.xi]),
-            np.array([float(hat.width), float(hat.height)]), fsid, fast6.KINDS.index(fs.kind),
+    args = (np.asarray(mp, float), np.asarray(px, float), fast.camera_vector(hat), fsid, fast6.KINDS.index(fs.kind),
             fast6.MODES.index(c.interaction), np.asarray(ref, float), np.zeros(3), fst, np.zeros((2, 3)),
             float(c.radius_estimate), float(c.gain_law), np.full(6, np.inf),
             np.array([c.margin_px, math.sin(math.radians(c.mark_margin_deg)), c.qp_gamma, c.period]),
