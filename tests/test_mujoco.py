@@ -321,11 +321,24 @@ def test_speckled_ball_touching_a_cylinder():
 
 def test_ball_whose_own_shadow_continues_its_dark_limb_is_not_ok_far_off():
     """A ball partly hidden by a bar, its dark side next to its own shadow on the wall: a limb fit
-    on the shadow's edge is 3e-2 off; the answer is ``lost`` (two fits alike: ``ambiguous``) or
-    within 1e-2, never ``ok`` farther."""
+    that trades its dark side for the bar's edge is 3e-2 off, beside the fit on the limb; two fits
+    of one ball are not two balls (the one with the smaller residuals): within 5e-3, partly occluded."""
     sc = _mujoco_scene("occluded", 7)
     r = measure(sc.image, sc.camera, R, sc.options)
-    assert (not r.ok and r.reason in ("ambiguous", "no_ball")) or _rel(r.s, sc.s) < 1e-2
+    assert r.ok, (r.reason, r.message)
+    assert _rel(r.s, sc.s) < 5e-3 and r.occlusion == "partly_occluded"
+
+
+@pytest.mark.parametrize("seed", [2, 9, 10])
+def test_ball_hidden_along_a_straight_edge(seed):
+    """A box in front hides 42-46 % of the limb along a straight edge: the occluder's texture and
+    edge scatter the fits on the whole circle (2, 10) and a cylinder's outline is a fit of the same
+    size (9). The limb searched on the near side of the edge, and of two fits alike the one whose
+    missing arc the edge explains: ``ok`` within 5e-3, partly occluded, not clipped."""
+    sc = _mujoco_scene("occluded", seed)
+    r = measure(sc.image, sc.camera, R, sc.options)
+    assert r.ok, (r.reason, r.message)
+    assert _rel(r.s, sc.s) < 5e-3 and r.occlusion == "partly_occluded" and not r.clipped
 
 
 @pytest.mark.parametrize("kind,seed", [("occluded", 0), ("occluded", 3), ("touching", 8)])

@@ -71,7 +71,13 @@ Pipeline (:func:`measure`):
    of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of the points by the
    edge's sign or by the ball's own shading rising inwards, misses in one or two arcs, at least
    ``min_area``, no concentric edge 1 to 0.3 r px outside on 15 % of the limb: the inside of a dark
-   limb) are ranked largest first (``ambiguous`` when the second is as large within ``ambiguity``);
+   limb) are ranked largest first, one per ball (two fits whose axes are within half a cone angle:
+   the one that uses 0.1 more of the limb, else the one with the smaller rms; e.g. the limb, and a fit
+   that trades its dark side for an occluder's edge); ``ambiguous`` when another is as large within
+   ``ambiguity``, unless just one of those alike is clear or has its missing arc explained by a
+   straight edge (:func:`_explained`: an edge crossing its disc with all its limb points on the
+   centre's side and ``clear_limb`` of that side used; a circle on a cylinder's outline misses limb
+   on the seen side too);
    When no seed gives an acceptable fit, more seeds (:func:`_local_seeds`: blobs of local contrast, a
    white top-hat that removes a lit wall's smooth falloff, and OpenCV's gradient Hough circles) are
    each fitted first as a tracking prediction (narrowing searches around their limb) and by RANSAC
@@ -81,6 +87,13 @@ Pipeline (:func:`measure`):
    :func:`_ring`), or, when no limb lies there and its rms is at most 0.35 px, kept (the edges outside
    are the background's texture). A fit on ``clear_limb`` of the limb without such an edge may have an
    rms up to 0.45 px (shadow speckle).
+   When these find nothing acceptable either, or only a clipped limb, each seed (of both kinds, at
+   least four times ``min_area``) is searched again beside a straight occluding edge
+   (:func:`_occluded_search`): the strongest Hough line of the Canny edges near its disc that is a
+   step (one sign across it on 80 % of its length there) and passes within 1.1 radii of its centre;
+   the pixels beyond it (from 1.5 px on the seed's side) are not searched, so the occluder's texture
+   and edge no longer scatter the fit, which is acceptable on ``clear_limb`` of the limb left and at
+   least half the limb. Such a fit's limb is not clipped (the occluder is no invalid pixel).
    The region route is run again in a window around the best fit and
    kept when it agrees (with marks asked for, also with its region cut at the fitted limb, a brighter
    object behind the ball: the marks from that region, ``s`` from the fit), else the fit itself is
@@ -116,7 +129,8 @@ from ..cameras import UnifiedCamera
 from ..features import s_from_directions, s_from_moments
 from ..projection import moments_to_normalised
 from . import _measure_kernels as _K
-from .limb import edge_candidates, fit_limb, fit_near_limb, limb_clipped, orthonormal_frame, px_scale
+from .limb import (edge_candidates, fit_limb, fit_near_limb, limb_clipped, limb_directions, orthonormal_frame,
+                   px_scale)
 from .rays import check_camera, lift_points, tables
 
 __all__ = ["MeasureOptions", "BallMeasurement", "MarkMeasurement", "measure", "LOST_REASONS",
@@ -1378,11 +1392,19 @@ def _limb_result(f, camera, radius, opt, r0=None, tab=None, clipped=None):
                            message=f"limb fit on {f.used:.0%} of the limb, rms {f.rms:.2f} px")
 
 
-def _limb_ok(f, opt):
+def _limb_clipped(f, camera, tab, opt):
+    """The limb of the fit ``f`` is clipped (as :func:`_limb_result` tells)."""
+    return f.visible < 0.999 or limb_clipped(f, camera, tab.edge_distance, opt.clip_margin)
+
+
+def _limb_ok(f, opt, hidden=False):
     """An acceptable limb fit: enough of the limb, all around enough, small residuals, mostly
     brighter inside than outside (the working grey image is brighter on the ball), at least
-    ``min_area`` large and no concentric edge just outside it."""
-    return (f.s is not None and f.used >= opt.min_limb and f.rms <= _rms_max(f, opt) and f.span >= opt.min_arc
+    ``min_area`` large and no concentric edge just outside it. ``hidden``: the fit's segments beyond
+    an occluding edge are marked unseen (:func:`_occluded_search`); enough of the limb is then
+    ``clear_limb`` of the seen part and at least half the limb."""
+    enough = f.used >= max(0.5, opt.clear_limb * f.visible) if hidden else f.used >= opt.min_limb
+    return (f.s is not None and enough and f.rms <= _rms_max(f, opt) and f.span >= opt.min_arc
             and f.falling >= 0.8 and (f.used >= opt.clear_limb or f.grouped >= 0.7) and float(f.s @ f.s) > 1.0
             and math.pi * f.radius_px ** 2 >= opt.min_area and f.outer < 0.15)
 
@@ -1525,6 +1547,118 @@ def _local_seeds(image, img, camera, tab, opt):
     return seeds
 
 
+@dataclass(frozen=True)
+class _Masked:
+    """A camera table whose ``valid`` pixels exclude the far side of an occluding edge."""
+    valid: np.ndarray
+    edge_distance: np.ndarray
+    all_valid: bool = False
+
+
+def _straight_edges(img, c, r, opt, k=1):
+    """Straight image edges near a disc (centre ``c``, radius ``r``, px): the ``k`` strongest lines
+    ``(n, d)`` (``n . x = d``, px, ``|n| = 1``) of the Hough transform of the Canny edges (thresholds
+    of an edge of ``min_contrast / 2`` grey levels per px) in a window 1.6 r either side of ``c``,
+    with at least ``r`` edge pixels and a step across them near ``c`` (of the 16 strongest)."""
+    H, W = img.image.shape[:2]
+    h = 1.6 * r
+    x0, y0 = int(max(0, c[0] - h)), int(max(0, c[1] - h))
+    x1, y1 = int(min(W, c[0] + h + 1)), int(min(H, c[1] + h + 1))
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return []
+    g = img.gray(x0, y0, x1, y1)
+    lo, hi = (float(v) for v in cv2.minMaxLoc(g)[:2])
+    if not hi - lo >= opt.min_contrast:
+        return []
+    sc = 255.0 / (hi - lo)
+    e = cv2.Canny(cv2.convertScaleAbs(g, alpha=sc, beta=-lo * sc), 4.0 * sc * opt.min_contrast,
+                  8.0 * sc * opt.min_contrast, L2gradient=True)     # Sobel: 8 times the slope
+    L = cv2.HoughLines(e, 1, math.pi / 180, int(max(8, r)))
+    out = []
+    for rho, th in ([] if L is None else L[:16, 0, :].tolist()):   # (the strongest, by votes)
+        n = np.array([math.cos(th), math.sin(th)])
+        d = rho + float(n @ (x0, y0))
+        if any(abs(float(n @ m)) > 0.998 and abs(d - math.copysign(1.0, float(n @ m)) * e_) < 3.0
+               for m, e_ in out):                                   # the same edge again
+            continue
+        # a step edge: levels 2 px either side differ by min_contrast / 2, one way, on 80 % of it
+        # within max(r, 12) px of the foot of c (not a chance alignment of texture or noise)
+        tv = np.array([-n[1], n[0]])
+        lam = np.arange(-max(r, 12.0), max(r, 12.0) + 0.5, 1.0)
+        p = np.asarray(c, float) - (float(n @ c) - d) * n + np.outer(lam, tv)   # about the foot of c
+        q = np.concatenate([p + 2.0 * n, p - 2.0 * n]) - (x0, y0)
+        ins = np.all((q >= 0) & (q <= (x1 - x0 - 1, y1 - y0 - 1)), 1)
+        ins = ins[:len(p)] & ins[len(p):]
+        if ins.sum() < 0.5 * len(p):
+            continue
+        q = q.reshape(2, -1, 2)[:, ins].astype(np.float32)
+        v = cv2.remap(g, q[..., 0], q[..., 1], cv2.INTER_LINEAR)
+        dv = v[0] - v[1]
+        big = np.abs(dv) >= 0.5 * opt.min_contrast
+        if max(np.mean(big & (dv > 0)), np.mean(big & (dv < 0))) < 0.8:
+            continue
+        out.append((n, d))
+        if len(out) >= k:
+            break
+    return out
+
+
+def _occluded_search(seeds, img, camera, tab, opt):
+    """Limb fits of a ball partly hidden along a straight edge (a box in front): for each seed, the
+    straight edge (:func:`_straight_edges`) that crosses its disc (within 1.1 times its radius of its
+    centre) hides its far side (from 1.5 px on the seed's side of the edge); the search of
+    :func:`_search` (``near``) there, acceptable on ``clear_limb`` of the seen limb (``_limb_ok``'s
+    ``hidden``): the occluder's texture and edge, whose points scatter a fit on the whole circle, are
+    not searched. The fits, seen whole again (the occluder is not an invalid pixel), largest first."""
+    H, W = img.image.shape[:2]
+    fits = []
+    for s0 in seeds:
+        with np.errstate(all="ignore"):
+            c = np.asarray(camera.project(s0), float)
+        _, rpx = _px_scale(camera, s0)
+        if not (np.all(np.isfinite(c)) and math.isfinite(rpx)) or math.pi * rpx ** 2 < 4 * opt.min_area:
+            continue                                                # (a seed that small: not a hidden ball)
+        for n, d in _straight_edges(img, c, rpx, opt):
+            e = float(n @ c) - d                                    # the seed's side: sign of e
+            if abs(e) >= 1.1 * rpx:
+                continue
+            side = -1.0 if e >= 0 else 1.0
+            t = np.array([-n[1], n[0]])
+            p0 = (d - side * 1.5) * n
+            B = 4.0 * (H + W)
+            poly = np.array([p0 - B * t, p0 + B * t, p0 + B * t + side * B * n, p0 - B * t + side * B * n])
+            m = np.zeros((H, W), np.uint8)
+            cv2.fillPoly(m, [np.round(poly).astype(np.int32)], 1)
+            masked = _Masked(tab.valid & ~m.view(bool), tab.edge_distance)
+            fits += [replace(f, visible=1.0)
+                     for f in _search([s0], img, camera, masked, opt, near=True, hidden=True)]
+    fits.sort(key=lambda g: (-_size(g.s), -g.used))
+    return fits
+
+
+def _explained(f, img, camera, opt):
+    """A partly occluded fit ``f`` whose hidden part a straight edge explains: an edge of
+    :func:`_straight_edges` crossing its disc with all of its limb points on the centre's side and
+    ``clear_limb`` of that side of the limb used (an occluder in front; a circle fitted to a
+    non-spherical object misses limb on the seen side too)."""
+    with np.errstate(all="ignore"):
+        c = np.asarray(camera.project(f.s), float)
+        q = np.asarray(camera.project(limb_directions(f.s, opt.limb_rays)), float)
+    r = f.radius_px
+    if not (np.all(np.isfinite(c)) and math.isfinite(r)) or len(f.points) < 5:
+        return False
+    q = q[np.all(np.isfinite(q), 1)]
+    for n, d in _straight_edges(img, c, r, opt):
+        e = float(n @ c) - d
+        if abs(e) >= r:
+            continue
+        sd = math.copysign(1.0, e)
+        seen = float(np.mean(sd * (q @ n - d) > 0))
+        if np.all(sd * (f.points @ n - d) > -1.0) and f.used >= opt.clear_limb * seen:
+            return True
+    return False
+
+
 def _distinct(seeds, done, tol=0.1):
     """The ``seeds`` that differ from those of ``done`` and from each other: axes more than ``tol`` of
     the cone angle apart or cone angles more than ``tol`` (relative) apart (the same blob found twice
@@ -1539,7 +1673,7 @@ def _distinct(seeds, done, tol=0.1):
     return out
 
 
-def _search(seeds, img, camera, tab, opt, near=False):
+def _search(seeds, img, camera, tab, opt, near=False, hidden=False):
     """Robust limb fits from the seeds (RANSAC, wide search), the acceptable ones, best first.
 
     Each seed is searched twice: with both edge signs over ``0.4`` to ``2`` times its cone angle, and
@@ -1579,7 +1713,7 @@ def _search(seeds, img, camera, tab, opt, near=False):
                 f = fit_limb(_window_fn(img), camera, tab.valid, s0, inner, outer, n_rays=opt.limb_rays,
                              hypotheses=256, rng=k, min_step=0.5 * opt.min_contrast, psf_sigma=opt.psf_sigma,
                              sign=sign)
-            f = _search_ok(f, img, camera, tab, opt, ring=near)
+            f = _search_ok(f, img, camera, tab, opt, ring=near, hidden=hidden)
             if f is None or any(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s) < 0.02 for g in fits):
                 continue
             fits.append(f)
@@ -1587,7 +1721,7 @@ def _search(seeds, img, camera, tab, opt, near=False):
     return fits
 
 
-def _search_ok(f, img, camera, tab, opt, ring=False):
+def _search_ok(f, img, camera, tab, opt, ring=False, hidden=False):
     """The search's fit ``f`` or its refit near its own limb (both signs, 3 px: the wide search's
     candidates per segment can miss a weaker limb beside a background edge): the acceptable one that
     uses more of the limb, or None."""
@@ -1596,7 +1730,7 @@ def _search_ok(f, img, camera, tab, opt, ring=False):
             return None
         if g.falling < 0.8:
             g = replace(g, falling=max(g.falling, _ball_side(g, img, camera)))
-        return g if _limb_ok(g, opt) else None
+        return g if _limb_ok(g, opt, hidden) else None
     if f.s is None or not float(f.s @ f.s) > 1.0:
         return None
     a = accept(f)
@@ -1675,6 +1809,31 @@ def _ball_side(f, img, camera):
     return float(np.mean((v[0] > v[2]) | (v[0] > v[1])))
 
 
+def _same_ball(f, g):
+    """Two fits of one ball: the axis of either within half the larger cone angle of the other's
+    (two balls' images do not overlap so, unless one hides the other)."""
+    nf, ng = math.sqrt(float(f.s @ f.s)), math.sqrt(float(g.s @ g.s))
+    ang = math.acos(min(1.0, float(f.s @ g.s) / (nf * ng)))
+    return ang < 0.5 * max(math.asin(1.0 / nf), math.asin(1.0 / ng))
+
+
+def _one_per_ball(fits, opt):
+    """The fits (largest first) with one per ball: of two fits of the same ball (:func:`_same_ball`:
+    the limb and a fit that trades part of it for the edge of an occluder or a shadow), the one that
+    uses far more of the limb (0.1 of it), else the one with the smaller rms residual; its place in
+    the order is the first of the two."""
+    out = []
+    for f in fits:
+        k = next((i for i, g in enumerate(out) if _same_ball(f, g)), None)
+        if k is None:
+            out.append(f)
+            continue
+        g = out[k]
+        if f.used >= g.used + 0.1 or (f.used > g.used - 0.1 and f.rms < g.rms):
+            out[k] = f
+    return out
+
+
 def _size(s):
     """Solid-angle size of the ball image of ``s``: ``1 - cos(alpha) ~ alpha^2 / 2``."""
     return 1.0 - math.sqrt(max(0.0, 1.0 - 1.0 / float(s @ s)))
@@ -1696,6 +1855,9 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
     if not fits:                                                    # local contrast and circles
         more = _distinct(_local_seeds(image, img, camera, tab, opt), seeds)
         fits = _search(more, img, camera, tab, opt, near=True)
+        if not fits or _limb_clipped(fits[0], camera, tab, opt):     # a straight occluding edge?
+            fits = sorted(fits + _occluded_search(seeds + more, img, camera, tab, opt),
+                          key=lambda g: (-_size(g.s), -g.used))
     if not fits:
         if r0.ok and v is not None and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # edges all
             r0.limb_fraction = math.nan                             # along the region's edge, not on a small
@@ -1705,14 +1867,19 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
         if r0.ok:                                                   # the region result is not confirmed
             return _lost("no_ball", "the region's limb is not confirmed by the edges", bbox=r0.bbox)
         return r0
+    fits = _one_per_ball(fits, opt)
     best = fits[0]
     if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
         # only the region route finds marks: its result, when its edge is on the image edges (the
         # limb fit differs by a calibration or model error, or a target that is not a sphere)
         r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
         return r0
-    if len(fits) > 1 and _size(fits[1].s) >= opt.ambiguity * _size(best.s):
-        return _lost("ambiguous", "two limb fits of similar size")
+    alike = [g for g in fits if _size(g.s) >= opt.ambiguity * _size(best.s)]
+    if len(alike) > 1:              # two of similar size: the one whose occlusion an edge explains?
+        alike = [g for g in alike if g.used >= opt.clear_limb or _explained(g, img, camera, opt)]
+        if len(alike) != 1:
+            return _lost("ambiguous", "two limb fits of similar size")
+        best = alike[0]
     # the region route seeded by the limb: precise when it agrees with the limb fit
     if best.used >= opt.clear_limb:
         r1 = _region_at(best, img, image, camera, tab, radius, opt)
