@@ -329,16 +329,17 @@ def test_ball_whose_own_shadow_continues_its_dark_limb_is_not_ok_far_off():
     assert _rel(r.s, sc.s) < 5e-3 and r.occlusion == "partly_occluded"
 
 
-@pytest.mark.parametrize("seed", [2, 9, 10])
-def test_ball_hidden_along_a_straight_edge(seed):
-    """A box in front hides 42-46 % of the limb along a straight edge: the occluder's texture and
-    edge scatter the fits on the whole circle (2, 10) and a cylinder's outline is a fit of the same
-    size (9). The limb searched on the near side of the edge, and of two fits alike the one whose
-    missing arc the edge explains: ``ok`` within 5e-3, partly occluded, not clipped."""
+@pytest.mark.parametrize("seed,bound", [(2, 5e-3), (8, 7e-3), (9, 5e-3), (10, 5e-3)])
+def test_ball_hidden_along_a_straight_edge(seed, bound):
+    """A box in front hides 35-46 % of the limb along a straight edge: the occluder's texture and
+    edge scatter the fits on the whole circle (2, 8, 10; 8: a one-pixel dark rim too, rms 0.4 px)
+    and a cylinder's outline is a fit of the same size (9). The limb searched on the near side of
+    the edge, and of two fits alike the one whose missing arc the edge explains: ``ok`` within 5e-3
+    (7e-3), partly occluded, not clipped."""
     sc = _mujoco_scene("occluded", seed)
     r = measure(sc.image, sc.camera, R, sc.options)
     assert r.ok, (r.reason, r.message)
-    assert _rel(r.s, sc.s) < 5e-3 and r.occlusion == "partly_occluded" and not r.clipped
+    assert _rel(r.s, sc.s) < bound and r.occlusion == "partly_occluded" and not r.clipped
 
 
 @pytest.mark.parametrize("kind,seed", [("occluded", 0), ("occluded", 3), ("touching", 8)])

@@ -93,7 +93,8 @@ Pipeline (:func:`measure`):
    step (one sign across it on 80 % of its length there) and passes within 1.1 radii of its centre;
    the pixels beyond it (from 1.5 px on the seed's side) are not searched, so the occluder's texture
    and edge no longer scatter the fit, which is acceptable on ``clear_limb`` of the limb left and at
-   least half the limb. Such a fit's limb is not clipped (the occluder is no invalid pixel).
+   least half the limb (then as a clear fit: rms up to 0.45 px). Such a fit's limb is not clipped
+   (the occluder is no invalid pixel).
    The region route is run again in a window around the best fit and
    kept when it agrees (with marks asked for, also with its region cut at the fitted limb, a brighter
    object behind the ball: the marks from that region, ``s`` from the fit), else the fit itself is
@@ -1404,17 +1405,19 @@ def _limb_ok(f, opt, hidden=False):
     an occluding edge are marked unseen (:func:`_occluded_search`); enough of the limb is then
     ``clear_limb`` of the seen part and at least half the limb."""
     enough = f.used >= max(0.5, opt.clear_limb * f.visible) if hidden else f.used >= opt.min_limb
-    return (f.s is not None and enough and f.rms <= _rms_max(f, opt) and f.span >= opt.min_arc
+    return (f.s is not None and enough and f.rms <= _rms_max(f, opt, hidden) and f.span >= opt.min_arc
             and f.falling >= 0.8 and (f.used >= opt.clear_limb or f.grouped >= 0.7) and float(f.s @ f.s) > 1.0
             and math.pi * f.radius_px ** 2 >= opt.min_area and f.outer < 0.15)
 
 
-def _rms_max(f, opt):
+def _rms_max(f, opt, hidden=False):
     """Largest rms residual (px) of an acceptable limb fit: 0.35 px, and 0.45 px for a fit on at least
     ``clear_limb`` of the limb without a concentric edge just outside it (``outer < 0.15``: shadow speckle
     scatters the edge points by some 0.4 px, and a wrong circle cannot meet the image edges all around
-    the limb; with such an edge, points on both sides of a one-pixel dark rim give the same rms)."""
-    return 0.45 if f.used >= opt.clear_limb and f.outer < 0.15 else 0.35
+    the limb; with such an edge, points on both sides of a one-pixel dark rim give the same rms).
+    ``hidden`` (:func:`_limb_ok`): ``clear_limb`` of the seen part of the limb counts as clear."""
+    clear = f.used >= opt.clear_limb * (f.visible if hidden else 1.0)
+    return 0.45 if clear and f.outer < 0.15 else 0.35
 
 
 def _edge_support(r, img, tab, opt, n=64):
