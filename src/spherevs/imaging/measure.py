@@ -71,13 +71,14 @@ Pipeline (:func:`measure`):
    of the limb, rms <= 0.35 px, spanning ``min_arc``, brighter inside on 80 % of the points by the
    edge's sign or by the ball's own shading rising inwards, misses in one or two arcs, at least
    ``min_area``, no concentric edge 1 to 0.3 r px outside on 15 % of the limb: the inside of a dark
-   limb) are ranked largest first, one per ball (two fits whose axes are within half a cone angle:
-   the one that uses 0.1 more of the limb, else the one with the smaller rms; e.g. the limb, and a fit
-   that trades its dark side for an occluder's edge); ``ambiguous`` when another is as large within
-   ``ambiguity``, unless just one of those alike is clear or has its missing arc explained by a
-   straight edge (:func:`_explained`: an edge crossing its disc with all its limb points on the
-   centre's side and ``clear_limb`` of that side used; a circle on a cylinder's outline misses limb
-   on the seen side too);
+   limb) are ranked largest first, one per ball (:func:`_one_per_ball`: of two fits whose axes are
+   within half a cone angle, e.g. the limb and a fit that trades its dark side for an occluder's
+   edge, the one that uses 0.1 more of the limb or has at most 2/3 of the other's rms; two that
+   differ by 2e-2 in ``s`` without being so told apart are ``ambiguous``); ``ambiguous`` when another
+   ball is as large within ``ambiguity``, unless just one of those alike is clear or has its missing
+   arc explained by a straight edge (:func:`_explained`: an edge crossing its disc with all its limb
+   points on the centre's side and ``clear_limb`` of that side used; a circle on a cylinder's
+   outline misses limb on the seen side too);
    When no seed gives an acceptable fit, more seeds (:func:`_local_seeds`: blobs of local contrast, a
    white top-hat that removes a lit wall's smooth falloff, and OpenCV's gradient Hough circles) are
    each fitted first as a tracking prediction (narrowing searches around their limb) and by RANSAC
@@ -1820,21 +1821,32 @@ def _same_ball(f, g):
     return ang < 0.5 * max(math.asin(1.0 / nf), math.asin(1.0 / ng))
 
 
-def _one_per_ball(fits, opt):
-    """The fits (largest first) with one per ball: of two fits of the same ball (:func:`_same_ball`:
-    the limb and a fit that trades part of it for the edge of an occluder or a shadow), the one that
-    uses far more of the limb (0.1 of it), else the one with the smaller rms residual; its place in
-    the order is the first of the two."""
-    out = []
+def _one_per_ball(fits):
+    """The fits (largest first) with one per ball, and which of those stand for two unlike fits of
+    it: of two fits of the same ball (:func:`_same_ball`; e.g. the limb, and a fit that trades part of
+    it for an occluder's or a shadow's edge), the one clearly better (0.1 more of the limb, or at most
+    2/3 of the rms on no less than 0.1 less of it), else the one with the smaller rms when their
+    ``s`` are within 2e-2 (one limb), else both alike (``tied``). ``(fits, tied)``: the fits kept, in
+    the order of the first of each ball, and a bool per fit."""
+    def better(f, g):
+        return f.used >= g.used + 0.1 or (f.used > g.used - 0.1 and f.rms <= 2.0 / 3.0 * g.rms)
+    out, tied = [], []
     for f in fits:
         k = next((i for i, g in enumerate(out) if _same_ball(f, g)), None)
         if k is None:
             out.append(f)
+            tied.append(False)
             continue
         g = out[k]
-        if f.used >= g.used + 0.1 or (f.used > g.used - 0.1 and f.rms < g.rms):
+        if better(f, g):
             out[k] = f
-    return out
+        elif better(g, f):
+            continue
+        elif float(np.linalg.norm(f.s - g.s) / np.linalg.norm(g.s)) < 0.02:
+            out[k] = f if f.rms < g.rms else g
+        else:
+            tied[k] = True
+    return out, tied
 
 
 def _size(s):
@@ -1870,19 +1882,22 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
         if r0.ok:                                                   # the region result is not confirmed
             return _lost("no_ball", "the region's limb is not confirmed by the edges", bbox=r0.bbox)
         return r0
-    fits = _one_per_ball(fits, opt)
+    fits, tied = _one_per_ball(fits)
     best = fits[0]
     if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
         # only the region route finds marks: its result, when its edge is on the image edges (the
         # limb fit differs by a calibration or model error, or a target that is not a sphere)
         r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
         return r0
-    alike = [g for g in fits if _size(g.s) >= opt.ambiguity * _size(best.s)]
+    alike = [k for k, g in enumerate(fits) if _size(g.s) >= opt.ambiguity * _size(best.s)]
     if len(alike) > 1:              # two of similar size: the one whose occlusion an edge explains?
-        alike = [g for g in alike if g.used >= opt.clear_limb or _explained(g, img, camera, opt)]
+        alike = [k for k in alike if fits[k].used >= opt.clear_limb or _explained(fits[k], img, camera, opt)]
         if len(alike) != 1:
             return _lost("ambiguous", "two limb fits of similar size")
-        best = alike[0]
+    k = alike[0]
+    best = fits[k]
+    if tied[k]:
+        return _lost("ambiguous", "two unlike limb fits of the ball, alike")
     # the region route seeded by the limb: precise when it agrees with the limb fit
     if best.used >= opt.clear_limb:
         r1 = _region_at(best, img, image, camera, tab, radius, opt)
