@@ -116,10 +116,14 @@ def test_node_answers_each_image_with_the_servo_twist(tmp_path, ros_env):
                           and node.count_publishers("/spherevs/cmd_vel") > 0, 60), "the node never appeared"
         fr = frames()
         for k, (ns, img) in enumerate(fr):
-            for _ in range(40):           # best-effort images (sensor-data QoS): publish again until answered
+            # best-effort images (sensor-data QoS; the first may go out before the node's reader has
+            # matched the publisher): publish again every 2 s until answered (the node answers a repeated
+            # stamp with an error, which keeps the first answer), for up to 240 s (the first may compile)
+            t_end = time.monotonic() + (240 if k == 0 else 20)
+            while time.monotonic() < t_end:
                 pub_info.publish(info_msg(ns))
                 pub_img.publish(image_msg(img, ns, "rgb8" if k % 2 else "mono8"))
-                if spin_until(node, lambda: ns in cmds, 240 if k == 0 else 5):    # the first may compile
+                if spin_until(node, lambda: ns in cmds, 2):
                     break
             assert ns in cmds, (k, node_proc.poll(), status, (tmp_path / "node.err").read_text()[-2000:])
         assert inet_sockets(node_proc.pid) == [] and inet_sockets(os.getpid()) == []
