@@ -12,6 +12,10 @@ target with 2 marks, and the measure of the ball by the region route alone, by d
 check), of the CC target's 2 marks and by the contour route)
 and, per compiled function, its inclusive and exclusive compile seconds (numba's "numba:compile"
 events; exclusive = inclusive minus the nested compiles of its callees).
+
+With ``--quiet`` it only compiles (no timing, no output): ``make test`` so fills numba's on-disk cache
+first, the two groups in two processes, instead of each test worker and each command-line subprocess
+compiling the kernels it meets on its own.
 """
 import argparse
 import sys
@@ -53,7 +57,12 @@ def main():
     ap.add_argument("--step", action="store_true", help="also the single compiled QP step (bench)")
     ap.add_argument("--imaging", action="store_true", help="the image kernels instead (render, measure)")
     ap.add_argument("--top", type=int, default=25)
+    ap.add_argument("--quiet", action="store_true", help="only compile (fill numba's cache; make test does)")
     a = ap.parse_args()
+    if a.quiet:
+        def stage(name, fn):
+            fn()
+        return _imaging_stages(stage) if a.imaging else _control_stages(stage, a)
     rec, passes, llvm = Recorder(_fname), Recorder(lambda ev: ev.data["name"].split(" [")[0]), Recorder(lambda ev: "llvm")
     event.register("numba:compile", rec)
     event.register("numba:run_pass", passes)
