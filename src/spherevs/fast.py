@@ -624,6 +624,11 @@ JIT_OPTIONS = {"cache": True, "nogil": True, "error_model": "numpy"}
 #: function to lower per helper, about a quarter of the first-use compile) and no cache of their own (the
 #: kernels' cached code holds them)
 HELPER_OPTIONS = {"nogil": True, "error_model": "numpy", "no_cpython_wrapper": True, "no_cfunc_wrapper": True}
+#: the options of the helpers that allocate no array (nor call one that does): no reference counting
+#: (numba's NRT increments and decrements, atomically, the count of every array a function receives, per
+#: call: measured with perf, 45 % of the batched loop's time went to them, for a loop step of some 30
+#: array arguments)
+LEAN_OPTIONS = dict(HELPER_OPTIONS, _nrt=False)
 #: the helpers :mod:`spherevs.fast6` calls too (jitted here, once)
 SHARED = ("_coeffs", "_s_of_h2", "_s_of", "_s_of_lmin", "_adaptive", "_gain_of", "_law_tail", "_law_pinv_s", "_law_s",
           "_lsp_terms", "_lsp_into", "_law_sp_mean", "_law_sp", "_sr_error_to_s", "_law_sr",
@@ -666,7 +671,7 @@ def _get():
         g = globals()
         g["_fma"] = _fma_llvm
         for name in SHARED:
-            g[name] = numba.njit(**HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
+            g[name] = numba.njit(**LEAN_OPTIONS)(getattr(g[name], "py_func", g[name]))
         from . import control, jitcache
         from .features import sphere, sr
         g["_control"] = jitcache.track(numba.njit(**JIT_OPTIONS)(getattr(_control, "py_func", _control)),

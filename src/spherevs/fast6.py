@@ -874,6 +874,24 @@ def _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterati
             status[i] = 5 if st == 1 else 6
             why[i, 0], why[i, 1], why[i, 2] = 5, status[i], k
             going = False
+    if not _close_step(i, k, verdict, going, v, M, status, why, iterations, trace, TF, TE, TV, TP, TG, TOK, gu, gv,
+                       f, e, nf):
+        return False
+    if arm[0]:
+        Qa = arm[11]
+        for j in range(Qa.shape[1]):
+            Qa[i, j] = qn[j]
+        arm[13][i], dp = _arm_follow(Qa[i], M, arm[14][i], arm, wMc, Jc, oM, arm[12][i])
+        path[i] += dp
+    else:
+        path[i] += _move(M, v, T)
+    return True
+
+
+def _close_step(i, k, verdict, going, v, M, status, why, iterations, trace, TF, TE, TV, TP, TG, TOK, gu, gv, f, e, nf):
+    """The part of :func:`_end_step` a free camera's kernels call themselves (without the arm's arrays):
+    the trace row, the verdict (``going``: no plant limit ended the run); returns whether it goes on (then
+    ``iterations[i] + 1``, and the caller moves the camera)."""
     if trace:
         _record(TF, TE, TV, TP, TG, TOK, k, i, M, gu, gv, f, e, nf, v, going)
     if verdict != 0:
@@ -884,14 +902,6 @@ def _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterati
     if not going:
         return False
     iterations[i] += 1
-    if arm[0]:
-        Qa = arm[11]
-        for j in range(Qa.shape[1]):
-            Qa[i, j] = qn[j]
-        arm[13][i], dp = _arm_follow(Qa[i], M, arm[14][i], arm, wMc, Jc, oM, arm[12][i])
-        path[i] += dp
-    else:
-        path[i] += _move(M, v, T)
     return True
 
 
@@ -927,30 +937,31 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     abuf = np.empty(6 * nj + 16 + 16 * (nj + 2) + nj)            # the arm's scratch
     Jc, wMc = abuf[:6 * nj].reshape((6, nj)), abuf[6 * nj:6 * nj + 16].reshape((4, 4))
     oM, qn = abuf[6 * nj + 16:6 * nj + 16 + 16 * (nj + 2)].reshape((nj + 2, 4, 4)), abuf[6 * nj + 16 + 16 * (nj + 2):]
+    on_arm, ms = arm[0], Q[0]          # (views made once: each is a reference count per use)
     for i in range(lo, hi):            # runs are independent (threads take slices: fast.run_chunks)
         if status[i] != 0:
             continue
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
-        M = cMo[i]
+        M, hat_i, fst_i = cMo[i], hat[i], fstar[i]
         three = fsid == S or fsid == SP or fsid == SR or fsid == ELL   # the 3-DOF sets
         nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
         if k0 == 0:
-            e0[i] = _run_start(i, M, fstar[i], nf, arm, wMc, Jc, oM)
+            e0[i] = _run_start(i, M, fst_i, nf, arm, wMc, Jc, oM)
         for k in range(k0, k1):
             lost, detail, gu, gv, m20, m11, m02, s0, s1, s2 = _observe(
-                M, R, cam, csd, marks, on_surf, 0 if three else 2, hat[i], route, noisy, sig[i], cs, Zc, Zm, rows[i],
-                Wn, Sn, Q, P, mk, F, Q[0])
+                M, R, cam, csd, marks, on_surf, 0 if three else 2, hat_i, route, noisy, sig[i], cs, Zc, Zm, rows[i],
+                Wn, Sn, Q, P, mk, F, ms)
             if lost != 0:               # the sphere or a mark out of view (measurement.visibility)
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = lost, detail, k
                 break
             if three:                   # s, sp, sr, ellipse: the law (19) with their L^+ (_law3)
-                en = _law3(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fstar[i], mode, Rh[i],
+                en = _law3(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fst_i, mode, Rh[i],
                            gain[i], ag, vmax, L, L2, A, Z, v)
                 bad = -1
             else:                       # six-DOF: the marks' rays in Q[0] (_observe)
-                bad, en = _control6s(s0, s1, s2, Q[0], fsid, kind, mode, ref[i], sref[i], fstar[i], astar[i], Rh[i],
+                bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref[i], sref[i], fst_i, astar[i], Rh[i],
                                      gain[i], ag, vmax, f, e, L, L2, A, b, Q, v)
             if bad >= 0:
                 status[i] = 3
@@ -960,8 +971,14 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 e0[i] = en
             final[i] = en
             verdict = _verdict(en, v, e0[i], k, K, stop_tol, stop_rel, div_factor)
-            if not _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace, TF, TE,
-                             TV, TP, TG, TOK, gu, gv, f, e, nf):
+            if on_arm:
+                if not _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace,
+                                 TF, TE, TV, TP, TG, TOK, gu, gv, f, e, nf):
+                    break
+            elif _close_step(i, k, verdict, verdict == 0, v, M, status, why, iterations, trace, TF, TE, TV, TP, TG,
+                             TOK, gu, gv, f, e, nf):
+                path[i] += _move(M, v, T)   # vpSimulatorCamera: wMc <- wMc exp(v T)
+            else:
                 break
 
 
@@ -979,7 +996,11 @@ def _step(mp, mk, hu0, hv0, hax, hay, hxi, fsid, kind, mode, ref, sref, fst, ast
 _HELPERS = ("_ellipse_terms", "_lsr_terms", "_svd", "_lsr_into", "_lell_into", "_interaction3", "_error_into", "_estimate3", "_law_svd", "_law3",
             "_skew_into", "_mm3", "_mmt3", "_thetau", "_jac_into", "_exp_so3_into",
             "_lift", "_depth", "_omega_translation", "_interaction", "_control6s", "_control6", "_mark_code",
-            "_move", "_observe", "_scratch", "_resolution", "_arm_step", "_inv_times", "_centre", "_arm_pose", "_arm_start", "_arm_follow", "_run_start", "_end_step")
+            "_move", "_observe", "_scratch", "_resolution", "_arm_step", "_inv_times", "_centre", "_arm_pose", "_arm_start", "_arm_follow", "_run_start", "_close_step", "_end_step")
+#: the helpers that allocate arrays or call one that does (the others run without reference counts:
+#: fast.LEAN_OPTIONS)
+_ALLOCATING = ("_scratch", "_resolution", "_arm_step", "_arm_pose", "_arm_start", "_arm_follow", "_run_start",
+               "_end_step")
 _compiled = {}
 
 def _get():
@@ -994,7 +1015,8 @@ def _get():
         g["arm_kinematics"] = plants.compiled_kinematics()     # the one ArmPlant.kinematics calls
         opts = fast.JIT_OPTIONS
         for name in _HELPERS:           # (n of _solve is a plain int64: one signature for 3 and 6)
-            g[name] = numba.njit(**fast.HELPER_OPTIONS)(getattr(g[name], "py_func", g[name]))
+            o = fast.HELPER_OPTIONS if name in _ALLOCATING else fast.LEAN_OPTIONS
+            g[name] = numba.njit(**o)(getattr(g[name], "py_func", g[name]))
         from . import cameras, control, jitcache, linalg
         from .features import ellipse, sphere, sr
         deps = (fast, control, sphere, sr, ellipse, plants, cameras, linalg)   # the files of the helpers it links (numba tracks only this one)

@@ -55,7 +55,8 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import (_cam_image, _gain_of, _record, _s_of, _verdict, camera_args, camera_vector, gain_args, noise_args, run_steps,
                    trace_arrays, trace_of)
-from .fast6 import _control6, _control6s, _end_step, _interaction, _observe, _run_start, _scratch, _svd
+from .fast6 import (_close_step, _control6, _control6s, _end_step, _interaction, _move, _observe, _run_start, _scratch,
+                    _svd)
 from . import plants
 from .linalg import cholesky, cholesky_solve
 
@@ -450,18 +451,18 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     for i in range(lo, hi):
         if status[i] != 0 or err[i] != 0:
             continue
-        M = cMo[i]
+        M, hat_i, fst_i, ref_i, sref_i, ast_i = cMo[i], hat[i], fstar[i], ref[i], sref[i], astar[i]   # (views once per run)
         if k0 == 0:                             # (the arm's start state, |f* - f*|)
-            e0[i] = _run_start(i, M, fstar[i], nf, arm, wMc, Jc, oM)
+            e0[i] = _run_start(i, M, fst_i, nf, arm, wMc, Jc, oM)
         for k in range(k0, k1):
             lost, detail, gu, gv, m20, m11, m02, s0, s1, s2 = _observe(
-                M, R, cam, csd, marks, on_surf, marks.shape[0], hat[i], route, noisy, sig[i], cs, Zc, Zm, rows[i],
+                M, R, cam, csd, marks, on_surf, marks.shape[0], hat_i, route, noisy, sig[i], cs, Zc, Zm, rows[i],
                 Wn, Sn, Q, P, mk, F, ms)
             if lost != 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = lost, detail, k
                 break
-            bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref[i], sref[i], fstar[i], astar[i], Rh[i],
+            bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref_i, sref_i, fst_i, ast_i, Rh[i],
                                  gain[i], ag, vmax, f, e, L, L2, A6, b6, Q, v)
             if bad >= 0:
                 status[i] = 3
@@ -477,14 +478,20 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                     for j in range(nj):         # (C4) with margin 0, gamma 1
                         hi_[j] = min(vlim[j], max(0.0, (upper[j] - Qa[i, j]) / T))
                         lo_[j] = max(-vlim[j], min(0.0, (lower[j] - Qa[i, j]) / T))
-                m = _law(s0, s1, s2, hat[i], fsid, mode, f, e, fstar[i], astar[i],
+                m = _law(s0, s1, s2, hat_i, fsid, mode, f, e, fst_i, ast_i,
                          Rh[i], gain[i], ag, vmax, qpp, n_contour, on_surf, L, L2, Q, MR[i], hi_, lo_, nj, Ar, br, hard,
                          warm[i], nwarm[i], v)
                 if m < 0:
                     err[i] = -m
                     break
-            if not _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace, TF, TE,
-                             TV, TP, TG, TOK, gu, gv, f, e, nf):
+            if on_arm:
+                if not _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace,
+                                 TF, TE, TV, TP, TG, TOK, gu, gv, f, e, nf):
+                    break
+            elif _close_step(i, k, verdict, going, v, M, status, why, iterations, trace, TF, TE, TV, TP, TG, TOK,
+                             gu, gv, f, e, nf):
+                path[i] += _move(M, v, T)
+            else:
                 break
 
 
@@ -647,7 +654,7 @@ _compiled = {}
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
 _SHARED = ("_cam_image", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
-           "_scratch", "_svd", "_run_start", "_end_step")
+           "_scratch", "_svd", "_run_start", "_close_step", "_end_step")
 
 
 def _get():
