@@ -1039,8 +1039,8 @@ def _arm_args(arm, N):
     if arm is None:
         z = np.zeros(0)
         return (False, np.zeros((3, 1), np.int64), np.zeros((0, 4, 4)), np.zeros((0, 3)), np.zeros(0, np.bool_),
-                np.eye(4), np.eye(4), z, z, z, np.zeros(5), np.zeros((N, 0)), np.zeros((N, 0, 6)), np.zeros(N),
-                np.zeros((N, 4, 4)))
+                np.eye(4), np.eye(4), z, z, z, np.zeros(5), np.zeros((N, 0)), np.zeros((N, 0, 6)), z,
+                np.zeros((0, 4, 4)))          # (sigma_min, wMo: read only on the arm)
     parents, placements, axes, prismatic, cols, fj, fpl, base = arm.chain()
     nj = len(parents)
     chain_i = np.zeros((3, nj), np.int64)
