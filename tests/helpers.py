@@ -60,3 +60,17 @@ def constrained_share(scenario, starts, params=None):
     finally:
         cq.solve_velocity_qp = real
     return res, float(np.mean(seen))
+
+
+def approaching_frames(camera, radius, t0_ns, n, lost_at, dx, dt_ns):
+    """``n`` stamped frames ``(ns, image)`` of a ball rendered by ``camera`` coming 1 cm closer per frame
+    (and ``dx`` m sideways), an empty frame at ``lost_at``; the stamps ``t0 + k dt + k^2 ms`` (an uneven
+    frame rate)."""
+    from spherevs.imaging.render import render
+    out = []
+    for k in range(n):
+        M = np.eye(4)
+        M[:3, 3] = (0.04 - dx * k, 0.02, 0.42 - 0.01 * k)
+        img = np.zeros((camera.height, camera.width), np.uint8) if k == lost_at else render(camera, M, radius)
+        out.append((t0_ns + k * dt_ns + k * k * 1_000_000, img))
+    return out

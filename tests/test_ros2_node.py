@@ -24,7 +24,7 @@ from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 from std_msgs.msg import String  # noqa: E402
 
 from spherevs.cameras import PerspectiveCamera  # noqa: E402
-from spherevs.imaging.render import render  # noqa: E402
+from helpers import approaching_frames  # noqa: E402
 from spherevs.servo import Servo  # noqa: E402
 
 R = 0.02
@@ -34,13 +34,7 @@ SRC = pathlib.Path(__file__).parents[1] / "src"
 
 
 def frames(n=5, lost_at=3):
-    out = []
-    for k in range(n):
-        M = np.eye(4)
-        M[:3, 3] = (0.04 - 0.006 * k, 0.02, 0.42 - 0.01 * k)
-        img = np.zeros((480, 640), np.uint8) if k == lost_at else render(CAM, M, R)
-        out.append((T0 + k * 40_000_000 + k * k * 1_000_000, img))
-    return out
+    return approaching_frames(CAM, R, T0, n, lost_at, 0.006, 40_000_000)
 
 
 def stamp(ns):

@@ -26,6 +26,7 @@ from spherevs.cli import app  # noqa: E402
 from spherevs.imaging.render import RenderOptions, render  # noqa: E402
 from spherevs.servo import Servo  # noqa: E402
 from spherevs.targets import SpecialSphere, default_marks  # noqa: E402
+from helpers import approaching_frames  # noqa: E402
 
 runner = CliRunner()
 TS = get_typestore(Stores.ROS2_HUMBLE)
@@ -87,13 +88,7 @@ CAM = PerspectiveCamera(800.0, 800.0, 320.0, 240.0, 640, 480)
 
 
 def frames_along(n=6, lost_at=4):
-    out = []
-    for k in range(n):
-        M = np.eye(4)
-        M[:3, 3] = (0.04 - 0.005 * k, 0.02, 0.42 - 0.01 * k)
-        img = np.zeros((480, 640), np.uint8) if k == lost_at else render(CAM, M, R)
-        out.append((T0 + k * 33_000_000 + (k * k) * 1_000_000, img))        # an uneven frame rate
-    return out
+    return approaching_frames(CAM, R, T0, n, lost_at, 0.005, 33_000_000)
 
 
 def read_out(path):
