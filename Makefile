@@ -24,7 +24,7 @@ reproduce: $(VENV)/.installed
 	$(VENV)/bin/spherevs reproduce --out $(OUT)
 
 # the numba kernels compiled once first, the two groups in two processes (else each test worker and
-# each command-line subprocess compiles those it meets: 5.6 instead of 4.4 minutes in a fresh clone),
+# each command-line subprocess compiles those it meets: 5.6 instead of 4.6 minutes in a fresh clone),
 # then one pytest worker per core (pytest-xdist, in the extra `test`)
 test: $(VENV)/.installed
 	$(PY) tools/compile_times.py --six --step --quiet & $(PY) tools/compile_times.py --imaging --quiet; wait
