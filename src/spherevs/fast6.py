@@ -862,13 +862,13 @@ def _run_start(i, M, fst, nf, arm, wMc, Jc, oM):
 
 def _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterations, path, trace, TF, TE, TV, TP,
               TG, TOK, gu, gv, f, e, nf):
-    """The end of step ``k`` of run ``i`` under either law (the twist ``v`` computed, ``verdict`` of
-    ``fast._verdict``): on the arm ``ArmPlant.step`` (``q_dot = alpha M v`` within the limits, or the run
-    ends: joint_limit, singular), the trace row, the verdict, then the move (the arm's joints, the
-    camera where the arm puts it; or ``vpSimulatorCamera``'s ``wMc <- wMc exp(v T)``). Returns whether the
-    run goes on."""
+    """The end of step ``k`` of run ``i`` on the arm under either law (the twist ``v`` computed, ``verdict``
+    of ``fast._verdict``): ``ArmPlant.step`` (``q_dot = alpha M v`` within the limits, or the run ends:
+    joint_limit, singular), the trace row and the verdict (:func:`_close_step`), then the move (the arm's
+    joints, the camera where the arm puts it). Returns whether the run goes on. (A free camera's kernels
+    call :func:`_close_step` and :func:`_move` themselves.)"""
     going = verdict == 0
-    if going and arm[0]:
+    if going:
         st = _arm_step(arm[11][i], v, T, arm[12][i], arm[13][i], arm[7], arm[8], arm[9], arm[10][3], arm[10][4], qn)
         if st != 0:
             status[i] = 5 if st == 1 else 6
@@ -877,14 +877,11 @@ def _end_step(i, k, verdict, v, T, M, arm, qn, wMc, Jc, oM, status, why, iterati
     if not _close_step(i, k, verdict, going, v, M, status, why, iterations, trace, TF, TE, TV, TP, TG, TOK, gu, gv,
                        f, e, nf):
         return False
-    if arm[0]:
-        Qa = arm[11]
-        for j in range(Qa.shape[1]):
-            Qa[i, j] = qn[j]
-        arm[13][i], dp = _arm_follow(Qa[i], M, arm[14][i], arm, wMc, Jc, oM, arm[12][i])
-        path[i] += dp
-    else:
-        path[i] += _move(M, v, T)
+    Qa = arm[11]
+    for j in range(Qa.shape[1]):
+        Qa[i, j] = qn[j]
+    arm[13][i], dp = _arm_follow(Qa[i], M, arm[14][i], arm, wMc, Jc, oM, arm[12][i])
+    path[i] += dp
     return True
 
 

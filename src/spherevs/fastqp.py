@@ -53,8 +53,8 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from . import fast6, qp_solver
-from .fast import (_cam_image, _gain_of, _record, _s_of, _verdict, camera_args, camera_vector, gain_args, noise_args, run_steps,
-                   trace_arrays, trace_of)
+from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record, _s_of, _verdict, camera_args,
+                   camera_vector, gain_args, noise_args, run_steps, trace_arrays, trace_of)
 from .fast6 import (_close_step, _control6, _control6s, _end_step, _interaction, _move, _observe, _run_start, _scratch,
                     _svd)
 from . import plants
@@ -130,14 +130,6 @@ def _pixel_row(X0, X1, X2, coord, hat, out):
     out[5] = d0 * X1 - d1 * X0
 
 
-def _contour_point(t, d, r, os, e1, e2, out):
-    """Tangent point ``K_O ms(t)`` of the contour generator (eq 6), camera frame."""
-    k = d * math.sqrt(1 - r * r)
-    ct, st = math.cos(t), math.sin(t)
-    for p in range(3):
-        out[p] = k * (math.sqrt(1 - r * r) * os[p] + r * (ct * e1[p] + st * e2[p]))
-
-
 def _sphere_extremes(O, R, hat, n_contour, ext, X):
     """``(u_min, u_max, v_min, v_max)`` into ``ext`` (4,) and their tangent points into ``X`` (4, 3), as
     ``control_qp.sphere_image_extremes`` (the estimated camera ``hat``: ``fast.camera_vector``); returns 0
@@ -161,25 +153,16 @@ def _sphere_extremes(O, R, hat, n_contour, ext, X):
     d = math.sqrt(O[0] * O[0] + O[1] * O[1] + O[2] * O[2])
     if not d > R:
         return ERR_INSIDE
-    os = np.empty(3)
-    e1 = np.empty(3)
-    e2 = np.empty(3)
-    P = np.empty(3)
-    for p in range(3):
-        os[p] = O[p] / d
-    r = R / d
-    a0, a1 = (1.0, 0.0) if abs(os[0]) < 0.9 else (0.0, 1.0)     # projection._orthonormal_basis
-    e1[0], e1[1], e1[2] = os[1] * 0.0 - os[2] * a1, os[2] * a0 - os[0] * 0.0, os[0] * a1 - os[1] * a0
-    ne = math.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
-    for p in range(3):
-        e1[p] /= ne
-    e2[0], e2[1], e2[2] = os[1] * e1[2] - os[2] * e1[1], os[2] * e1[0] - os[0] * e1[2], os[0] * e1[1] - os[1] * e1[0]
+    F = np.empty(10)
+    _contour_frame(O[0], O[1], O[2], d, R, F)                   # the dome-hat contour's frame (eq 6)
+    kO = d * math.sqrt(1 - F[9] * F[9])                         # tangent points K_O ms(t), K_O = d sqrt(1 - r^2)
     n = n_contour
     U = np.empty(n)
     V = np.empty(n)
     for j in range(n):
-        _contour_point(2 * math.pi * j / n, d, r, os, e1, e2, P)
-        U[j], V[j], _ = _cam_image(hat, P[0], P[1], P[2])
+        t = 2 * math.pi * j / n
+        m0, m1, m2 = _contour_point(F, math.cos(t), math.sin(t))
+        U[j], V[j], _ = _cam_image(hat, kO * m0, kO * m1, kO * m2)
     for k in range(4):
         col = U if k < 2 else V
         sg = -1.0 if k % 2 == 0 else 1.0
@@ -191,11 +174,10 @@ def _sphere_extremes(O, R, hat, n_contour, ext, X):
         curv = fm - 2 * f0 + fp
         delta = 0.5 * (fm - fp) / curv if curv < 0 else 0.0    # parabolic refinement
         best = 2 * math.pi * j / n + min(1.0, max(-1.0, delta)) * (2 * math.pi / n)
-        _contour_point(best, d, r, os, e1, e2, P)
-        uu, vv, _ = _cam_image(hat, P[0], P[1], P[2])
+        m0, m1, m2 = _contour_point(F, math.cos(best), math.sin(best))
+        X[k, 0], X[k, 1], X[k, 2] = kO * m0, kO * m1, kO * m2
+        uu, vv, _ = _cam_image(hat, X[k, 0], X[k, 1], X[k, 2])
         ext[k] = uu if k < 2 else vv
-        for p in range(3):
-            X[k, p] = P[p]
     return 0
 
 
@@ -645,7 +627,7 @@ def _step(mp, mk, hat, fsid, kind, mode, ref, sref, fst, ast, R_, lam, vmax, qpp
 
 #: the helpers compiled as functions of their own. Each is one more library that its callers link and
 #: optimise again (no CPython wrapper: they are called from the jitted code only).
-_HELPERS = ("_law", "_pixel_row", "_contour_point", "_sphere_extremes", "_rows")
+_HELPERS = ("_law", "_pixel_row", "_sphere_extremes", "_rows")
 #: the helpers inlined into their one caller, :func:`_law` (numba ``inline="always"``: measured, that
 #: saves more than numba's inliner costs here; inlining into larger callers, or nested, costs more than it saves)
 _INLINED = ("_task", "_slacks", "_chol_solve", "_elastic")
@@ -653,7 +635,7 @@ _compiled = {}
 
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
-_SHARED = ("_cam_image", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
+_SHARED = ("_cam_image", "_contour_frame", "_contour_point", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
            "_scratch", "_svd", "_run_start", "_close_step", "_end_step")
 
 
