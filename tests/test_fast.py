@@ -26,6 +26,18 @@ def _batch_case(camera, control, N=120):
     return sc, starts, prm
 
 
+def _both_paths(camera, control, noise=False, seed=4, N=60):
+    """A seeded batch (:func:`_batch_case`; with ``noise``, 0.3 px drawn from ``seed``) that the compiled
+    engine covers, run on the NumPy path and compiled, traced: ``(sc, starts, prm, numpy, compiled)``."""
+    from spherevs import fast6
+    sc, starts, prm = _batch_case(camera, control, N=N)
+    if noise:
+        prm.noise_px, prm.seed = np.full(N, 0.3), seed
+    assert fast6.applies(sc, prm, "trace")
+    a = run_batch(sc, starts, prm, record="trace", compiled=False)
+    return sc, starts, prm, a, run_batch(sc, starts, prm, record="trace")
+
+
 def _assert_same_summary(a, b, tol=1e-12):
     np.testing.assert_array_equal(a.status, b.status)
     np.testing.assert_array_equal(a.iterations, b.iterations)
@@ -129,11 +141,7 @@ def test_compiled_sp_equals_numpy(camera, control, noise):
     # twists differ by rounding, ~3e-16 relative, the poses by ~1e-16, which the image and s = O/R^
     # (R^ down to 0.005) turn into ~4e-12 in the next features; the loop keeps it near 1e-10, 1e-8
     # with noise; the outcomes exactly)
-    sc, starts, prm = _batch_case(camera, dict(control, features="sp"), N=60)
-    if noise:
-        prm.noise_px, prm.seed = np.full(60, 0.3), 4
-    a = run_batch(sc, starts, prm, record="trace", compiled=False)
-    b = run_batch(sc, starts, prm, record="trace")
+    _, _, _, a, b = _both_paths(camera, dict(control, features="sp"), noise)
     assert len(set(a.status.tolist())) >= 2
     tol = (1e-8 if noise else 1e-10) if control.get("interaction") == "mean" else 1e-12
     _assert_same_summary(a, b, tol)
@@ -147,13 +155,7 @@ def test_compiled_sp_equals_numpy(camera, control, noise):
 def test_compiled_sr_equals_numpy(camera, control, noise):
     # Cowan and Chang's sr = (r, os): Lsr^+ = Ls^+ T^+ (features.sr.sr_error_to_s, then eq 21), the
     # same closed form on both paths (tests/test_features.py checks it against the SVD pseudo-inverse)
-    from spherevs import fast6
-    sc, starts, prm = _batch_case(camera, dict(control, features="sr"), N=60)
-    if noise:
-        prm.noise_px, prm.seed = np.full(60, 0.3), 4
-    assert fast6.applies(sc, prm, "trace")
-    a = run_batch(sc, starts, prm, record="trace", compiled=False)
-    b = run_batch(sc, starts, prm, record="trace")
+    _, _, _, a, b = _both_paths(camera, dict(control, features="sr"), noise)
     assert len(set(a.status.tolist())) >= 2
     _assert_same_summary(a, b)
     _assert_same_trace(a, b)
@@ -162,13 +164,7 @@ def test_compiled_sr_equals_numpy(camera, control, noise):
 @pytest.mark.parametrize("camera,noise", [(None, False), (UNIFIED, True)])
 def test_compiled_h2_lambda_min_equals_numpy(camera, noise):
     # h2 = 1 / (4 lambda_min(N)) (derivations §5) instead of eq (13)
-    from spherevs import fast6
-    sc, starts, prm = _batch_case(camera, dict(stop_relative=1e-3, h2="lambda_min"), N=60)
-    assert fast6.applies(sc, prm, "trace")
-    if noise:
-        prm.noise_px, prm.seed = np.full(60, 0.3), 9
-    a = run_batch(sc, starts, prm, record="trace", compiled=False)
-    b = run_batch(sc, starts, prm, record="trace")
+    _, _, _, a, b = _both_paths(camera, dict(stop_relative=1e-3, h2="lambda_min"), noise, seed=9)
     assert len(set(a.status.tolist())) >= 2
     _assert_same_summary(a, b)
     _assert_same_trace(a, b)

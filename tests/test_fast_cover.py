@@ -9,7 +9,7 @@ against the NumPy path (run_batch(compiled=False)) on seeded random batches, sum
 """
 import numpy as np
 import pytest
-from test_fast import UNIFIED, _assert_same_summary, _assert_same_trace, _batch_case
+from test_fast import UNIFIED, _assert_same_summary, _assert_same_trace, _batch_case, _both_paths
 
 from spherevs.control import control_law
 from spherevs.features import get_feature_set
@@ -36,13 +36,7 @@ def _features_at_rows(sc, b, prm):
     (dict(stop_relative=1e-3, route="contour"), False)])
 def test_compiled_ellipse_equals_numpy(control, noise):
     # the five moments (gx, gy, n20, n11, n02), rank 3: L^+ by the SVD on both paths (LAPACK's there)
-    from spherevs import fast6
-    sc, starts, prm = _batch_case(None, dict(control, features="ellipse"), N=60)
-    if noise:
-        prm.noise_px, prm.seed = np.full(60, 0.3), 4
-    assert fast6.applies(sc, prm, "trace")
-    a = run_batch(sc, starts, prm, record="trace", compiled=False)
-    b = run_batch(sc, starts, prm, record="trace")
+    sc, starts, prm, a, b = _both_paths(None, dict(control, features="ellipse"), noise)
     assert b.f.shape == a.f.shape == (a.iterations.max() + 1, 60, 5)
     assert len(set(a.status.tolist())) >= 2
     _assert_same_summary(a, b, 1e-10)
@@ -54,11 +48,7 @@ def test_compiled_ellipse_equals_numpy(control, noise):
 
 
 def test_compiled_sr_mean_equals_numpy():
-    from spherevs import fast6
-    sc, starts, prm = _batch_case(None, dict(stop_relative=1e-3, features="sr", interaction="mean"), N=60)
-    assert fast6.applies(sc, prm, "trace")
-    a = run_batch(sc, starts, prm, record="trace", compiled=False)
-    b = run_batch(sc, starts, prm, record="trace")
+    sc, starts, prm, a, b = _both_paths(None, dict(stop_relative=1e-3, features="sr", interaction="mean"))
     assert len(set(a.status.tolist())) >= 2
     _assert_same_summary(a, b, 1e-10)
     _assert_same_trace(a, b, 1e-10)

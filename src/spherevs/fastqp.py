@@ -482,8 +482,9 @@ def _law(s0, s1, s2, hat, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
     """The QP law after ``_control6s`` (as ``simulation._qp_step``): ``O^ = R^ s`` (the controller's s),
     ``P^ = R^ (P/R)`` (``Q[14]``, left there by ``_control6``), ``L^`` at the current or desired features
     or their mean, the rows (the arm's joint rows from ``Mres``, ``lo``, ``hi``; ``nj = 0``: none) and the
-    law, for the estimated camera ``hat`` (``fast.camera_vector``). ``v`` holds the classical twist on entry, the QP law's on exit; returns the law's code (0-3) or
-    ``-ERR_*`` when the rows cannot be built. ``qpp`` = (margin px, sin(mark margin), gamma, T)."""
+    law, for the estimated camera ``hat`` (``fast.camera_vector``). ``v`` holds the classical twist on
+    entry, the QP law's on exit; returns the law's code (0-3) or ``-ERR_*`` when the rows cannot be
+    built. ``qpp`` = (margin px, sin(mark margin), gamma, T)."""
     nf = 7 if fsid == 2 else 6
     O = np.empty(3)
     O[0], O[1], O[2] = Rh * s0, Rh * s1, Rh * s2

@@ -1663,16 +1663,21 @@ def _explained(f, img, camera, opt):
     return False
 
 
+def _apart(s, t):
+    """``(angle between the axes, cone angle of s, cone angle of t)`` of two balls' ``s`` (rad; the cone
+    angle ``asin(1 / |s|)``)."""
+    ns, nt = math.sqrt(float(s @ s)), math.sqrt(float(t @ t))
+    return math.acos(min(1.0, float(s @ t) / (ns * nt))), math.asin(1.0 / ns), math.asin(1.0 / nt)
+
+
 def _distinct(seeds, done, tol=0.1):
     """The ``seeds`` that differ from those of ``done`` and from each other: axes more than ``tol`` of
     the cone angle apart or cone angles more than ``tol`` (relative) apart (the same blob found twice
     gives the same fits)."""
     out = []
     for s in seeds:
-        n = math.sqrt(float(s @ s))
-        a = math.asin(1.0 / n)
-        if not any(math.acos(min(1.0, float(s @ t) / (n * math.sqrt(float(t @ t))))) < tol * a and
-                   abs(math.asin(1.0 / math.sqrt(float(t @ t))) - a) < tol * a for t in list(done) + out):
+        if not any(ang < tol * a and abs(b - a) < tol * a
+                   for ang, a, b in (_apart(s, t) for t in list(done) + out)):
             out.append(s)
     return out
 
@@ -1816,9 +1821,8 @@ def _ball_side(f, img, camera):
 def _same_ball(f, g):
     """Two fits of one ball: the axis of either within half the larger cone angle of the other's
     (two balls' images do not overlap so, unless one hides the other)."""
-    nf, ng = math.sqrt(float(f.s @ f.s)), math.sqrt(float(g.s @ g.s))
-    ang = math.acos(min(1.0, float(f.s @ g.s) / (nf * ng)))
-    return ang < 0.5 * max(math.asin(1.0 / nf), math.asin(1.0 / ng))
+    ang, a, b = _apart(f.s, g.s)
+    return ang < 0.5 * max(a, b)
 
 
 def _one_per_ball(fits):
