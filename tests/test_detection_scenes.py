@@ -15,7 +15,7 @@ from spherevs.imaging.measure import MeasureOptions, measure
 LIMB = MeasureOptions(limb=True)      # the robust limb detector (opt-in)
 from spherevs.imaging.rays import tables
 from spherevs.imaging.render import RenderOptions, render
-from spherevs.imaging.scenes import RAYCAST_TYPES, SCENE_TYPES, evaluate, make_scene, raycast
+from spherevs.imaging.scenes import RAYCAST_TYPES, SCENE_TYPES, evaluate, make_scene, parse_seeds, raycast
 
 R = 0.02
 
@@ -229,3 +229,27 @@ def test_ball_joined_to_a_lit_wall_and_speckled(ambient, w0, w1):
         img, cam, s = _lit_wall_scene((x, y), d, sd, ambient, w0, w1)
         r = measure(img, cam, R, LIMB)
         assert r.ok and rel(r.s, s) < 2e-3, ((x, y, d), r.reason, r.message, r.s)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=12) | st.from_regex(r"-?[0-9]{1,7}(:-?[0-9]{1,7})?", fullmatch=True))
+def test_scene_seeds_argument(arg):
+    # N or A:B: a non-empty range from 0 up; anything else one ValueError naming the argument
+    try:
+        seeds = parse_seeds(arg)
+    except ValueError as exc:
+        assert repr(arg) in str(exc) and str(exc).startswith("scenes: seeds")
+        return
+    a, _, b = arg.partition(":")
+    assert list(seeds) == (list(range(int(a), int(b))) if b else list(range(int(a))))
+    assert 0 < len(seeds) <= 100_000 and seeds.start >= 0
+
+
+def test_scene_table_command_refuses_bad_seeds_with_one_line():
+    import subprocess
+    import sys
+    p = subprocess.run([sys.executable, "-m", "spherevs.imaging.scenes", "5:2"], capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.strip().splitlines() == ["error: scenes: seeds must be N or A:B with 0 <= A < B (at most "
+                                             "100000 seeds), got '5:2'"]

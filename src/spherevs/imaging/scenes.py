@@ -693,14 +693,30 @@ def limb_timings(number=50, file=None):
     return out
 
 
+def parse_seeds(arg):
+    """The seeds of ``N`` (0 to N-1) or ``A:B`` (A to B-1), a non-empty range of non-negative integers;
+    ValueError naming the argument otherwise."""
+    a, colon, b = arg.partition(":")
+    try:
+        seeds = range(int(a), int(b)) if colon else range(int(a))
+    except ValueError:
+        seeds = range(0)
+    if len(seeds) == 0 or seeds.start < 0 or len(seeds) > 100_000:
+        raise ValueError(f"scenes: seeds must be N or A:B with 0 <= A < B (at most 100000 seeds), got {arg!r}")
+    return seeds
+
+
 if __name__ == "__main__":
     import sys
     if "--timing" in sys.argv:
         limb_timings()
     else:
         args = [a for a in sys.argv[1:] if not a.startswith("--")]
-        a, _, b = (args[0] if args else "8").partition(":")       # N (seeds 0 to N-1) or A:B (A to B-1)
-        seeds = range(int(a), int(b)) if b else range(int(a))
+        try:
+            seeds = parse_seeds(args[0] if args else "8")
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            sys.exit(2)
         rds = ("render", "raycast") + (("mujoco",) if _mujoco_renders() else ())
         tab = detection_table(seeds, rds)
         if "--lost" in sys.argv:                                  # the scenes not found, and why
