@@ -1078,13 +1078,26 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
         ``status, why, iterations, final, e0, path, final_cMo, trace`` (the fields of ``BatchResult``): ``trace`` is
         ``(f, e, v, cMo, centre, valid)`` (``(K', N, n)``, ..., ``(K', N)``) or None.
     """
+    head, state, buffers, nm = _inputs(scenario, cMo, params, ref, f_star, aux_star, record)
+    N, c = cMo.shape[0], scenario.control
+    status, why, iterations, final, e0, path = state
+    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, nm, params.noise_px), params.seed, head,
+              (*state, record == "trace", *buffers, _arm_args(scenario.plant, N)))
+    tr = trace_of(buffers, iterations) if record == "trace" else None
+    return status, why, iterations, final, e0, path, head[0], tr
+
+
+def _inputs(scenario, cMo, params, ref, f_star, aux_star, record):
+    """The arguments both kernels share (this one's and ``fastqp``'s): ``head`` (the pose copy ``cMo``
+    (N, 4, 4) first, which the kernel moves to the final pose, up to the stopping rule), ``state``
+    (``status, why, iterations, final, e0, path``), the trace ``buffers`` (``fast.trace_arrays``) and
+    the number of marks the kernel observes (0 for the 3-DOF sets)."""
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
     fsid, mode = FEATURES.index(c.features), MODES.index(c.interaction)
     three = fsid in (S, SP, SR, ELL)
     kind = 0 if three else KINDS.index(tg.kind)
-    hat = params.camera_hat
-    Hh = camera_vector(hat, N)                          # (N, 21): scalar or per-run intrinsics
+    Hh = camera_vector(params.camera_hat, N)            # (N, 21): scalar or per-run intrinsics
     camv, csd = camera_args(cam)
     vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
     va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
@@ -1096,12 +1109,8 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
     if aux_star is not None:
         ast[:, 0], ast[:, 1] = aux_star
     M = np.array(cMo, float, copy=True)
-    status = np.zeros(N, np.int8)
-    why = np.zeros((N, 3), np.int64)
-    iterations = np.zeros(N, np.int64)
-    final = np.full(N, np.nan)
-    e0 = np.full(N, np.nan)
-    path = np.zeros(N)
+    state = (np.zeros(N, np.int8), np.zeros((N, 3), np.int64), np.zeros(N, np.int64), np.full(N, np.nan),
+             np.full(N, np.nan), np.zeros(N))           # status, why, iterations, final, e0, path
     buffers = trace_arrays(record, int(c.iterations), N, {SR: 4, ELL: 5, SCC: 7}.get(fsid, 3 if three else 6))
     nm = 0 if three else len(tg.marks)
     marks = np.zeros((2, 3)) if three else np.ascontiguousarray(tg.marks, float)   # one signature
@@ -1112,10 +1121,7 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary"):
             *gain_args(params.gain, N), vmax, int(c.iterations), float(c.period),
             -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
             -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor))
-    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, nm, params.noise_px), params.seed, head,
-              (status, why, iterations, final, e0, path, record == "trace", *buffers, _arm_args(scenario.plant, N)))
-    tr = trace_of(buffers, iterations) if record == "trace" else None
-    return status, why, iterations, final, e0, path, M, tr
+    return head, state, buffers, nm
 
 
 _NO_BOUND = np.full(6, np.inf)

@@ -53,8 +53,8 @@ except ImportError:           # the NumPy path serves everywhere
     numba = None
 
 from . import fast6, qp_solver
-from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record, _s_of, _verdict, camera_args,
-                   camera_vector, gain_args, noise_args, run_steps, trace_arrays, trace_of)
+from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record, _s_of, _verdict, camera_vector,
+                   noise_args, run_steps, trace_of)
 from .fast6 import (_close_step, _control6, _control6s, _end_step, _interaction, _move, _observe, _run_start, _scratch,
                     _svd)
 from . import plants
@@ -682,46 +682,18 @@ def run(scenario, cMo, params, ref, f_star, aux_star=None, record="summary", war
         As the NumPy path: the sphere's tangent cone behind the estimated camera, or the estimated
         camera inside the sphere, when the rows are built.
     """
-    c, cam, tg = scenario.control, scenario.camera, scenario.target
-    N = cMo.shape[0]
-    fsid, kind, mode = fast6.FEATURES.index(c.features), fast6.KINDS.index(tg.kind), fast6.MODES.index(c.interaction)
-    hat = params.camera_hat
-    Hh = camera_vector(hat, N)                          # (N, 21): scalar or per-run intrinsics
-    camv, csd = camera_args(cam)
-    vl = np.inf if c.max_linear_velocity is None else c.max_linear_velocity
-    va = np.inf if c.max_angular_velocity is None else c.max_angular_velocity
-    vmax = np.array([vl] * 3 + [va] * 3, float)
-    cdRo, s_ref = ref if fsid == fast6.ST else (ref, np.zeros(3))
-    nf = 7 if fsid == fast6.SCC else 6
-    fst = np.zeros((N, 7))
-    fst[:, :np.shape(f_star)[-1]] = f_star
-    ast = np.zeros((N, 2, 3))
-    if aux_star is not None:
-        ast[:, 0], ast[:, 1] = aux_star
-    M = np.array(cMo, float, copy=True)
-    status = np.zeros(N, np.int8)
-    why = np.zeros((N, 3), np.int64)
-    iterations = np.zeros(N, np.int64)
-    final = np.full(N, np.nan)
-    e0 = np.full(N, np.nan)
-    path = np.zeros(N)
+    head, state, buffers, nm = fast6._inputs(scenario, cMo, params, ref, f_star, aux_star, record)
+    N, c = cMo.shape[0], scenario.control
+    status, why, iterations, final, e0, path = state
     err = np.zeros(N, np.int64)
-    buffers = trace_arrays(record, int(c.iterations), N, nf)
-    route = 1 if c.route == "contour" else (2 if c.h2 == "lambda_min" else 0)
-    head = (M, float(tg.radius), camv, csd, np.ascontiguousarray(tg.marks, float), np.array(tg.on_surface, np.int64),
-            Hh, fsid, kind, mode, route, fast6._per_run(cdRo, (N, 3, 3)), fast6._per_run(s_ref, (N, 3)), fst,
-            ast, fast6._per_run(params.radius_estimate, (N,)), *gain_args(params.gain, N), vmax, int(c.iterations),
-            float(c.period), -np.inf if c.stop_tolerance is None else float(c.stop_tolerance),
-            -np.inf if c.stop_relative is None else float(c.stop_relative), float(c.divergence_factor),
-            _qp_args(scenario), int(c.n_contour))
-    tail = (status, why, iterations, final, e0, path, err, record == "trace", *buffers,
-            fast6._arm_args(scenario.plant, N), np.zeros((N, 6), np.int64), np.full((N, 1), 0 if warm else -1, np.int64))
-    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, len(tg.marks), params.noise_px),
-              params.seed, head, tail)
+    tail = (*state, err, record == "trace", *buffers, fast6._arm_args(scenario.plant, N), np.zeros((N, 6), np.int64),
+            np.full((N, 1), 0 if warm else -1, np.int64))
+    run_steps(_get()["kernel"], N, int(c.iterations), noise_args(scenario, N, nm, params.noise_px),
+              params.seed, (*head, _qp_args(scenario), int(c.n_contour)), tail)
     if err.any():
         raise ValueError(_ERRORS[int(err[np.nonzero(err)[0][0]])])
     tr = trace_of(buffers, iterations) if record == "trace" else None
-    return status, why, iterations, final, e0, path, M, tr
+    return status, why, iterations, final, e0, path, head[0], tr
 
 
 def qp_step(mp, marks_px, cam_hat, fs, ref, f_star, R_hat, gain, control, target_on_surface, vmax=None,
