@@ -111,7 +111,8 @@ def applies(scenario, params, record):
     (``[images]``), the QP law with the 3-DOF sets (its reference is ill-conditioned there: the NumPy
     law regularises the null space of the rank-3 ``L^`` by 1e-10, so that a 1e-15 change of the input
     moves its twist by ~1e-7 and whole runs part), an arm with a joint other than a revolute or
-    prismatic one about a fixed axis, and running without numba.
+    prismatic one about a fixed axis (none that :class:`~spherevs.plants.ArmPlant` accepts: a URDF's
+    continuous, planar and floating joints are refused at load), and running without numba.
 
     Parameters
     ----------
