@@ -226,7 +226,9 @@ def test_kernel_does_not_apply_outside_its_case():
     from spherevs import fastqp
     assert not fastqp.applies(sc, prm, "summary")
     assert fastqp.applies(sc.replace(control={"law": "qp"}), prm, "summary")       # fastqp runs it
-    assert not fast6.applies(scenario_from_dict(scenario_dict(features="s", law="qp")), prm, "summary")
+    with pytest.warns(UserWarning, match="control.law"):                            # (no twist bound)
+        qp3 = scenario_from_dict(scenario_dict(features="s", law="qp"))
+    assert fast6.applies(qp3, prm, "summary") and fastqp.applies(qp3, prm, "summary")   # the 3-DOF QP too
     noisy = RunParams(prm.radius_estimate, prm.gain, prm.camera_hat, noise_px=np.ones(1))
     assert fast6.applies(sc, noisy, "summary")
     assert fast6.applies(scenario_from_dict(scenario_dict(features="s")), prm, "summary")   # one engine

@@ -48,6 +48,62 @@ def test_table1_qp_runs_equal_the_numpy_path(features, margin, gain):
     _same(run_batch(sc, STARTS, record="summary"), run_batch(sc, STARTS, record="summary", compiled=False))
 
 
+@pytest.mark.parametrize("features,interaction,margin,noise,adaptive", [
+    ("s", "current", 170.0, 0.2, False), ("sp", "mean", 170.0, 0.3, False), ("sr", "desired", 170.0, 0.0, True),
+    ("ellipse", "current", 190.0, 0.0, False)])
+def test_3dof_qp_runs_equal_the_numpy_path(features, interaction, margin, noise, adaptive):
+    """The QP law with a 3-DOF set (rank-3 L^: its null space priced by sigma_r^2, control_qp) on the
+    compiled engine: the same runs as the NumPy path, with pixel noise, the adaptive gain, every L^ mode."""
+    import warnings
+    from helpers import scenario_dict
+    control = {"gain_zero": 1.0, "gain_inf": 0.3, "gain_slope": 5.0} if adaptive else {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")                    # no twist bound (scenario: a warning)
+        sc = scenario_from_dict(scenario_dict(features=features, law="qp", margin_px=margin, interaction=interaction,
+                                              iterations=120, goal=(0.03, -0.02, 0.3), start=(0.12, -0.1, 0.5),
+                                              **control))
+    starts = np.repeat(sc.start_cMo[None], 6, 0)
+    starts[:, :3, 3] += np.random.default_rng(3).uniform(-0.04, 0.04, (6, 3)) * [1, 1, 0.5]
+    prm = RunParams.of(sc, len(starts))
+    if noise:
+        prm.noise_px, prm.seed = np.full(len(starts), noise), 5
+    assert fastqp.applies(sc, prm, "trace")
+    ref, share = constrained_share(sc, starts, prm)
+    assert share > 0.1                                                     # the QP is really solved
+    _same(run_batch(sc, starts, prm, record="trace"), ref)
+    _same(run_batch(sc, starts, prm, record="summary"), run_batch(sc, starts, prm, record="summary", compiled=False))
+
+
+def test_qp_law_with_a_non_finite_interaction_fails_to_the_zero_twist():
+    """sp with L^ at the desired features, the goal at the image centre (rho* = 0: theta's row is
+    infinite): no (Q1) can be posed, so a step whose classical twist breaks a row gets the zero twist
+    ("failed"), on both paths -- before, the NumPy path raised LinAlgError and the compiled one moved the
+    camera by a NaN twist."""
+    import warnings
+    from helpers import scenario_dict
+    from spherevs import control_qp as cq
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sc = scenario_from_dict(scenario_dict(features="sp", law="qp", margin_px=60.0, interaction="desired",
+                                              iterations=40))
+    starts = np.repeat(sc.start_cMo[None], 3, 0)
+    starts[:, :3, 3] += np.array([[0.03, -0.02, 0.0], [-0.04, 0.03, 0.02], [0.05, 0.05, -0.02]])
+    real, seen = cq.solve_velocity_qp, []
+    def spy(*a, **kw):
+        sol = real(*a, **kw)
+        seen.append(sol.status)
+        return sol
+    cq.solve_velocity_qp = spy
+    try:
+        ref = run_batch(sc, starts, record="trace", compiled=False)
+    finally:
+        cq.solve_velocity_qp = real
+    assert "failed" in seen
+    assert np.all(np.isfinite(ref.v[ref.valid]))
+    assert np.any(np.all(ref.v[ref.valid] == 0.0, axis=-1))                # the zero twist was applied
+    _same(run_batch(sc, starts, record="trace"), ref)
+
+
 @pytest.mark.parametrize("features,interaction", [("st", "current"), ("sn", "desired"), ("scc", "mean")])
 def test_special_sphere_unified_camera_bounds_and_modes(features, interaction):
     R = 0.03

@@ -77,6 +77,28 @@ def test_estimated_focal_negative_is_a_warning():
         scenario_from_dict(d)
 
 
+@pytest.mark.parametrize("features", ["s", "sp", "sr", "ellipse"])
+def test_qp_law_with_a_3dof_set_and_no_twist_bound_is_a_warning(features):
+    """README, Status: the QP law leaves a 3-DOF set's unobserved directions almost free; with both twist
+    bounds set there is no warning, and the hard bound rows keep every applied twist inside them."""
+    import warnings
+    from spherevs.simulation import run_batch
+    with pytest.warns(UserWarning, match=f"control.law: 'qp' with the 3-DOF set '{features}'"):
+        scenario_from_dict(scenario_dict(features=features, law="qp"))
+    with pytest.warns(UserWarning, match="control.law"):
+        scenario_from_dict(scenario_dict(features=features, law="qp", max_linear_velocity=0.5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        sc = scenario_from_dict(scenario_dict(features=features, law="qp", margin_px=60.0, iterations=60,
+                                              max_linear_velocity=0.05, max_angular_velocity=0.2))
+        scenario_from_dict(scenario_dict(features=features))             # the classical law: none
+    starts = np.repeat(sc.start_cMo[None], 4, 0)
+    starts[:, :3, 3] += np.random.default_rng(3).uniform(-0.06, 0.06, (4, 3)) * [1, 1, 0.5]
+    v = run_batch(sc, starts, record="trace", compiled=False).v
+    assert np.nanmax(np.abs(v[..., :3])) <= 0.05 + 1e-9 and np.nanmax(np.abs(v[..., 3:])) <= 0.2 + 1e-9
+    assert np.nanmax(np.abs(v[..., :3])) > 0.04                          # the bound is met, not idle
+
+
 def test_simulate_writes_contract_files(tmp_path):
     p = tmp_path / "s.toml"
     d = scenario_dict(features="sp", iterations=50)

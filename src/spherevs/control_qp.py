@@ -13,16 +13,26 @@ With ``e = s - s*``, the estimated interaction matrix ``L^`` ``(n, 6)`` and the 
 the classical law (19) ``v = -lambda L^+ e`` is the least-squares solution of ``L^ v = -lambda e``
 (the twist whose predicted feature rate is the desired exponential decrease). The QP law solves
 
-    minimise   (1/2) |L^ v + lambda e|_W^2 + (eps/2) |v|^2      subject to   A v <= b         (Q1)
+    minimise   (1/2) |L^ v + lambda e|_W^2 + (eps/2) |v|^2 + (sigma_r^2/2) |P0 v|^2
+               subject to   A v <= b                                                       (Q1)
 
-i.e. ``(1/2) v^T H v + c^T v`` with ``H = L^T W L + eps I6``, ``c = lambda L^T W e``, where ``W`` is a
-diagonal (or full, positive semi-definite) weight on the feature errors (default ``I``) and
-``eps = regularisation * sigma_r^2`` (``sigma_r`` the smallest non-zero singular value of
-``W^1/2 L^``) makes ``H`` positive definite while biasing the task by at most ``regularisation``
-(relative). For a rank-deficient ``L^`` (the 3-feature sets on 6 DOF) the limit ``eps -> 0`` of (Q1)
-is the minimum-norm solution ``-lambda L^+ e``: (Q1) extends (19) rather than changes it.
+i.e. ``(1/2) v^T H v + c^T v`` with ``H = L^T W L + eps I6 + sigma_r^2 P0``, ``c = lambda L^T W e``, where
+``W`` is a diagonal (or full, positive semi-definite) weight on the feature errors (default ``I``),
+``sigma_r`` the smallest singular value of ``W^1/2 L^`` above the rank cut-off (1e-6 of the largest)
+and ``eps = regularisation * sigma_r^2``, which makes ``H`` positive definite while biasing the task by
+at most ``regularisation`` (relative). ``P0`` projects onto the null space of ``W^1/2 L^`` (zero for a
+full-rank ``L^``): for a rank-deficient ``L^`` (the 3-feature sets on 6 DOF) a twist the features do
+not observe costs as much as one along their least observed direction. Without that term (the law
+until 2026-12-22) those directions cost ``eps |v|^2`` only, and a constraint the task could not meet was met
+through them: twists of up to 4e3 m/s (ellipse), and a problem so ill-conditioned (1e5 from ``x`` to
+``v`` below) that rounding moved the twist by 1e-7. Unconstrained, the optimum is still the
+minimum-norm solution ``-lambda L^+ e``: (Q1) extends (19) rather than changes it.
 
-Numerics: with ``W^1/2 L^ = U Sigma V^T`` and ``D = Sigma^T Sigma + eps I``, the solver sees the
+A non-finite ``L^`` or ``e`` (a feature at its singularity, e.g. sp's angle at ``rho = 0``) poses no
+(Q1): the classical twist if it keeps the rows, else the zero twist with status ``"failed"``.
+
+Numerics: with ``W^1/2 L^ = U Sigma V^T`` and ``D = Sigma^T Sigma + eps I`` (``sigma_r^2 + eps`` on the
+null space), the solver sees the
 variables ``x = D^1/2 V^T v``, in which the Hessian is the identity (``v = V D^-1/2 x``; rows
 re-normalised); this makes the solution accurate even when ``L^`` mixes 1/R-scaled translations with
 unit rotations or has a null space.
@@ -622,15 +632,20 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
         sig6 = np.zeros(6)
         sig6[:sig.size] = sig
         rank = int(np.sum(sig6 > 1e-6 * max(sig6[0], 1e-300)))
+        sig6[rank:] = 0.0                   # below the cut-off: the null space of L^ (not rounding's 1e-17)
         Uew = U.T @ ew
         y = np.zeros(6)
         y[:rank] = Uew[:rank] / sig6[:rank]
         return Vt, sig6, rank, Uew, Vt.T @ y
 
-    # the classical twist given with a constant gain: the SVD is only needed if (Q1) must be solved
-    svd = None if v_classical is not None and not callable(gain) else task_svd()
+    # the classical twist given with a constant gain: the SVD is only needed if (Q1) must be solved; a
+    # non-finite L^ or e (a feature at its singularity, e.g. sp's theta at rho = 0) poses no (Q1): below,
+    # the classical twist if it keeps the rows, else the zero twist ("failed")
+    finite = bool(np.isfinite(Lw).all() and np.isfinite(ew).all())
+    svd = None if (v_classical is not None and not callable(gain)) or not finite else task_svd()
     if svd is None:
-        lam = float(gain)
+        lam = float("nan") if callable(gain) else float(gain)
+        u = np.full(6, np.nan)
     else:
         u = svd[4]
         lam = float(gain(np.max(np.abs(u)))) if callable(gain) else float(gain)
@@ -655,13 +670,16 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
 
     if check_classical and (not len(b) or np.all(A @ v0 - b <= tol)):
         return finish(v0.copy(), "unconstrained")
+    if not finite:
+        return finish(np.zeros(6), "failed", message="L^ or e is not finite: no (Q1) to solve")
     _check_solver(solver)
     Vt, sig6, rank, Uew, _ = task_svd() if svd is None else svd
 
     # (Q1) in preconditioned variables x: v = V D^-1/2 x, D = sigma^2 + eps, so that H becomes I:
     # (1/2)|x|^2 + (lambda D^-1/2 Sigma U^T W^1/2 e)^T x, rows A V D^-1/2 (renormalised).
-    eps = regularisation * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
-    d = 1.0 / np.sqrt(sig6 ** 2 + eps)
+    sr2 = max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    eps = regularisation * sr2
+    d = 1.0 / np.sqrt(np.where(np.arange(6) < rank, sig6 ** 2, sr2) + eps)    # the null space priced by sigma_r^2
     Tm = Vt.T * d                                               # v = Tm x
     Uew6 = np.zeros(6)
     Uew6[:min(n, 6)] = Uew[:6]

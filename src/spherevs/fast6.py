@@ -103,16 +103,13 @@ def applies(scenario, params, record):
     law) or :mod:`spherevs.fastqp` (the QP law), as ``run_batch`` dispatches.
 
     Covered: summary or trace recording, every feature set (s, sp, sr, ellipse, and sn, st, scc on a CC
-    target or a special sphere) under the classical law, the six-DOF sets under the QP law, current,
-    desired or mean ``L^``, a constant, per-run or adaptive gain, saturation, pixel noise, the moment route
-    with either h2 or the contour route, a dead zone, a free camera or an arm (the chain
-    :meth:`~spherevs.plants.ArmPlant.chain` reads), and every camera model (under both laws). What
-    remains on the NumPy path: the image loop
-    (``[images]``), the QP law with the 3-DOF sets (its reference is ill-conditioned there: the NumPy
-    law regularises the null space of the rank-3 ``L^`` by 1e-10, so that a 1e-15 change of the input
-    moves its twist by ~1e-7 and whole runs part), an arm with a joint other than a revolute or
-    prismatic one about a fixed axis (none that :class:`~spherevs.plants.ArmPlant` accepts: a URDF's
-    continuous, planar and floating joints are refused at load), and running without numba.
+    target or a special sphere) under either law, current, desired or mean ``L^``, a constant, per-run or
+    adaptive gain, saturation, pixel noise, the moment route with either h2 or the contour route, a dead
+    zone, a free camera or an arm (the chain :meth:`~spherevs.plants.ArmPlant.chain` reads), and every
+    camera model. What remains on the NumPy path: the image loop (``[images]``: render and measure, a
+    loop of its own), an arm with a joint other than a revolute or prismatic one about a fixed axis
+    (none that :class:`~spherevs.plants.ArmPlant` accepts: a URDF's continuous, planar and floating
+    joints are refused at load), and running without numba.
 
     Parameters
     ----------
@@ -128,7 +125,7 @@ def applies(scenario, params, record):
     marked = c.features in FEATURES[:3] and getattr(scenario.target, "kind", None) in KINDS   # sn, st, scc
     plant = scenario.plant_config.get("kind", "free")
     return (common_case(scenario, params, record) and c.interaction in MODES
-            and (marked or (c.law == "classical" and c.features in THREE))
+            and (marked or c.features in THREE)
             and (plant == "free" or (plant == "arm" and scenario.plant.chain() is not None)))
 
 

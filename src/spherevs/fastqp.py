@@ -1,13 +1,15 @@
 r"""Optional compiled kernel (numba, extra ``spherevs[fast]``) of the batched loop under the QP law.
 
-It runs the same loop as :func:`spherevs.simulation.run_batch` with ``law = "qp"`` for the six-DOF
-feature sets ``sn``, ``st``, ``scc`` on a CC target or a special sphere, with a free camera or an arm
-(:class:`spherevs.plants.ArmPlant` whose joints are revolute or prismatic), summary or trace recording:
+It runs the same loop as :func:`spherevs.simulation.run_batch` with ``law = "qp"`` for every feature
+set: the six-DOF ``sn``, ``st``, ``scc`` on a CC target or a special sphere, and the 3-DOF ``s``, ``sp``,
+``sr``, ``ellipse`` (no marks), with a free camera or an arm (:class:`spherevs.plants.ArmPlant` whose
+joints are revolute or prismatic), summary or trace recording:
 
 * the image, the marks, the features, ``L^`` and the classical twist of one step are those of the
-  compiled six-DOF kernel: :mod:`spherevs.fast6`'s ``_observe`` (the sphere's image and the marks with
+  compiled classical kernel: :mod:`spherevs.fast6`'s ``_observe`` (the sphere's image and the marks with
   their visibility, the dead zone, pixel noise drawn as the NumPy path draws it, s by the moments with
-  either h2 or by the contour route), ``_control6s`` and ``_interaction``; the move of the free camera
+  either h2 or by the contour route), ``_control6s`` and ``_interaction`` (the 3-DOF sets: ``_law3`` and
+  ``_estimate3``; ``L^`` rank 3, padded with zero rows for the SVD); the move of the free camera
   its ``_move``;
 * the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (its module
   docstring, (a)-(d), (C1)-(C4)), for every camera model: the sphere's four image extremes (C2) (exact
@@ -55,7 +57,7 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record, _s_of, _verdict, camera_vector,
                    noise_args, run_steps, trace_of)
-from .fast6 import (_close_step, _control6, _control6s, _end_step, _interaction, _move, _observe, _run_start, _scratch,
+from .fast6 import (ELL, S, SCC, SP, SR, _close_step, _control6, _control6s, _end_step, _interaction, _move, _observe, _run_start, _scratch,
                     _svd)
 from . import plants
 from .linalg import cholesky, cholesky_solve
@@ -77,8 +79,8 @@ def available():
 
 def applies(scenario, params, record):
     """Whether this kernel runs the batch exactly as the NumPy path: :func:`spherevs.fast6.applies` (what
-    the compiled engine covers) under ``law = "qp"``: every camera model (the rows project and
-    differentiate with the estimated camera's own equations, :func:`_pixel_row`)."""
+    the compiled engine covers) under ``law = "qp"``: every feature set and camera model (the rows project
+    and differentiate with the estimated camera's own equations, :func:`_pixel_row`)."""
     return scenario.control.law == "qp" and fast6.applies(scenario, params, record)
 
 
@@ -252,14 +254,20 @@ def _task(L, nf, e, lam, ag, Tm, cx):
     """The variables of (Q1) where the task Hessian is the identity: from the SVD ``L^ = U Sigma V^T``,
     ``Tm = V D^-1/2`` (``v = Tm x``) and ``cx = lambda D^-1/2 Sigma U^T e`` (``D = Sigma^2 + eps``), as
     ``control_qp.solve_velocity_qp`` (the adaptive gain at ``|(L^)^+ e|_inf``)."""
-    U = np.empty((nf, 6))
+    m = max(nf, 6)                                              # a 3-DOF set's L^ padded with zero rows
+    for r in range(nf, m):
+        for q in range(6):
+            L[r, q] = 0.0
+    U = np.empty((m, 6))
     sig6 = np.empty(6)
     Vm = np.empty((6, 6))
-    _svd(L, nf, L.shape[1], U, sig6, Vm)                                  # W^1/2 L^ = U Sigma V^T (W = I)
+    _svd(L, m, L.shape[1], U, sig6, Vm)                                   # W^1/2 L^ = U Sigma V^T (W = I)
     rank = 0
     for q in range(6):
         if sig6[q] > 1e-6 * max(sig6[0], 1e-300):
             rank += 1
+    for q in range(rank, 6):                                    # below the cut-off: the null space of L^
+        sig6[q] = 0.0
     Uew = np.zeros(6)
     for q in range(min(nf, 6)):
         s = 0.0
@@ -274,9 +282,10 @@ def _task(L, nf, e, lam, ag, Tm, cx):
                 s += Vm[p, q] * (Uew[q] / sig6[q])
             u[p] = s
         lam = _gain_of(u, 6, lam, ag)
-    eps = REGULARISATION * max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    sr2 = max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    eps = REGULARISATION * sr2
     for q in range(6):
-        dq = 1.0 / math.sqrt(sig6[q] ** 2 + eps)
+        dq = 1.0 / math.sqrt((sig6[q] ** 2 if q < rank else sr2) + eps)   # the null space priced by sigma_r^2
         cx[q] = lam * dq * sig6[q] * Uew[q]
         for p in range(6):
             Tm[p, q] = Vm[p, q] * dq
@@ -415,9 +424,11 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     on_arm, Qa, MR = arm[0], arm[11], arm[12]
     lower, upper, vlim = arm[7], arm[8], arm[9]
     nj = Qa.shape[1]
-    nf = 7 if fsid == 2 else 6
+    three = fsid == S or fsid == SP or fsid == SR or fsid == ELL   # the 3-DOF sets
+    nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
     mmax = 4 + 4 * 2 + 2 + 12 + 2 * nj
     f, e, L, L2, A6, b6, Q, v = _scratch()
+    Z = np.zeros((20, 7))                          # _law3's scratch
     mk, ms = np.zeros((2, 2)), np.zeros((2, 3))    # the marks' pixels and rays
     P, F = np.zeros(3), np.zeros(10)
     Wn = np.zeros((8, nc))
@@ -434,18 +445,24 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
         if status[i] != 0 or err[i] != 0:
             continue
         M, hat_i, fst_i, ref_i, sref_i, ast_i = cMo[i], hat[i], fstar[i], ref[i], sref[i], astar[i]   # (views once per run)
+        hu0, hv0, hax, hay = hat_i[2], hat_i[3], hat_i[10], hat_i[11]        # (fast.camera_vector)
         if k0 == 0:                             # (the arm's start state, |f* - f*|)
             e0[i] = _run_start(i, M, fst_i, nf, arm, wMc, Jc, oM)
         for k in range(k0, k1):
             lost, detail, gu, gv, m20, m11, m02, s0, s1, s2 = _observe(
-                M, R, cam, csd, marks, on_surf, marks.shape[0], hat_i, route, noisy, sig[i], cs, Zc, Zm, rows[i],
-                Wn, Sn, Q, P, mk, F, ms)
+                M, R, cam, csd, marks, on_surf, 0 if three else marks.shape[0], hat_i, route, noisy, sig[i], cs, Zc,
+                Zm, rows[i], Wn, Sn, Q, P, mk, F, ms)
             if lost != 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = lost, detail, k
                 break
-            bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref_i, sref_i, fst_i, ast_i, Rh[i],
-                                 gain[i], ag, vmax, f, e, L, L2, A6, b6, Q, v)
+            if three:                   # s, sp, sr, ellipse: the classical twist of fast6's kernel (_law3)
+                en = _law3(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fst_i, mode, Rh[i],
+                           gain[i], ag, vmax, L, L2, A6, Z, v)
+                bad = -1
+            else:
+                bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref_i, sref_i, fst_i, ast_i, Rh[i],
+                                     gain[i], ag, vmax, f, e, L, L2, A6, b6, Q, v)
             if bad >= 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
@@ -485,14 +502,17 @@ def _law(s0, s1, s2, hat, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
     law, for the estimated camera ``hat`` (``fast.camera_vector``). ``v`` holds the classical twist on
     entry, the QP law's on exit; returns the law's code (0-3) or ``-ERR_*`` when the rows cannot be
     built. ``qpp`` = (margin px, sin(mark margin), gamma, T)."""
-    nf = 7 if fsid == 2 else 6
+    three = fsid == S or fsid == SP or fsid == SR or fsid == ELL
+    nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
     O = np.empty(3)
     O[0], O[1], O[2] = Rh * s0, Rh * s1, Rh * s2
-    Pm = np.empty((2, 3))
-    for j in range(2):
+    Pm = np.empty((0 if three else 2, 3))
+    for j in range(Pm.shape[0]):
         for r in range(3):
             Pm[j, r] = Rh * Q[14][j, r]
-    if mode == 1:
+    if three:
+        _estimate3(fsid, f, fst, mode, Rh, nf, L, L2)
+    elif mode == 1:
         _interaction(fsid, fst, Rh, ast[0], ast[1], L, Q)
     else:
         _interaction(fsid, f, Rh, Q[14][0], Q[14][1], L, Q)
@@ -537,6 +557,14 @@ def _law(s0, s1, s2, hat, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
         for q in range(6):
             v[q] = v0[q]
         return 0
+    for p in range(nf):                 # a non-finite L^ or e poses no (Q1): the zero twist, "failed"
+        fin = math.isfinite(e[p])
+        for q in range(6):
+            fin = fin and math.isfinite(L[p, q])
+        if not fin:
+            for q in range(6):
+                v[q] = 0.0
+            return 3
     Tm = np.empty((6, 6))                                       # v = Tm x
     cx = np.empty(6)
     _task(L, nf, e, lam, ag, Tm, cx)
@@ -636,7 +664,7 @@ _compiled = {}
 
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
-_SHARED = ("_cam_image", "_contour_frame", "_contour_point", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
+_SHARED = ("_law3", "_estimate3", "_cam_image", "_contour_frame", "_contour_point", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
            "_scratch", "_svd", "_run_start", "_close_step", "_end_step")
 
 

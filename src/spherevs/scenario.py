@@ -433,6 +433,13 @@ def scenario_from_dict(d):
             warnings.warn(f"calibration_error.{f}: the estimated {f} = {getattr(hat, f):g} is <= 0; "
                           "the loop is expected to diverge", stacklevel=2)
     fs = get_feature_set(control.features, target.kind)
+    if control.law == "qp" and not fs.needs_marks and (control.max_linear_velocity is None
+                                                       or control.max_angular_velocity is None):
+        # a 3-DOF set: a constraint is met along the directions it observes weakly (README, Status)
+        warnings.warn(f"control.law: 'qp' with the 3-DOF set {control.features!r} and no bound on the "
+                      "linear or angular twist: a constraint may be met along directions the features observe "
+                      "weakly or not at all, with very large twists; set control.max_linear_velocity and "
+                      "control.max_angular_velocity", stacklevel=2)
     for sec, M in (("start", scen.start_cMo), ("goal", scen.goal_cMo)):
         # a non-spherical target: its bounding sphere (largest semi-axis), whose image holds its image
         check_visible(camera, target.bounding_radius, M, sec)
