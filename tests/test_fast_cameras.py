@@ -197,6 +197,22 @@ def test_qp_law_on_every_camera_equals_numpy(name):
     _assert_same(a, b, 5e-7 if contour else 1e-9)
 
 
+@pytest.mark.parametrize("name", list(CAMERAS))
+def test_3dof_qp_law_on_every_camera_equals_numpy(name):
+    # sr (rank-3 L^ with a weak third direction) under the QP law, twist bounds set; tolerances as above
+    from helpers import constrained_share
+
+    from spherevs import fastqp
+    contour = not name.startswith("distorted")
+    sc, starts, prm = _case(name, "sr", N=12, spread=0.3, xy=0.05, law="qp", margin_px=225.0,
+                            route="contour" if contour else "moments", max_linear_velocity=0.5,
+                            max_angular_velocity=1.0)
+    assert fastqp.applies(sc, prm, "trace")
+    a, share = constrained_share(sc, starts, prm)
+    assert name == "distorted" or share > 0.2, share    # (none for the distorted unified camera: 0 %)
+    _assert_same(a, run_batch(sc, starts, prm, record="trace"), 5e-7 if contour else 1e-9)
+
+
 def test_field_loss_is_the_numpy_reason():
     # a fisheye whose lens images 0.9 rad: the sphere leaves the field (code 5) before the image
     sc, starts, prm = _case("fisheye", "s", route="contour", N=40, spread=0.1, xy=0.3)

@@ -157,6 +157,19 @@ def test_arm_qp_runs_equal_the_numpy_path(control, plant):
     _same(run_batch(sc, starts, record="trace"), ref)
 
 
+@pytest.mark.parametrize("features,control,plant", [
+    ("s", {"margin_px": 200.0}, {}), ("sp", {}, {"joint_velocity_limits": 0.1, "method": "dls"})])
+def test_arm_3dof_qp_runs_equal_the_numpy_path(features, control, plant):
+    sc = load_scenario("examples/arm_ur5.toml")
+    sc = sc.replace(control={"iterations": 60, "features": features, **control},
+                    plant_config={**sc.plant_config, **plant})
+    starts = np.stack([sc.start_cMo, make_pose(exp_so3([0.1, 0.2, -0.1]), [0.05, 0.02, 0.5])])
+    assert fastqp.applies(sc, RunParams.of(sc, 2), "trace")
+    ref, share = constrained_share(sc, starts)
+    assert share > 0.5
+    _same(run_batch(sc, starts, record="trace"), ref)
+
+
 def _numpy_step(sc, cMo, solver=None):
     """The NumPy path's QP step at pose cMo: (twist, status) through simulation._qp_step's rows."""
     from spherevs import control_qp as cq
