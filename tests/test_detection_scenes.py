@@ -15,7 +15,8 @@ from spherevs.imaging.measure import MeasureOptions, measure
 LIMB = MeasureOptions(limb=True)      # the robust limb detector (opt-in)
 from spherevs.imaging.rays import tables
 from spherevs.imaging.render import RenderOptions, render
-from spherevs.imaging.scenes import RAYCAST_TYPES, SCENE_TYPES, evaluate, make_scene, parse_seeds, raycast
+from spherevs.imaging.scenes import (RAYCAST_TYPES, SCENE_TYPES, evaluate, make_scene, parse_args, parse_seeds,
+                                     raycast)
 
 R = 0.02
 
@@ -243,6 +244,43 @@ def test_scene_seeds_argument(arg):
     a, _, b = arg.partition(":")
     assert list(seeds) == (list(range(int(a), int(b))) if b else list(range(int(a))))
     assert 0 < len(seeds) <= 100_000 and seeds.start >= 0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.sampled_from(["--lost", "--timing", "--help", "-h", "3", "2:5", "--bogus", "-x", "-", "5:2", "",
+                                 "-4"]) | st.text(max_size=6), max_size=4))
+def test_scene_command_arguments(argv):
+    # the options and at most one SEEDS; anything else one ValueError naming the first bad argument
+    options = {"--lost", "--timing", "--help", "-h"}
+    rest = [a for a in argv if a not in options]
+    try:
+        seeds, lost, timing, want_help = parse_args(argv)
+    except ValueError as exc:
+        msg = str(exc)
+        assert msg.startswith("scenes: ")
+        unknown = [a for a in rest if a.startswith("-") and not a[1:2].isdigit()]
+        if unknown:
+            assert repr(unknown[0]) in msg
+        elif len(rest) > 1:
+            assert repr(rest[1]) in msg
+        else:
+            assert repr(rest[0]) in msg
+        return
+    assert len(rest) <= 1
+    assert list(seeds) == list(parse_seeds(rest[0] if rest else "8"))
+    assert (lost, timing, want_help) == ("--lost" in argv, "--timing" in argv, "--help" in argv or "-h" in argv)
+
+
+def test_scene_command_help_and_unknown_option():
+    import subprocess
+    import sys
+    run = lambda *a: subprocess.run([sys.executable, "-m", "spherevs.imaging.scenes", *a], capture_output=True,
+                                    text=True, timeout=120)
+    h = run("--help")
+    assert h.returncode == 0 and h.stdout.startswith("usage: python -m spherevs.imaging.scenes") and h.stderr == ""
+    p = run("--bogus")
+    assert p.returncode == 2 and p.stdout == ""
+    assert p.stderr.strip().splitlines() == ["error: scenes: unknown option '--bogus' (--lost, --timing, --help)"]
 
 
 def test_scene_table_command_refuses_bad_seeds_with_one_line():

@@ -706,18 +706,43 @@ def parse_seeds(arg):
     return seeds
 
 
+USAGE = ("usage: python -m spherevs.imaging.scenes [SEEDS] [--lost] | --timing | --help\n"
+         "  SEEDS    N (seeds 0 to N-1) or A:B (A to B-1); default 8\n"
+         "  --lost   also list the scenes not found, and why\n"
+         "  --timing the limb fit's timings instead of the detection table")
+
+
+def parse_args(argv):
+    """``(seeds, lost, timing, help)`` from the command's arguments; ValueError naming the first bad one
+    (an unknown option, a second SEEDS, a bad SEEDS: :func:`parse_seeds`)."""
+    flags, rest = {"--lost": False, "--timing": False, "--help": False}, []
+    for a in argv:
+        if a in ("-h", "--help"):
+            flags["--help"] = True
+        elif a in flags:
+            flags[a] = True
+        elif a.startswith("-") and not a[1:2].isdigit():
+            raise ValueError(f"scenes: unknown option {a!r} (--lost, --timing, --help)")
+        else:
+            rest.append(a)
+    if len(rest) > 1:
+        raise ValueError(f"scenes: one SEEDS argument at most, got {rest[1]!r} after {rest[0]!r}")
+    return parse_seeds(rest[0] if rest else "8"), flags["--lost"], flags["--timing"], flags["--help"]
+
+
 if __name__ == "__main__":
     import sys
-    if "--timing" in sys.argv:
+    try:
+        seeds, lost, timing, want_help = parse_args(sys.argv[1:])
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    if want_help:
+        print(USAGE)
+    elif timing:
         limb_timings()
     else:
-        args = [a for a in sys.argv[1:] if not a.startswith("--")]
-        try:
-            seeds = parse_seeds(args[0] if args else "8")
-        except ValueError as exc:
-            print(f"error: {exc}", file=sys.stderr)
-            sys.exit(2)
         rds = ("render", "raycast") + (("mujoco",) if _mujoco_renders() else ())
         tab = detection_table(seeds, rds)
-        if "--lost" in sys.argv:                                  # the scenes not found, and why
+        if lost:                                                  # the scenes not found, and why
             lost_scenes(tab)
