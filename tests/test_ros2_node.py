@@ -155,3 +155,13 @@ def test_node_with_bad_parameters_exits_2_with_one_line(tmp_path, ros_env):
                         "-p", f"goal:={tmp_path / 'none.toml'}"], env=env, capture_output=True, text=True, timeout=120)
     err = [line for line in r.stderr.strip().splitlines() if line.strip()]
     assert r.returncode == 2 and len(err) == 1 and "radius" in err[0] and "-1.0" in err[0], r.stderr
+
+
+@pytest.mark.parametrize("argv", [["--bogus"], ["goal.toml"], ["--ros-args", "-p", "radius:=0.02", "--", "extra"]])
+def test_node_with_an_argument_that_is_not_a_ros_one_exits_2_with_one_line(argv, tmp_path, ros_env):
+    env = dict(os.environ, PYTHONPATH=str(SRC))
+    r = subprocess.run([sys.executable, "-m", "spherevs.ros2", *argv], env=env, capture_output=True, text=True,
+                       timeout=120)
+    err = [line for line in r.stderr.strip().splitlines() if line.strip()]
+    bad = argv[-1] if argv[0] == "--ros-args" else argv[0]
+    assert r.returncode == 2 and len(err) == 1 and repr(bad) in err[0] and r.stdout == "", r.stderr

@@ -128,6 +128,12 @@ def main(argv=None):
         print(f"error: spherevs.ros2 needs ROS 2 (rclpy and the standard messages; source "
               f"/opt/ros/<distro>/setup.bash): {exc}", file=sys.stderr)
         return 2
+    from rclpy.utilities import remove_ros_args
+    extra = remove_ros_args(args=sys.argv if argv is None else argv)[1:]
+    if extra:                              # the node takes ROS parameters only (--ros-args -p name:=value)
+        print(f"error: spherevs.ros2: unknown argument {extra[0]!r} (parameters go after --ros-args: "
+              f"-p radius:=0.02 -p goal:=goal.toml)", file=sys.stderr)
+        return 2
 
     class SpherevsServo(Node):
         def __init__(self):
