@@ -16,17 +16,17 @@ the classical law (19) ``v = -lambda L^+ e`` is the least-squares solution of ``
     minimise   (1/2) |L^ v + lambda e|_W^2 + (eps/2) |v|^2 + (sigma_r^2/2) |P0 v|^2
                subject to   A v <= b                                                       (Q1)
 
-i.e. ``(1/2) v^T H v + c^T v`` with ``H = L^T W L + eps I6 + sigma_r^2 P0``, ``c = lambda L^T W e``, where
-``W`` is a diagonal (or full, positive semi-definite) weight on the feature errors (default ``I``),
-``sigma_r`` the smallest singular value of ``W^1/2 L^`` above the rank cut-off (1e-6 of the largest)
-and ``eps = regularisation * sigma_r^2``, which makes ``H`` positive definite while biasing the task by
-at most ``regularisation`` (relative). ``P0`` projects onto the null space of ``W^1/2 L^`` (zero for a
-full-rank ``L^``): for a rank-deficient ``L^`` (the 3-feature sets on 6 DOF) a twist the features do
-not observe costs as much as one along their least observed direction. Without that term (the law
-until 2026-12-22) those directions cost ``eps |v|^2`` only, and a constraint the task could not meet was met
-through them: twists of up to 4e3 m/s (ellipse), and a problem so ill-conditioned (1e5 from ``x`` to
-``v`` below) that rounding moved the twist by 1e-7. Unconstrained, the optimum is still the
-minimum-norm solution ``-lambda L^+ e``: (Q1) extends (19) rather than changes it.
+i.e. ``(1/2) v^T H v + c^T v`` with ``H = L^T W L + eps I6 + sigma_r^2 P0``, ``c = lambda L^T W e``,
+where ``W`` is a diagonal (or full, positive semi-definite) weight on the feature errors (default
+``I``), ``sigma_r`` the smallest singular value of ``W^1/2 L^`` above the rank cut-off (1e-6 of the
+largest) and ``eps = regularisation * sigma_r^2``, which makes ``H`` positive definite while biasing the
+task by at most ``regularisation`` (relative). ``P0`` projects onto the null space of ``W^1/2 L^`` (zero
+for a full-rank ``L^``): for a rank-deficient ``L^`` (the 3-feature sets on 6 DOF) a twist the features
+do not observe costs as much as one along their least observed direction. Without that term (the law
+until 2026-12-22) those directions cost ``eps |v|^2`` only, and a constraint the task could not meet was
+met through them: twists of up to 4e3 m/s (ellipse), and a problem so ill-conditioned (1e5 from ``x`` to
+``v`` below) that rounding moved the twist by up to 4e-6. Unconstrained, the optimum is still the minimum-norm
+solution ``-lambda L^+ e``: (Q1) extends (19) rather than changes it.
 
 A non-finite ``L^`` or ``e`` (a feature at its singularity, e.g. sp's angle at ``rho = 0``) poses no
 (Q1): the classical twist if it keeps the rows, else the zero twist with status ``"failed"``.

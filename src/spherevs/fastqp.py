@@ -57,8 +57,8 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record, _s_of, _verdict, camera_vector,
                    noise_args, run_steps, trace_of)
-from .fast6 import (ELL, S, SCC, SP, SR, _classical, _close_step, _control6, _end_step, _interaction, _move, _observe, _run_start, _scratch,
-                    _svd)
+from .fast6 import (ELL, S, SCC, SP, SR, _classical, _close_step, _control6, _end_step, _interaction, _move,
+                    _observe, _run_start, _scratch, _svd)
 from . import plants
 from .linalg import cholesky, cholesky_solve
 
@@ -252,8 +252,9 @@ def _rows(O, R, Pm, surf, hat, margin_px, sin_margin, T, gamma, n_contour, vlin,
 # -- the law (Q1)-(Q2) (control_qp.solve_velocity_qp) -----------------------------------------------------------
 def _task(L, nf, e, lam, ag, Tm, cx):
     """The variables of (Q1) where the task Hessian is the identity: from the SVD ``L^ = U Sigma V^T``,
-    ``Tm = V D^-1/2`` (``v = Tm x``) and ``cx = lambda D^-1/2 Sigma U^T e`` (``D = Sigma^2 + eps``), as
-    ``control_qp.solve_velocity_qp`` (the adaptive gain at ``|(L^)^+ e|_inf``)."""
+    ``Tm = V D^-1/2`` (``v = Tm x``) and ``cx = lambda D^-1/2 Sigma U^T e`` (``D = Sigma^2 + eps``, and
+    ``sigma_r^2 + eps`` on the null space of ``L^``), as ``control_qp.solve_velocity_qp`` (the adaptive gain
+    at ``|(L^)^+ e|_inf``)."""
     m = max(nf, 6)                                              # a 3-DOF set's L^ padded with zero rows
     for r in range(nf, m):
         for q in range(6):
