@@ -25,8 +25,8 @@ for a full-rank ``L^``): for a rank-deficient ``L^`` (the 3-feature sets on 6 DO
 do not observe costs as much as one along their least observed direction. Without that term (the law
 until 2026-12-22) those directions cost ``eps |v|^2`` only, and a constraint the task could not meet was
 met through them: twists of up to 4e3 m/s (ellipse), and a problem so ill-conditioned (1e5 from ``x`` to
-``v`` below) that rounding moved the twist by up to 4e-6. Unconstrained, the optimum is still the minimum-norm
-solution ``-lambda L^+ e``: (Q1) extends (19) rather than changes it.
+``v`` below) that rounding moved the twist by up to 4e-6. Unconstrained, the optimum is still the
+minimum-norm solution ``-lambda L^+ e``: (Q1) extends (19) rather than changes it.
 
 A non-finite ``L^`` or ``e`` (a feature at its singularity, e.g. sp's angle at ``rho = 0``) poses no
 (Q1): the classical twist if it keeps the rows, else the zero twist with status ``"failed"``.
