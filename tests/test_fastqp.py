@@ -99,8 +99,9 @@ def test_qp_law_with_a_non_finite_interaction_fails_to_the_zero_twist():
     finally:
         cq.solve_velocity_qp = real
     assert "failed" in seen
-    assert np.all(np.isfinite(ref.v[ref.valid]))
-    assert np.any(np.all(ref.v[ref.valid] == 0.0, axis=-1))                # the zero twist was applied
+    applied = np.concatenate([ref.v[:n, i] for i, n in enumerate(ref.iterations)])   # the steps' twists
+    assert np.all(np.isfinite(applied))
+    assert np.sum(np.all(applied == 0.0, axis=-1)) == seen.count("failed")         # each failed step: zero
     _same(run_batch(sc, starts, record="trace"), ref)
 
 
