@@ -125,6 +125,12 @@ def test_lost_reasons_on_hand_made_cases():
     # route; the moment route says ball_clipped, as without the limb check (with the fit's s)
     r = measure(render(cam, M, R), cam, R, MeasureOptions(limb=True))
     assert r.status == "lost" and r.reason == "ball_clipped" and r.s is not None
+    assert "limb fit on its visible arc" in r.message
+    # a bright bar across the image is a clipped region but no ball: the message says no limb fit confirms one
+    bar = black.copy()
+    bar[200:280, :] = 220
+    r = measure(bar, cam, R)
+    assert r.reason == "ball_clipped" and r.s is None and "no limb fit confirms a ball there" in r.message
     r = measure(render(cam, M, R), cam, R, MeasureOptions(limb=True, route="contour"))
     assert r.ok and r.route == "limb" and r.clipped and 0.55 < r.limb_fraction < 0.85
     assert r.occlusion == "partly_occluded" and rel_err(r, M) < 3e-3

@@ -1885,6 +1885,9 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
             return r0
         if r0.ok:                                                   # the region result is not confirmed
             return _lost("no_ball", "the region's limb is not confirmed by the edges", bbox=r0.bbox)
+        if r0.reason == "ball_clipped":     # a clipped ball, or a region that is no ball (a pole, a wall)
+            r0.message = ("the region taken for the ball touches the image border or the dead zone, and no "
+                          "limb fit confirms a ball there (the contour route can use the visible arc)")
         return r0
     fits, tied = _one_per_ball(fits)
     best = fits[0]
