@@ -145,6 +145,7 @@ with the estimated radius and the controller's (estimated) camera. The image ext
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -607,6 +608,17 @@ def _check_solver(solver):
                          f"(available: {[ACTIVE_SET] + list(qpsolvers.available_solvers)})")
 
 
+def task_scales(sig6, rank, regularisation, d):
+    """``D^-1/2`` of (Q1)'s variables into ``d`` (6,) from the singular values ``sig6`` (6,) of ``W^1/2 L^``
+    (zero from ``rank`` on): ``D = sigma^2 + eps`` on the task directions and ``sigma_r^2 + eps`` on the
+    null space, ``eps = regularisation * sigma_r^2`` (module docstring, (Q1)). One description for this
+    module and the compiled QP kernel (``fastqp._task``)."""
+    sr2 = max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
+    eps = regularisation * sr2
+    for q in range(6):
+        d[q] = 1.0 / math.sqrt((sig6[q] ** 2 if q < rank else sr2) + eps)
+
+
 def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1e-10,
                       v_classical=None, solver=None, tol=1e-9, active_tol=1e-7,
                       relax_penalty=1e6, check_classical=True, warm_start=None):
@@ -677,9 +689,8 @@ def solve_velocity_qp(L, e, gain, constraints=(), weights=None, regularisation=1
 
     # (Q1) in preconditioned variables x: v = V D^-1/2 x, D = sigma^2 + eps, so that H becomes I:
     # (1/2)|x|^2 + (lambda D^-1/2 Sigma U^T W^1/2 e)^T x, rows A V D^-1/2 (renormalised).
-    sr2 = max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
-    eps = regularisation * sr2
-    d = 1.0 / np.sqrt(np.where(np.arange(6) < rank, sig6 ** 2, sr2) + eps)    # the null space priced by sigma_r^2
+    d = np.empty(6)
+    task_scales(sig6, rank, regularisation, d)
     Tm = Vt.T * d                                               # v = Tm x
     Uew6 = np.zeros(6)
     Uew6[:min(n, 6)] = Uew[:6]

@@ -60,6 +60,7 @@ from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record
 from .fast6 import (ELL, S, SCC, SP, SR, _classical, _close_step, _control6, _end_step, _interaction, _move,
                     _observe, _run_start, _scratch, _svd)
 from . import plants
+from .control_qp import task_scales
 from .linalg import cholesky, cholesky_solve
 
 __all__ = ["applies", "available", "run", "qp_step"]
@@ -283,10 +284,10 @@ def _task(L, nf, e, lam, ag, Tm, cx):
                 s += Vm[p, q] * (Uew[q] / sig6[q])
             u[p] = s
         lam = _gain_of(u, 6, lam, ag)
-    sr2 = max(sig6[rank - 1] ** 2 if rank else 1.0, 1e-300)
-    eps = REGULARISATION * sr2
+    d = np.empty(6)
+    _task_scales(sig6, rank, REGULARISATION, d)                 # control_qp.task_scales: D^-1/2 of (Q1)
     for q in range(6):
-        dq = 1.0 / math.sqrt((sig6[q] ** 2 if q < rank else sr2) + eps)   # the null space priced by sigma_r^2
+        dq = d[q]
         cx[q] = lam * dq * sig6[q] * Uew[q]
         for p in range(6):
             Tm[p, q] = Vm[p, q] * dq
@@ -674,19 +675,21 @@ def _get():
         g["_gi"] = qp_solver.compiled()
         opts = {"cache": True, "nogil": True, "error_model": "numpy"}
         inner = dict(opts, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+        g["_task_scales"] = numba.njit(**dict(inner, _nrt=False))(task_scales)   # one description, compiled here
         for name in _HELPERS:
             g[name] = numba.njit(**inner)(getattr(g[name], "py_func", g[name]))
         for name in _INLINED:
             g[name] = numba.njit(inline="always", **inner)(getattr(g[name], "py_func", g[name]))
-        from . import cameras, control, fast, jitcache, linalg
+        from . import cameras, control, control_qp, fast, jitcache, linalg
         from .features import sphere, sr
-        deps = (fast, fast6, qp_solver, plants, control, sphere, sr, cameras, linalg)   # the files of the helpers it links
+        deps = (fast, fast6, qp_solver, plants, control, control_qp, sphere, sr, cameras, linalg)   # the files of the helpers it links
         _compiled["kernel"] = jitcache.track(numba.njit(**opts)(_kernel), *deps)   # serial: fast.run_chunks threads it
         _compiled["step"] = jitcache.track(numba.njit(**opts)(_step), *deps)
     return _compiled
 
 
 _gi = qp_solver._gi_solve
+_task_scales = task_scales
 
 
 def _qp_args(scenario):
