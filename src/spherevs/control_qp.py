@@ -152,7 +152,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cameras import ContourCamera
-from .geometry import skew
 from .projection import _orthonormal_basis
 from .qp_solver import QP_SOLVER_STATUSES, solve_prepared
 
@@ -215,6 +214,56 @@ def stack_constraints(constraints):
 
 
 # -- (a) image of a point ----------------------------------------------------------------------------
+# -- one description of each row, elementwise: on arrays here, on scalars in the compiled kernel (fastqp) --
+def perspective_point_rows(X0, X1, X2):
+    """The rows ``(u, v)`` of a fixed point's pixel interaction for a perspective camera before the
+    scale ``(ax, ay)``: the classical ``L_x`` of the normalised point, 6 terms each (module docstring (a))."""
+    iz = 1.0 / X2
+    x, y = X0 * iz, X1 * iz
+    z = 0.0 * iz
+    return (-iz, z, x * iz, x * y, -(1 + x * x), y), (z, -iz, y * iz, 1 + y * y, -x * y, -x)
+
+
+def unified_point_jacobian(X0, X1, X2, xi):
+    """``d(mx, my)/dX`` of the unified model's normalised projection ``m = (X, Y)/(Z + xi |X|)`` (before
+    the distortion and the scale ``(ax, ay)``): two rows of 3 (module docstring (a))."""
+    rho = np.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
+    D = X2 + xi * rho
+    g0, g1, g2 = xi * X0 / rho, xi * X1 / rho, 1.0 + xi * X2 / rho        # dD/dX
+    DD = D * D
+    return ((1.0 / D - X0 * g0 / DD, 0.0 - X0 * g1 / DD, 0.0 - X0 * g2 / DD),
+            (0.0 - X1 * g0 / DD, 1.0 / D - X1 * g1 / DD, 0.0 - X1 * g2 / DD))
+
+
+def motion_row(d0, d1, d2, X0, X1, X2):
+    """A fixed point's rate row ``d [-I3, [X]x]`` from a gradient ``d = d(.)/dX``: 6 terms (module
+    docstring (a): ``X_dot = -v - w x X``)."""
+    return -d0, -d1, -d2, d1 * X2 - d2 * X1, -d0 * X2 + d2 * X0, d0 * X1 - d1 * X0
+
+
+def perspective_extreme(c, Oz, R, sign):
+    """(C2) for a perspective camera: the normalised extreme ``x`` (``sign`` -1: min, +1: max) of the
+    sphere's image along the axis of the centre's coordinate ``c``, and the unit normal ``(n_c, n_z)`` of
+    the tangent plane ``X_c = x Z`` that images it."""
+    a = Oz * Oz - R * R
+    x = (c * Oz + sign * R * np.sqrt(c * c + a)) / a
+    nn = np.sqrt(1.0 + x * x)
+    return x, 1.0 / nn, -x / nn
+
+
+def mark_visibility_row(O0, O1, O2, P0, P1, P2):
+    """(C3) of a surface mark ``P`` on the sphere of centre ``O`` (camera frame): the cosine
+    ``c = -(P - O)^T P / (|P - O| |P|)`` and its gradient in the camera's translation (3 terms; the
+    rotation does not change it)."""
+    a0, a1, a2 = P0 - O0, P1 - O1, P2 - O2
+    Rm = np.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    rho = np.sqrt(P0 * P0 + P1 * P1 + P2 * P2)
+    p0, p1, p2 = P0 / rho, P1 / rho, P2 / rho
+    c = -(a0 * P0 + a1 * P1 + a2 * P2) / (Rm * rho)
+    ap = a0 * p0 + a1 * p1 + a2 * p2
+    return c, (a0 - ap * p0) / (Rm * rho), (a1 - ap * p1) / (Rm * rho), (a2 - ap * p2) / (Rm * rho)
+
+
 def _projection_jacobian(camera, X):
     """``d(u, v)/dX`` ``(..., 2, 3)`` of the camera's pixel projection at camera-frame points ``X``."""
     X = np.asarray(X, float)
@@ -224,16 +273,8 @@ def _projection_jacobian(camera, X):
         Xm = X[..., None, :] - h
         d = (camera.project(Xp) - camera.project(Xm)) / (2 * h.sum(-1)[..., None])   # (..., 3, 2)
         return np.swapaxes(d, -1, -2)
-    xi = camera.xi
-    rho = np.linalg.norm(X, axis=-1)
-    D = X[..., 2] + xi * rho
-    grad_D = np.zeros(X.shape)
-    grad_D[..., 2] = 1.0
-    grad_D = grad_D + xi * X / rho[..., None]
-    dm = np.zeros(X.shape[:-1] + (2, 3))
-    dm[..., 0, 0] = 1.0 / D
-    dm[..., 1, 1] = 1.0 / D
-    dm -= X[..., :2, None] * grad_D[..., None, :] / (D * D)[..., None, None]
+    du, dv = unified_point_jacobian(X[..., 0], X[..., 1], X[..., 2], camera.xi)
+    dm = np.stack([np.stack(du, -1), np.stack(dv, -1)], -2)
     return dm * np.array([camera.ax, camera.ay])[:, None]
 
 
@@ -255,15 +296,16 @@ def point_pixel_interaction(camera, X):
         px per (m/s) and px per (rad/s).
     """
     X = np.asarray(X, float)
+    X0, X1, X2 = X[..., 0], X[..., 1], X[..., 2]
     if not isinstance(camera, ContourCamera) and camera.xi == 0.0:                # closed form
-        iz = 1.0 / X[..., 2]
-        x, y = X[..., 0] * iz, X[..., 1] * iz
-        z = np.zeros_like(x)
-        L = np.stack([np.stack([-iz, z, x * iz, x * y, -(1 + x * x), y], -1),
-                      np.stack([z, -iz, y * iz, 1 + y * y, -x * y, -x], -1)], -2)
-        return L * np.array([camera.ax, camera.ay])[:, None]
-    motion = np.concatenate([np.broadcast_to(-np.eye(3), X.shape[:-1] + (3, 3)), skew(X)], -1)
-    return _projection_jacobian(camera, X) @ motion
+        lu, lv = perspective_point_rows(X0, X1, X2)
+    else:
+        J = _projection_jacobian(camera, X)                                       # (..., 2, 3)
+        lu, lv = (motion_row(J[..., r, 0], J[..., r, 1], J[..., r, 2], X0, X1, X2) for r in (0, 1))
+    L = np.stack([np.stack(np.broadcast_arrays(*lu), -1), np.stack(np.broadcast_arrays(*lv), -1)], -2)
+    if not isinstance(camera, ContourCamera) and camera.xi == 0.0:
+        L = L * np.array([camera.ax, camera.ay])[:, None]
+    return L
 
 
 # -- (b) sphere inside the image ---------------------------------------------------------------------
@@ -274,12 +316,10 @@ def _perspective_tangent_points(O, R):
     if not a > 0 or not Oz > 0:
         raise ValueError("image_constraints: the sphere's tangent cone is not in front of the camera "
                          f"(Oz = {Oz:.6g} m <= R = {R:.6g} m): its image is unbounded")
-    c = O[[0, 0, 1, 1]]
-    x = (c * Oz + np.array([-1.0, 1.0, -1.0, 1.0]) * R * np.sqrt(c * c + a)) / a      # (C2)
+    x, nc, nz = perspective_extreme(O[[0, 0, 1, 1]], Oz, R, np.array([-1.0, 1.0, -1.0, 1.0]))   # (C2)
     n = np.zeros((4, 3))                                      # unit normals of the planes X_i = x Z
-    n[[0, 1, 2, 3], [0, 0, 1, 1]] = 1.0
-    n[:, 2] = -x
-    n /= np.sqrt(1.0 + x * x)[:, None]
+    n[[0, 1, 2, 3], [0, 0, 1, 1]] = nc
+    n[:, 2] = nz
     return x, O - (n @ O)[:, None] * n                        # feet of the perpendiculars from O
 
 
@@ -408,8 +448,7 @@ def mark_visibility_cosine(O, P):
     P = np.asarray(P, float)
     if P.ndim == O.ndim + 1:
         O = O[..., None, :]
-    a = P - O
-    return -np.einsum("...i,...i->...", a, P) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(P, axis=-1))
+    return mark_visibility_row(O[..., 0], O[..., 1], O[..., 2], P[..., 0], P[..., 1], P[..., 2])[0]
 
 
 def mark_visibility_margin(O, P):
@@ -446,14 +485,9 @@ def mark_visibility_constraints(O, P_marks, margin_rad=np.radians(10.0), T=0.04,
     """
     O = np.asarray(O, float)
     P = np.atleast_2d(np.asarray(P_marks, float))
-    a = P - O
-    R = np.linalg.norm(a, axis=-1)
-    rho = np.linalg.norm(P, axis=-1)
-    p = P / rho[:, None]
-    c = -np.einsum("ij,ij->i", a, P) / (R * rho)
-    grad = (a - np.einsum("ij,ij->i", a, p)[:, None] * p) / (R * rho)[:, None]     # (C3)
+    c, g0, g1, g2 = mark_visibility_row(O[0], O[1], O[2], P[:, 0], P[:, 1], P[:, 2])   # (C3)
     A = np.zeros((P.shape[0], 6))
-    A[:, :3] = -T * grad
+    A[:, 0], A[:, 1], A[:, 2] = -T * g0, -T * g1, -T * g2
     b = gamma * (c - np.sin(margin_rad))
     labels = mark_names or [f"P{i + 1}" for i in range(P.shape[0])]
     return LinearConstraint(A, b, tuple(f"mark {n} visibility" for n in labels))

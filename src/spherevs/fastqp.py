@@ -11,14 +11,15 @@ joints are revolute or prismatic), summary or trace recording:
   either h2 or by the contour route), ``_control6s`` and ``_interaction`` (the 3-DOF sets: ``_law3`` and
   ``_estimate3``; ``L^`` rank 3, padded with zero rows for the SVD); the move of the free camera
   its ``_move``;
-* the constraint rows of the QP law are :mod:`spherevs.control_qp`'s, transcribed row by row (its module
-  docstring, (a)-(d), (C1)-(C4)), for every camera model: the sphere's four image extremes (C2) (exact
-  for a perspective estimated camera, sampled on the contour through the estimated camera's projection,
-  ``fast._cam_image``, and refined by a parabola for the others) and each mark's pixel inside the
-  margin box through the pixel interaction of a point (a) (the unified closed form, or the contour
-  cameras' central differences of their projection, as ``control_qp``), the
-  surface marks on the visible dome hat (C3), the twist bounds, and for an arm the joint rows (C4) over
-  the plant's resolution ``M = J^+`` or the DLS inverse, ``J`` from :func:`spherevs.plants.arm_kinematics`
+* the constraint rows of the QP law are :mod:`spherevs.control_qp`'s (its module docstring, (a)-(d),
+  (C1)-(C4)), built from its elementwise row functions compiled here (the point rows, the perspective
+  extremes (C2), the mark visibility (C3), the variables of (Q1)), for every camera model: the sphere's
+  four image extremes (C2) (exact for a perspective estimated camera, sampled on the contour through the
+  estimated camera's projection, ``fast._cam_image``, and refined by a parabola for the others) and each
+  mark's pixel inside the margin box through the pixel interaction of a point (a) (the unified closed
+  form, or the contour cameras' central differences of their projection, as ``control_qp``), the surface
+  marks on the visible dome hat (C3), the twist bounds, and for an arm the joint rows (C4) over the
+  plant's resolution ``M = J^+`` or the DLS inverse, ``J`` from :func:`spherevs.plants.arm_kinematics`
   (P4);
 * the law (Q1)-(Q2) as :func:`spherevs.control_qp.solve_velocity_qp` with the built-in solver: the
   classical twist when it keeps every row (to ``tol``), else (Q1) in the variables where the task
@@ -60,7 +61,8 @@ from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record
 from .fast6 import (ELL, S, SCC, SP, SR, _classical, _close_step, _control6, _end_step, _interaction, _move,
                     _observe, _run_start, _scratch, _svd)
 from . import plants
-from .control_qp import task_scales
+from .control_qp import (mark_visibility_row, motion_row, perspective_extreme, perspective_point_rows, task_scales,
+                         unified_point_jacobian)
 from .linalg import cholesky, cholesky_solve
 
 __all__ = ["applies", "available", "run", "qp_step"]
@@ -88,9 +90,10 @@ def applies(scenario, params, record):
 # -- the constraint rows (control_qp, module docstring (a)-(d)) ------------------------------------------------
 def _pixel_row(X0, X1, X2, coord, hat, out):
     """Row ``coord`` (0: u, 1: v) of the pixel interaction of the fixed point X (control_qp (a)) into ``out``
-    (6,), for the estimated camera ``hat`` (``fast.camera_vector``): ``d(u, v)/dX [-I3, [X]x]`` with the
-    unified model's closed form (a distorted one's too, as ``control_qp._projection_jacobian``) or, for
-    the contour cameras, its central differences of the camera's projection (steps ``1e-7 |X|``)."""
+    (6,), for the estimated camera ``hat`` (``fast.camera_vector``): ``d(u, v)/dX [-I3, [X]x]`` by
+    control_qp's own row functions (``perspective_point_rows``, ``unified_point_jacobian`` -- a distorted
+    camera's too, as ``control_qp._projection_jacobian`` -- and ``motion_row``) or, for the contour
+    cameras, the central differences of the camera's projection (steps ``1e-7 |X|``, as control_qp)."""
     ax, ay, xi = hat[10], hat[11], hat[4]
     if hat[9] != 0.0:                                           # a contour camera: central differences
         h = 1e-7 * math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
@@ -108,29 +111,18 @@ def _pixel_row(X0, X1, X2, coord, hat, out):
             else:
                 d2 = dk
     elif xi == 0.0:                                             # the classical L_x, times ax / ay
-        iz = 1.0 / X2
-        x, y = X0 * iz, X1 * iz
-        if coord == 0:
-            out[0], out[1], out[2], out[3], out[4], out[5] = -iz, 0.0, x * iz, x * y, -(1 + x * x), y
-            for q in range(6):
-                out[q] *= ax
-        else:
-            out[0], out[1], out[2], out[3], out[4], out[5] = 0.0, -iz, y * iz, 1 + y * y, -x * y, -x
-            for q in range(6):
-                out[q] *= ay
+        lu, lv = _perspective_point_rows(X0, X1, X2)
+        row, scale = (lu, ax) if coord == 0 else (lv, ay)
+        for q in range(6):
+            out[q] = row[q] * scale
         return
     else:
-        rho = math.sqrt(X0 * X0 + X1 * X1 + X2 * X2)
-        D = X2 + xi * rho
-        g0, g1, g2 = xi * X0 / rho, xi * X1 / rho, 1.0 + xi * X2 / rho
-        num, scale = (X0, ax) if coord == 0 else (X1, ay)
-        d0 = ((1.0 / D if coord == 0 else 0.0) - num * g0 / (D * D)) * scale     # dm/dX row
-        d1 = ((1.0 / D if coord == 1 else 0.0) - num * g1 / (D * D)) * scale
-        d2 = (0.0 - num * g2 / (D * D)) * scale
-    out[0], out[1], out[2] = -d0, -d1, -d2                                   # [-I3, [X]x]
-    out[3] = d1 * X2 - d2 * X1
-    out[4] = -d0 * X2 + d2 * X0
-    out[5] = d0 * X1 - d1 * X0
+        du, dv = _unified_point_jacobian(X0, X1, X2, xi)
+        row, scale = (du, ax) if coord == 0 else (dv, ay)
+        d0, d1, d2 = row[0] * scale, row[1] * scale, row[2] * scale
+    r = _motion_row(d0, d1, d2, X0, X1, X2)                     # [-I3, [X]x]
+    for q in range(6):
+        out[q] = r[q]
 
 
 def _sphere_extremes(O, R, hat, n_contour, ext, X):
@@ -146,9 +138,8 @@ def _sphere_extremes(O, R, hat, n_contour, ext, X):
         for k in range(4):
             c = O[0] if k < 2 else O[1]
             sg = -1.0 if k % 2 == 0 else 1.0
-            x = (c * Oz + sg * R * math.sqrt(c * c + a)) / a
-            nn = math.sqrt(1.0 + x * x)
-            n0, n1, n2 = (1.0 / nn if k < 2 else 0.0), (0.0 if k < 2 else 1.0 / nn), -x / nn
+            x, nc, nz = _perspective_extreme(c, Oz, R, sg)
+            n0, n1, n2 = (nc if k < 2 else 0.0), (0.0 if k < 2 else nc), nz
             dot = n0 * O[0] + n1 * O[1] + n2 * O[2]
             X[k, 0], X[k, 1], X[k, 2] = O[0] - dot * n0, O[1] - dot * n1, O[2] - dot * n2
             ext[k] = (u0 + ax * x) if k < 2 else (v0 + ay * x)
@@ -215,15 +206,8 @@ def _rows(O, R, Pm, surf, hat, margin_px, sin_margin, T, gamma, n_contour, vlin,
     for mk in range(Pm.shape[0]):                               # (C3), the surface marks
         if not surf[mk]:
             continue
-        a0, a1, a2 = Pm[mk, 0] - O[0], Pm[mk, 1] - O[1], Pm[mk, 2] - O[2]
-        Rm = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-        rho = math.sqrt(Pm[mk, 0] * Pm[mk, 0] + Pm[mk, 1] * Pm[mk, 1] + Pm[mk, 2] * Pm[mk, 2])
-        p0, p1, p2 = Pm[mk, 0] / rho, Pm[mk, 1] / rho, Pm[mk, 2] / rho
-        c = -(a0 * Pm[mk, 0] + a1 * Pm[mk, 1] + a2 * Pm[mk, 2]) / (Rm * rho)
-        ap = a0 * p0 + a1 * p1 + a2 * p2
-        A[m, 0] = -T * ((a0 - ap * p0) / (Rm * rho))
-        A[m, 1] = -T * ((a1 - ap * p1) / (Rm * rho))
-        A[m, 2] = -T * ((a2 - ap * p2) / (Rm * rho))
+        c, g0, g1, g2 = _mark_visibility_row(O[0], O[1], O[2], Pm[mk, 0], Pm[mk, 1], Pm[mk, 2])
+        A[m, 0], A[m, 1], A[m, 2] = -T * g0, -T * g1, -T * g2
         A[m, 3], A[m, 4], A[m, 5] = 0.0, 0.0, 0.0
         b[m] = gamma * (c - sin_margin)
         hard[m] = False
@@ -675,7 +659,11 @@ def _get():
         g["_gi"] = qp_solver.compiled()
         opts = {"cache": True, "nogil": True, "error_model": "numpy"}
         inner = dict(opts, no_cpython_wrapper=True, no_cfunc_wrapper=True)
-        g["_task_scales"] = numba.njit(**dict(inner, _nrt=False))(task_scales)   # one description, compiled here
+        lean = dict(inner, _nrt=False)
+        for name, fn in (("_task_scales", task_scales), ("_perspective_point_rows", perspective_point_rows),
+                         ("_unified_point_jacobian", unified_point_jacobian), ("_motion_row", motion_row),
+                         ("_perspective_extreme", perspective_extreme), ("_mark_visibility_row", mark_visibility_row)):
+            g[name] = numba.njit(**lean)(fn)                      # control_qp's rows: one description, compiled here
         for name in _HELPERS:
             g[name] = numba.njit(**inner)(getattr(g[name], "py_func", g[name]))
         for name in _INLINED:
@@ -689,7 +677,8 @@ def _get():
 
 
 _gi = qp_solver._gi_solve
-_task_scales = task_scales
+_task_scales, _perspective_point_rows, _unified_point_jacobian = task_scales, perspective_point_rows, unified_point_jacobian
+_motion_row, _perspective_extreme, _mark_visibility_row = motion_row, perspective_extreme, mark_visibility_row
 
 
 def _qp_args(scenario):
