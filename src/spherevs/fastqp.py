@@ -58,7 +58,7 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record, _s_of, _verdict, camera_vector,
                    noise_args, run_steps, trace_of)
-from .fast6 import (ELL, S, SCC, SP, SR, _classical, _close_step, _control6, _end_step, _interaction, _move,
+from .fast6 import (ELL, S, SCC, SP, SR, _close_step, _control6, _control6s, _end_step, _interaction, _move,
                     _observe, _run_start, _scratch, _svd)
 from . import plants
 from .control_qp import (mark_visibility_row, motion_row, perspective_extreme, perspective_point_rows, task_scales,
@@ -442,8 +442,14 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = lost, detail, k
                 break
-            bad, en = _classical(fsid, kind, mode, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, ms, ref_i,
-                                 sref_i, fst_i, ast_i, Rh[i], gain[i], ag, vmax, f, e, L, L2, A6, b6, Q, Z, v)
+            # the classical twist as fast6's kernel computes it (written out in both: fast6._kernel says why)
+            if three:                   # s, sp, sr, ellipse: the classical twist of fast6's kernel (_law3)
+                en = _law3(fsid, s0, s1, s2, gu, gv, m20, m11, m02, hu0, hv0, hax, hay, f, e, fst_i, mode, Rh[i],
+                           gain[i], ag, vmax, L, L2, A6, Z, v)
+                bad = -1
+            else:
+                bad, en = _control6s(s0, s1, s2, ms, fsid, kind, mode, ref_i, sref_i, fst_i, ast_i, Rh[i],
+                                     gain[i], ag, vmax, f, e, L, L2, A6, b6, Q, v)
             if bad >= 0:
                 status[i] = 3
                 why[i, 0], why[i, 1], why[i, 2] = 3, bad, k
@@ -645,7 +651,7 @@ _compiled = {}
 
 
 #: the compiled six-DOF kernel's helpers this kernel calls (compiled by fast6._get)
-_SHARED = ("_classical", "_estimate3", "_cam_image", "_contour_frame", "_contour_point", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_interaction", "_move", "_observe",
+_SHARED = ("_law3", "_estimate3", "_cam_image", "_contour_frame", "_contour_point", "_gain_of", "_record", "_s_of", "_verdict", "_control6", "_control6s", "_interaction", "_move", "_observe",
            "_scratch", "_svd", "_run_start", "_close_step", "_end_step")
 
 
