@@ -214,7 +214,7 @@ def stack_constraints(constraints):
 
 
 # -- (a) image of a point ----------------------------------------------------------------------------
-# -- one description of each row, elementwise: on arrays here, on scalars in the compiled kernel (fastqp) --
+# (each row written once, elementwise: on arrays here, on scalars in the compiled kernel, fastqp)
 def perspective_point_rows(X0, X1, X2):
     """The rows ``(u, v)`` of a fixed point's pixel interaction for a perspective camera before the
     scale ``(ax, ay)``: the classical ``L_x`` of the normalised point, 6 terms each (module docstring (a))."""
@@ -297,15 +297,14 @@ def point_pixel_interaction(camera, X):
     """
     X = np.asarray(X, float)
     X0, X1, X2 = X[..., 0], X[..., 1], X[..., 2]
-    if not isinstance(camera, ContourCamera) and camera.xi == 0.0:                # closed form
+    closed = not isinstance(camera, ContourCamera) and camera.xi == 0.0          # the closed form L_x
+    if closed:
         lu, lv = perspective_point_rows(X0, X1, X2)
     else:
-        J = _projection_jacobian(camera, X)                                       # (..., 2, 3)
+        J = _projection_jacobian(camera, X)                                       # (..., 2, 3), in px
         lu, lv = (motion_row(J[..., r, 0], J[..., r, 1], J[..., r, 2], X0, X1, X2) for r in (0, 1))
     L = np.stack([np.stack(np.broadcast_arrays(*lu), -1), np.stack(np.broadcast_arrays(*lv), -1)], -2)
-    if not isinstance(camera, ContourCamera) and camera.xi == 0.0:
-        L = L * np.array([camera.ax, camera.ay])[:, None]
-    return L
+    return L * np.array([camera.ax, camera.ay])[:, None] if closed else L
 
 
 # -- (b) sphere inside the image ---------------------------------------------------------------------

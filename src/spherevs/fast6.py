@@ -87,6 +87,8 @@ __all__ = ["FEATURES", "KINDS", "MODES", "applies", "available", "run", "run_sum
 FEATURES = ("sn", "st", "scc", "s", "sp", "sr", "ellipse")
 KINDS = ("cc", "special")
 SN, ST, SCC, S, SP, SR, ELL = 0, 1, 2, 3, 4, 5, 6
+#: the number of features of each set (by code); the codes from ``S`` on are the 3-DOF sets
+NF = (6, 6, 7, 3, 3, 4, 5)
 CC, SPECIAL = 0, 1
 CURRENT, DESIRED, MEAN = 0, 1, 2
 #: the sets without marks (3-DOF)
@@ -939,8 +941,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
         hpx, hpy, hu0, hv0, hxi, hphi = hat[i, 0], hat[i, 1], hat[i, 2], hat[i, 3], hat[i, 4], hat[i, 5]
         hax, hay = hpx * (hphi - hxi), hpy * (hphi - hxi)
         M, hat_i, fst_i = cMo[i], hat[i], fstar[i]
-        three = fsid == S or fsid == SP or fsid == SR or fsid == ELL   # the 3-DOF sets
-        nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
+        three, nf = fsid >= S, NF[fsid]   # the 3-DOF sets
         if k0 == 0:
             e0[i] = _run_start(i, M, fst_i, nf, arm, wMc, Jc, oM)
         for k in range(k0, k1):
@@ -1095,7 +1096,7 @@ def _inputs(scenario, cMo, params, ref, f_star, aux_star, record):
     c, cam, tg = scenario.control, scenario.camera, scenario.target
     N = cMo.shape[0]
     fsid, mode = FEATURES.index(c.features), MODES.index(c.interaction)
-    three = fsid in (S, SP, SR, ELL)
+    three = fsid >= S
     kind = 0 if three else KINDS.index(tg.kind)
     Hh = camera_vector(params.camera_hat, N)            # (N, 21): scalar or per-run intrinsics
     camv, csd = camera_args(cam)
@@ -1111,7 +1112,7 @@ def _inputs(scenario, cMo, params, ref, f_star, aux_star, record):
     M = np.array(cMo, float, copy=True)
     state = (np.zeros(N, np.int8), np.zeros((N, 3), np.int64), np.zeros(N, np.int64), np.full(N, np.nan),
              np.full(N, np.nan), np.zeros(N))           # status, why, iterations, final, e0, path
-    buffers = trace_arrays(record, int(c.iterations), N, {SR: 4, ELL: 5, SCC: 7}.get(fsid, 3 if three else 6))
+    buffers = trace_arrays(record, int(c.iterations), N, NF[fsid])
     nm = 0 if three else len(tg.marks)
     marks = np.zeros((2, 3)) if three else np.ascontiguousarray(tg.marks, float)   # one signature
     on_surf = np.zeros(2, np.int64) if three else np.array(tg.on_surface, np.int64)

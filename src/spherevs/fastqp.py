@@ -58,7 +58,7 @@ except ImportError:           # the NumPy path serves everywhere
 from . import fast6, qp_solver
 from .fast import (_cam_image, _contour_frame, _contour_point, _gain_of, _record, _s_of, _verdict, camera_vector,
                    noise_args, run_steps, trace_of)
-from .fast6 import (ELL, S, SCC, SP, SR, _close_step, _control6, _control6s, _end_step, _interaction, _move,
+from .fast6 import (NF, S, _close_step, _control6, _control6s, _end_step, _interaction, _move,
                     _observe, _run_start, _scratch, _svd)
 from . import plants
 from .control_qp import (mark_visibility_row, motion_row, perspective_extreme, perspective_point_rows, task_scales,
@@ -410,8 +410,7 @@ def _kernel(lo, hi, k0, k1, cMo, R, cam, csd, marks, on_surf, hat, fsid, kind, m
     on_arm, Qa, MR = arm[0], arm[11], arm[12]
     lower, upper, vlim = arm[7], arm[8], arm[9]
     nj = Qa.shape[1]
-    three = fsid == S or fsid == SP or fsid == SR or fsid == ELL   # the 3-DOF sets
-    nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
+    three, nf = fsid >= S, NF[fsid]                 # the 3-DOF sets: no marks
     mmax = 4 + 4 * 2 + 2 + 12 + 2 * nj
     f, e, L, L2, A6, b6, Q, v = _scratch()
     Z = np.zeros((20, 7))                          # _law3's scratch
@@ -489,8 +488,7 @@ def _law(s0, s1, s2, hat, fsid, mode, f, e, fst, ast, Rh, lam, ag, vmax, qpp,
     law, for the estimated camera ``hat`` (``fast.camera_vector``). ``v`` holds the classical twist on
     entry, the QP law's on exit; returns the law's code (0-3) or ``-ERR_*`` when the rows cannot be
     built. ``qpp`` = (margin px, sin(mark margin), gamma, T)."""
-    three = fsid == S or fsid == SP or fsid == SR or fsid == ELL
-    nf = (4 if fsid == SR else (5 if fsid == ELL else 3)) if three else (7 if fsid == SCC else 6)
+    three, nf = fsid >= S, NF[fsid]
     O = np.empty(3)
     O[0], O[1], O[2] = Rh * s0, Rh * s1, Rh * s2
     Pm = np.empty((0 if three else 2, 3))
