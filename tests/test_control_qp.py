@@ -335,3 +335,32 @@ def test_built_in_solver_gives_proxsuites_twists():
             np.testing.assert_allclose(warm.v, got.v, atol=1e-12, rtol=0)
             assert set(got.info["active_rows"]) <= set(got.active)
     assert {"constrained", "relaxed"} <= statuses and failed_ref <= 10
+
+
+@needs_qp
+def test_rank_deficient_qp_is_q1_solved_in_twist_space():
+    """(Q1) for a rank-3 L^ (s: 3 features, 6 DOF), against proxsuite on the problem written directly in
+    twist space, ``H = L^T L + eps I + sigma_r^2 P0`` (``P0`` the projector on the null space of L^, from
+    NumPy's SVD), ``c = lambda L^T e``, the rows as built: the law's preconditioned solve gives its optimum."""
+    import qpsolvers
+    seen = 0
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        O = np.array([rng.uniform(-0.15, 0.15), rng.uniform(-0.1, 0.1), rng.uniform(0.3, 0.6)])
+        L = interaction_s(O / R, R)
+        e = rng.normal(size=3) * 3
+        cons = [image_constraints(CAM, O, R, margin_px=rng.uniform(60, 200), T=T),
+                twist_bound_constraints(0.3, 1.0)]
+        sol = solve_velocity_qp(L, e, 0.5, cons)
+        if sol.status != "constrained":
+            continue
+        seen += 1
+        U, sig, Vt = np.linalg.svd(L)
+        V0 = Vt[3:].T                                                 # null space (rank 3)
+        eps = 1e-10 * sig[2] ** 2
+        H = L.T @ L + eps * np.eye(6) + sig[2] ** 2 * V0 @ V0.T
+        A = np.concatenate([c.A for c in cons])
+        b = np.concatenate([c.b for c in cons])
+        v = qpsolvers.solve_qp(H, 0.5 * L.T @ e, A, b, solver="proxqp", eps_abs=1e-12, eps_rel=0)
+        np.testing.assert_allclose(sol.v, v, atol=1e-6 * max(1.0, np.abs(v).max()), rtol=0)
+    assert seen >= 10
