@@ -717,9 +717,8 @@ def parse_args(argv):
     (an unknown option, a second SEEDS, a bad SEEDS: :func:`parse_seeds`)."""
     flags, rest = {"--lost": False, "--timing": False, "--help": False}, []
     for a in argv:
-        if a in ("-h", "--help"):
-            flags["--help"] = True
-        elif a in flags:
+        a = "--help" if a == "-h" else a
+        if a in flags:
             flags[a] = True
         elif a.startswith("-") and not a[1:2].isdigit():
             raise ValueError(f"scenes: unknown option {a!r} (--lost, --timing, --help)")
