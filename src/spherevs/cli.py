@@ -64,6 +64,24 @@ def _main(version: bool = typer.Option(False, "--version", callback=_version, is
                                        help="Print the version and exit.")):
     """Visual servoing from spherical targets (Tatsambon Fomena & Chaumette, T-RO 2009)."""
     _use_agg()
+    _compile_notices()
+
+
+def _compile_notices():
+    """On a terminal, say on stderr when a numba kernel compiles (the first use in a fresh clone, or
+    after an edit: up to a minute per kernel, silent otherwise); piped or captured output stays clean."""
+    if sys.stderr.isatty():
+        from . import jitcache
+        jitcache.notify_compiles(_compile_notice)
+
+
+def _compile_notice(name, seconds):
+    name = name.removeprefix("spherevs.")
+    text = (f"compiling {name} (numba, once: then cached on disk) ..." if seconds is None
+            else f"compiled {name} in {seconds:.0f} s")
+    # a line of its own: the carriage return and erase-line clear a spinner drawn on the terminal's
+    # current line (a worker process's too); within a rich live display, rich prints it above
+    print("\r\x1b[2K" + text, file=sys.stderr, flush=True)
 
 
 def _one_line(msg):

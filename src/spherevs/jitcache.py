@@ -36,6 +36,7 @@ def track(dispatcher, *modules):
         The same dispatcher. Without a cache (numba's internals differ, a read-only folder) nothing is
         done: numba then compiles as usual.
     """
+    listen()
     cache = getattr(dispatcher, "_cache", None)
     path = getattr(cache, "_cache_path", None)
     if path is None or not modules:
@@ -58,3 +59,70 @@ def track(dispatcher, *modules):
     except OSError:
         pass
     return dispatcher
+
+
+# ------------------------------------------------------------------------------------------------
+# First-use notices: a kernel that is not in the cache compiles for seconds to a minute, silently. The
+# command line asks to be told (:func:`notify_compiles`, on a terminal only); the library prints nothing.
+_NOTIFY = {"callback": None, "listener": None}
+
+
+def notify_compiles(callback):
+    """Have ``callback`` told of every compile numba starts and ends outside another one.
+
+    Parameters
+    ----------
+    callback : callable or None
+        ``callback(name, seconds)``: ``name`` is the compiled function's ``module.qualname``;
+        ``seconds`` is None when its compile starts and its wall seconds when it ends (the helpers it
+        compiles on the way included). Called only on a real compile: a kernel loaded from numba's
+        on-disk cache says nothing. None stops the notices.
+
+    Notes
+    -----
+    Does not import numba: the listener is registered when numba is imported already, else by the first
+    kernel made afterwards (:func:`listen`).
+    """
+    _NOTIFY["callback"] = callback
+    import sys
+    if callback is not None and "numba" in sys.modules:
+        listen()
+
+
+def compile_callback():
+    """The callback :func:`notify_compiles` set (None when none is), for a worker process to set too."""
+    return _NOTIFY["callback"]
+
+
+def listen():
+    """Register the compile listener of :func:`notify_compiles` (once; nothing when no callback is set).
+    Called where a kernel is made, numba being imported there."""
+    if _NOTIFY["callback"] is None or _NOTIFY["listener"] is not None:
+        return
+    import time
+    from numba.core import event
+
+    class _Outermost(event.Listener):
+        def __init__(self):
+            self.depth, self.t0 = 0, 0.0
+
+        def on_start(self, ev):
+            self.depth += 1
+            if self.depth == 1:
+                self.t0 = time.perf_counter()
+                self._tell(ev, None)
+
+        def on_end(self, ev):
+            self.depth -= 1
+            if self.depth == 0:
+                self._tell(ev, time.perf_counter() - self.t0)
+
+        @staticmethod
+        def _tell(ev, seconds):
+            cb = _NOTIFY["callback"]
+            if cb is not None:
+                f = ev.data["dispatcher"].py_func
+                cb(f"{f.__module__}.{f.__qualname__}", seconds)
+
+    _NOTIFY["listener"] = _Outermost()
+    event.register("numba:compile", _NOTIFY["listener"])

@@ -267,6 +267,8 @@ def compiled_kinematics():
     if numba is None:
         return None
     if "arm" not in _compiled_loops:
+        from . import jitcache
+        jitcache.listen()
         _compiled_loops["arm"] = numba.njit(cache=True, nogil=True, error_model="numpy")(arm_kinematics)
     return _compiled_loops["arm"]
 

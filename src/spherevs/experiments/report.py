@@ -159,7 +159,10 @@ def _run_two(order, out, quick, progress, results):
     fns = {g[0]: g[2] for g in CLAIM_GROUPS}
     here = there = collections.deque(order)
     lock, futures = threading.Lock(), {}
-    pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    from .. import jitcache
+    pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                  initializer=jitcache.notify_compiles,   # the same compile notices there
+                                                  initargs=(jitcache.compile_callback(),))
 
     def feed(_=None):                   # the worker's next group (also its futures' callback)
         with lock:

@@ -55,6 +55,8 @@ def kernels():
         except ImportError:                                       # pragma: no cover - depends on the install
             _STATE["k"] = None
         else:
+            from .. import jitcache
+            jitcache.listen()
             jit = numba.njit(cache=True, nogil=True, error_model="numpy")
             # the helpers are called from compiled code only: no CPython or C wrapper, no cache of their
             # own (the kernels' cached code holds them), as spherevs.fast.HELPER_OPTIONS; but _lift1,
