@@ -83,54 +83,21 @@ def main():
 
 
 def _imaging_stages(stage):
-    from spherevs.imaging.bench import BENCH_CAMERAS, R, bench_pose
-    from spherevs.imaging.measure import MeasureOptions, measure
-    from spherevs.imaging.render import RenderOptions, render
-    from spherevs.targets import CCTarget
-    tg = CCTarget(R, marks=np.array([[0.0, 0.0, -R], [R / 2, 0.0, -R]])).validate()
-    noisy = RenderOptions(noise_sigma=2.0)
-    res = []
-    for name, cam in BENCH_CAMERAS.items():
-        M = bench_pose(cam)
-        img, img_cc = [], []
-        stage(f"{name}: render ball", lambda: img.append(render(cam, M, R)))
-        stage(f"{name}: render CC, noise", lambda: img_cc.append(render(cam, M, tg, noisy)))
-        for what, im, opt in (("ball, region route", img, MeasureOptions(limb=False)),
-                              ("ball, default (limb)", img, MeasureOptions()),
-                              ("CC, 2 marks", img_cc, MeasureOptions(marks=2)),
-                              ("ball, contour route", img, MeasureOptions(route="contour", limb=False))):
-            stage(f"{name}: measure {what}", lambda: res.append((name, what, measure(im[0], cam, R, opt))))
-    bad = [f"{n} {w}: {r.reason}" for n, w, r in res if not r.ok]
-    if bad:
-        raise RuntimeError("not measured: " + "; ".join(bad))
+    from spherevs.experiments.warmup import imaging_stages
+    imaging_stages(stage)
 
 
 def _control_stages(stage, a):
-    from spherevs.experiments.table1 import Table1Config, draw_starts, table1_scenario
+    from spherevs.experiments.warmup import control_stages
     from spherevs.scenario import load_scenario
     from spherevs.simulation import run_batch
-    cfg = Table1Config(runs=2, iterations=3)
-    starts = draw_starts(cfg)
-    if a.six:
-        stage("fast6 kernel (classical sn)", lambda: run_batch(table1_scenario(cfg, "sn"), starts))
-    sc = table1_scenario(cfg.replace(law="qp"), "sn").replace(control={"margin_px": 200.0})
-    stage("fastqp kernel, free camera", lambda: run_batch(sc, starts))
+    control_stages(stage, classical=a.six, qp=True)
     arm = load_scenario("examples/arm_ur5.toml").replace(control={"iterations": 3})
     stage("fastqp kernel, arm", lambda: run_batch(arm, arm.start_cMo[None]))
     plant = arm.plant
     stage("ArmPlant.kinematics (batched)", lambda: plant.kinematics(np.array(plant.q0, float)[None]))
     if a.step:
-        from spherevs import fastqp
-        from spherevs.projection import pixel_moments
-        from spherevs.scenario import feature_set_of
-        from spherevs.simulation import RunParams, goal_view, observe
-        ref, star = goal_view(sc, RunParams.of(sc, 1).camera_hat, 1)
-        cMo = starts[0]
-        img = observe(sc, cMo[None], True)
-        c = sc.control
-        stage("fastqp step (bench)", lambda: fastqp.qp_step(
-            pixel_moments(cMo[:3, 3], sc.target.radius, sc.camera), img.marks[0], sc.camera_hat,
-            feature_set_of(sc), ref[0], star.f[0], c.radius_estimate, c.gain_law, c, sc.target.on_surface))
+        control_stages(stage, classical=False, qp=False, step=True)
 
 
 def _print(stages, rec, passes, llvm, top):

@@ -160,6 +160,7 @@ def _run_two(order, out, quick, progress, results):
     here = there = collections.deque(order)
     lock, futures = threading.Lock(), {}
     from .. import jitcache
+    from . import warmup
     pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                                   initializer=jitcache.notify_compiles,   # the same compile notices there
                                                   initargs=(jitcache.compile_callback(),))
@@ -178,7 +179,15 @@ def _run_two(order, out, quick, progress, results):
         with lock:
             return here.popleft() if here else None
     try:
+        # each process compiles one kind of kernel first, loaded from numba's cache when they are there:
+        # the worker the control kernels, this process the image kernels, which its first group (images,
+        # the longest) needs at once (left alone, both processes compiled the image kernels at the start)
+        pool.submit(warmup.warm, "control", qp="beyond" in order)
         feed()
+        if "images" in order or "mujoco" in order:
+            if progress:
+                progress("the image kernels (numba: compiled on first use, then loaded from its cache)")
+            warmup.warm("imaging")
         while (name := take()) is not None:
             if progress:
                 progress(titles[name])
