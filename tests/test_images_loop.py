@@ -71,3 +71,20 @@ def test_simulate_images_and_video(tmp_path):
     assert im.size == (640, 480) and getattr(im, "n_frames", 1) > 5
     r = runner.invoke(app, ["simulate", str(p), "--video", str(tmp_path / "v.avi")])
     assert r.exit_code == 2 and "--video" in r.output
+
+
+def test_balloon_with_marks_is_decided_before_the_limb_search(monkeypatch):
+    """Fig 19's balloon: no sphere's limb fits it, and with marks the region result is kept when its edge
+    is on the image edges, whatever a search would find; so the search is not run (it made a frame
+    130 ms; the traces were the same bit for bit before and after)."""
+    import importlib
+    m = importlib.import_module("spherevs.imaging.measure")
+    from spherevs.scenario import load_scenario
+    from spherevs.simulation import observe_images
+    sc = load_scenario("examples/fig19_balloon.toml")
+
+    def no_search(*a, **k):
+        raise AssertionError("limb search run")
+    monkeypatch.setattr(m, "_search", no_search)
+    img = observe_images(sc, np.stack([sc.start_cMo, sc.goal_cMo]))
+    assert list(img.lost) == [0, 0] and np.isfinite(img.moments).all() and np.isfinite(img.marks).all()

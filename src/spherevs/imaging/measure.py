@@ -1869,6 +1869,13 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
                                                                                        v[1]):
             r0.limb_fraction = f.used
             return r0
+    if opt.marks and v is not None and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
+        # only the region route finds marks: its result, when its edge is on the image edges (the limb
+        # fit differs by a calibration or model error, or a target that is not a sphere). The search
+        # below comes back to this result whatever it finds: decided before it (a balloon's frame,
+        # Fig 19, took 130 ms in limb fits that could not change the result)
+        r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
+        return r0
     seeds = ([r0.s] if r0.s is not None else []) + _seeds(image, img, camera, tab, opt)
     fits = _search(seeds, img, camera, tab, opt)
     if not fits:                                                    # local contrast and circles
@@ -1891,9 +1898,7 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
         return r0
     fits, tied = _one_per_ball(fits)
     best = fits[0]
-    if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
-        # only the region route finds marks: its result, when its edge is on the image edges (the
-        # limb fit differs by a calibration or model error, or a target that is not a sphere)
+    if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # (v None: above, else)
         r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
         return r0
     alike = [k for k, g in enumerate(fits) if _size(g.s) >= opt.ambiguity * _size(best.s)]
