@@ -130,6 +130,8 @@ def test_node_answers_each_image_with_the_servo_twist(tmp_path, ros_env):
             assert m.header.frame_id == "cam_optical"
             np.testing.assert_array_equal(got, want.twist)
             assert (k == 3) == (want.status == "lost") and ((k == 3) == (not got.any()))
+        # the status of a frame goes out after its twist: wait for the lost frame's (it came late under load)
+        spin_until(node, lambda: any(s["status"] == "lost" for s in status), 20)
         seen = [s["status"] for s in status]
         assert seen.count("lost") >= 1 and "ok" in seen and all(s["latency"] is None or s["latency"] > 0
                                                                   for s in status)
