@@ -103,7 +103,8 @@ Pipeline (:func:`measure`):
    ``"clear"`` (at least ``clear_limb`` of the limb used) or ``"partly_occluded"``, ``limb_fraction``
    the fraction used. A region result whose own edge (the ellipse of its pixel moments, or its
    contour) lies on image edges on ``clear_limb`` of its normals stands when no limb fit is found or
-   marks are asked for (only the region route finds them): the edges are not on a small circle of
+   marks are asked for (only the region route finds them; then it is decided before the search, which
+   could not change it): the edges are not on a small circle of
    the given camera (a calibration or camera-model error, Figs 10 and 20, or a target that is not a
    sphere, Fig 19), which the limb fit cannot absorb; a region result without that support is
    ``lost``. Tracking (``prediction=``): a limb fit
