@@ -4,7 +4,8 @@ A kernel that is not in the cache compiles on its first call, for up to half a m
 that meet it at the same time both compile it (numba keeps no lock across processes). ``spherevs
 reproduce`` runs its groups in two processes: left alone, both compile the image kernels at the start,
 since each begins with a group of images. :func:`warm` runs tiny versions of what the groups do, so that
-each process compiles one kind of kernel first (the control kernels here, the image kernels there), once.
+each process compiles one kind of kernel first (the worker the control kernels, the main process the
+image kernels), once.
 ``tools/compile_times.py`` times the same stages (and ``make test`` fills the cache with them).
 
 The stages take ``stage(name, fn)``, which calls ``fn()`` (and may time it).

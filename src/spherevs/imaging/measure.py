@@ -1899,7 +1899,7 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
         return r0
     fits, tied = _one_per_ball(fits)
     best = fits[0]
-    if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # (v None: above, else)
+    if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # (when v is None; with v: above)
         r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
         return r0
     alike = [k for k, g in enumerate(fits) if _size(g.s) >= opt.ambiguity * _size(best.s)]
