@@ -497,6 +497,12 @@ def _region(img, box, thr_hint, opt):
             return None
         mid = B0 + max(opt.min_contrast, 3.0 * sB, 0.1 * (F0 - B0))    # just above the background
         raw = (roi > mid).view(np.uint8)
+    return _region_of(raw, x0, y0, roi, mid, B0)
+
+
+def _region_of(raw, x0, y0, roi, mid, background):
+    """The :class:`_Region` of the largest outer contour of the mask ``raw`` (uint8 0/1) of the window
+    ``roi`` at ``(x0, y0)``, thresholded at ``mid``; None without a contour of 5 points."""
     contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None
@@ -505,8 +511,7 @@ def _region(img, box, thr_hint, opt):
         return None
     filled = np.zeros_like(raw)
     cv2.drawContours(filled, [c], -1, 1, thickness=cv2.FILLED)
-    area = float(np.count_nonzero(filled))
-    return _Region(x0, y0, roi, raw, filled, c[:, 0, :], area, mid, B0)
+    return _Region(x0, y0, roi, raw, filled, c[:, 0, :], float(np.count_nonzero(filled)), mid, background)
 
 
 def _median(x):
@@ -1973,17 +1978,7 @@ def _region_cut(reg, p):
     order = np.argsort(np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0]))
     m = np.zeros(reg.raw.shape, np.uint8)
     cv2.fillPoly(m, [np.round(p[order]).astype(np.int32)], 1)
-    raw = reg.raw & cv2.dilate(m, _disk(1))
-    contours, _ = cv2.findContours(raw, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
-        return None
-    cc = max(contours, key=cv2.contourArea)
-    if len(cc) < 5:
-        return None
-    filled = np.zeros_like(raw)
-    cv2.drawContours(filled, [cc], -1, 1, thickness=cv2.FILLED)
-    return _Region(reg.x0, reg.y0, reg.roi, raw, filled, cc[:, 0, :], float(np.count_nonzero(filled)), reg.mid,
-                   reg.background)
+    return _region_of(reg.raw & cv2.dilate(m, _disk(1)), reg.x0, reg.y0, reg.roi, reg.mid, reg.background)
 
 
 def _poly_inside(p, shape):
