@@ -102,3 +102,15 @@ def test_command_line_tells_of_compiles_on_a_terminal_only(tmp_path, tty):
         assert lines[1].startswith("compiled __main__.<lambda> in ") and lines[1].endswith(" s")
     else:
         assert lines == []
+
+
+def test_a_failing_notice_does_not_break_the_compile(tmp_path):
+    script = ("import numba\n"
+              "from spherevs import jitcache\n"
+              "def bad(name, s):\n"
+              "    raise OSError('stderr closed')\n"
+              "jitcache.notify_compiles(bad)\n"
+              "print(numba.njit(lambda x: x + 1.0)(1.0))\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    p = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and p.stdout.strip() == "2.0", p.stderr

@@ -121,8 +121,11 @@ def listen():
         def _tell(ev, seconds):
             cb = _NOTIFY["callback"]
             if cb is not None:
-                f = ev.data["dispatcher"].py_func
-                cb(f"{f.__module__}.{f.__qualname__}", seconds)
+                try:
+                    f = ev.data["dispatcher"].py_func
+                    cb(f"{f.__module__}.{f.__qualname__}", seconds)
+                except Exception:                         # noqa: BLE001 (a notice never breaks a compile)
+                    pass
 
     _NOTIFY["listener"] = _Outermost()
     event.register("numba:compile", _NOTIFY["listener"])
