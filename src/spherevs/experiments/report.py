@@ -182,9 +182,11 @@ def _run_two(order, out, quick, progress, results):
         # each process compiles one kind of kernel first, loaded from numba's cache when they are there:
         # the worker the control kernels, this process the image kernels, which its first group (images,
         # the longest) needs at once (left alone, both processes compiled the image kernels at the start)
-        pool.submit(warmup.warm, "control", qp="beyond" in order)
+        images = {"images", "mujoco"}
+        if set(order) - images:
+            pool.submit(warmup.warm, "control", qp="beyond" in order)
         feed()
-        if "images" in order or "mujoco" in order:
+        if images & set(order):
             if progress:
                 progress("the image kernels (numba: compiled on first use, then loaded from its cache)")
             warmup.warm("imaging")
