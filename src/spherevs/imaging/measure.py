@@ -1875,7 +1875,9 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
                                                                                        v[1]):
             r0.limb_fraction = f.used
             return r0
-    if opt.marks and v is not None and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:
+    # the region's own edge on the image edges (computed once, asked up to twice below)
+    supported = functools.cache(lambda: _edge_support(r0, img, tab, opt) >= opt.clear_limb)
+    if opt.marks and v is not None and r0.ok and supported():
         # only the region route finds marks: its result, when its edge is on the image edges (the limb
         # fit differs by a calibration or model error, or a target that is not a sphere). The search
         # below comes back to this result whatever it finds: decided before it (a balloon's frame,
@@ -1891,7 +1893,7 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
             fits = sorted(fits + _occluded_search(seeds + more, img, camera, tab, opt),
                           key=lambda g: (-_size(g.s), -g.used))
     if not fits:
-        if r0.ok and v is not None and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # edges all
+        if r0.ok and v is not None and supported():                # edges all
             r0.limb_fraction = math.nan                             # along the region's edge, not on a small
             # circle of the camera: a calibration that is not the camera's
             r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
@@ -1904,7 +1906,7 @@ def _limb_stage(r0, image, camera, tab, radius, opt):
         return r0
     fits, tied = _one_per_ball(fits)
     best = fits[0]
-    if opt.marks and r0.ok and _edge_support(r0, img, tab, opt) >= opt.clear_limb:   # (when v is None; with v: above)
+    if opt.marks and r0.ok and supported():                         # (when v is None; with v: above)
         r0.message = "the limb's edges are not on a circle of the unit sphere (calibration?)"
         return r0
     alike = [k for k, g in enumerate(fits) if _size(g.s) >= opt.ambiguity * _size(best.s)]
