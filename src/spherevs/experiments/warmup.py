@@ -27,6 +27,8 @@ def control_stages(stage, classical=True, qp=True, step=False):
     starts = draw_starts(cfg)
     if classical:
         stage("fast6 kernel (classical sn)", lambda: run_batch(table1_scenario(cfg, "sn"), starts))
+    if not (qp or step):
+        return
     sc = table1_scenario(cfg.replace(law="qp"), "sn").replace(control={"margin_px": 200.0})
     if qp:
         stage("fastqp kernel, free camera", lambda: run_batch(sc, starts))
@@ -42,7 +44,7 @@ def control_stages(stage, classical=True, qp=True, step=False):
             feature_set_of(sc), ref[0], star.f[0], c.radius_estimate, c.gain_law, c, sc.target.on_surface))
 
 
-def imaging_stages(stage):
+def imaging_stages(stage, check=True):
     """Per camera of ``imaging.bench.BENCH_CAMERAS``: the render of a ball and of the CC target with two
     marks and noise, and the measure of the ball by the region route alone, by default (the limb
     check), of the CC target's two marks and by the contour route.
@@ -50,7 +52,8 @@ def imaging_stages(stage):
     Raises
     ------
     RuntimeError
-        When one of these images is not measured (the kernels would be compiled, the pipeline broken).
+        With ``check``, when one of these images is not measured (the kernels would be compiled, the
+        pipeline broken: ``make test``'s compile step stops there).
     """
     from ..imaging.bench import BENCH_CAMERAS, R, bench_pose
     from ..imaging.measure import MeasureOptions, measure
@@ -70,7 +73,7 @@ def imaging_stages(stage):
                               ("ball, contour route", img, MeasureOptions(route="contour", limb=False))):
             stage(f"{name}: measure {what}", lambda: res.append((name, what, measure(im[0], cam, R, opt))))
     bad = [f"{n} {w}: {r.reason}" for n, w, r in res if not r.ok]
-    if bad:
+    if bad and check:
         raise RuntimeError("not measured: " + "; ".join(bad))
 
 
@@ -83,6 +86,6 @@ def warm(kind, qp=True):
     if kind == "control":
         control_stages(lambda name, fn: fn(), qp=qp)
     elif kind == "imaging":
-        imaging_stages(lambda name, fn: fn())
+        imaging_stages(lambda name, fn: fn(), check=False)      # (the job's own rows say what fails)
     else:
         raise ValueError(f"kind: {kind!r} (control or imaging)")
